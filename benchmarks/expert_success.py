@@ -1,0 +1,60 @@
+"""Scripted-expert success rate per DynBench task over many seeds (no rendering).
+
+    python benchmarks/expert_success.py [--episodes 100] [--tasks all] [--seed 0]
+
+Prints a table and saves benchmarks/results/expert_success.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import dsdyn
+from dsdyn.dynbench.env import DynBenchEnv
+from dsdyn.dynbench.tasks import resolve_tasks
+
+
+def run_expert(env: DynBenchEnv, seed: int) -> tuple[bool, int]:
+    """One expert episode without cameras; returns (success, steps)."""
+    env.reset(seed=seed)
+    expert = env.expert()
+    while True:
+        _, _, terminated, truncated, _ = env.step(env.expert_action(expert))
+        if terminated or truncated:
+            return terminated, env.steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--tasks", default="all")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "expert_success.json")
+    args = parser.parse_args()
+
+    rows = {}
+    for task in resolve_tasks(args.tasks):
+        env = DynBenchEnv(task, cameras=())
+        start = time.perf_counter()
+        results = [run_expert(env, args.seed + i) for i in range(args.episodes)]
+        seconds = time.perf_counter() - start
+        failures = [args.seed + i for i, (ok, _) in enumerate(results) if not ok]
+        rows[task] = {
+            "episodes": args.episodes,
+            "success_rate": 1 - len(failures) / args.episodes,
+            "mean_steps": sum(n for _, n in results) / args.episodes,
+            "failed_seeds": failures,
+            "seconds": round(seconds, 2),
+        }
+        print(f"{task:15s} success {rows[task]['success_rate']:6.1%}  mean steps {rows[task]['mean_steps']:6.1f}"
+              f"  failed seeds {failures[:10]}", flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"dsdyn": dsdyn.__version__, "seed": args.seed, "tasks": rows}, indent=2) + "\n")
+    print(f"saved {args.out}")
+
+
+if __name__ == "__main__":
+    main()

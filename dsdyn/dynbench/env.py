@@ -1,0 +1,149 @@
+"""DynBenchEnv: one task, one robot, two cameras, as a gymnasium environment.
+
+Observation (a dict): `front`, `wrist` (H, W, 3) uint8 RGB; `qpos` measured joints (7, rad);
+`qtarget` commanded joint targets (7, rad); `gripper` measured opening (fraction); `gripper_cmd`
+last gripper command; `ee_pos` (3, m) and `ee_quat` (4, wxyz) of the TCP; `instruction` (str);
+`privileged` object state (see `Task.object_state`), for experts and checks only.
+Actions and their bounds are described in `dsdyn.dynbench.spec`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from dsdyn.dynbench import spec as S
+from dsdyn.dynbench.base import Expert, Task
+from dsdyn.dynbench.sim import Sim, build_model, robot_model
+
+CAMERAS = ("front", "wrist")
+RENDER_GROUPS = (0, 1, 2)
+"""Geom groups drawn by the fast render profile (4 holds sites, 5 the Menagerie's visual meshes)."""
+
+
+class NonFiniteAction(ValueError):
+    """An action with NaN or infinite entries."""
+
+
+class DynBenchEnv(gym.Env):
+    """A DynBench task as a gymnasium environment (30 Hz control)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": S.CONTROL_HZ}
+
+    def __init__(self, task: Task | str, robot: str = "panda", image_size: int = 64,
+                 cameras: tuple[str, ...] = CAMERAS, render_mode: str | None = None):
+        from dsdyn.dynbench.tasks import make_task
+
+        self.task = make_task(task) if isinstance(task, str) else task
+        self.robot = robot_model(robot)
+        self.image_size = image_size
+        self.cameras = tuple(cameras)
+        self.render_mode = render_mode
+        self.model = build_model(self.task.objects_xml(), self.task.actuators_xml(), self.robot)
+        self.sim = Sim(self.model, self.robot)
+        self._renderer: mujoco.Renderer | None = None
+        self._scene_option = mujoco.MjvOption()
+        self._scene_option.geomgroup[:] = 0
+        self._scene_option.sitegroup[:] = 0
+        for g in RENDER_GROUPS:
+            self._scene_option.geomgroup[g] = 1
+
+        n_priv = 10 * len(self.task.tracked)
+        box = lambda n, lo=-np.inf, hi=np.inf: gym.spaces.Box(lo, hi, (n,), np.float32)  # noqa: E731
+        spaces: dict[str, gym.Space] = {
+            cam: gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for cam in self.cameras
+        }
+        spaces.update(
+            qpos=box(7), qtarget=box(7), gripper=box(1, -0.1, 1.1), gripper_cmd=box(1, 0.0, 1.0),
+            ee_pos=box(3), ee_quat=box(4, -1.0, 1.0), privileged=box(n_priv),
+            instruction=gym.spaces.Text(max_length=256, charset=_CHARSET),
+        )
+        self.observation_space = gym.spaces.Dict(spaces)
+        self.action_space = gym.spaces.Box(S.ACTION_LOW, S.ACTION_HIGH, dtype=np.float32)
+        self.params: dict[str, Any] = {}
+        self.instruction = ""
+        self.qtarget = self.task.start_qpos.copy()
+        self.gripper_cmd = self.task.start_gripper
+        self.steps = 0
+        self._held = 0
+
+    # --- gymnasium API ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        self.params = self.task.sample(rng)
+        self.instruction = self.task.instructions[int(rng.integers(len(self.task.instructions)))]
+        mujoco.mj_resetData(self.model, self.sim.data)
+        self.qtarget = self.task.start_qpos.copy()
+        self.gripper_cmd = float(self.task.start_gripper)
+        self.sim.set_arm(self.qtarget, self.gripper_cmd)
+        self.task.reset(self.sim, self.params)
+        mujoco.mj_forward(self.model, self.sim.data)
+        self.steps, self._held = 0, 0
+        return self._observe(), self._info(False)
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (S.ACTION_DIM,):
+            raise ValueError(f"action must have shape ({S.ACTION_DIM},), got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise NonFiniteAction(f"action has non-finite entries at step {self.steps}: {action.tolist()}")
+        action = S.clip_action(action)
+        self.qtarget = np.clip(self.qtarget + action[:7], S.JOINT_LOWER, S.JOINT_UPPER)
+        self.gripper_cmd = float(action[7])
+        self.sim.command(self.qtarget, self.gripper_cmd)
+        self.task.before_step(self.sim, self.params)
+        self.sim.step()
+        self.steps += 1
+        success = self.task.success(self.sim, self.params)
+        self._held = self._held + 1 if success else 0
+        terminated = self._held >= self.task.success_hold
+        truncated = self.steps >= self.task.time_limit and not terminated
+        return self._observe(), float(success), terminated, truncated, self._info(success)
+
+    def render(self):
+        return self.render_camera("front")
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --- DynBench extras -------------------------------------------------------------------
+    def expert(self) -> Expert:
+        """The task's scripted expert for the current episode (call after reset)."""
+        return self.task.expert(self.sim, self.params)
+
+    def expert_action(self, expert: Expert) -> np.ndarray:
+        return S.clip_action(expert.act(self.qtarget)).astype(np.float32)
+
+    def render_camera(self, camera: str) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
+        self._renderer.update_scene(self.sim.data, camera=camera, scene_option=self._scene_option)
+        return self._renderer.render()
+
+    def _observe(self) -> dict[str, Any]:
+        sim = self.sim
+        obs: dict[str, Any] = {cam: self.render_camera(cam) for cam in self.cameras}
+        obs.update(
+            qpos=sim.qpos.astype(np.float32),
+            qtarget=self.qtarget.astype(np.float32),
+            gripper=np.array([sim.gripper_opening], np.float32),
+            gripper_cmd=np.array([self.gripper_cmd], np.float32),
+            ee_pos=sim.tcp_pos.astype(np.float32),
+            ee_quat=sim.tcp_quat.astype(np.float32),
+            instruction=self.instruction,
+            privileged=self.task.object_state(sim),
+        )
+        return obs
+
+    def _info(self, success: bool) -> dict[str, Any]:
+        terms = self.task.diagnostics(self.sim, self.params)
+        return {"success": bool(success), "steps": self.steps, **terms}
+
+
+_CHARSET = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 ,.'-"
