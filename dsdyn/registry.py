@@ -5,10 +5,12 @@ from __future__ import annotations
 import difflib
 from typing import Mapping, TypeVar
 
+from dsdyn.errors import DsdynError
+
 T = TypeVar("T")
 
 
-class UnknownName(KeyError):
+class UnknownName(DsdynError, KeyError):
     """A name that is not in a registry."""
 
     def __str__(self) -> str:

@@ -18,13 +18,14 @@ import numpy as np
 from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.base import Expert, Task
 from dsdyn.dynbench.sim import Sim, build_model, robot_model
+from dsdyn.errors import DsdynError
 
 CAMERAS = ("front", "wrist")
 RENDER_GROUPS = (0, 1, 2)
 """Geom groups drawn by the fast render profile (4 holds sites, 5 the Menagerie's visual meshes)."""
 
 
-class NonFiniteAction(ValueError):
+class NonFiniteAction(DsdynError, ValueError):
     """An action with NaN or infinite entries."""
 
 

@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 
 from dsdyn.dynbench import spec as S
+from dsdyn.errors import DsdynError
 
 # Modified DH (Craig) rows from Franka: (a_{i-1}, d_i, alpha_{i-1}) for joints 1..7, then the flange.
 PANDA_DH = (
@@ -194,7 +195,7 @@ def _menagerie_spec() -> mujoco.MjSpec:
     return spec
 
 
-class RobotUnavailable(RuntimeError):
+class RobotUnavailable(DsdynError):
     """The requested robot model cannot be loaded on this machine."""
 
 

@@ -1,0 +1,3 @@
+from dsdyn.cli import main
+
+main()

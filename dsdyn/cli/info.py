@@ -1,0 +1,49 @@
+"""`dsdyn info`: summarise a dataset folder or one episode file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from dsdyn.errors import DsdynError
+
+
+def info(path: Path = typer.Argument(..., help="A dataset folder or one .mcap episode.")) -> None:
+    """Print tasks, episodes, lengths, success and channels of a dataset or an episode."""
+    from dsdyn.io.episodes import load_dataset_manifest, read_summary, topic_counts
+
+    console = Console()
+    if path.is_dir():
+        manifest = load_dataset_manifest(path)
+        entries = manifest["episodes"]
+        table = Table(title=f"{path} ({manifest['schema']}, seed {manifest['seed']})")
+        for col in ("task", "episodes", "success", "steps min/mean/max", "MB"):
+            table.add_column(col, justify="left" if col == "task" else "right")
+        for task in dict.fromkeys(e["task"] for e in entries):
+            rows = [e for e in entries if e["task"] == task]
+            lengths = [e["length"] for e in rows]
+            table.add_row(task, str(len(rows)), f"{sum(e['success'] for e in rows)}/{len(rows)}",
+                          f"{min(lengths)}/{sum(lengths) / len(lengths):.0f}/{max(lengths)}",
+                          f"{sum(e['bytes'] for e in rows) / 1e6:.2f}")
+        console.print(table)
+        if entries:
+            first = path / entries[0]["file"]
+            console.print(f"channels of {first.name}: " + ", ".join(f"{t} ({n})" for t, n in topic_counts(first).items()))
+        return
+    if not path.exists():
+        raise DsdynError(f"{path}: no such file or folder")
+    meta, summary = read_summary(path)
+    console.print(f"[bold]{path}[/bold]")
+    console.print(f"task {meta['task']}  seed {meta['seed']}  robot {meta['robot']}  "
+                  f"images {meta['image_size']}px  steps {summary['steps']}  success {summary['success']}")
+    console.print(f"instruction: {meta['instruction']!r}")
+    console.print(f"parameters: {meta['params']}")
+    counts = topic_counts(path)
+    console.print("channels: " + ", ".join(f"{t} ({n})" for t, n in counts.items()))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("info")(info)

@@ -1,0 +1,5 @@
+"""Stage configurations: frozen dataclasses, one per stage, with named presets."""
+
+from dsdyn.configs.generate_demos import DEMO_PRESETS, GenerateDemosConfig
+
+__all__ = ["DEMO_PRESETS", "GenerateDemosConfig"]

@@ -1,0 +1,45 @@
+"""Configuration of `dsdyn generate-demos`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class GenerateDemosConfig:
+    """How to record scripted-expert demonstrations."""
+
+    out: Path = Path("data/demos")
+    """Dataset folder: one MCAP per episode under OUT/<task>/, plus manifest.json and config.json."""
+    tasks: tuple[str, ...] = ("conveyor_pick",)
+    """Task names (see `dsdyn.dynbench.tasks.TASKS`)."""
+    episodes: int = 10
+    """Episodes per task; episode i uses seed + i."""
+    seed: int = 0
+    image_size: int = 64
+    """Camera images are image_size x image_size RGB."""
+    cameras: tuple[str, ...] = ("front", "wrist")
+    robot: str = "panda"
+    """Robot model: 'panda' (ours, built in) or 'menagerie' (needs the mujoco-menagerie package)."""
+    image_format: str = "png"
+    """png keeps exact pixels (optical flow needs them); jpeg is about 4x smaller."""
+    workers: int = 1
+    """Processes; results are identical for any number."""
+    overwrite: bool = False
+    resume: bool = False
+
+
+RUN_OPTIONS = ("workers", "overwrite", "resume", "out")
+"""Fields that change how a run goes, not what it makes (they may differ on --resume)."""
+
+DEMO_PRESETS: dict[str, GenerateDemosConfig] = {
+    "debug": GenerateDemosConfig(episodes=2),
+    "cpu": GenerateDemosConfig(episodes=50),
+    "paper": GenerateDemosConfig(episodes=100, image_size=224),
+}
+
+
+def with_overrides(cfg: GenerateDemosConfig, **overrides) -> GenerateDemosConfig:
+    """A copy of `cfg` with the given fields replaced (None values are ignored)."""
+    return replace(cfg, **{k: v for k, v in overrides.items() if v is not None})

@@ -1,0 +1,133 @@
+"""Output folders every stage writes the same way: atomic files, config.json, manifest.json.
+
+A stage's folder counts as complete only once its manifest.json exists, and the manifest is written
+last; a crashed run therefore never leaves a folder that looks finished.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Iterator
+
+from dsdyn.errors import DsdynError
+
+MANIFEST = "manifest.json"
+CONFIG = "config.json"
+_PACKAGES = ("dsdyn", "mujoco", "numpy", "torch", "mcap", "opencv-python-headless", "gymnasium")
+
+
+class OutputExists(DsdynError):
+    """The output folder exists and neither --overwrite nor --resume was given."""
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def temp_sibling(path: Path) -> Path:
+    """A hidden temporary name next to `path`, unique to this process (what `--resume` ignores)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary sibling of `path`; it replaces `path` only if the block finishes."""
+    tmp = temp_sibling(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=2, default=_jsonable) + "\n")
+
+
+def prepare_output(out: Path, *, overwrite: bool, resume: bool, what: str) -> None:
+    """Make `out` ready for a stage: refuse to clobber it unless told how to treat what is there."""
+    out = Path(out)
+    if overwrite and resume:
+        raise DsdynError("--overwrite and --resume exclude each other; pick one")
+    if out.exists() and any(out.iterdir()):
+        if overwrite:
+            shutil.rmtree(out)
+        elif not resume:
+            raise OutputExists(
+                f"{out} already exists; pass --overwrite to replace it or --resume to continue the {what} there"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def config_dict(cfg: Any) -> dict[str, Any]:
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=_jsonable))
+
+
+def check_resumable(out: Path, cfg: dict[str, Any], ignore: tuple[str, ...]) -> None:
+    """On --resume, the settings that shape the artifact must match those it was started with."""
+    path = Path(out) / CONFIG
+    if not path.exists():
+        return
+    before = {k: v for k, v in json.loads(path.read_text()).items() if k not in ignore}
+    now = {k: v for k, v in cfg.items() if k not in ignore}
+    changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+    if changed:
+        raise DsdynError(
+            f"cannot resume {out}: it was made with different settings ({', '.join(changed)}); "
+            "use the same options or --overwrite"
+        )
+
+
+def provenance(seed: int | None) -> dict[str, Any]:
+    """What made an artifact: versions, git revision, host, time, seed."""
+    versions = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        with contextlib.suppress(metadata.PackageNotFoundError):
+            versions[name] = metadata.version(name)
+    return {
+        "seed": seed,
+        "versions": versions,
+        "git_revision": _git_revision(),
+        "command": " ".join(Path(sys.argv[0]).name if i == 0 else a for i, a in enumerate(sys.argv)),
+        "host": platform.node(),
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def _git_revision() -> str | None:
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, Path):
+        return str(obj)
+    if dataclasses.is_dataclass(obj):
+        return dataclasses.asdict(obj)
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -1,0 +1,285 @@
+"""DynBench episodes as MCAP files, and datasets as folders of them.
+
+One file per episode. Channels (all timestamps are control-step times, step / 30 s):
+  /camera/<name>    foxglove.CompressedImage (PNG by default, so later stages see exact pixels)
+  /robot/state      JSON: step, qpos, qtarget, gripper, gripper_cmd, ee_pos, ee_quat
+  /action           JSON: step, action (8 floats, see dsdyn.dynbench.spec)
+  /object/state     JSON: step, privileged object state, success, named diagnostic terms
+  /episode/meta     JSON, once at the start: task, instruction, seed, parameters, schema
+  /episode/summary  JSON, once at the end: steps, success, and why the episode ended
+
+Step t holds the observation at t and the action taken from it. A file without its summary
+message and MCAP summary section is incomplete (a killed writer) and is refused on reading.
+Files open in Foxglove and read back with the plain `mcap` reader.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import cv2
+import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+from dsdyn.errors import DsdynError
+from dsdyn.io.artifacts import temp_sibling
+
+SCHEMA = "dsdyn.episode/1"
+PROFILE = "dsdyn"
+STATE_KEYS = ("qpos", "qtarget", "gripper", "gripper_cmd", "ee_pos", "ee_quat")
+_NS = 1_000_000_000
+_JSON_SCHEMAS = {
+    "/robot/state": {"type": "object", "properties": {k: {"type": "array"} for k in ("step", *STATE_KEYS)}},
+    "/action": {"type": "object", "properties": {"step": {"type": "integer"}, "action": {"type": "array"}}},
+    "/object/state": {
+        "type": "object",
+        "properties": {"step": {"type": "integer"}, "privileged": {"type": "array"}, "success": {"type": "boolean"},
+                       "diagnostics": {"type": "object"}},
+    },
+    "/episode/meta": {"type": "object", "properties": {"task": {"type": "string"}, "seed": {"type": "integer"}}},
+    "/episode/summary": {"type": "object", "properties": {"steps": {"type": "integer"}, "success": {"type": "boolean"}}},
+}
+
+
+class EpisodeError(DsdynError):
+    """An episode file that is missing, truncated, corrupted or not a dsdyn episode."""
+
+
+class EpisodeWriter:
+    """Writes one episode; the file appears at `path` only when `finish` succeeds."""
+
+    def __init__(self, path: Path, meta: dict[str, Any], cameras: tuple[str, ...], image_format: str = "png",
+                 control_hz: int = 30):
+        if image_format not in ("png", "jpeg"):
+            raise DsdynError(f"image format must be png or jpeg, not {image_format!r}")
+        self.path, self.meta, self.cameras = Path(path), meta, cameras
+        self.image_format, self.control_hz = image_format, control_hz
+        self._tmp = temp_sibling(self.path)
+        self._file = open(self._tmp, "wb")
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library=f"dsdyn {SCHEMA}")
+        image_schema = register_schema(self._writer, CompressedImage)
+        self._channels = {
+            f"/camera/{cam}": self._writer.register_channel(f"/camera/{cam}", "protobuf", image_schema)
+            for cam in cameras
+        }
+        for topic, schema in _JSON_SCHEMAS.items():
+            sid = self._writer.register_schema(topic.strip("/").replace("/", "."), "jsonschema",
+                                               json.dumps(schema).encode())
+            self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+        self._steps = 0
+        self._json("/episode/meta", 0, {"schema": SCHEMA, **meta})
+
+    def _time(self, step: int) -> int:
+        return step * _NS // self.control_hz
+
+    def _json(self, topic: str, step: int, payload: dict[str, Any]) -> None:
+        t = self._time(step)
+        self._writer.add_message(self._channels[topic], log_time=t, publish_time=t,
+                                 data=json.dumps(payload).encode())
+
+    def add_step(self, obs: dict[str, Any], action: np.ndarray, success: bool, diagnostics: dict[str, float]) -> None:
+        """Record the observation at this step and the action taken from it."""
+        step, t = self._steps, self._time(self._steps)
+        for cam in self.cameras:
+            msg = CompressedImage(frame_id=cam, format=self.image_format, data=encode_image(obs[cam], self.image_format))
+            msg.timestamp.FromNanoseconds(t)
+            self._writer.add_message(self._channels[f"/camera/{cam}"], log_time=t, publish_time=t,
+                                     data=msg.SerializeToString())
+        self._json("/robot/state", step, {"step": step, **{k: np.asarray(obs[k]).tolist() for k in STATE_KEYS}})
+        self._json("/action", step, {"step": step, "action": np.asarray(action).tolist()})
+        self._json("/object/state", step, {"step": step, "privileged": np.asarray(obs["privileged"]).tolist(),
+                                           "success": bool(success), "diagnostics": diagnostics})
+        self._steps += 1
+
+    def finish(self, summary: dict[str, Any]) -> None:
+        """Write the summary, close the file and move it into place."""
+        self._json("/episode/summary", self._steps, {"steps": self._steps, **summary})
+        self._writer.finish()
+        self._file.close()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        """Drop a partly written episode."""
+        self._file.close()
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> "EpisodeWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None and not self._file.closed:
+            self.abort()
+
+
+def encode_image(rgb: np.ndarray, image_format: str = "png") -> bytes:
+    ext = ".png" if image_format == "png" else ".jpg"
+    ok, buf = cv2.imencode(ext, np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
+        raise DsdynError(f"could not encode a {rgb.shape} image as {image_format}")
+    return buf.tobytes()
+
+
+def decode_image(data: bytes) -> np.ndarray:
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError("undecodable image")
+    return bgr[..., ::-1]
+
+
+@dataclass
+class Episode:
+    """One episode read back: per-step arrays, aligned on the step index."""
+
+    path: Path
+    meta: dict[str, Any]
+    summary: dict[str, Any]
+    images: dict[str, np.ndarray]
+    """Camera name -> (T, H, W, 3) uint8 RGB."""
+    state: dict[str, np.ndarray]
+    """qpos, qtarget (T, 7), gripper, gripper_cmd (T, 1), ee_pos (T, 3), ee_quat (T, 4); float32."""
+    actions: np.ndarray
+    """(T, 8) float32."""
+    privileged: np.ndarray
+    success_per_step: np.ndarray
+    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    @property
+    def task(self) -> str:
+        return self.meta["task"]
+
+    @property
+    def instruction(self) -> str:
+        return self.meta["instruction"]
+
+    @property
+    def success(self) -> bool:
+        return bool(self.summary["success"])
+
+
+def _open_reader(path: Path):
+    path = Path(path)
+    if not path.is_file():
+        raise EpisodeError(f"{path}: no such episode file; check the path or run `dsdyn generate-demos`")
+    f = open(path, "rb")
+    try:
+        reader = make_reader(f)
+        header = reader.get_header()
+        summary = reader.get_summary()
+    except (McapError, ValueError, EOFError, OSError, KeyError) as exc:
+        f.close()
+        raise EpisodeError(f"{path}: not a readable MCAP file ({exc}); regenerate it (--resume redoes bad files)") from exc
+    if header.profile != PROFILE:
+        f.close()
+        raise EpisodeError(f"{path}: an MCAP file but not a dsdyn episode (profile {header.profile!r})")
+    if summary is None:
+        f.close()
+        raise EpisodeError(f"{path}: truncated episode (no MCAP summary section); regenerate it with --resume")
+    return f, reader
+
+
+def read_summary(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Episode metadata and summary only, without decoding frames (cheap validity check)."""
+    f, reader = _open_reader(path)
+    with f:
+        meta, summary = None, None
+        try:
+            for _, channel, message in reader.iter_messages(topics=["/episode/meta", "/episode/summary"]):
+                if channel.topic == "/episode/meta":
+                    meta = json.loads(message.data)
+                else:
+                    summary = json.loads(message.data)
+        except (McapError, ValueError, EOFError) as exc:
+            raise EpisodeError(f"{path}: corrupted episode ({exc}); regenerate it with --resume") from exc
+    if meta is None or meta.get("schema") != SCHEMA:
+        raise EpisodeError(f"{path}: not a {SCHEMA} episode (no or wrong /episode/meta)")
+    if summary is None:
+        raise EpisodeError(f"{path}: truncated episode (no /episode/summary); regenerate it with --resume")
+    return meta, summary
+
+
+def topic_counts(path: Path) -> dict[str, int]:
+    """Message count per channel, from the MCAP summary section."""
+    f, reader = _open_reader(path)
+    with f:
+        summary = reader.get_summary()
+        stats = summary.statistics
+        counts = stats.channel_message_counts if stats else {}
+        return {ch.topic: counts.get(cid, 0) for cid, ch in sorted(summary.channels.items())}
+
+
+def read_episode(path: Path, cameras: tuple[str, ...] | None = None, images: bool = True) -> Episode:
+    """Read and decode one episode; a missing, truncated or foreign file raises EpisodeError."""
+    meta, summary = read_summary(path)
+    cams = tuple(meta.get("cameras", ())) if cameras is None else tuple(cameras)
+    missing = [c for c in cams if c not in meta.get("cameras", ())]
+    if missing:
+        raise EpisodeError(f"{path}: no camera {', '.join(missing)} (it has {', '.join(meta.get('cameras', ()))})")
+    topics = ["/robot/state", "/action", "/object/state"] + ([f"/camera/{c}" for c in cams] if images else [])
+    frames: dict[str, list[np.ndarray]] = {c: [] for c in cams} if images else {}
+    states: list[dict] = []
+    actions: list[list[float]] = []
+    objects: list[dict] = []
+    f, reader = _open_reader(path)
+    with f:
+        try:
+            for _, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+                topic = channel.topic
+                if topic.startswith("/camera/"):
+                    frames[topic[len("/camera/"):]].append(decode_image(CompressedImage.FromString(message.data).data))
+                elif topic == "/robot/state":
+                    states.append(json.loads(message.data))
+                elif topic == "/action":
+                    actions.append(json.loads(message.data)["action"])
+                else:
+                    objects.append(json.loads(message.data))
+        except (McapError, ValueError, EOFError, KeyError) as exc:
+            raise EpisodeError(f"{path}: corrupted episode ({exc}); regenerate it with --resume") from exc
+    n = summary["steps"]
+    lengths = {"state": len(states), "action": len(actions), "object": len(objects)}
+    lengths.update({f"camera {c}": len(v) for c, v in frames.items()})
+    if any(v != n for v in lengths.values()):
+        raise EpisodeError(f"{path}: inconsistent episode ({lengths}, summary says {n} steps); regenerate it")
+    diag_keys = objects[0]["diagnostics"].keys() if objects else ()
+    return Episode(
+        path=Path(path),
+        meta=meta,
+        summary=summary,
+        images={c: np.stack(v) if v else np.zeros((0, 0, 0, 3), np.uint8) for c, v in frames.items()},
+        state={k: np.array([s[k] for s in states], np.float32).reshape(n, -1) for k in STATE_KEYS},
+        actions=np.array(actions, np.float32).reshape(n, -1),
+        privileged=np.array([o["privileged"] for o in objects], np.float32).reshape(n, -1),
+        success_per_step=np.array([o["success"] for o in objects], bool),
+        diagnostics={k: np.array([o["diagnostics"][k] for o in objects], np.float32) for k in diag_keys},
+    )
+
+
+def load_dataset_manifest(root: Path) -> dict[str, Any]:
+    """The manifest of a dataset folder written by generate-demos."""
+    path = Path(root) / "manifest.json"
+    if not path.is_file():
+        raise DsdynError(
+            f"{root}: no manifest.json (not a dataset, or its generation did not finish); "
+            "run or resume `dsdyn generate-demos`"
+        )
+    return json.loads(path.read_text())
+
+
+def iter_episodes(root: Path, include_failed: bool = False, tasks: tuple[str, ...] | None = None,
+                  **read_kwargs) -> Iterator[Episode]:
+    """Episodes of a dataset in manifest order; failed expert episodes are left out by default."""
+    manifest = load_dataset_manifest(root)
+    for entry in manifest["episodes"]:
+        if (entry["success"] or include_failed) and (tasks is None or entry["task"] in tasks):
+            yield read_episode(Path(root) / entry["file"], **read_kwargs)

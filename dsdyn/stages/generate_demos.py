@@ -1,0 +1,186 @@
+"""generate-demos: record scripted-expert episodes of DynBench tasks as MCAP files."""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+import dsdyn
+from dsdyn.configs.generate_demos import RUN_OPTIONS, GenerateDemosConfig
+from dsdyn.dynbench.env import DynBenchEnv
+from dsdyn.dynbench.tasks import resolve_tasks
+from dsdyn.errors import DsdynError
+from dsdyn.io.artifacts import (
+    CONFIG,
+    MANIFEST,
+    check_resumable,
+    config_dict,
+    prepare_output,
+    provenance,
+    sha256_file,
+    write_json_atomic,
+)
+from dsdyn.io.episodes import SCHEMA, EpisodeError, EpisodeWriter, read_summary
+
+log = logging.getLogger(__name__)
+DATASET_SCHEMA = "dsdyn.demos/1"
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode to record."""
+
+    task: str
+    index: int
+    seed: int
+    file: str
+
+
+def plan(cfg: GenerateDemosConfig) -> list[Job]:
+    """Every episode of the run, in manifest order."""
+    return [
+        Job(task, i, cfg.seed + i, f"{task}/episode_{i:06d}.mcap")
+        for task in resolve_tasks(",".join(cfg.tasks))
+        for i in range(cfg.episodes)
+    ]
+
+
+def record_episode(env: DynBenchEnv, job: Job, path: Path, image_format: str) -> dict[str, Any]:
+    """Run the task's expert for one seeded episode and write it to `path`; returns its manifest entry."""
+    obs, info = env.reset(seed=job.seed)
+    expert = env.expert()
+    meta = {
+        "task": job.task, "index": job.index, "seed": job.seed, "instruction": env.instruction,
+        "params": env.params, "cameras": list(env.cameras), "image_size": env.image_size,
+        "robot": env.robot.name, "control_hz": 30, "time_limit": env.task.time_limit,
+        "dsdyn": dsdyn.__version__,
+    }
+    with EpisodeWriter(path, meta, env.cameras, image_format) as writer:
+        while True:
+            action = env.expert_action(expert)
+            next_obs, _, terminated, truncated, next_info = env.step(action)
+            writer.add_step(obs, action, info["success"], _diagnostics(info))
+            obs, info = next_obs, next_info
+            if terminated or truncated:
+                break
+        summary = {"success": bool(terminated), "ended_by": "success" if terminated else "time_limit"}
+        writer.finish(summary)
+    return _entry(job, path, env.steps, bool(terminated), env.instruction)
+
+
+def _diagnostics(info: dict[str, Any]) -> dict[str, float]:
+    return {k: float(v) for k, v in info.items() if k not in ("success", "steps")}
+
+
+def _entry(job: Job, path: Path, length: int, success: bool, instruction: str) -> dict[str, Any]:
+    return {
+        "task": job.task, "index": job.index, "seed": job.seed, "file": job.file, "length": length,
+        "success": success, "instruction": instruction, "sha256": sha256_file(path),
+        "bytes": path.stat().st_size,
+    }
+
+
+def existing_entry(out: Path, job: Job, cfg: GenerateDemosConfig) -> dict[str, Any] | None:
+    """The manifest entry of an episode already on disk, if it is complete and from this run's settings."""
+    path = out / job.file
+    if not path.exists():
+        return None
+    try:
+        meta, summary = read_summary(path)
+    except EpisodeError as exc:
+        log.warning("redoing %s", exc)
+        return None
+    if (meta["task"], meta["seed"], meta["image_size"], tuple(meta["cameras"])) != (
+        job.task, job.seed, cfg.image_size, tuple(cfg.cameras)
+    ):
+        log.warning("redoing %s: made with other settings", path)
+        return None
+    return _entry(job, path, summary["steps"], summary["success"], meta["instruction"])
+
+
+_worker_envs: dict[str, DynBenchEnv] = {}
+
+
+def _work(args: tuple[Job, str, GenerateDemosConfig]) -> dict[str, Any]:
+    job, out, cfg = args
+    env = _worker_envs.get(job.task)
+    if env is None:
+        env = _worker_envs[job.task] = DynBenchEnv(job.task, cfg.robot, cfg.image_size, cfg.cameras)
+    return record_episode(env, job, Path(out) / job.file, cfg.image_format)
+
+
+def run(cfg: GenerateDemosConfig) -> Path:
+    """Record the configured demonstrations; returns the dataset folder."""
+    jobs = plan(cfg)
+    if cfg.episodes < 1:
+        raise DsdynError("--episodes must be at least 1")
+    out = Path(cfg.out)
+    prepare_output(out, overwrite=cfg.overwrite, resume=cfg.resume, what="demo generation")
+    settings = config_dict(cfg)
+    check_resumable(out, settings, RUN_OPTIONS)
+    write_json_atomic(out / CONFIG, settings)
+    (out / MANIFEST).unlink(missing_ok=True)  # the folder is incomplete until the new manifest lands
+
+    entries: dict[str, dict[str, Any]] = {}
+    todo = []
+    for job in jobs:
+        entry = existing_entry(out, job, cfg) if cfg.resume else None
+        if entry is None:
+            todo.append(job)
+        else:
+            entries[job.file] = entry
+
+    start = time.perf_counter()
+    with _progress() as progress:
+        bar = progress.add_task("episodes", total=len(jobs), completed=len(entries))
+        for entry in _map(todo, out, cfg):
+            entries[entry["file"]] = entry
+            progress.advance(bar)
+    seconds = time.perf_counter() - start
+
+    ordered = [entries[job.file] for job in jobs]
+    write_json_atomic(out / MANIFEST, {
+        "schema": DATASET_SCHEMA, "episode_schema": SCHEMA, "stage": "generate-demos",
+        "config": settings, **provenance(cfg.seed), "episodes": ordered,
+    })
+    _print_summary(ordered, seconds, len(todo), out)
+    return out
+
+
+def _map(todo: list[Job], out: Path, cfg: GenerateDemosConfig):
+    if cfg.workers <= 1 or len(todo) <= 1:
+        for job in todo:
+            yield _work((job, str(out), cfg))
+        return
+    # spawn, not fork: each worker opens its own MuJoCo and OpenGL state.
+    with mp.get_context("spawn").Pool(cfg.workers) as pool:
+        yield from pool.imap_unordered(_work, [(job, str(out), cfg) for job in todo])
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeRemainingColumn(), transient=False)
+
+
+def _print_summary(entries: list[dict[str, Any]], seconds: float, recorded: int, out: Path) -> None:
+    table = Table(title=f"demonstrations in {out}")
+    for col in ("task", "episodes", "success", "mean steps", "MB"):
+        table.add_column(col, justify="left" if col == "task" else "right")
+    tasks = dict.fromkeys(e["task"] for e in entries)
+    for task in tasks:
+        rows = [e for e in entries if e["task"] == task]
+        table.add_row(task, str(len(rows)), f"{sum(e['success'] for e in rows) / len(rows):.0%}",
+                      f"{sum(e['length'] for e in rows) / len(rows):.0f}",
+                      f"{sum(e['bytes'] for e in rows) / 1e6:.2f}")
+    console = Console()
+    console.print(table)
+    rate = recorded / seconds * 60 if seconds > 0 else float("nan")
+    console.print(f"recorded {recorded} episodes in {seconds:.1f} s ({rate:.1f} episodes/min)")
