@@ -207,6 +207,7 @@ class PickPlace(Expert):
         super().__init__(task, sim, params)
         self.phase = self.first_phase
         self.lift_from = sim.tcp_pos
+        self.slip = np.zeros(3)
 
     # --- what tasks override ---------------------------------------------------------------
     def grasp_yaw(self) -> float:
@@ -219,6 +220,10 @@ class PickPlace(Expert):
 
     def carry_yaw(self) -> float:
         return self.grasp_yaw()
+
+    def released(self) -> bool:
+        """Whether the release at the goal is over (the default: after `release_steps`)."""
+        return self.phase_steps >= self.release_steps
 
     def release(self, qtarget: np.ndarray, pos: np.ndarray, rot: np.ndarray, vel: np.ndarray) -> np.ndarray:
         """Action while releasing at the goal; the default opens the gripper."""
@@ -265,10 +270,11 @@ class PickPlace(Expert):
     def _place(self, qtarget: np.ndarray, tcp: np.ndarray) -> np.ndarray:
         rot = top_down(self.nearest_yaw(self.carry_yaw(), qtarget))
         now, vel = self.goal(self.lag)
-        # Objects slip a little in the fingers: steer the held object, not the TCP, onto the goal.
-        slip = np.zeros(3)
-        if self.held or self.target:
-            slip[:2] = (tcp - self.sim.body_pos(self.held or self.target))[:2]
+        # Objects slip a little in the fingers: steer the held object, not the TCP, onto the goal
+        # (measured while carrying; once released the object no longer follows the hand).
+        if self.phase in ("carry", "lower") and (self.held or self.target):
+            self.slip[:2] = (tcp - self.sim.body_pos(self.held or self.target))[:2]
+        slip = self.slip
         now = now + slip
         if self.phase == "carry":
             aim, _ = self.goal(self.lag + self.eta(now))
@@ -281,7 +287,7 @@ class PickPlace(Expert):
                 self.goto("release")
             return self.move(qtarget, now, rot, 0.0, velocity=vel, speed=0.3)
         if self.phase == "release":
-            if self.phase_steps >= self.release_steps:
+            if self.released():
                 self.goto("retreat")
             return self.release(qtarget, now, rot, vel)
         return self.move(qtarget, now + [0, 0, self.hover], rot, 1.0, velocity=vel, speed=0.3)

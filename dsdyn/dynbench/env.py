@@ -74,7 +74,7 @@ class DynBenchEnv(gym.Env):
     # --- gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        rng = np.random.default_rng(seed)
+        rng = self.np_random  # seeded by `seed`; a reset without a seed continues its stream
         self.params = self.task.sample(rng)
         self.instruction = self.task.instructions[int(rng.integers(len(self.task.instructions)))]
         mujoco.mj_resetData(self.model, self.sim.data)

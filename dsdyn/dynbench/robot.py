@@ -137,7 +137,7 @@ def panda_xml() -> str:
   </equality>
   <actuator>
     {actuators}
-    <position name="gripper" joint="finger_left" kp="800" kv="20" ctrlrange="0 {S.FINGER_MAX_OPENING}" forcerange="-25 25"/>
+    <position name="gripper" joint="finger_left" kp="5000" kv="40" ctrlrange="0 {S.FINGER_MAX_OPENING}" forcerange="-30 30"/>
   </actuator>
   <keyframe>
     <key name="home" qpos="{_vec(HOME_QPOS)} 0.04 0.04"/>

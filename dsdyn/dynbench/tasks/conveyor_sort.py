@@ -16,8 +16,8 @@ from dsdyn.dynbench.tasks.conveyor_pick import CUBE_HALF, RIDE_Z
 
 N_OBJECTS = 2
 COLOURS = {"red": "0.9 0.1 0.1 1", "blue": "0.1 0.3 0.95 1"}
-BINS = {"red": (0.27, -0.27), "blue": (0.27, 0.27)}
-BIN_INNER = 0.065
+BINS = {"red": (0.26, -0.28), "blue": (0.26, 0.28)}
+BIN_INNER = 0.085
 BIN_WALL = 0.06
 GAP = 0.2
 RELEASE_Z = 0.16
@@ -107,7 +107,7 @@ class BinPlace(PickPlace):
         self.target = f"obj{index}"
         # Two cubes of one colour go side by side, so the second does not land on the first.
         x, y = BINS[params["colours"][index]]
-        self.bin = (x + (0.03 if index % 2 else -0.03), y)
+        self.bin = (x + (0.035 if index % 2 else -0.035), y)
         super().__init__(task, sim, params)
 
     def grasp_yaw(self) -> float:

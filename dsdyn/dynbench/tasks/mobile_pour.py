@@ -23,7 +23,7 @@ CUP_HEIGHT = 0.06
 HANDLE_REACH = 0.06
 """Distance from the handle's grip point to the cup's axis, along the hand's x axis (m)."""
 HANDLE_Z = 0.035
-TARGET_INNER = 0.055
+TARGET_INNER = 0.065
 TARGET_HEIGHT = 0.07
 POUR_Z = 0.001 + TARGET_HEIGHT + 0.16 + HANDLE_Z
 """TCP height while pouring: high enough that the tilted hand clears the moving cup's rim."""
@@ -57,7 +57,14 @@ class MobilePour(Task):
             + handle
             + "</body>"
         )
-        balls = "".join(scene.free_ball(f"ball{i}", BALL_RADIUS, "0.2 0.6 1 1", mass=0.003) for i in range(N_BALLS))
+        # "Water": slippery balls (their low friction wins every contact, through priority), so they
+        # flow out of the tilted cup instead of jamming against its walls and each other.
+        balls = "".join(
+            scene.free_ball(f"ball{i}", BALL_RADIUS, "0.2 0.6 1 1", mass=0.003).replace(
+                'condim="6" friction="1 0.005 0.00002"', 'condim="3" friction="0.05 0.001 0.00001" priority="1"'
+            )
+            for i in range(N_BALLS)
+        )
         target = scene.mover("target", scene.ring_walls("target", TARGET_INNER, TARGET_HEIGHT, 0.008, "0.95 0.5 0.1 1"))
         return cup + balls + target
 
@@ -105,10 +112,13 @@ class PourExpert(PickPlace):
 
     first_phase = "carry"
     hover = 0.04
-    release_steps = 75
+    release_steps = 40
+    poured_tilt = 2.2
+    pour_hold = 20
+    tipped = 0
     tilt_rate = 0.07
     max_tilt = 2.4
-    spill_offset = 0.07
+    spill_offset = 0.06
 
     def carry_yaw(self) -> float:
         return 0.0
@@ -118,6 +128,13 @@ class PourExpert(PickPlace):
         # Tilting about +x spills toward -y, and the balls leave the lip and fall a little way:
         # hold the cup on the +y side of the target so they land in its middle.
         return np.array([pos[0] - HANDLE_REACH, pos[1] + self.spill_offset, POUR_Z]), vel
+
+    def released(self) -> bool:
+        # Pour until the cup has been tipped past `poured_tilt` for `pour_hold` steps (the arm tilts
+        # more slowly while it also chases a fast cup), then level it again.
+        cup_up = self.sim.data.xmat[self.sim.body_id("cup")].reshape(3, 3)[2, 2]
+        self.tipped = self.tipped + 1 if math.acos(np.clip(cup_up, -1, 1)) > self.poured_tilt else 0
+        return self.tipped >= self.pour_hold or self.phase_steps >= 3 * self.release_steps
 
     def release(self, qtarget, pos, rot, vel):
         tilt = min(self.max_tilt, self.tilt_rate * self.phase_steps)

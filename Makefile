@@ -1,0 +1,41 @@
+# The two commands a new user runs: `make quickstart` and `make test`. Both set up .venv first.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+DSDYN := $(VENV)/bin/dsdyn
+STAMP := $(VENV)/.dsdyn-installed
+QS := data/quickstart
+
+.PHONY: setup quickstart test test-all lint bench clean
+
+$(STAMP): pyproject.toml scripts/setup.sh
+	VENV=$(VENV) scripts/setup.sh
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+## The whole pipeline that exists so far, on a small default (a few minutes on 2 cores).
+quickstart: $(STAMP)
+	$(DSDYN) generate-demos --task conveyor_pick,rolling_ball --episodes 4 --out $(QS)/demos --workers 2 --overwrite
+	$(DSDYN) info $(QS)/demos
+	@echo
+	@echo "Demonstrations are in $(QS)/demos/<task>/episode_*.mcap."
+	@echo "View one: open it in Foxglove (https://app.foxglove.dev, 'Open local file'): cameras, robot state, actions."
+
+## The default test suite (under 10 minutes on 2 cores); CI runs exactly this.
+test: $(STAMP)
+	$(PY) -m pytest
+
+## Also the slow tests (every expert on more seeds).
+test-all: $(STAMP)
+	$(PY) -m pytest -m "slow or not slow"
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check dsdyn tests benchmarks
+
+bench: $(STAMP)
+	$(PY) benchmarks/control_step.py
+	$(PY) benchmarks/demo_generation.py
+	$(PY) benchmarks/expert_success.py
+
+clean:
+	rm -rf $(QS) .pytest_cache
