@@ -49,10 +49,16 @@ def main() -> None:
             "failed_seeds": failures,
             "seconds": round(seconds, 2),
         }
-        print(f"{task:15s} success {rows[task]['success_rate']:6.1%}  mean steps {rows[task]['mean_steps']:6.1f}"
-              f"  failed seeds {failures[:10]}", flush=True)
+        print(
+            f"{task:15s} success {rows[task]['success_rate']:6.1%}  "
+            f"mean steps {rows[task]['mean_steps']:6.1f}"
+            f"  failed seeds {failures[:10]}",
+            flush=True,
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"dsdyn": dsdyn.__version__, "seed": args.seed, "tasks": rows}, indent=2) + "\n")
+    args.out.write_text(
+        json.dumps({"dsdyn": dsdyn.__version__, "seed": args.seed, "tasks": rows}, indent=2) + "\n"
+    )
     print(f"saved {args.out}")
 
 

@@ -11,7 +11,7 @@ from dsdyn.cli import generate_demos, info, pending
 from dsdyn.errors import DsdynError
 
 app = typer.Typer(
-    help="dsdyn: manipulation of moving objects (DSDyn-VLA, DynBench). Each command is one file-to-file step.",
+    help="dsdyn: manipulation of moving objects (DSDyn-VLA, DynBench). Each command is a file-to-file step.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,

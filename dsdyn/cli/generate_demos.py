@@ -13,24 +13,34 @@ from dsdyn.registry import lookup
 
 def generate_demos(
     task: str = typer.Option("conveyor_pick", help="Task name, comma-separated names, or 'all'."),
-    episodes: int = typer.Option(None, help="Episodes per task (default: the preset's)."),
+    episodes: int | None = typer.Option(None, help="Episodes per task (default: the preset's)."),
     out: Path = typer.Option(Path("data/demos"), help="Dataset folder to write."),
     seed: int = typer.Option(0, help="Episode i uses seed + i."),
     workers: int = typer.Option(1, help="Worker processes (results do not depend on it)."),
-    image_size: int = typer.Option(None, help="Camera resolution in pixels (square)."),
+    image_size: int | None = typer.Option(None, help="Camera resolution in pixels (square)."),
     robot: str = typer.Option("panda", help="'panda' (built in) or 'menagerie'."),
     image_format: str = typer.Option("png", help="png (exact pixels) or jpeg (smaller)."),
     preset: str = typer.Option("cpu", help="Named preset: debug, cpu, paper."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
-    resume: bool = typer.Option(False, "--resume", help="Keep complete episodes already there, redo the rest."),
+    resume: bool = typer.Option(
+        False, "--resume", help="Keep complete episodes already there, redo the rest."
+    ),
 ) -> None:
     """Record scripted-expert episodes of DynBench tasks as MCAP files."""
     from dsdyn.stages import generate_demos as stage
 
     cfg = with_overrides(
-        lookup(DEMO_PRESETS, preset, "preset"), tasks=tuple(resolve_tasks(task)), episodes=episodes, out=out,
-        seed=seed, workers=workers, image_size=image_size, robot=robot, image_format=image_format,
-        overwrite=overwrite, resume=resume,
+        lookup(DEMO_PRESETS, preset, "preset"),
+        tasks=tuple(resolve_tasks(task)),
+        episodes=episodes,
+        out=out,
+        seed=seed,
+        workers=workers,
+        image_size=image_size,
+        robot=robot,
+        image_format=image_format,
+        overwrite=overwrite,
+        resume=resume,
     )
     path = stage.run(cfg)
     typer.echo(f"wrote {path}  (inspect: dsdyn info {path}; view: open any .mcap in Foxglove)")

@@ -25,20 +25,29 @@ def info(path: Path = typer.Argument(..., help="A dataset folder or one .mcap ep
         for task in dict.fromkeys(e["task"] for e in entries):
             rows = [e for e in entries if e["task"] == task]
             lengths = [e["length"] for e in rows]
-            table.add_row(task, str(len(rows)), f"{sum(e['success'] for e in rows)}/{len(rows)}",
-                          f"{min(lengths)}/{sum(lengths) / len(lengths):.0f}/{max(lengths)}",
-                          f"{sum(e['bytes'] for e in rows) / 1e6:.2f}")
+            table.add_row(
+                task,
+                str(len(rows)),
+                f"{sum(e['success'] for e in rows)}/{len(rows)}",
+                f"{min(lengths)}/{sum(lengths) / len(lengths):.0f}/{max(lengths)}",
+                f"{sum(e['bytes'] for e in rows) / 1e6:.2f}",
+            )
         console.print(table)
         if entries:
             first = path / entries[0]["file"]
-            console.print(f"channels of {first.name}: " + ", ".join(f"{t} ({n})" for t, n in topic_counts(first).items()))
+            console.print(
+                f"channels of {first.name}: "
+                + ", ".join(f"{t} ({n})" for t, n in topic_counts(first).items())
+            )
         return
     if not path.exists():
         raise DsdynError(f"{path}: no such file or folder")
     meta, summary = read_summary(path)
     console.print(f"[bold]{path}[/bold]")
-    console.print(f"task {meta['task']}  seed {meta['seed']}  robot {meta['robot']}  "
-                  f"images {meta['image_size']}px  steps {summary['steps']}  success {summary['success']}")
+    console.print(
+        f"task {meta['task']}  seed {meta['seed']}  robot {meta['robot']}  "
+        f"images {meta['image_size']}px  steps {summary['steps']}  success {summary['success']}"
+    )
     console.print(f"instruction: {meta['instruction']!r}")
     console.print(f"parameters: {meta['params']}")
     counts = topic_counts(path)

@@ -18,7 +18,9 @@ PENDING = {
 
 def _pending(name: str, help_text: str):
     def command(ctx: typer.Context) -> None:
-        print(f"error: `dsdyn {name}` is not implemented yet (see the project's open issues)", file=sys.stderr)
+        print(
+            f"error: `dsdyn {name}` is not implemented yet (see the project's open issues)", file=sys.stderr
+        )
         raise typer.Exit(2)
 
     command.__doc__ = f"{help_text} [not implemented yet]"

@@ -34,6 +34,8 @@ class Task:
     """Consecutive successful steps that end an episode."""
     tracked: ClassVar[tuple[str, ...]]
     """Bodies whose pose and velocity form the privileged object state."""
+    moving: ClassVar[str]
+    """The body whose motion makes the task dynamic (the moving target)."""
     start_qpos: ClassVar[np.ndarray] = HOME_QPOS
     start_gripper: ClassVar[float] = 1.0
 
@@ -61,7 +63,7 @@ class Task:
         """Named diagnostic terms (distances, grasped, ...), logged each step."""
         return {}
 
-    def expert(self, sim: Sim, params: dict[str, Any]) -> "Expert":
+    def expert(self, sim: Sim, params: dict[str, Any]) -> Expert:
         raise NotImplementedError
 
     def object_state(self, sim: Sim) -> np.ndarray:
@@ -105,8 +107,14 @@ class Reacher:
         site = self.sim.tcp_site
         return self.data.site_xpos[site].copy(), self.data.site_xmat[site].reshape(3, 3).copy()
 
-    def delta(self, qtarget: np.ndarray, pos: np.ndarray, rot: np.ndarray,
-              velocity: np.ndarray | None = None, speed: float | None = None) -> np.ndarray:
+    def delta(
+        self,
+        qtarget: np.ndarray,
+        pos: np.ndarray,
+        rot: np.ndarray,
+        velocity: np.ndarray | None = None,
+        speed: float | None = None,
+    ) -> np.ndarray:
         """Joint-target delta moving the TCP toward (pos, rot), following `velocity` (m/s) if given."""
         cur_pos, cur_rot = self.tcp_pose(qtarget)
         step = pos - cur_pos

@@ -17,12 +17,15 @@ import numpy as np
 
 from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.base import Expert, Task
+from dsdyn.dynbench.render import full_quality, make_renderer
 from dsdyn.dynbench.sim import Sim, build_model, robot_model
 from dsdyn.errors import DsdynError
 
 CAMERAS = ("front", "wrist")
 RENDER_GROUPS = (0, 1, 2)
-"""Geom groups drawn by the fast render profile (4 holds sites, 5 the Menagerie's visual meshes)."""
+"""Geom groups drawn by the fast render profile (4 holds sites)."""
+VISUAL_MESH_GROUP = 5
+"""The Menagerie Panda's detailed visual meshes, drawn only with quality='full' (100x slower on a CPU)."""
 
 
 class NonFiniteAction(DsdynError, ValueError):
@@ -34,8 +37,15 @@ class DynBenchEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": S.CONTROL_HZ}
 
-    def __init__(self, task: Task | str, robot: str = "panda", image_size: int = 64,
-                 cameras: tuple[str, ...] = CAMERAS, render_mode: str | None = None):
+    def __init__(
+        self,
+        task: Task | str,
+        robot: str = "panda",
+        image_size: int = 64,
+        cameras: tuple[str, ...] = CAMERAS,
+        render_mode: str | None = None,
+        quality: str = "fast",
+    ):
         from dsdyn.dynbench.tasks import make_task
 
         self.task = make_task(task) if isinstance(task, str) else task
@@ -45,21 +55,39 @@ class DynBenchEnv(gym.Env):
         self.render_mode = render_mode
         self.model = build_model(self.task.objects_xml(), self.task.actuators_xml(), self.robot)
         self.sim = Sim(self.model, self.robot)
+        if quality not in ("fast", "full"):
+            raise DsdynError(f"render quality must be 'fast' or 'full', not {quality!r}")
+        self.quality = quality
+        if quality == "full":
+            full_quality(self.model)
         self._renderer: mujoco.Renderer | None = None
         self._scene_option = mujoco.MjvOption()
         self._scene_option.geomgroup[:] = 0
         self._scene_option.sitegroup[:] = 0
-        for g in RENDER_GROUPS:
+        for g in RENDER_GROUPS + ((VISUAL_MESH_GROUP,) if quality == "full" else ()):
             self._scene_option.geomgroup[g] = 1
 
         n_priv = 10 * len(self.task.tracked)
-        box = lambda n, lo=-np.inf, hi=np.inf: gym.spaces.Box(lo, hi, (n,), np.float32)  # noqa: E731
+
+        def box(n: int, lo, hi) -> gym.spaces.Box:
+            return gym.spaces.Box(
+                np.broadcast_to(lo, (n,)).astype(np.float32),
+                np.broadcast_to(hi, (n,)).astype(np.float32),
+                dtype=np.float32,
+            )
+
         spaces: dict[str, gym.Space] = {
             cam: gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for cam in self.cameras
         }
+        # Positions in metres stay within a 5 m box; privileged velocities within 50 m/s.
         spaces.update(
-            qpos=box(7), qtarget=box(7), gripper=box(1, -0.1, 1.1), gripper_cmd=box(1, 0.0, 1.0),
-            ee_pos=box(3), ee_quat=box(4, -1.0, 1.0), privileged=box(n_priv),
+            qpos=box(7, S.JOINT_LOWER - 0.1, S.JOINT_UPPER + 0.1),
+            qtarget=box(7, S.JOINT_LOWER, S.JOINT_UPPER),
+            gripper=box(1, -0.1, 1.1),
+            gripper_cmd=box(1, 0.0, 1.0),
+            ee_pos=box(3, -5.0, 5.0),
+            ee_quat=box(4, -1.0, 1.0),
+            privileged=box(n_priv, -50.0, 50.0),
             instruction=gym.spaces.Text(max_length=256, charset=_CHARSET),
         )
         self.observation_space = gym.spaces.Dict(spaces)
@@ -123,7 +151,9 @@ class DynBenchEnv(gym.Env):
 
     def render_camera(self, camera: str) -> np.ndarray:
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
+            self._renderer = make_renderer(
+                self.model, self.image_size, self.image_size, fast=self.quality == "fast"
+            )
         self._renderer.update_scene(self.sim.data, camera=camera, scene_option=self._scene_option)
         return self._renderer.render()
 

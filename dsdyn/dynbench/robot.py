@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import mujoco
 import numpy as np
@@ -83,7 +83,9 @@ def panda_xml() -> str:
                 f' mass="{LINK_MASS[i] * 0.6:.3g}" rgba="0.9 0.9 0.9 1"/>'
             )
         else:
-            geoms += f'<geom class="link" type="sphere" size="{r * 0.9:.3g}" mass="{LINK_MASS[i] * 0.6:.3g}"/>'
+            geoms += (
+                f'<geom class="link" type="sphere" size="{r * 0.9:.3g}" mass="{LINK_MASS[i] * 0.6:.3g}"/>'
+            )
         lo, hi = S.JOINT_LOWER[i], S.JOINT_UPPER[i]
         body += (
             f'<body name="link{n}" pos="{pos}" quat="{quat}" gravcomp="1">'
@@ -169,15 +171,17 @@ def _menagerie_dir() -> Path:
                 f"mujoco-menagerie could not provide franka_emika_panda ({exc}); set MENAGERIE_ROOT or use --robot panda"
             ) from exc
     if not (path / "panda.xml").is_file():
-        raise RobotUnavailable(f"no panda.xml in {path}; set MENAGERIE_ROOT to a Menagerie checkout or use --robot panda")
+        raise RobotUnavailable(
+            f"no panda.xml in {path}; set MENAGERIE_ROOT to a Menagerie checkout or use --robot panda"
+        )
     return path
 
 
 def _menagerie_spec() -> mujoco.MjSpec:
     """The Menagerie Panda renamed to our conventions; collision meshes drawn, visual meshes hidden."""
     spec = mujoco.MjSpec.from_file(str(_menagerie_dir() / "panda.xml"))
-    spec.compiler.meshdir = str(_menagerie_dir() / spec.compiler.meshdir) if spec.compiler.meshdir else str(
-        _menagerie_dir()
+    spec.compiler.meshdir = (
+        str(_menagerie_dir() / spec.compiler.meshdir) if spec.compiler.meshdir else str(_menagerie_dir())
     )
     hand = spec.body("hand")
     hand.add_site(name="tcp", pos=[0, 0, HAND_TO_TCP], size=[0.005, 0, 0], group=4)
@@ -190,8 +194,17 @@ def _menagerie_spec() -> mujoco.MjSpec:
     spec.actuator("actuator8").name = "gripper"
     for name, side in (("left_finger", "left_pad"), ("right_finger", "right_pad")):
         body = spec.body(name)
-        body.add_geom(name=side, type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.011, 0.006, 0.02], pos=[0, 0, 0.045],
-                      contype=2, conaffinity=0, friction=[1.5, 0.05, 0.001], condim=4, group=2)
+        body.add_geom(
+            name=side,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[0.011, 0.006, 0.02],
+            pos=[0, 0, 0.045],
+            contype=2,
+            conaffinity=0,
+            friction=[1.5, 0.05, 0.001],
+            condim=4,
+            group=2,
+        )
     return spec
 
 

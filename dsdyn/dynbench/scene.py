@@ -2,7 +2,8 @@
 
 The world: the robot's base at the origin on a table whose top is z = 0, the work area in front of it
 (x 0.3..0.75 m). Everything is drawn with primitive shapes, no textures or shadows (the fast render
-profile), in saturated colours so that moving targets stand out at 64x64.
+profile: coarse tessellation of spheres, capsules and cylinders, which is what dominates
+the cost of a 64x64 frame on a CPU), in saturated colours so that moving targets stand out at 64x64.
 
 Moving targets come in three kinds:
 - a conveyor belt: a static box with MuJoCo's `surfacevel`, carrying whatever touches it;
@@ -22,13 +23,15 @@ BELT_HALF = (0.07, 0.6, BELT_TOP / 2)
 
 def world_xml(objects: str, actuators: str = "", front_camera: str = "") -> str:
     """The full scene MJCF around a task's objects (the robot is attached separately)."""
-    camera = front_camera or '<camera name="front" pos="1.05 0 0.6" xyaxes="0 1 0 -0.695 0 0.719" fovy="55"/>'
+    camera = (
+        front_camera or '<camera name="front" pos="0.95 0 0.55" xyaxes="0 1 0 -0.743 0 0.669" fovy="58"/>'
+    )
     return f"""
 <mujoco model="dynbench">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{{dt}}" integrator="implicitfast" cone="elliptic" impratio="5"/>
   <visual>
-    <quality shadowsize="0" offsamples="0"/>
+    <quality shadowsize="0" offsamples="0" numslices="12" numstacks="6" numquads="1"/>
     <global offwidth="256" offheight="256"/>
     <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
   </visual>
@@ -40,7 +43,7 @@ def world_xml(objects: str, actuators: str = "", front_camera: str = "") -> str:
   </default>
   <worldbody>
     <light pos="0.5 0 2" dir="0 0 -1" directional="false" castshadow="false" diffuse="0.4 0.4 0.4"/>
-    <geom name="table" class="static" type="plane" size="1.5 1.5 0.05" rgba="0.55 0.47 0.38 1"/>
+    <geom name="table" class="static" type="plane" size="1.5 1.5 1.0" rgba="0.55 0.47 0.38 1"/>
     {camera}
     {objects}
   </worldbody>
@@ -84,8 +87,16 @@ def free_ball(name: str, radius: float, rgba: str, mass: float = 0.05) -> str:
     )
 
 
-def ring_walls(name: str, inner: float, height: float, thickness: float, rgba: str, n: int = 8,
-               cls: str = "mover", base: bool = True) -> str:
+def ring_walls(
+    name: str,
+    inner: float,
+    height: float,
+    thickness: float,
+    rgba: str,
+    n: int = 8,
+    cls: str = "mover",
+    base: bool = True,
+) -> str:
     """Walls (and a floor) of an open cup or container of the given inner radius, as boxes."""
     geoms = []
     side = 2 * (inner + thickness / 2) * math.tan(math.pi / n) + thickness * 0.6

@@ -8,7 +8,8 @@ from functools import cached_property
 import mujoco
 import numpy as np
 
-from dsdyn.dynbench import scene, spec as S
+from dsdyn.dynbench import scene
+from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.robot import ROBOTS, RobotModel
 
 

@@ -15,10 +15,11 @@ import platform
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from dsdyn.errors import DsdynError
 
@@ -72,7 +73,8 @@ def prepare_output(out: Path, *, overwrite: bool, resume: bool, what: str) -> No
             shutil.rmtree(out)
         elif not resume:
             raise OutputExists(
-                f"{out} already exists; pass --overwrite to replace it or --resume to continue the {what} there"
+                f"{out} already exists; pass --overwrite to replace it "
+                f"or --resume to continue the {what} there"
             )
     out.mkdir(parents=True, exist_ok=True)
 
@@ -116,7 +118,11 @@ def _git_revision() -> str | None:
     root = Path(__file__).resolve().parents[2]
     try:
         out = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
         )
     except (OSError, subprocess.SubprocessError):
         return None

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import cv2
 import numpy as np
@@ -41,11 +42,21 @@ _JSON_SCHEMAS = {
     "/action": {"type": "object", "properties": {"step": {"type": "integer"}, "action": {"type": "array"}}},
     "/object/state": {
         "type": "object",
-        "properties": {"step": {"type": "integer"}, "privileged": {"type": "array"}, "success": {"type": "boolean"},
-                       "diagnostics": {"type": "object"}},
+        "properties": {
+            "step": {"type": "integer"},
+            "privileged": {"type": "array"},
+            "success": {"type": "boolean"},
+            "diagnostics": {"type": "object"},
+        },
     },
-    "/episode/meta": {"type": "object", "properties": {"task": {"type": "string"}, "seed": {"type": "integer"}}},
-    "/episode/summary": {"type": "object", "properties": {"steps": {"type": "integer"}, "success": {"type": "boolean"}}},
+    "/episode/meta": {
+        "type": "object",
+        "properties": {"task": {"type": "string"}, "seed": {"type": "integer"}},
+    },
+    "/episode/summary": {
+        "type": "object",
+        "properties": {"steps": {"type": "integer"}, "success": {"type": "boolean"}},
+    },
 }
 
 
@@ -56,8 +67,14 @@ class EpisodeError(DsdynError):
 class EpisodeWriter:
     """Writes one episode; the file appears at `path` only when `finish` succeeds."""
 
-    def __init__(self, path: Path, meta: dict[str, Any], cameras: tuple[str, ...], image_format: str = "png",
-                 control_hz: int = 30):
+    def __init__(
+        self,
+        path: Path,
+        meta: dict[str, Any],
+        cameras: tuple[str, ...],
+        image_format: str = "png",
+        control_hz: int = 30,
+    ):
         if image_format not in ("png", "jpeg"):
             raise DsdynError(f"image format must be png or jpeg, not {image_format!r}")
         self.path, self.meta, self.cameras = Path(path), meta, cameras
@@ -72,8 +89,9 @@ class EpisodeWriter:
             for cam in cameras
         }
         for topic, schema in _JSON_SCHEMAS.items():
-            sid = self._writer.register_schema(topic.strip("/").replace("/", "."), "jsonschema",
-                                               json.dumps(schema).encode())
+            sid = self._writer.register_schema(
+                topic.strip("/").replace("/", "."), "jsonschema", json.dumps(schema).encode()
+            )
             self._channels[topic] = self._writer.register_channel(topic, "json", sid)
         self._steps = 0
         self._json("/episode/meta", 0, {"schema": SCHEMA, **meta})
@@ -83,21 +101,37 @@ class EpisodeWriter:
 
     def _json(self, topic: str, step: int, payload: dict[str, Any]) -> None:
         t = self._time(step)
-        self._writer.add_message(self._channels[topic], log_time=t, publish_time=t,
-                                 data=json.dumps(payload).encode())
+        self._writer.add_message(
+            self._channels[topic], log_time=t, publish_time=t, data=json.dumps(payload).encode()
+        )
 
-    def add_step(self, obs: dict[str, Any], action: np.ndarray, success: bool, diagnostics: dict[str, float]) -> None:
+    def add_step(
+        self, obs: dict[str, Any], action: np.ndarray, success: bool, diagnostics: dict[str, float]
+    ) -> None:
         """Record the observation at this step and the action taken from it."""
         step, t = self._steps, self._time(self._steps)
         for cam in self.cameras:
-            msg = CompressedImage(frame_id=cam, format=self.image_format, data=encode_image(obs[cam], self.image_format))
+            msg = CompressedImage(
+                frame_id=cam, format=self.image_format, data=encode_image(obs[cam], self.image_format)
+            )
             msg.timestamp.FromNanoseconds(t)
-            self._writer.add_message(self._channels[f"/camera/{cam}"], log_time=t, publish_time=t,
-                                     data=msg.SerializeToString())
-        self._json("/robot/state", step, {"step": step, **{k: np.asarray(obs[k]).tolist() for k in STATE_KEYS}})
+            self._writer.add_message(
+                self._channels[f"/camera/{cam}"], log_time=t, publish_time=t, data=msg.SerializeToString()
+            )
+        self._json(
+            "/robot/state", step, {"step": step, **{k: np.asarray(obs[k]).tolist() for k in STATE_KEYS}}
+        )
         self._json("/action", step, {"step": step, "action": np.asarray(action).tolist()})
-        self._json("/object/state", step, {"step": step, "privileged": np.asarray(obs["privileged"]).tolist(),
-                                           "success": bool(success), "diagnostics": diagnostics})
+        self._json(
+            "/object/state",
+            step,
+            {
+                "step": step,
+                "privileged": np.asarray(obs["privileged"]).tolist(),
+                "success": bool(success),
+                "diagnostics": diagnostics,
+            },
+        )
         self._steps += 1
 
     def finish(self, summary: dict[str, Any]) -> None:
@@ -112,7 +146,7 @@ class EpisodeWriter:
         self._file.close()
         self._tmp.unlink(missing_ok=True)
 
-    def __enter__(self) -> "EpisodeWriter":
+    def __enter__(self) -> EpisodeWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -179,13 +213,17 @@ def _open_reader(path: Path):
         summary = reader.get_summary()
     except (McapError, ValueError, EOFError, OSError, KeyError) as exc:
         f.close()
-        raise EpisodeError(f"{path}: not a readable MCAP file ({exc}); regenerate it (--resume redoes bad files)") from exc
+        raise EpisodeError(
+            f"{path}: not a readable MCAP file ({exc}); regenerate it (--resume redoes bad files)"
+        ) from exc
     if header.profile != PROFILE:
         f.close()
         raise EpisodeError(f"{path}: an MCAP file but not a dsdyn episode (profile {header.profile!r})")
     if summary is None:
         f.close()
-        raise EpisodeError(f"{path}: truncated episode (no MCAP summary section); regenerate it with --resume")
+        raise EpisodeError(
+            f"{path}: truncated episode (no MCAP summary section); regenerate it with --resume"
+        )
     return f, reader
 
 
@@ -225,7 +263,9 @@ def read_episode(path: Path, cameras: tuple[str, ...] | None = None, images: boo
     cams = tuple(meta.get("cameras", ())) if cameras is None else tuple(cameras)
     missing = [c for c in cams if c not in meta.get("cameras", ())]
     if missing:
-        raise EpisodeError(f"{path}: no camera {', '.join(missing)} (it has {', '.join(meta.get('cameras', ()))})")
+        raise EpisodeError(
+            f"{path}: no camera {', '.join(missing)} (it has {', '.join(meta.get('cameras', ()))})"
+        )
     topics = ["/robot/state", "/action", "/object/state"] + ([f"/camera/{c}" for c in cams] if images else [])
     frames: dict[str, list[np.ndarray]] = {c: [] for c in cams} if images else {}
     states: list[dict] = []
@@ -237,7 +277,9 @@ def read_episode(path: Path, cameras: tuple[str, ...] | None = None, images: boo
             for _, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
                 topic = channel.topic
                 if topic.startswith("/camera/"):
-                    frames[topic[len("/camera/"):]].append(decode_image(CompressedImage.FromString(message.data).data))
+                    frames[topic[len("/camera/") :]].append(
+                        decode_image(CompressedImage.FromString(message.data).data)
+                    )
                 elif topic == "/robot/state":
                     states.append(json.loads(message.data))
                 elif topic == "/action":
@@ -276,8 +318,9 @@ def load_dataset_manifest(root: Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
-def iter_episodes(root: Path, include_failed: bool = False, tasks: tuple[str, ...] | None = None,
-                  **read_kwargs) -> Iterator[Episode]:
+def iter_episodes(
+    root: Path, include_failed: bool = False, tasks: tuple[str, ...] | None = None, **read_kwargs
+) -> Iterator[Episode]:
     """Episodes of a dataset in manifest order; failed expert episodes are left out by default."""
     manifest = load_dataset_manifest(root)
     for entry in manifest["episodes"]:

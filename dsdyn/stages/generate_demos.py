@@ -58,9 +58,16 @@ def record_episode(env: DynBenchEnv, job: Job, path: Path, image_format: str) ->
     obs, info = env.reset(seed=job.seed)
     expert = env.expert()
     meta = {
-        "task": job.task, "index": job.index, "seed": job.seed, "instruction": env.instruction,
-        "params": env.params, "cameras": list(env.cameras), "image_size": env.image_size,
-        "robot": env.robot.name, "control_hz": 30, "time_limit": env.task.time_limit,
+        "task": job.task,
+        "index": job.index,
+        "seed": job.seed,
+        "instruction": env.instruction,
+        "params": env.params,
+        "cameras": list(env.cameras),
+        "image_size": env.image_size,
+        "robot": env.robot.name,
+        "control_hz": 30,
+        "time_limit": env.task.time_limit,
         "dsdyn": dsdyn.__version__,
     }
     with EpisodeWriter(path, meta, env.cameras, image_format) as writer:
@@ -82,8 +89,14 @@ def _diagnostics(info: dict[str, Any]) -> dict[str, float]:
 
 def _entry(job: Job, path: Path, length: int, success: bool, instruction: str) -> dict[str, Any]:
     return {
-        "task": job.task, "index": job.index, "seed": job.seed, "file": job.file, "length": length,
-        "success": success, "instruction": instruction, "sha256": sha256_file(path),
+        "task": job.task,
+        "index": job.index,
+        "seed": job.seed,
+        "file": job.file,
+        "length": length,
+        "success": success,
+        "instruction": instruction,
+        "sha256": sha256_file(path),
         "bytes": path.stat().st_size,
     }
 
@@ -99,7 +112,10 @@ def existing_entry(out: Path, job: Job, cfg: GenerateDemosConfig) -> dict[str, A
         log.warning("redoing %s", exc)
         return None
     if (meta["task"], meta["seed"], meta["image_size"], tuple(meta["cameras"])) != (
-        job.task, job.seed, cfg.image_size, tuple(cfg.cameras)
+        job.task,
+        job.seed,
+        cfg.image_size,
+        tuple(cfg.cameras),
     ):
         log.warning("redoing %s: made with other settings", path)
         return None
@@ -147,10 +163,17 @@ def run(cfg: GenerateDemosConfig) -> Path:
     seconds = time.perf_counter() - start
 
     ordered = [entries[job.file] for job in jobs]
-    write_json_atomic(out / MANIFEST, {
-        "schema": DATASET_SCHEMA, "episode_schema": SCHEMA, "stage": "generate-demos",
-        "config": settings, **provenance(cfg.seed), "episodes": ordered,
-    })
+    write_json_atomic(
+        out / MANIFEST,
+        {
+            "schema": DATASET_SCHEMA,
+            "episode_schema": SCHEMA,
+            "stage": "generate-demos",
+            "config": settings,
+            **provenance(cfg.seed),
+            "episodes": ordered,
+        },
+    )
     _print_summary(ordered, seconds, len(todo), out)
     return out
 
@@ -166,8 +189,13 @@ def _map(todo: list[Job], out: Path, cfg: GenerateDemosConfig):
 
 
 def _progress() -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TimeRemainingColumn(), transient=False)
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        transient=False,
+    )
 
 
 def _print_summary(entries: list[dict[str, Any]], seconds: float, recorded: int, out: Path) -> None:
@@ -177,9 +205,13 @@ def _print_summary(entries: list[dict[str, Any]], seconds: float, recorded: int,
     tasks = dict.fromkeys(e["task"] for e in entries)
     for task in tasks:
         rows = [e for e in entries if e["task"] == task]
-        table.add_row(task, str(len(rows)), f"{sum(e['success'] for e in rows) / len(rows):.0%}",
-                      f"{sum(e['length'] for e in rows) / len(rows):.0f}",
-                      f"{sum(e['bytes'] for e in rows) / 1e6:.2f}")
+        table.add_row(
+            task,
+            str(len(rows)),
+            f"{sum(e['success'] for e in rows) / len(rows):.0%}",
+            f"{sum(e['length'] for e in rows) / len(rows):.0f}",
+            f"{sum(e['bytes'] for e in rows) / 1e6:.2f}",
+        )
     console = Console()
     console.print(table)
     rate = recorded / seconds * 60 if seconds > 0 else float("nan")

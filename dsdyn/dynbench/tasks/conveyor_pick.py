@@ -28,6 +28,7 @@ class ConveyorPick(Task):
     )
     time_limit = 240
     tracked = ("cube",)
+    moving = "cube"
 
     def objects_xml(self) -> str:
         return scene.belt() + scene.free_box("cube", CUBE_HALF, "0.9 0.1 0.1 1")
@@ -47,8 +48,10 @@ class ConveyorPick(Task):
         sim.model.geom_surfacevel[sim.model.geom("belt").id, :3] = [0.0, velocity, 0.0]
         yaw = params["yaw"]
         sim.set_free(
-            "cube", [scene.BELT_X + params["x_offset"], params["start_y"], RIDE_Z + 0.001],
-            [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)], linvel=[0, velocity, 0],
+            "cube",
+            [scene.BELT_X + params["x_offset"], params["start_y"], RIDE_Z + 0.001],
+            [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)],
+            linvel=[0, velocity, 0],
         )
 
     def success(self, sim: Sim, params: dict[str, Any]) -> bool:
@@ -62,7 +65,7 @@ class ConveyorPick(Task):
             "grasped": float(sim.grasped("cube")),
         }
 
-    def expert(self, sim: Sim, params: dict[str, Any]) -> "ConveyorPickExpert":
+    def expert(self, sim: Sim, params: dict[str, Any]) -> ConveyorPickExpert:
         return ConveyorPickExpert(self, sim, params)
 
 

@@ -33,6 +33,7 @@ class ConveyorSort(Task):
     )
     time_limit = 420
     tracked = tuple(f"obj{i}" for i in range(N_OBJECTS))
+    moving = "obj0"
 
     def objects_xml(self) -> str:
         # Each cube's colour is set per episode on geom_rgba; the XML colour is a placeholder.
@@ -65,8 +66,10 @@ class ConveyorSort(Task):
             y = params["start_y"] - params["direction"] * GAP * i
             yaw = params["yaws"][i]
             sim.set_free(
-                f"obj{i}", [scene.BELT_X + params["x_offsets"][i], y, RIDE_Z + 0.001],
-                [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)], linvel=[0, velocity, 0],
+                f"obj{i}",
+                [scene.BELT_X + params["x_offsets"][i], y, RIDE_Z + 0.001],
+                [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)],
+                linvel=[0, velocity, 0],
             )
 
     def in_bin(self, sim: Sim, i: int, colour: str) -> bool:

@@ -19,7 +19,9 @@ WALL = 0.07
 RELEASE_Z = 0.16
 
 
-def sample_mover(rng: np.random.Generator, speed=(0.06, 0.15), x=(0.45, 0.6), y=(0.22, 0.32)) -> dict[str, Any]:
+def sample_mover(
+    rng: np.random.Generator, speed=(0.06, 0.15), x=(0.45, 0.6), y=(0.22, 0.32)
+) -> dict[str, Any]:
     """A mover entering from one side and crossing the work area at a constant speed."""
     side = float(rng.choice([-1.0, 1.0]))
     return {
@@ -38,6 +40,7 @@ class DynamicDrop(Task):
     )
     time_limit = 200
     tracked = ("cube", "container")
+    moving = "container"
     start_gripper = 0.0
 
     def objects_xml(self) -> str:

@@ -30,6 +30,7 @@ class DynamicStack(Task):
     )
     time_limit = 300
     tracked = ("cube", "base")
+    moving = "base"
 
     def objects_xml(self) -> str:
         base = (

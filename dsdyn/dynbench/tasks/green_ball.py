@@ -21,9 +21,12 @@ class GreenBall(Task):
     instructions = ("grasp the green ball", "catch the green ball, not the red one", "pick up the green ball")
     time_limit = 240
     tracked = ("green", "red")
+    moving = "green"
 
     def objects_xml(self) -> str:
-        return scene.free_ball("green", RADIUS, "0.1 0.85 0.15 1") + scene.free_ball("red", RADIUS, "0.9 0.1 0.1 1")
+        return scene.free_ball("green", RADIUS, "0.1 0.85 0.15 1") + scene.free_ball(
+            "red", RADIUS, "0.9 0.1 0.1 1"
+        )
 
     def sample(self, rng: np.random.Generator) -> dict[str, Any]:
         green_near = bool(rng.integers(2))

@@ -40,6 +40,7 @@ class MobilePour(Task):
     )
     time_limit = 240
     tracked = ("cup", "target", *(f"ball{i}" for i in range(N_BALLS)))
+    moving = "target"
     start_gripper = 0.0
 
     def objects_xml(self) -> str:
@@ -61,11 +62,14 @@ class MobilePour(Task):
         # flow out of the tilted cup instead of jamming against its walls and each other.
         balls = "".join(
             scene.free_ball(f"ball{i}", BALL_RADIUS, "0.2 0.6 1 1", mass=0.003).replace(
-                'condim="6" friction="1 0.005 0.00002"', 'condim="3" friction="0.05 0.001 0.00001" priority="1"'
+                'condim="6" friction="1 0.005 0.00002"',
+                'condim="3" friction="0.05 0.001 0.00001" priority="1"',
             )
             for i in range(N_BALLS)
         )
-        target = scene.mover("target", scene.ring_walls("target", TARGET_INNER, TARGET_HEIGHT, 0.008, "0.95 0.5 0.1 1"))
+        target = scene.mover(
+            "target", scene.ring_walls("target", TARGET_INNER, TARGET_HEIGHT, 0.008, "0.95 0.5 0.1 1")
+        )
         return cup + balls + target
 
     def actuators_xml(self) -> str:

@@ -31,12 +31,14 @@ def holed_block() -> str:
     off = HOLE_HALF + w
     h = BLOCK_HEIGHT / 2
     rgba = 'rgba="0.2 0.75 0.3 1"'
-    return "".join([
-        f'<geom class="mover" type="box" size="{w} {BLOCK_HALF} {h}" pos="{off} 0 {h}" {rgba}/>',
-        f'<geom class="mover" type="box" size="{w} {BLOCK_HALF} {h}" pos="{-off} 0 {h}" {rgba}/>',
-        f'<geom class="mover" type="box" size="{HOLE_HALF} {w} {h}" pos="0 {off} {h}" {rgba}/>',
-        f'<geom class="mover" type="box" size="{HOLE_HALF} {w} {h}" pos="0 {-off} {h}" {rgba}/>',
-    ])
+    return "".join(
+        [
+            f'<geom class="mover" type="box" size="{w} {BLOCK_HALF} {h}" pos="{off} 0 {h}" {rgba}/>',
+            f'<geom class="mover" type="box" size="{w} {BLOCK_HALF} {h}" pos="{-off} 0 {h}" {rgba}/>',
+            f'<geom class="mover" type="box" size="{HOLE_HALF} {w} {h}" pos="0 {off} {h}" {rgba}/>',
+            f'<geom class="mover" type="box" size="{HOLE_HALF} {w} {h}" pos="0 {-off} {h}" {rgba}/>',
+        ]
+    )
 
 
 class MovingInsert(Task):
@@ -49,6 +51,7 @@ class MovingInsert(Task):
     )
     time_limit = 240
     tracked = ("peg", "block")
+    moving = "block"
     start_gripper = 0.0
 
     def objects_xml(self) -> str:

@@ -36,9 +36,14 @@ def launch(sim: Sim, body: str, roll: dict[str, Any], radius: float, quat=(1, 0,
 class RollingBall(Task):
     name = "rolling_ball"
     gym_id = "dynbench/RollingBall-v0"
-    instructions = ("grasp the rolling ball", "catch the ball rolling across the table", "pick up the moving ball")
+    instructions = (
+        "grasp the rolling ball",
+        "catch the ball rolling across the table",
+        "pick up the moving ball",
+    )
     time_limit = 240
     tracked = ("ball",)
+    moving = "ball"
 
     def objects_xml(self) -> str:
         return scene.free_ball("ball", RADIUS, "1 0.45 0 1")

@@ -25,6 +25,7 @@ class RollingCan(Task):
     instructions = ("grasp the rolling can", "catch the can rolling on the table", "pick up the moving can")
     time_limit = 240
     tracked = ("can",)
+    moving = "can"
 
     def objects_xml(self) -> str:
         # The can's axis is the body's x axis, so its yaw is the axis heading.

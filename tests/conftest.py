@@ -1,0 +1,18 @@
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import pytest  # noqa: E402
+
+from dsdyn.configs.generate_demos import GenerateDemosConfig  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """Two tasks x two episodes, recorded once for the whole session (read-only for tests)."""
+    from dsdyn.stages import generate_demos
+
+    out = tmp_path_factory.mktemp("demos") / "ds"
+    cfg = GenerateDemosConfig(out=out, tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3)
+    generate_demos.run(cfg)
+    return out

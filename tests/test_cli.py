@@ -1,0 +1,78 @@
+"""The command line, through typer's CliRunner and (once) as a real process."""
+
+import subprocess
+import sys
+
+from typer.testing import CliRunner
+
+from dsdyn.cli import app
+from dsdyn.cli.pending import PENDING
+
+runner = CliRunner()
+
+
+def test_help_lists_every_command_of_the_design():
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    for name in ["generate-demos", "info", *PENDING]:
+        assert name in result.output
+
+
+def test_commands_not_built_yet_say_so_and_exit_2():
+    for name in PENDING:
+        result = runner.invoke(app, [name, "--whatever"])
+        assert result.exit_code == 2, name
+        assert "not implemented yet" in result.output
+
+
+def test_generate_demos_then_info(tmp_path):
+    out = tmp_path / "demos"
+    result = runner.invoke(
+        app,
+        [
+            "generate-demos",
+            "--task",
+            "rolling_ball",
+            "--episodes",
+            "1",
+            "--out",
+            str(out),
+            "--image-size",
+            "32",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert (out / "rolling_ball" / "episode_000000.mcap").is_file()
+    result = runner.invoke(app, ["info", str(out)])
+    assert result.exit_code == 0 and "rolling_ball" in result.output and "1/1" in result.output
+    result = runner.invoke(app, ["info", str(out / "rolling_ball" / "episode_000000.mcap")])
+    assert "/camera/front" in result.output and "success True" in result.output
+
+
+def test_bad_input_is_one_clear_line_and_exit_1(tmp_path):
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dsdyn",
+            "generate-demos",
+            "--task",
+            "conveyer_pick",
+            "--out",
+            str(tmp_path / "x"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 1
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "error: unknown task 'conveyer_pick'. Did you mean 'conveyor_pick'? "
+        "Valid: conveyor_pick, conveyor_sort, "
+        "dynamic_drop, dynamic_stack, green_ball, mobile_pour, moving_insert, rolling_ball, rolling_can"
+    )
+    assert not (tmp_path / "x").exists()
+    proc = subprocess.run(
+        [sys.executable, "-m", "dsdyn", "info", str(tmp_path)], capture_output=True, text=True
+    )
+    assert proc.returncode == 1 and "no manifest.json" in proc.stderr

@@ -1,0 +1,45 @@
+"""Each scripted expert succeeds on a few seeds (the 100-seed table is benchmarks/expert_success.py)."""
+
+import numpy as np
+import pytest
+
+from dsdyn.dynbench import spec as S
+from dsdyn.dynbench.env import DynBenchEnv
+from dsdyn.dynbench.tasks import TASKS
+
+
+def run_expert(env, seed):
+    env.reset(seed=seed)
+    expert = env.expert()
+    actions = []
+    while True:
+        action = env.expert_action(expert)
+        actions.append(action)
+        _, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return terminated, np.array(actions), info
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_expert_succeeds_on_three_seeds(name):
+    env = DynBenchEnv(name, cameras=())
+    for seed in (1000, 1001, 1002):
+        ok, actions, info = run_expert(env, seed)
+        assert ok, f"{name} seed {seed}: expert failed ({info})"
+        assert np.all(actions >= S.ACTION_LOW - 1e-6) and np.all(actions <= S.ACTION_HIGH + 1e-6)
+
+
+@pytest.mark.parametrize("name", ["conveyor_pick", "rolling_can"])
+def test_expert_motion_is_smooth(name):
+    """No teleporting: consecutive joint-target deltas change by a bounded amount."""
+    env = DynBenchEnv(name, cameras=())
+    _, actions, _ = run_expert(env, 7)
+    jerk = np.abs(np.diff(actions[:, :7], axis=0))
+    assert jerk.max() < 0.8 * 2 * S.JOINT_DELTA_MAX.max()
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_expert_succeeds_on_twenty_seeds(name):
+    env = DynBenchEnv(name, cameras=())
+    wins = sum(run_expert(env, 2000 + i)[0] for i in range(20))
+    assert wins >= 19

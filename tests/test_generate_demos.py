@@ -1,0 +1,93 @@
+"""generate-demos: manifest, refusal to overwrite, --resume after a killed run, workers."""
+
+import json
+import os
+import shutil
+from dataclasses import replace
+
+import pytest
+
+from dsdyn.configs.generate_demos import GenerateDemosConfig
+from dsdyn.errors import DsdynError
+from dsdyn.io import OutputExists, iter_episodes, sha256_file
+from dsdyn.stages import generate_demos
+
+CFG = GenerateDemosConfig(tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3)
+
+
+def _hashes(root):
+    manifest = json.loads((root / "manifest.json").read_text())
+    return {e["file"]: e["sha256"] for e in manifest["episodes"]}
+
+
+def test_dataset_layout_and_manifest(tiny_dataset):
+    manifest = json.loads((tiny_dataset / "manifest.json").read_text())
+    config = json.loads((tiny_dataset / "config.json").read_text())
+    assert config["tasks"] == ["conveyor_pick", "dynamic_drop"] and config["seed"] == 3
+    assert [e["seed"] for e in manifest["episodes"]] == [3, 4, 3, 4]
+    assert manifest["versions"]["mujoco"] and manifest["schema"] == "dsdyn.demos/1"
+    for entry in manifest["episodes"]:
+        path = tiny_dataset / entry["file"]
+        assert path.parent.name == entry["task"]
+        assert sha256_file(path) == entry["sha256"]
+        assert entry["success"] and entry["length"] > 10
+    episodes = list(iter_episodes(tiny_dataset))
+    assert [len(e) for e in episodes] == [e["length"] for e in manifest["episodes"]]
+    assert not [p for p in tiny_dataset.rglob("*.tmp")]
+
+
+def test_existing_output_is_refused_without_overwrite(tiny_dataset, tmp_path):
+    out = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, out)
+    with pytest.raises(OutputExists, match="--overwrite.*--resume"):
+        generate_demos.run(replace(CFG, out=out))
+    with pytest.raises(DsdynError, match="exclude each other"):
+        generate_demos.run(replace(CFG, out=out, overwrite=True, resume=True))
+
+
+def test_resume_after_a_killed_run_gives_the_same_dataset(tiny_dataset, tmp_path):
+    out = tmp_path / "killed"
+    shutil.copytree(tiny_dataset, out)
+    # What a kill leaves: no manifest, one episode missing, one cut short, a stray temporary file.
+    (out / "manifest.json").unlink()
+    (out / "dynamic_drop/episode_000001.mcap").unlink()
+    cut = out / "conveyor_pick/episode_000000.mcap"
+    cut.write_bytes(cut.read_bytes()[:5000])
+    (out / "conveyor_pick/.episode_000001.mcap.123.tmp").write_bytes(b"partial")
+    generate_demos.run(replace(CFG, out=out, resume=True))
+    assert _hashes(out) == _hashes(tiny_dataset)
+
+
+def test_resume_refuses_other_settings(tiny_dataset, tmp_path):
+    out = tmp_path / "other"
+    shutil.copytree(tiny_dataset, out)
+    with pytest.raises(DsdynError, match="different settings.*image_size"):
+        generate_demos.run(replace(CFG, out=out, resume=True, image_size=32))
+
+
+def test_workers_give_identical_results(tiny_dataset, tmp_path):
+    out = tmp_path / "two_workers"
+    generate_demos.run(replace(CFG, out=out, workers=2))
+    assert _hashes(out) == _hashes(tiny_dataset)
+
+
+def test_overwrite_replaces(tiny_dataset, tmp_path):
+    out = tmp_path / "over"
+    shutil.copytree(tiny_dataset, out)
+    (out / "stale.txt").write_text("old")
+    generate_demos.run(replace(CFG, out=out, overwrite=True, tasks=("conveyor_pick",), episodes=1))
+    assert not (out / "stale.txt").exists()
+    assert len(_hashes(out)) == 1
+    assert os.listdir(out / "conveyor_pick") == ["episode_000000.mcap"]
+
+
+def test_failed_expert_episodes_are_recorded_marked_and_left_out(tmp_path, monkeypatch):
+    from dsdyn.dynbench.tasks.conveyor_pick import ConveyorPick
+
+    monkeypatch.setattr(ConveyorPick, "time_limit", 5)  # too short for the expert to succeed
+    out = generate_demos.run(replace(CFG, out=tmp_path / "fail", tasks=("conveyor_pick",), episodes=1))
+    entry = json.loads((out / "manifest.json").read_text())["episodes"][0]
+    assert entry["success"] is False and entry["length"] == 5
+    assert list(iter_episodes(out)) == []
+    [episode] = iter_episodes(out, include_failed=True)
+    assert episode.summary["ended_by"] == "time_limit" and not episode.success
