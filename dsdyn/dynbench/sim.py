@@ -50,6 +50,7 @@ class Sim:
         )
         self.tcp_site = model.site("tcp").id
         self.pad_geoms = (model.geom("left_pad").id, model.geom("right_pad").id)
+        self._geoms: dict[str, frozenset[int]] = {}
 
     # --- robot -------------------------------------------------------------------------------
     @property
@@ -128,22 +129,26 @@ class Sim:
         for k, ax in enumerate("xy"):
             self.data.ctrl[self.model.actuator(f"{name}_{ax}").id] = velocity[k]
 
-    def geoms_of(self, body: str) -> set[int]:
-        bid = self.body_id(body)
-        return {g for g in range(self.model.ngeom) if self.model.geom_bodyid[g] == bid}
+    def geoms_of(self, body: str) -> frozenset[int]:
+        """Ids of the geoms attached to a body (cached: the success checks ask every step)."""
+        if body not in self._geoms:
+            bid = self.body_id(body)
+            self._geoms[body] = frozenset(np.flatnonzero(self.model.geom_bodyid == bid).tolist())
+        return self._geoms[body]
 
-    def touching(self, geoms_a: set[int], geoms_b: set[int]) -> bool:
+    def touching(self, geoms_a: frozenset[int], geoms_b: frozenset[int]) -> bool:
         """Whether any geom of one set is in contact with any geom of the other."""
-        for c in self.data.contact[: self.data.ncon]:
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if (g1 in geoms_a and g2 in geoms_b) or (g2 in geoms_a and g1 in geoms_b):
-                return True
-        return False
+        pairs = self.data.contact.geom  # (ncon, 2), read as one array: per-contact objects are slow
+        if len(pairs) == 0:
+            return False
+        a = np.isin(pairs, list(geoms_a))
+        b = np.isin(pairs, list(geoms_b))
+        return bool(np.any((a[:, 0] & b[:, 1]) | (a[:, 1] & b[:, 0])))
 
     def grasped(self, body: str) -> bool:
         """Both finger pads touch the body."""
         geoms = self.geoms_of(body)
-        return all(self.touching({pad}, geoms) for pad in self.pad_geoms)
+        return all(self.touching(frozenset((pad,)), geoms) for pad in self.pad_geoms)
 
     def step(self, n: int = S.N_SUBSTEPS) -> None:
         mujoco.mj_step(self.model, self.data, nstep=n)
