@@ -16,10 +16,11 @@ setup: $(STAMP)
 ## The whole pipeline that exists so far, on a small default (a few minutes on 2 cores).
 quickstart: $(STAMP)
 	$(DSDYN) generate-demos --task conveyor_pick,rolling_ball --episodes 4 --out $(QS)/demos --workers 2 --overwrite
-	$(DSDYN) info $(QS)/demos
+	$(DSDYN) extract-flow --in $(QS)/demos --out $(QS)/flow --overwrite
 	@echo
-	@echo "Demonstrations are in $(QS)/demos/<task>/episode_*.mcap."
-	@echo "View one: open it in Foxglove (https://app.foxglove.dev, 'Open local file'): cameras, robot state, actions."
+	@echo "Demonstrations are in $(QS)/demos/<task>/episode_*.mcap, their optical flow in $(QS)/flow/."
+	@echo "View them: open a file in Foxglove (https://app.foxglove.dev, 'Open local file'): cameras, robot"
+	@echo "state and actions in the demos; /flow/<camera>/preview (polar-mapped flow) in the flow files."
 
 ## The default test suite (under 10 minutes on 2 cores); CI runs exactly this.
 test: $(STAMP)
@@ -36,6 +37,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/control_step.py
 	$(PY) benchmarks/demo_generation.py
 	$(PY) benchmarks/expert_success.py
+	$(PY) benchmarks/flow_speed.py
 
 clean:
 	rm -rf $(QS) .pytest_cache

@@ -16,3 +16,14 @@ def tiny_dataset(tmp_path_factory):
     cfg = GenerateDemosConfig(out=out, tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3)
     generate_demos.run(cfg)
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_flow(tiny_dataset, tmp_path_factory):
+    """Flow of the tiny dataset, extracted once for the session (read-only for tests)."""
+    from dsdyn.configs.extract_flow import ExtractFlowConfig
+    from dsdyn.stages import extract_flow
+
+    out = tmp_path_factory.mktemp("flow") / "flow"
+    extract_flow.run(ExtractFlowConfig(input=tiny_dataset, out=out))
+    return out

@@ -7,7 +7,7 @@ import sys
 
 import typer
 
-from dsdyn.cli import generate_demos, info, pending
+from dsdyn.cli import extract_flow, generate_demos, info, pending
 from dsdyn.errors import DsdynError
 
 app = typer.Typer(
@@ -17,6 +17,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 generate_demos.register(app)
+extract_flow.register(app)
 pending.register(app)
 info.register(app)
 

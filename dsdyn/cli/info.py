@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import typer
@@ -16,6 +17,9 @@ def info(path: Path = typer.Argument(..., help="A dataset folder or one .mcap ep
     from dsdyn.io.episodes import load_dataset_manifest, read_summary, topic_counts
 
     console = Console()
+    if path.is_dir() and _schema(path) == "dsdyn.flowset/1":
+        _flow_info(path, console)
+        return
     if path.is_dir():
         manifest = load_dataset_manifest(path)
         entries = manifest["episodes"]
@@ -52,6 +56,30 @@ def info(path: Path = typer.Argument(..., help="A dataset folder or one .mcap ep
     console.print(f"parameters: {meta['params']}")
     counts = topic_counts(path)
     console.print("channels: " + ", ".join(f"{t} ({n})" for t, n in counts.items()))
+
+
+def _schema(path: Path) -> str | None:
+    manifest = path / "manifest.json"
+    return json.loads(manifest.read_text()).get("schema") if manifest.is_file() else None
+
+
+def _flow_info(path: Path, console: Console) -> None:
+    from dsdyn.flow.backends import FlowSpec
+    from dsdyn.io.flow_episodes import load_flow_manifest
+
+    manifest = load_flow_manifest(path)
+    spec = manifest["config"]["flow"]
+    cameras = manifest["config"]["cameras"]
+    label = FlowSpec(**spec).label
+    table = Table(title=f"{path} (flow {label}, stride {spec['stride']}, from {manifest['source']['path']})")
+    for col in ("task", "episodes", "frames", *(f"mean |flow| {c}" for c in cameras)):
+        table.add_column(col, justify="left" if col == "task" else "right")
+    for task in dict.fromkeys(e["task"] for e in manifest["episodes"]):
+        rows = [e for e in manifest["episodes"] if e["task"] == task]
+        frames = sum(e["frames"] for e in rows)
+        mags = [sum(e["mean_magnitude"][c] * e["frames"] for e in rows) / frames for c in cameras]
+        table.add_row(task, str(len(rows)), str(frames), *(f"{m:.3f} px" for m in mags))
+    console.print(table)
 
 
 def register(app: typer.Typer) -> None:

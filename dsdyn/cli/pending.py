@@ -7,7 +7,6 @@ import sys
 import typer
 
 PENDING = {
-    "extract-flow": "Compute optical flow for recorded episodes.",
     "train-planner": "Train the Flow-Planner (flow-matching action chunks).",
     "train-refiner": "Train the Res-Refiner (residual RL on the frozen planner).",
     "eval": "Evaluate methods on DynBench under simulated latency.",

@@ -154,9 +154,11 @@ class EpisodeWriter:
             self.abort()
 
 
-def encode_image(rgb: np.ndarray, image_format: str = "png") -> bytes:
+def encode_image(rgb: np.ndarray, image_format: str = "png", png_level: int = 3) -> bytes:
+    """PNG (lossless; `png_level` 0-9 trades size for speed) or JPEG bytes of an RGB image."""
     ext = ".png" if image_format == "png" else ".jpg"
-    ok, buf = cv2.imencode(ext, np.ascontiguousarray(rgb[..., ::-1]))
+    params = [cv2.IMWRITE_PNG_COMPRESSION, png_level] if image_format == "png" else []
+    ok, buf = cv2.imencode(ext, np.ascontiguousarray(rgb[..., ::-1]), params)
     if not ok:
         raise DsdynError(f"could not encode a {rgb.shape} image as {image_format}")
     return buf.tobytes()
@@ -185,6 +187,9 @@ class Episode:
     privileged: np.ndarray
     success_per_step: np.ndarray
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    flow: dict[str, np.ndarray] = field(default_factory=dict)
+    """Camera name -> (T, H, W, 2) float32 flow, when read through a flow dataset."""
+    flow_meta: dict[str, Any] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -202,7 +207,7 @@ class Episode:
         return bool(self.summary["success"])
 
 
-def _open_reader(path: Path):
+def _open_reader(path: Path, profile: str = PROFILE):
     path = Path(path)
     if not path.is_file():
         raise EpisodeError(f"{path}: no such episode file; check the path or run `dsdyn generate-demos`")
@@ -216,9 +221,9 @@ def _open_reader(path: Path):
         raise EpisodeError(
             f"{path}: not a readable MCAP file ({exc}); regenerate it (--resume redoes bad files)"
         ) from exc
-    if header.profile != PROFILE:
+    if header.profile != profile:
         f.close()
-        raise EpisodeError(f"{path}: an MCAP file but not a dsdyn episode (profile {header.profile!r})")
+        raise EpisodeError(f"{path}: an MCAP file but not a {profile} episode (profile {header.profile!r})")
     if summary is None:
         f.close()
         raise EpisodeError(
@@ -257,6 +262,30 @@ def topic_counts(path: Path) -> dict[str, int]:
         return {ch.topic: counts.get(cid, 0) for cid, ch in sorted(summary.channels.items())}
 
 
+def read_frames(path: Path, cameras: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Only the camera images of an episode, camera -> (T, H, W, 3) uint8 (what flow needs)."""
+    meta, summary = read_summary(path)
+    missing = [c for c in cameras if c not in meta.get("cameras", ())]
+    if missing:
+        raise EpisodeError(
+            f"{path}: no camera {', '.join(missing)} (it has {', '.join(meta.get('cameras', ()))})"
+        )
+    frames: dict[str, list[np.ndarray]] = {c: [] for c in cameras}
+    f, reader = _open_reader(path)
+    with f:
+        try:
+            for _, channel, message in reader.iter_messages(
+                topics=[f"/camera/{c}" for c in cameras], log_time_order=False
+            ):
+                image = decode_image(CompressedImage.FromString(message.data).data)
+                frames[channel.topic[len("/camera/") :]].append(image)
+        except (McapError, ValueError, EOFError, KeyError) as exc:
+            raise EpisodeError(f"{path}: corrupted episode ({exc}); regenerate it with --resume") from exc
+    if any(len(v) != summary["steps"] for v in frames.values()):
+        raise EpisodeError(f"{path}: camera frames do not match the summary; regenerate it")
+    return {c: np.stack(v) for c, v in frames.items()}
+
+
 def read_episode(path: Path, cameras: tuple[str, ...] | None = None, images: bool = True) -> Episode:
     """Read and decode one episode; a missing, truncated or foreign file raises EpisodeError."""
     meta, summary = read_summary(path)
@@ -274,7 +303,9 @@ def read_episode(path: Path, cameras: tuple[str, ...] | None = None, images: boo
     f, reader = _open_reader(path)
     with f:
         try:
-            for _, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+            # File order is step order for each topic (the writer appends step by step); skipping the
+            # time sort saves a third of the read time.
+            for _, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
                 topic = channel.topic
                 if topic.startswith("/camera/"):
                     frames[topic[len("/camera/") :]].append(

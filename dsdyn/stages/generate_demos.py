@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import logging
-import multiprocessing as mp
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 import dsdyn
@@ -29,6 +27,7 @@ from dsdyn.io.artifacts import (
     write_json_atomic,
 )
 from dsdyn.io.episodes import SCHEMA, EpisodeError, EpisodeWriter, read_summary
+from dsdyn.stages.common import parallel_map, track
 
 log = logging.getLogger(__name__)
 DATASET_SCHEMA = "dsdyn.demos/1"
@@ -155,11 +154,9 @@ def run(cfg: GenerateDemosConfig) -> Path:
             entries[job.file] = entry
 
     start = time.perf_counter()
-    with _progress() as progress:
-        bar = progress.add_task("episodes", total=len(jobs), completed=len(entries))
-        for entry in _map(todo, out, cfg):
-            entries[entry["file"]] = entry
-            progress.advance(bar)
+    work = [(job, str(out), cfg) for job in todo]
+    for entry in track(parallel_map(_work, work, cfg.workers), len(jobs), len(entries), "episodes"):
+        entries[entry["file"]] = entry
     seconds = time.perf_counter() - start
 
     ordered = [entries[job.file] for job in jobs]
@@ -176,26 +173,6 @@ def run(cfg: GenerateDemosConfig) -> Path:
     )
     _print_summary(ordered, seconds, len(todo), out)
     return out
-
-
-def _map(todo: list[Job], out: Path, cfg: GenerateDemosConfig):
-    if cfg.workers <= 1 or len(todo) <= 1:
-        for job in todo:
-            yield _work((job, str(out), cfg))
-        return
-    # spawn, not fork: each worker opens its own MuJoCo and OpenGL state.
-    with mp.get_context("spawn").Pool(cfg.workers) as pool:
-        yield from pool.imap_unordered(_work, [(job, str(out), cfg) for job in todo])
-
-
-def _progress() -> Progress:
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        transient=False,
-    )
 
 
 def _print_summary(entries: list[dict[str, Any]], seconds: float, recorded: int, out: Path) -> None:

@@ -1,0 +1,44 @@
+"""`dsdyn extract-flow`: optical flow for a demonstration dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from dsdyn.configs.extract_flow import ExtractFlowConfig
+from dsdyn.flow.backends import FlowSpec
+
+
+def extract_flow(
+    input: Path = typer.Option(Path("data/demos"), "--in", help="Dataset from generate-demos."),
+    out: Path = typer.Option(Path("data/flow"), help="Flow dataset to write."),
+    method: str = typer.Option(FlowSpec.method, help="dis or farneback."),
+    quality: str = typer.Option(FlowSpec.quality, help="DIS preset: ultrafast (default), fast, medium."),
+    cameras: str = typer.Option("front,wrist", help="Comma-separated cameras."),
+    stride: int = typer.Option(FlowSpec.stride, help="Flow between frames t - stride and t."),
+    max_speed: float = typer.Option(
+        FlowSpec.max_speed, help="Flow (px per stride) at full polar brightness."
+    ),
+    workers: int = typer.Option(1, help="Worker processes (results do not depend on it)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
+    resume: bool = typer.Option(False, "--resume", help="Keep complete flow episodes, redo the rest."),
+) -> None:
+    """Compute dense optical flow for every episode of a dataset (inputs are never modified)."""
+    from dsdyn.stages import extract_flow as stage
+
+    cfg = ExtractFlowConfig(
+        input=input,
+        out=out,
+        flow=FlowSpec(method, quality, stride, max_speed),
+        cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()),
+        workers=workers,
+        overwrite=overwrite,
+        resume=resume,
+    )
+    path = stage.run(cfg)
+    typer.echo(f"wrote {path}  (inspect: dsdyn info {path}; view /flow/<camera>/preview in Foxglove)")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("extract-flow")(extract_flow)

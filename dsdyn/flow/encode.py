@@ -1,0 +1,62 @@
+"""How flow is shown to a network: the polar RGB image (the paper's), a direct 2-channel encoding
+(the 'w/o polar map' ablation), and stacked frames (the 'frame stacking' ablation).
+
+`polar_rgb` is the one implementation used by training, evaluation and deployment. It is written in
+torch so it runs batched on any device and gradients flow through it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+
+def polar_rgb(flow: torch.Tensor, max_speed: float) -> torch.Tensor:
+    """Polar-mapped flow image: hue = direction, value = speed / max_speed (clipped), saturation 1.
+
+    flow: (..., 2, H, W) in pixels, (dx, dy) with y downward. Returns (..., 3, H, W) RGB in [0, 1].
+    Direction 0 (rightward) is red, downward (+y) is chartreuse, leftward cyan, upward violet.
+    """
+    dx, dy = flow[..., 0, :, :], flow[..., 1, :, :]
+    hue = torch.remainder(torch.atan2(dy, dx) / (2 * math.pi), 1.0)  # [0, 1)
+    # sqrt with a floor keeps the gradient finite at zero flow.
+    value = torch.clamp(torch.sqrt(dx * dx + dy * dy + 1e-12) / max_speed, 0.0, 1.0)
+    return _hsv_to_rgb(hue, value)
+
+
+def _hsv_to_rgb(h: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Piecewise-linear HSV -> RGB at full saturation (h, v in [0, 1]); differentiable almost everywhere."""
+    channels = []
+    for n in (5.0, 3.0, 1.0):
+        k = torch.remainder(h * 6.0 + n, 6.0)
+        ramp = torch.clamp(torch.minimum(k, 4.0 - k), 0.0, 1.0)
+        channels.append(v * (1.0 - ramp))
+    return torch.stack(channels, dim=-3)
+
+
+def polar_rgb_uint8(flow: np.ndarray, max_speed: float) -> np.ndarray:
+    """Polar images of (..., H, W, 2) numpy flow as (..., H, W, 3) uint8, for previews (batch it)."""
+    with torch.no_grad():
+        rgb = polar_rgb(torch.from_numpy(np.ascontiguousarray(np.moveaxis(flow, -1, -3))), max_speed)
+    return (np.moveaxis(rgb.numpy(), -3, -1) * 255.0 + 0.5).astype(np.uint8)
+
+
+def direct_encoding(flow: torch.Tensor, max_speed: float) -> torch.Tensor:
+    """Flow scaled by max_speed and clipped to [-1, 1]: (..., 2, H, W) -> (..., 2, H, W)."""
+    return torch.clamp(flow / max_speed, -1.0, 1.0)
+
+
+ENCODINGS: dict[str, Callable[[torch.Tensor, float], torch.Tensor]] = {
+    "polar": polar_rgb,
+    "direct": direct_encoding,
+}
+"""Flow encodings by name, with their channel counts in ENCODING_CHANNELS."""
+ENCODING_CHANNELS = {"polar": 3, "direct": 2}
+
+
+def stacked_frames(frames: np.ndarray, t: int, stride: int) -> np.ndarray:
+    """Frames t - stride and t of a (T, H, W, 3) clip, channel-stacked to (H, W, 6); clamps at the start."""
+    return np.concatenate([frames[max(t - stride, 0)], frames[t]], axis=-1)

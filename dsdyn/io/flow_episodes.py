@@ -1,0 +1,189 @@
+"""Flow datasets: one MCAP per source episode, holding flow only and naming its source by hash.
+
+Channels:
+  /flow/<camera>          raw flow, float16 little-endian (H, W, 2) = (dx, dy) pixels per stride,
+                          message encoding `dsdyn.f16`; shape in the channel metadata
+  /flow/<camera>/preview  foxglove.CompressedImage (JPEG), the polar-mapped flow, to watch in Foxglove
+  /flow/meta              JSON, once: source file and sha256, flow spec, cameras
+  /flow/summary           JSON, once at the end: frames, mean flow magnitude per camera
+
+Camera images are not copied: `read_flow_episode` reads them from the source episode after checking
+its sha256, so a flow file whose source changed is refused rather than silently mismatched.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from mcap.exceptions import McapError
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+from dsdyn.errors import DsdynError
+from dsdyn.io.artifacts import sha256_file, temp_sibling
+from dsdyn.io.episodes import Episode, EpisodeError, _open_reader, encode_image, read_episode
+
+FLOW_SCHEMA = "dsdyn.flow/1"
+FLOW_PROFILE = "dsdyn.flow"
+RAW_ENCODING = "dsdyn.f16"
+_NS = 1_000_000_000
+
+
+def write_flow_episode(
+    path: Path,
+    meta: dict[str, Any],
+    flows: dict[str, np.ndarray],
+    previews: dict[str, list[bytes]],
+    summary: dict[str, Any],
+    control_hz: int = 30,
+) -> None:
+    """Write one flow episode atomically. flows: camera -> (T, H, W, 2); previews: camera -> T PNGs;
+    summary: frames and mean magnitude per camera."""
+    tmp = temp_sibling(Path(path))
+    try:
+        with open(tmp, "wb") as f:
+            # LZ4, not zstd: flow is written once per extraction and read every training epoch
+            # build; LZ4 is several times faster both ways for about 1.3x the size.
+            writer = Writer(f, compression=CompressionType.LZ4)
+            writer.start(profile=FLOW_PROFILE, library=f"dsdyn {FLOW_SCHEMA}")
+            json_schema = writer.register_schema("dsdyn.flow.meta", "jsonschema", b'{"type": "object"}')
+            image_schema = register_schema(writer, CompressedImage)
+            meta_ch = writer.register_channel("/flow/meta", "json", json_schema)
+            summary_ch = writer.register_channel("/flow/summary", "json", json_schema)
+            writer.add_message(meta_ch, 0, json.dumps({"schema": FLOW_SCHEMA, **meta}).encode(), 0)
+            for cam, flow in flows.items():
+                raw = writer.register_channel(
+                    f"/flow/{cam}", RAW_ENCODING, 0, metadata={"shape": ",".join(map(str, flow.shape[1:]))}
+                )
+                prev = writer.register_channel(f"/flow/{cam}/preview", "protobuf", image_schema)
+                half = flow.astype("<f2")
+                for t in range(len(flow)):
+                    stamp = t * _NS // control_hz
+                    writer.add_message(raw, stamp, half[t].tobytes(), stamp)
+                    msg = CompressedImage(frame_id=cam, format="jpeg", data=previews[cam][t])
+                    msg.timestamp.FromNanoseconds(stamp)
+                    writer.add_message(prev, stamp, msg.SerializeToString(), stamp)
+            end = summary["frames"] * _NS // control_hz
+            writer.add_message(summary_ch, end, json.dumps(summary).encode(), 0)
+            writer.finish()
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _corrupt(path: Path, exc: Exception) -> EpisodeError:
+    return EpisodeError(f"{path}: corrupted flow episode ({exc}); re-run extract-flow --resume")
+
+
+def preview_images(flow: np.ndarray, max_speed: float) -> list[bytes]:
+    """Polar-mapped previews of a (T, H, W, 2) flow clip, as JPEG: they are for eyes (the raw flow
+    channel is what training reads), and JPEG encodes several times faster than PNG."""
+    from dsdyn.flow.encode import polar_rgb_uint8
+
+    return [encode_image(rgb, "jpeg") for rgb in polar_rgb_uint8(flow, max_speed)]
+
+
+def read_flow_meta(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Metadata and summary of a flow episode (raises EpisodeError for a bad file)."""
+    f, reader = _open_reader(path, FLOW_PROFILE)
+    meta = summary = None
+    with f:
+        try:
+            for _, channel, message in reader.iter_messages(topics=["/flow/meta", "/flow/summary"]):
+                if channel.topic == "/flow/meta":
+                    meta = json.loads(message.data)
+                else:
+                    summary = json.loads(message.data)
+        except (McapError, ValueError, EOFError) as exc:
+            raise EpisodeError(
+                f"{path}: corrupted flow episode ({exc}); re-run extract-flow --resume"
+            ) from exc
+    if meta is None or meta.get("schema") != FLOW_SCHEMA:
+        raise EpisodeError(f"{path}: not a {FLOW_SCHEMA} episode")
+    if summary is None:
+        raise EpisodeError(f"{path}: truncated flow episode (no summary); re-run extract-flow --resume")
+    return meta, summary
+
+
+def read_flow(path: Path, cameras: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """Raw flow per camera as (T, H, W, 2) float32."""
+    meta, summary = read_flow_meta(path)
+    cams = tuple(meta["cameras"]) if cameras is None else tuple(cameras)
+    missing = [c for c in cams if c not in meta["cameras"]]
+    if missing:
+        raise EpisodeError(
+            f"{path}: no flow for camera {', '.join(missing)} (it has {', '.join(meta['cameras'])})"
+        )
+    frames: dict[str, list[np.ndarray]] = {c: [] for c in cams}
+    f, reader = _open_reader(path, FLOW_PROFILE)
+    with f:
+        try:
+            for _, channel, message in reader.iter_messages(
+                topics=[f"/flow/{c}" for c in cams], log_time_order=False
+            ):
+                shape = tuple(int(s) for s in channel.metadata["shape"].split(","))
+                frames[channel.topic[len("/flow/") :]].append(
+                    np.frombuffer(message.data, "<f2").reshape(shape)
+                )
+        except (McapError, ValueError, EOFError, KeyError) as exc:
+            raise EpisodeError(
+                f"{path}: corrupted flow episode ({exc}); re-run extract-flow --resume"
+            ) from exc
+    out = {c: np.stack(v).astype(np.float32) for c, v in frames.items()}
+    if any(len(v) != summary["frames"] for v in out.values()):
+        raise EpisodeError(f"{path}: flow frames do not match the summary; re-run extract-flow --resume")
+    return out
+
+
+def read_flow_episode(
+    path: Path, source_root: Path, cameras: tuple[str, ...] | None = None, images: bool = True
+) -> Episode:
+    """The source episode (images, states, actions) with `.flow[camera]` attached, checked by sha256."""
+    meta, _ = read_flow_meta(path)
+    source = Path(source_root) / meta["source_file"]
+    if not source.is_file():
+        raise EpisodeError(
+            f"{path}: its source episode {source} is missing; re-run extract-flow on that dataset"
+        )
+    if sha256_file(source) != meta["source_sha256"]:
+        raise EpisodeError(
+            f"{path}: its source episode {source} changed since the flow was extracted; "
+            "re-run extract-flow (--overwrite)"
+        )
+    episode = read_episode(source, cameras=cameras, images=images)
+    episode.flow = read_flow(path, cameras)
+    episode.flow_meta = meta
+    if any(len(v) != len(episode) for v in episode.flow.values()):
+        raise EpisodeError(f"{path}: flow has other length than {source}; re-run extract-flow --overwrite")
+    return episode
+
+
+def load_flow_manifest(root: Path) -> dict[str, Any]:
+    path = Path(root) / "manifest.json"
+    if not path.is_file():
+        raise DsdynError(
+            f"{root}: no manifest.json (not a flow dataset, or extraction did not finish); "
+            "run or resume `dsdyn extract-flow`"
+        )
+    manifest = json.loads(path.read_text())
+    if manifest.get("schema") != "dsdyn.flowset/1":
+        raise DsdynError(
+            f"{root}: not a flow dataset (schema {manifest.get('schema')!r}); point --data at "
+            "the output of `dsdyn extract-flow`"
+        )
+    return manifest
+
+
+def iter_flow_episodes(root: Path, include_failed: bool = False, **kwargs) -> Iterator[Episode]:
+    """Episodes of a flow dataset with images and flow, in manifest order (failed ones left out)."""
+    manifest = load_flow_manifest(root)
+    source_root = Path(manifest["source"]["path"])
+    for entry in manifest["episodes"]:
+        if entry["success"] or include_failed:
+            yield read_flow_episode(Path(root) / entry["file"], source_root, **kwargs)

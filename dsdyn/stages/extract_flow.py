@@ -1,0 +1,168 @@
+"""extract-flow: dense optical flow for every episode of a demonstration dataset."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from dsdyn.configs.extract_flow import RUN_OPTIONS, ExtractFlowConfig
+from dsdyn.errors import DsdynError
+from dsdyn.flow.backends import FlowSpec, make_flow
+from dsdyn.io.artifacts import (
+    CONFIG,
+    MANIFEST,
+    check_resumable,
+    config_dict,
+    prepare_output,
+    provenance,
+    sha256_file,
+    write_json_atomic,
+)
+from dsdyn.io.episodes import EpisodeError, load_dataset_manifest, read_frames
+from dsdyn.io.flow_episodes import FLOW_SCHEMA, preview_images, read_flow_meta, write_flow_episode
+from dsdyn.stages.common import parallel_map, track
+
+log = logging.getLogger(__name__)
+FLOWSET_SCHEMA = "dsdyn.flowset/1"
+
+
+def flow_episode(
+    source: Path, dest: Path, entry: dict[str, Any], spec: FlowSpec, cameras: tuple[str, ...]
+) -> dict[str, Any]:
+    """Compute and write the flow of one source episode; returns its manifest entry."""
+    start = time.perf_counter()
+    images = read_frames(source, cameras)
+    backend = make_flow(spec)
+    flows = {cam: backend.sequence(images[cam]) for cam in cameras}
+    frames = len(images[cameras[0]])
+    previews = {cam: preview_images(flows[cam], spec.max_speed) for cam in cameras}
+    magnitude = {cam: float(np.hypot(f[..., 0], f[..., 1]).mean()) for cam, f in flows.items()}
+    meta = {
+        "source_file": entry["file"],
+        "source_sha256": entry["sha256"],
+        "task": entry["task"],
+        "seed": entry["seed"],
+        "flow": config_dict(spec),
+        "cameras": list(cameras),
+    }
+    write_flow_episode(dest, meta, flows, previews, {"frames": frames, "mean_magnitude": magnitude})
+    return _entry(entry, dest, frames, magnitude, time.perf_counter() - start)
+
+
+def _entry(
+    source: dict[str, Any], dest: Path, frames: int, magnitude: dict[str, float], seconds: float
+) -> dict[str, Any]:
+    return {
+        "task": source["task"],
+        "index": source["index"],
+        "seed": source["seed"],
+        "file": source["file"],
+        "source_sha256": source["sha256"],
+        "success": source["success"],
+        "frames": frames,
+        "mean_magnitude": magnitude,
+        "sha256": sha256_file(dest),
+        "seconds": seconds,
+    }
+
+
+def existing_entry(out: Path, source: dict[str, Any], cfg: ExtractFlowConfig) -> dict[str, Any] | None:
+    """The entry of a flow episode already on disk, if complete and made from this source and spec."""
+    dest = out / source["file"]
+    if not dest.exists():
+        return None
+    try:
+        meta, summary = read_flow_meta(dest)
+    except EpisodeError as exc:
+        log.warning("redoing %s", exc)
+        return None
+    if meta["source_sha256"] != source["sha256"] or meta["flow"] != config_dict(cfg.flow):
+        return None
+    return _entry(source, dest, summary["frames"], summary["mean_magnitude"], 0.0)
+
+
+def _work(args: tuple[str, str, dict[str, Any], FlowSpec, tuple[str, ...]]) -> dict[str, Any]:
+    source_root, out, entry, spec, cameras = args
+    return flow_episode(Path(source_root) / entry["file"], Path(out) / entry["file"], entry, spec, cameras)
+
+
+def run(cfg: ExtractFlowConfig) -> Path:
+    """Compute flow for every episode of cfg.input; returns the flow dataset folder."""
+    source_root, out = Path(cfg.input), Path(cfg.out)
+    if source_root.resolve() == out.resolve():
+        raise DsdynError("--out must differ from --in: extract-flow never modifies its input")
+    source = load_dataset_manifest(source_root)
+    available = set(source["config"]["cameras"])
+    missing = [c for c in cfg.cameras if c not in available]
+    if missing:
+        raise DsdynError(
+            f"{source_root} has no camera {', '.join(missing)} (it has {', '.join(sorted(available))})"
+        )
+    prepare_output(out, overwrite=cfg.overwrite, resume=cfg.resume, what="flow extraction")
+    settings = config_dict(cfg)
+    check_resumable(out, settings, RUN_OPTIONS)
+    write_json_atomic(out / CONFIG, settings)
+    (out / MANIFEST).unlink(missing_ok=True)
+
+    entries: dict[str, dict[str, Any]] = {}
+    todo = []
+    for entry in source["episodes"]:
+        done = existing_entry(out, entry, cfg) if cfg.resume else None
+        if done is None:
+            todo.append(entry)
+        else:
+            entries[entry["file"]] = done
+
+    start = time.perf_counter()
+    work = [(str(source_root), str(out), e, cfg.flow, cfg.cameras) for e in todo]
+    # Two threads per process: flow, PNG decoding, JPEG encoding and LZ4 release the GIL, so one
+    # episode's decoding overlaps another's flow (1.4x on 2 cores, benchmarks/flow_speed.py).
+    results = parallel_map(_work, work, cfg.workers, threads=2)
+    for entry in track(results, len(source["episodes"]), len(entries), "flow"):
+        entries[entry["file"]] = entry
+    seconds = time.perf_counter() - start
+
+    ordered = [entries[e["file"]] for e in source["episodes"]]
+    write_json_atomic(
+        out / MANIFEST,
+        {
+            "schema": FLOWSET_SCHEMA,
+            "episode_schema": FLOW_SCHEMA,
+            "stage": "extract-flow",
+            "config": settings,
+            "source": {
+                "path": str(source_root.resolve()),
+                "manifest_sha256": sha256_file(source_root / MANIFEST),
+            },
+            **provenance(None),
+            "episodes": ordered,
+        },
+    )
+    _print_summary(ordered, todo, seconds, cfg.cameras, out)
+    return out
+
+
+def _print_summary(entries, todo, seconds: float, cameras: tuple[str, ...], out: Path) -> None:
+    table = Table(title=f"optical flow in {out}")
+    table.add_column("task")
+    for col in ("episodes", "frames", *(f"mean |flow| {c} (px)" for c in cameras)):
+        table.add_column(col, justify="right")
+    for task in dict.fromkeys(e["task"] for e in entries):
+        rows = [e for e in entries if e["task"] == task]
+        frames = sum(e["frames"] for e in rows)
+        mags = [sum(e["mean_magnitude"][c] * e["frames"] for e in rows) / frames for c in cameras]
+        table.add_row(task, str(len(rows)), str(frames), *(f"{m:.3f}" for m in mags))
+    console = Console()
+    console.print(table)
+    done_frames = sum(e["frames"] for e in entries if e["file"] in {t["file"] for t in todo})
+    rate = done_frames * len(cameras) / seconds if seconds > 0 else float("nan")
+    console.print(
+        f"computed {done_frames} frames x {len(cameras)} cameras in {seconds:.1f} s "
+        f"({rate:.0f} camera frames/s)"
+    )

@@ -1,0 +1,155 @@
+"""Flow: the polar mapping, backends against synthetic and simulator ground truth, perturbations."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dsdyn.dynbench.env import DynBenchEnv
+from dsdyn.dynbench.flow_truth import FlowTruth, flow_errors
+from dsdyn.flow import FLOW_METHODS, FlowSpec, direct_encoding, make_flow, polar_rgb
+from dsdyn.flow.encode import polar_rgb_uint8, stacked_frames
+from dsdyn.flow.perturb import parse_perturbation
+from dsdyn.registry import UnknownName
+
+BACKENDS = [FlowSpec("dis", q) for q in ("ultrafast", "fast", "medium")] + [FlowSpec("farneback")]
+
+
+def _pixel(dx, dy, max_speed=1.0):
+    flow = torch.tensor([dx, dy], dtype=torch.float32).reshape(2, 1, 1)
+    return polar_rgb(flow, max_speed).reshape(3).tolist()
+
+
+def test_polar_mapping_known_vectors_give_known_colours():
+    assert _pixel(1, 0) == pytest.approx([1, 0, 0], abs=1e-6)  # right: red
+    assert _pixel(0, 1) == pytest.approx([0.5, 1, 0], abs=1e-6)  # down (+y): chartreuse
+    assert _pixel(-1, 0) == pytest.approx([0, 1, 1], abs=1e-6)  # left: cyan
+    assert _pixel(0, -1) == pytest.approx([0.5, 0, 1], abs=1e-6)  # up: violet
+    assert _pixel(0.5, 0) == pytest.approx([0.5, 0, 0], abs=1e-6)  # half the speed: half the value
+    assert _pixel(3, 0) == pytest.approx([1, 0, 0], abs=1e-6)  # clipped at max_speed
+    assert _pixel(0, 0) == pytest.approx([0, 0, 0], abs=1e-5)
+
+
+def test_polar_mapping_is_differentiable_and_batched():
+    flow = torch.randn(4, 2, 8, 8, requires_grad=True)
+    out = polar_rgb(flow, 2.0)
+    assert out.shape == (4, 3, 8, 8) and 0 <= out.min() and out.max() <= 1
+    (out * torch.randn_like(out)).sum().backward()
+    assert torch.isfinite(flow.grad).all() and flow.grad.abs().sum() > 0
+    zero = torch.zeros(1, 2, 2, 2, requires_grad=True)
+    polar_rgb(zero, 1.0).sum().backward()
+    assert torch.isfinite(zero.grad).all()
+
+
+def test_uint8_preview_matches_the_torch_function():
+    flow = np.random.default_rng(0).normal(0, 2, (3, 6, 6, 2)).astype(np.float32)
+    preview = polar_rgb_uint8(flow, 4.0)
+    reference = polar_rgb(torch.from_numpy(flow).permute(0, 3, 1, 2), 4.0).permute(0, 2, 3, 1).numpy()
+    assert preview.shape == (3, 6, 6, 3) and np.abs(preview / 255.0 - reference).max() <= 0.5 / 255 + 1e-6
+
+
+def test_direct_encoding_and_frame_stacking():
+    flow = torch.tensor([[[8.0]], [[-1.0]]])
+    assert direct_encoding(flow, 4.0).reshape(2).tolist() == [1.0, -0.25]
+    frames = np.arange(5 * 2 * 2 * 3, dtype=np.uint8).reshape(5, 2, 2, 3)
+    stacked = stacked_frames(frames, 3, 2)
+    assert stacked.shape == (2, 2, 6) and np.array_equal(stacked[..., :3], frames[1])
+    assert np.array_equal(stacked_frames(frames, 0, 2)[..., :3], frames[0])
+
+
+def _texture(seed=0, size=64):
+    rng = np.random.default_rng(seed)
+    small = rng.integers(0, 256, (size // 4, size // 4, 3), dtype=np.uint8)
+    import cv2
+
+    return cv2.GaussianBlur(cv2.resize(small, (size, size), interpolation=cv2.INTER_CUBIC), (3, 3), 0)
+
+
+@pytest.mark.parametrize("spec", BACKENDS, ids=lambda s: f"{s.method}-{s.quality}")
+def test_backends_recover_a_known_shift_deterministically(spec):
+    image = _texture()
+    shifted = np.roll(image, shift=(1, 2), axis=(0, 1))  # 2 px right, 1 px down
+    backend = make_flow(spec)
+    flow = backend(image, shifted)
+    again = make_flow(spec)(image, shifted)
+    assert flow.shape == (64, 64, 2) and flow.dtype == np.float32
+    assert np.array_equal(flow, again)
+    inner = flow[12:-12, 12:-12].reshape(-1, 2)
+    assert np.median(inner[:, 0]) == pytest.approx(2.0, abs=0.3)
+    assert np.median(inner[:, 1]) == pytest.approx(1.0, abs=0.3)
+
+
+def test_sequence_is_zero_before_the_stride():
+    frames = np.stack([np.roll(_texture(), t, axis=1) for t in range(8)])
+    flow = make_flow(FlowSpec(stride=3)).sequence(frames)
+    assert flow.shape == (8, 64, 64, 2)
+    assert not flow[:3].any() and np.median(flow[5, 12:-12, 12:-12, 0]) == pytest.approx(3.0, abs=0.4)
+
+
+def test_bad_flow_specs_are_clear_errors():
+    with pytest.raises(UnknownName, match="Valid: dis, farneback"):
+        FlowSpec(method="raft")
+    with pytest.raises(Exception, match="unknown flow quality"):
+        FlowSpec(quality="slow")
+    with pytest.raises(Exception, match="stride"):
+        FlowSpec(stride=0)
+    assert set(FLOW_METHODS) == {"dis", "farneback"}
+
+
+def test_box_on_belt_flow_matches_simulator_ground_truth():
+    """A cube riding the belt past a still robot: true flow on the cube, from depth + segmentation,
+    agrees with the cube's own projected displacement (10%), and DIS agrees with the truth in
+    direction (15 degrees) and magnitude (30%)."""
+    env = DynBenchEnv("conveyor_pick", image_size=64)
+    obs, _ = env.reset(seed=0)
+    truth = FlowTruth(env.model, "front", 64, env._scene_option)
+    hold = np.r_[np.zeros(7), 1.0].astype(np.float32)
+    frames, snaps, centres = [obs["front"]], [truth.snapshot(env.sim.data)], [env.sim.body_pos("cube")]
+    for _ in range(8):
+        obs, *_ = env.step(hold)
+        frames.append(obs["front"])
+        snaps.append(truth.snapshot(env.sim.data))
+        centres.append(env.sim.body_pos("cube"))
+    gt, valid = truth.flow(snaps[4], snaps[8])
+    cube = valid & np.isin(snaps[4].geom, list(env.sim.geoms_of("cube")))
+    assert cube.sum() >= 10
+    moved = truth.project(centres[8], snaps[8]) - truth.project(centres[4], snaps[4])
+    true_mean = gt[cube].mean(0)
+    assert np.linalg.norm(true_mean - moved) < 0.1 * np.linalg.norm(moved)
+    assert np.abs(gt[valid & ~cube & (snaps[4].geom == env.model.geom("table").id)]).max() < 1e-4
+
+    estimate = make_flow(FlowSpec("dis", "ultrafast", stride=4))(frames[4], frames[8])
+    est_mean = estimate[cube].mean(0)
+    angle = math.degrees(
+        math.acos(np.dot(est_mean, true_mean) / np.linalg.norm(est_mean) / np.linalg.norm(true_mean))
+    )
+    assert angle < 15
+    assert abs(np.linalg.norm(est_mean) / np.linalg.norm(true_mean) - 1) < 0.3
+    assert flow_errors(estimate, gt, cube)["epe"] < 0.5 * np.linalg.norm(true_mean)
+    truth.close()
+    env.close()
+
+
+def test_perturbations_are_deterministic_and_do_what_they_say():
+    frame = _texture(1)
+    occ = parse_perturbation("occlusion=0.25", seed=3)
+    a, b = occ.apply(frame, 0), occ.apply(frame, 7)
+    assert np.array_equal(a, b) and np.array_equal(
+        a, parse_perturbation("occlusion=0.25", seed=3).apply(frame, 0)
+    )
+    covered = np.all(a == 128, axis=-1).mean()
+    assert 0.2 < covered < 0.3
+    assert not np.array_equal(a, parse_perturbation("occlusion=0.25", seed=4).apply(frame, 0))
+    assert parse_perturbation("low-light").apply(frame, 0).mean() < 0.5 * frame.mean()
+    assert parse_perturbation("high-light").apply(frame, 0).mean() > 1.3 * frame.mean()
+    noise = parse_perturbation("noise=10", seed=1)
+    assert np.array_equal(noise.apply(frame, 2), noise.apply(frame, 2))
+    assert not np.array_equal(noise.apply(frame, 2), noise.apply(frame, 3))
+    blink = parse_perturbation("blink")
+    dark = [blink.apply(frame, t).mean() < 0.5 * frame.mean() for t in range(10)]
+    assert dark == [False] * 5 + [True] * 5
+    with pytest.raises(UnknownName, match="Valid: blink"):
+        parse_perturbation("fog")
+    with pytest.raises(Exception, match="fraction"):
+        parse_perturbation("occlusion=2")
