@@ -27,3 +27,12 @@ def tiny_flow(tiny_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("flow") / "flow"
     extract_flow.run(ExtractFlowConfig(input=tiny_dataset, out=out))
     return out
+
+
+@pytest.fixture(scope="session")
+def debug_planner_cfg(tiny_flow, tmp_path_factory):
+    """A debug-preset training config on the tiny flow dataset (output folder left to each test)."""
+    from dsdyn.configs.train_planner import planner_config
+
+    cache = tmp_path_factory.mktemp("cache")
+    return planner_config("debug", data=(tiny_flow,), cache_dir=cache, out=cache / "unused")

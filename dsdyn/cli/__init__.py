@@ -7,7 +7,7 @@ import sys
 
 import typer
 
-from dsdyn.cli import extract_flow, generate_demos, info, pending
+from dsdyn.cli import extract_flow, generate_demos, info, pending, train_planner
 from dsdyn.errors import DsdynError
 
 app = typer.Typer(
@@ -18,6 +18,7 @@ app = typer.Typer(
 )
 generate_demos.register(app)
 extract_flow.register(app)
+train_planner.register(app)
 pending.register(app)
 info.register(app)
 

@@ -7,7 +7,6 @@ import sys
 import typer
 
 PENDING = {
-    "train-planner": "Train the Flow-Planner (flow-matching action chunks).",
     "train-refiner": "Train the Res-Refiner (residual RL on the frozen planner).",
     "eval": "Evaluate methods on DynBench under simulated latency.",
     "profile": "Time each module of the planner and refiner.",

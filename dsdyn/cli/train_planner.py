@@ -1,0 +1,48 @@
+"""`dsdyn train-planner`: train the Flow-Planner (torchrun-ready)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from dsdyn.configs.train_planner import planner_config
+
+
+def train_planner(
+    data: list[Path] = typer.Option(
+        [Path("data/flow")], help="Flow dataset(s) from extract-flow; repeatable."
+    ),
+    out: Path = typer.Option(Path("artifacts/planner/full"), help="Output folder (checkpoint in OUT/model)."),
+    preset: str = typer.Option("cpu", help="debug, cpu or paper."),
+    variant: str = typer.Option("full", help="full, no-flow, no-future, direct-flow or frame-stack."),
+    steps: int | None = typer.Option(None, help="Optimiser steps (default: the preset's)."),
+    batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
+    device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
+    seed: int = typer.Option(0),
+    cache_dir: Path = typer.Option(Path("data/cache"), help="Where decoded training arrays are kept."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT."),
+) -> None:
+    """Train a Flow-Planner on every task in the data (instruction-conditioned)."""
+    from dsdyn.stages import train_planner as stage
+
+    cfg = planner_config(
+        preset,
+        variant,
+        data=tuple(data),
+        out=out,
+        steps=steps,
+        batch_size=batch_size,
+        device=device,
+        seed=seed,
+        cache_dir=cache_dir,
+        overwrite=overwrite,
+        resume=resume,
+    )
+    path = stage.run(cfg)
+    typer.echo(f"wrote {path}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train-planner")(train_planner)

@@ -1,0 +1,101 @@
+"""Configuration of `dsdyn train-planner`, and the planner presets (debug, cpu, paper)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from dsdyn.errors import DsdynError
+from dsdyn.models.planner import VARIANTS, PlannerConfig
+from dsdyn.registry import lookup
+
+
+@dataclass(frozen=True)
+class TrainPlannerConfig:
+    """How to train a Flow-Planner."""
+
+    data: tuple[Path, ...] = (Path("data/flow"),)
+    """Flow datasets from extract-flow (their source demos are read through them)."""
+    out: Path = Path("artifacts/planner/full")
+    model: PlannerConfig = field(default_factory=PlannerConfig)
+    steps: int = 3000
+    batch_size: int = 64
+    """Global batch (split across processes under torchrun)."""
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    warmup_steps: int = 100
+    val_fraction: float = 0.1
+    """Share of each task's episodes held out for validation (at least one where a task has two)."""
+    eval_every: int = 250
+    save_every: int = 500
+    val_samples: int = 128
+    """Held-out frames whose chunks are sampled to measure the action error."""
+    seed: int = 0
+    device: str = "cpu"
+    cache_dir: Path = Path("data/cache")
+    """Decoded, memory-mapped training arrays, keyed by the datasets' manifest hashes."""
+    include_failed: bool = False
+    overwrite: bool = False
+    resume: bool = False
+
+
+RUN_OPTIONS = ("overwrite", "resume", "out", "device", "cache_dir")
+"""Fields that may differ on --resume (how the run goes, not what it makes)."""
+
+_DEBUG_MODEL = PlannerConfig(
+    conv_width=8,
+    dim=32,
+    tokens_side=2,
+    prefix_layers=1,
+    expert_layers=1,
+    heads=2,
+    horizon=4,
+    flow_steps=4,
+    max_shift=2,
+)
+PLANNER_PRESETS: dict[str, TrainPlannerConfig] = {
+    "debug": TrainPlannerConfig(
+        model=_DEBUG_MODEL,
+        steps=30,
+        batch_size=8,
+        warmup_steps=5,
+        eval_every=10,
+        save_every=10,
+        val_samples=8,
+        lr=1e-3,
+    ),
+    "cpu": TrainPlannerConfig(),
+    "paper": TrainPlannerConfig(
+        model=PlannerConfig(
+            conv_width=64,
+            dim=512,
+            tokens_side=8,
+            prefix_layers=6,
+            expert_layers=6,
+            heads=8,
+            mlp_ratio=4,
+            horizon=16,
+            max_shift=4,
+        ),
+        steps=30000,
+        batch_size=256,
+        warmup_steps=1000,
+        eval_every=1000,
+        save_every=2000,
+        device="cuda",
+    ),
+}
+
+
+def planner_config(preset: str, variant: str = "full", **overrides) -> TrainPlannerConfig:
+    """A preset with a variant applied ('no-future' turns the time shift off) and overrides (None ignored)."""
+    if variant not in VARIANTS:
+        lookup(dict.fromkeys(VARIANTS), variant, "planner variant")
+    base = lookup(PLANNER_PRESETS, preset, "preset")
+    model = replace(
+        base.model, variant=variant, max_shift=0 if variant == "no-future" else base.model.max_shift
+    )
+    cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
+    if cfg.steps < 1 or cfg.batch_size < 1:
+        raise DsdynError("--steps and --batch-size must be positive")
+    return cfg

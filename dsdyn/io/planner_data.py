@@ -1,0 +1,202 @@
+"""Training data for the planner: flow datasets decoded once into memory-mapped arrays.
+
+Decoding PNGs and reading MCAP every epoch would dominate training on a CPU, so the first run
+decodes every frame into .npy files under `cache_dir/<key>/`, where the key hashes the datasets'
+manifests (a changed dataset gets a new cache); later runs map them without reading anything else.
+The folder appears only when complete (built under a temporary name, then renamed).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dsdyn.flow.encode import polar_rgb
+from dsdyn.io.artifacts import sha256_file
+from dsdyn.io.flow_episodes import iter_flow_episodes, load_flow_manifest
+from dsdyn.models.tokenizer import tokenize
+
+CACHE_VERSION = 2
+ARRAYS = ("rgb", "flow", "polar", "state", "action", "episode", "step")
+
+
+def state_vector(qtarget: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
+    """The planner's robot state: commanded joint targets (7) and last gripper command (1)."""
+    return np.concatenate([qtarget, gripper_cmd], axis=-1).astype(np.float32)
+
+
+def cache_key(
+    data: tuple[Path, ...], cameras: tuple[str, ...], include_failed: bool, max_speed: float
+) -> str:
+    spec = {
+        "version": CACHE_VERSION,
+        "max_speed": max_speed,
+        "cameras": list(cameras),
+        "include_failed": include_failed,
+        "manifests": [sha256_file(Path(d) / "manifest.json") for d in data],
+    }
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def build_cache(
+    data: tuple[Path, ...],
+    cameras: tuple[str, ...],
+    cache_root: Path,
+    include_failed: bool = False,
+    max_speed: float = 4.0,
+) -> Path:
+    """Decode the datasets into `cache_root/<key>/` unless that cache exists; returns its folder.
+
+    Besides raw flow the cache keeps its polar image (float16, from the same `polar_rgb` the runtime
+    calls), which would otherwise cost a tenth of every CPU training step.
+    """
+    key = cache_key(data, cameras, include_failed, max_speed)
+    folder = Path(cache_root) / key
+    if (folder / "meta.json").is_file():
+        return folder
+    manifests = [load_flow_manifest(d) for d in data]
+    entries = [e for m in manifests for e in m["episodes"] if e["success"] or include_failed]
+    if not entries:
+        raise ValueError("no successful episodes in " + ", ".join(map(str, data)))
+    n = sum(e["frames"] for e in entries)
+    tmp = folder.with_name(f".{key}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    arrays = None
+    episodes, row = [], 0
+    tasks: list[str] = []
+    for d in data:
+        for ep in iter_flow_episodes(d, include_failed=include_failed, cameras=cameras):
+            t = len(ep)
+            if arrays is None:
+                h, w = ep.images[cameras[0]].shape[1:3]
+                shapes = {
+                    "rgb": ((n, len(cameras), h, w, 3), np.uint8),
+                    "flow": ((n, len(cameras), h, w, 2), np.float16),
+                    "polar": ((n, len(cameras), 3, h, w), np.float16),
+                    "state": ((n, 8), np.float32),
+                    "action": ((n, 8), np.float32),
+                    "episode": ((n,), np.int32),
+                    "step": ((n,), np.int32),
+                }
+                arrays = {
+                    k: np.lib.format.open_memmap(tmp / f"{k}.npy", "w+", dt, s)
+                    for k, (s, dt) in shapes.items()
+                }
+            arrays["rgb"][row : row + t] = np.stack([ep.images[c] for c in cameras], axis=1)
+            flow = np.stack([ep.flow[c] for c in cameras], axis=1)  # (T, C, H, W, 2)
+            arrays["flow"][row : row + t] = flow
+            with torch.no_grad():
+                polar = polar_rgb(torch.from_numpy(flow).float().permute(0, 1, 4, 2, 3), max_speed)
+            arrays["polar"][row : row + t] = polar.numpy()
+            arrays["state"][row : row + t] = state_vector(ep.state["qtarget"], ep.state["gripper_cmd"])
+            arrays["action"][row : row + t] = ep.actions
+            arrays["episode"][row : row + t] = len(episodes)
+            arrays["step"][row : row + t] = np.arange(t)
+            if ep.task not in tasks:
+                tasks.append(ep.task)
+            episodes.append(
+                {
+                    "start": row,
+                    "length": t,
+                    "task": ep.task,
+                    "instruction": ep.instruction,
+                    "seed": ep.meta["seed"],
+                    "file": str(ep.path),
+                }
+            )
+            row += t
+    for a in arrays.values():
+        a.flush()
+    (tmp / "meta.json").write_text(
+        json.dumps(
+            {
+                "version": CACHE_VERSION,
+                "cameras": list(cameras),
+                "frames": row,
+                "tasks": tasks,
+                "episodes": episodes,
+                "data": [str(d) for d in data],
+            },
+            indent=1,
+        )
+    )
+    if folder.exists():  # another process finished first; theirs is identical
+        shutil.rmtree(tmp)
+    else:
+        os.replace(tmp, folder)
+    return folder
+
+
+@dataclass
+class PlannerData:
+    """Memory-mapped training arrays and the episode table."""
+
+    rgb: np.ndarray
+    """(N, C, H, W, 3) uint8."""
+    flow: np.ndarray
+    """(N, C, H, W, 2) float16, pixels per stride."""
+    polar: np.ndarray
+    """(N, C, 3, H, W) float16, the polar flow image."""
+    state: np.ndarray
+    action: np.ndarray
+    episode: np.ndarray
+    step: np.ndarray
+    episodes: list[dict]
+    tasks: list[str]
+    cameras: tuple[str, ...]
+
+    @classmethod
+    def open(cls, folder: Path) -> PlannerData:
+        meta = json.loads((Path(folder) / "meta.json").read_text())
+        arrays = {k: np.load(Path(folder) / f"{k}.npy", mmap_mode="r") for k in ARRAYS}
+        return cls(**arrays, episodes=meta["episodes"], tasks=meta["tasks"], cameras=tuple(meta["cameras"]))
+
+    def split(self, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """Train and validation episode ids: per task, a seeded share held out (one at least, when a
+        task has two or more episodes)."""
+        rng = np.random.default_rng(seed)
+        train, val = [], []
+        for task in self.tasks:
+            ids = np.array([i for i, e in enumerate(self.episodes) if e["task"] == task])
+            rng.shuffle(ids)
+            k = max(1, round(val_fraction * len(ids))) if len(ids) >= 2 and val_fraction > 0 else 0
+            val += ids[:k].tolist()
+            train += ids[k:].tolist()
+        return np.sort(np.array(train, int)), np.sort(np.array(val, int))
+
+    def frames_of(self, episode_ids: np.ndarray) -> np.ndarray:
+        """Row indices of every frame of the given episodes."""
+        rows = [
+            np.arange(self.episodes[i]["start"], self.episodes[i]["start"] + self.episodes[i]["length"])
+            for i in episode_ids
+        ]
+        return np.concatenate(rows) if rows else np.zeros(0, int)
+
+    def text(self, vocab_size: int, max_len: int) -> tuple[np.ndarray, np.ndarray]:
+        """Token ids and masks of every episode's instruction, (E, L) each."""
+        pairs = [tokenize(e["instruction"], vocab_size, max_len) for e in self.episodes]
+        return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+
+
+def shift_indices(
+    step: np.ndarray, length: np.ndarray, shift: np.ndarray, horizon: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indices of the time-shift augmentation, within each sample's episode.
+
+    A sample at step t with shift d takes its robot state from t + d (clipped to the episode) and
+    its target chunk from the actions t + d .. t + d + H - 1. Returns the state steps (B,), the
+    chunk steps (B, H) clipped to the last step, and (B, H) True where a chunk step is real rather
+    than past the episode's end.
+    """
+    state_step = np.minimum(step + shift, length - 1)
+    chunk = state_step[:, None] + np.arange(horizon)[None]
+    valid = chunk < length[:, None]
+    return state_step, np.minimum(chunk, (length - 1)[:, None]), valid

@@ -1,0 +1,237 @@
+"""The Flow-Planner: a flow-matching policy over action chunks, conditioned on RGB, motion, text and state.
+
+Prefix tokens: E_rgb tokens of every camera (shared weights, plus a camera embedding), E_motion tokens
+of every camera (same architecture over the polar flow image, the direct flow encoding or the frame
+`stride` steps back, depending on the variant), instruction tokens and one robot-state token. The
+prefix is encoded once per chunk by a transformer; the action expert then denoises a chunk of H
+actions, its tokens attending to each other and to the encoded prefix (never the other way round).
+
+Flow matching follows openpi: x_t = t * noise + (1 - t) * actions, the network predicts the velocity
+noise - actions, t ~ Beta(1.5, 1) * 0.999 + 0.001, and sampling integrates from t = 1 to t = 0 with
+Euler steps. Everything is in normalised units (see `Normalizer`).
+
+Robot state, as the planner sees it: the 7 commanded joint targets and the last gripper command
+(`qtarget` and `gripper_cmd`), the state a latency-aware runtime rolls forward by adding the deltas of
+the actions still buffered.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+VARIANTS = ("full", "no-flow", "no-future", "direct-flow", "frame-stack")
+MOTION_CHANNELS = {"full": 3, "no-future": 3, "direct-flow": 2, "frame-stack": 3, "no-flow": 0}
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Everything needed to rebuild a Flow-Planner (saved as the checkpoint's config.json)."""
+
+    variant: str = "full"
+    """full | no-flow | no-future | direct-flow | frame-stack (the paper's ablations)."""
+    cameras: tuple[str, ...] = ("front", "wrist")
+    image_size: int = 64
+    """Camera resolution the planner was trained on (set from the data)."""
+    conv_width: int = 16
+    """Channels of the first conv stage of each image encoder (doubling in the second)."""
+    dim: int = 64
+    tokens_side: int = 3
+    """Each image becomes tokens_side x tokens_side tokens."""
+    prefix_layers: int = 1
+    expert_layers: int = 2
+    heads: int = 4
+    mlp_ratio: int = 2
+    horizon: int = 10
+    """Actions per chunk (H)."""
+    action_dim: int = 8
+    state_dim: int = 8
+    vocab_size: int = 512
+    max_text: int = 12
+    flow_steps: int = 10
+    """Euler steps from noise to actions at inference."""
+    max_shift: int = 3
+    """Largest time shift D of the future-state augmentation (0: none)."""
+    flow_method: str = "dis"
+    flow_quality: str = "ultrafast"
+    flow_stride: int = 4
+    flow_max_speed: float = 4.0
+
+    @property
+    def motion_channels(self) -> int:
+        return MOTION_CHANNELS[self.variant]
+
+
+class ConvTokens(nn.Module):
+    """Image -> tokens: a 4x4 patchifying conv, a stride-2 conv, a 1x1 projection to the model width
+    (GroupNorm, GELU between), pooled to a side x side grid, plus learned positions. Patchifying
+    first keeps a 64x64 image at about half a million multiply-adds."""
+
+    def __init__(self, in_channels: int, width: int, dim: int, side: int):
+        super().__init__()
+        w = width
+        self.net = nn.Sequential(
+            nn.Conv2d(in_channels, w, 4, 4),
+            nn.GroupNorm(max(1, w // 8), w),
+            nn.GELU(),
+            nn.Conv2d(w, 2 * w, 3, 2, 1),
+            nn.GroupNorm(max(1, w // 4), 2 * w),
+            nn.GELU(),
+            nn.Conv2d(2 * w, dim, 1),
+        )
+        self.pool = nn.AdaptiveAvgPool2d(side)
+        self.pos = nn.Parameter(torch.zeros(side * side, dim))
+        nn.init.normal_(self.pos, std=0.02)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, H, W) -> (B, side*side, dim)
+        return self.pool(self.net(x)).flatten(2).transpose(1, 2) + self.pos
+
+
+class Block(nn.Module):
+    """Pre-LayerNorm transformer block; queries attend to `context` (themselves when None)."""
+
+    def __init__(self, dim: int, heads: int, mlp_ratio: int = 4, cross: bool = False):
+        super().__init__()
+        self.norm_q = nn.LayerNorm(dim)
+        self.norm_kv = nn.LayerNorm(dim) if cross else None
+        self.attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.norm_mlp = nn.LayerNorm(dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, mlp_ratio * dim), nn.GELU(), nn.Linear(mlp_ratio * dim, dim))
+
+    def forward(
+        self, x: torch.Tensor, context: torch.Tensor | None = None, pad: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        q = self.norm_q(x)
+        kv = q if self.norm_kv is None else self.norm_kv(context)
+        x = x + self.attn(q, kv, kv, key_padding_mask=pad, need_weights=False)[0]
+        return x + self.mlp(self.norm_mlp(x))
+
+
+def time_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
+    """Sinusoidal embedding of flow time t in [0, 1]: (B,) -> (B, dim)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(1000.0) * torch.arange(half, device=t.device, dtype=t.dtype) / half)
+    angles = t[:, None] * 1000.0 * freqs[None]
+    return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+def sample_time(n: int, generator: torch.Generator | None, device) -> torch.Tensor:
+    """Flow times t ~ Beta(1.5, 1) * 0.999 + 0.001, drawn by inverse CDF (F(x) = x^1.5) from `generator`."""
+    u = torch.rand(n, generator=generator, device=device)
+    return u ** (1.0 / 1.5) * 0.999 + 0.001
+
+
+class FlowPlanner(nn.Module):
+    """Flow-matching action-chunk policy (see the module docstring)."""
+
+    def __init__(self, cfg: PlannerConfig):
+        super().__init__()
+        self.cfg = cfg
+        d, n_cam = cfg.dim, len(cfg.cameras)
+        self.rgb_encoder = ConvTokens(3, cfg.conv_width, d, cfg.tokens_side)
+        self.motion_encoder = (
+            ConvTokens(cfg.motion_channels, cfg.conv_width, d, cfg.tokens_side)
+            if cfg.motion_channels
+            else None
+        )
+        self.camera_embed = nn.Parameter(torch.zeros(n_cam, d))
+        self.stream_embed = nn.Parameter(torch.zeros(2, d))  # rgb, motion
+        self.text_embed = nn.Embedding(cfg.vocab_size, d)
+        self.text_pos = nn.Parameter(torch.zeros(cfg.max_text, d))
+        self.state_proj = nn.Linear(cfg.state_dim, d)
+        self.prefix_blocks = nn.ModuleList(
+            Block(d, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.prefix_layers)
+        )
+        self.prefix_norm = nn.LayerNorm(d)
+        self.action_in = nn.Sequential(nn.Linear(cfg.action_dim + d, d), nn.GELU(), nn.Linear(d, d))
+        self.action_pos = nn.Parameter(torch.zeros(cfg.horizon, d))
+        self.expert_blocks = nn.ModuleList(
+            Block(d, cfg.heads, cfg.mlp_ratio, cross=True) for _ in range(cfg.expert_layers)
+        )
+        self.action_out = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, cfg.action_dim))
+        for p in (self.camera_embed, self.stream_embed, self.text_pos, self.action_pos):
+            nn.init.normal_(p, std=0.02)
+
+    # --- prefix ------------------------------------------------------------------------------
+    def encode_images(self, rgb: torch.Tensor, motion: torch.Tensor | None) -> torch.Tensor:
+        """rgb (B, C, 3, H, W) in [0, 1], motion (B, C, M, H, W) or None -> image tokens (B, N, d)."""
+        b, c = rgb.shape[:2]
+        tokens = self.rgb_encoder(rgb.flatten(0, 1)).unflatten(0, (b, c))  # (B, C, T, d)
+        tokens = tokens + self.camera_embed[:, None] + self.stream_embed[0]
+        parts = [tokens.flatten(1, 2)]
+        if self.motion_encoder is not None:
+            if motion is None:
+                raise ValueError(f"the {self.cfg.variant} planner needs a motion input")
+            m = self.motion_encoder(motion.flatten(0, 1)).unflatten(0, (b, c))
+            parts.append((m + self.camera_embed[:, None] + self.stream_embed[1]).flatten(1, 2))
+        return torch.cat(parts, dim=1)
+
+    def encode_prefix(
+        self, image_tokens: torch.Tensor, state: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Prefix tokens (B, P, d) and their padding mask (B, P), True where padded."""
+        b = state.shape[0]
+        words = self.text_embed(text) + self.text_pos[: text.shape[1]]
+        prefix = torch.cat([image_tokens, words, self.state_proj(state)[:, None]], dim=1)
+        pad = torch.cat(
+            [
+                torch.zeros(b, image_tokens.shape[1], dtype=torch.bool, device=state.device),
+                ~text_mask,
+                torch.zeros(b, 1, dtype=torch.bool, device=state.device),
+            ],
+            dim=1,
+        )
+        for block in self.prefix_blocks:
+            prefix = block(prefix, pad=pad)
+        return self.prefix_norm(prefix), pad
+
+    # --- action expert -----------------------------------------------------------------------
+    def velocity(
+        self, x_t: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
+    ) -> torch.Tensor:
+        """Predicted velocity (B, H, A) of the noisy chunk x_t (B, H, A) at flow time t (B,)."""
+        h = x_t.shape[1]
+        temb = time_embedding(t, self.cfg.dim)[:, None].expand(-1, h, -1)
+        x = self.action_in(torch.cat([x_t, temb], dim=-1)) + self.action_pos[:h]
+        no_pad = torch.zeros(x.shape[0], h, dtype=torch.bool, device=x.device)
+        key_pad = torch.cat([pad, no_pad], dim=1)
+        for block in self.expert_blocks:
+            x = block(x, context=torch.cat([prefix, x], dim=1), pad=key_pad)
+        return self.action_out(x)
+
+    def loss(
+        self,
+        prefix: torch.Tensor,
+        pad: torch.Tensor,
+        actions: torch.Tensor,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Conditional flow-matching loss for normalised target chunks (B, H, A)."""
+        b = actions.shape[0]
+        noise = torch.randn(actions.shape, generator=generator, device=actions.device, dtype=actions.dtype)
+        t = sample_time(b, generator, actions.device)
+        x_t = t[:, None, None] * noise + (1 - t[:, None, None]) * actions
+        return F.mse_loss(self.velocity(x_t, t, prefix, pad), noise - actions)
+
+    @torch.no_grad()
+    def sample(
+        self,
+        prefix: torch.Tensor,
+        pad: torch.Tensor,
+        noise: torch.Tensor,
+        steps: int | None = None,
+        step_hook=None,
+    ) -> torch.Tensor:
+        """Integrate from noise (t = 1) to a chunk (t = 0) with Euler steps; returns (B, H, A)."""
+        steps = steps or self.cfg.flow_steps
+        x, dt = noise, -1.0 / steps
+        for i in range(steps):
+            t = torch.full((x.shape[0],), 1.0 + i * dt, device=x.device, dtype=x.dtype)
+            x = x + dt * self.velocity(x, t, prefix, pad)
+            if step_hook is not None:
+                step_hook(i)
+        return x

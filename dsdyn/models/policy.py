@@ -1,0 +1,105 @@
+"""The planner as a policy: `infer(obs) -> chunk`, the one entry point the runtime, eval, profile and
+deploy use. It knows nothing about where observations come from."""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+
+import numpy as np
+import torch
+
+from dsdyn.models.inputs import motion_input, rgb_input
+from dsdyn.models.normalizer import Normalizer
+from dsdyn.models.planner import FlowPlanner
+from dsdyn.models.tokenizer import tokenize
+
+
+class PlannerPolicy:
+    """Wraps a trained FlowPlanner and its normaliser.
+
+    `obs` holds, per camera name, the (H, W, 3) uint8 image; `qtarget` (7) and `gripper_cmd` (1), the
+    commanded state (rolled forward by the caller when it wants future-state awareness);
+    `instruction`; and, for the motion stream, `flow` {camera: (H, W, 2) pixels per stride} or, for
+    the frame-stack variant, `past` {camera: (H, W, 3) image `stride` steps back}.
+    """
+
+    def __init__(
+        self,
+        model: FlowPlanner,
+        normalizer: Normalizer,
+        device: str = "cpu",
+        seed: int = 0,
+        warmup: bool = True,
+    ):
+        self.model = model.to(device).eval()
+        self.cfg = model.cfg
+        self.normalizer = normalizer
+        self.device = torch.device(device)
+        if warmup:  # the first call pays for lazy initialisation; keep it out of measured latencies
+            self.infer(self.blank_obs())
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+
+    def blank_obs(self) -> dict:
+        """An all-zero observation of the right shapes (for warm-up and tests)."""
+        size, cams = self.cfg.image_size, self.cfg.cameras
+        obs = {c: np.zeros((size, size, 3), np.uint8) for c in cams}
+        obs.update(
+            qtarget=np.zeros(7, np.float32),
+            gripper_cmd=np.ones(1, np.float32),
+            instruction="",
+            flow={c: np.zeros((size, size, 2), np.float32) for c in cams},
+            past={c: np.zeros((size, size, 3), np.uint8) for c in cams},
+        )
+        return obs
+
+    @contextmanager
+    def _clock(self, timing: dict[str, float], name: str):
+        start = time.perf_counter()
+        yield
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        timing[name] = timing.get(name, 0.0) + (time.perf_counter() - start) * 1e3
+
+    @torch.no_grad()
+    def infer(self, obs: dict) -> dict:
+        """{'actions': (H, 8) float32 in env units, 'timing_ms': per part}."""
+        cfg, dev, timing = self.cfg, self.device, {}
+        total = time.perf_counter()
+        with self._clock(timing, "preprocess"):
+            images = torch.as_tensor(np.stack([obs[c] for c in cfg.cameras])[None], device=dev)
+            state = np.concatenate([obs["qtarget"], obs["gripper_cmd"]]).astype(np.float32)
+            state = self.normalizer.state(torch.as_tensor(state, device=dev)[None])
+            ids, mask = tokenize(obs["instruction"], cfg.vocab_size, cfg.max_text)
+            ids, mask = torch.as_tensor(ids[None], device=dev), torch.as_tensor(mask[None], device=dev)
+            flow = past = None
+            if "flow" in obs and cfg.variant not in ("no-flow", "frame-stack"):
+                flow = torch.as_tensor(np.stack([obs["flow"][c] for c in cfg.cameras])[None], device=dev)
+            if cfg.variant == "frame-stack":
+                past = torch.as_tensor(np.stack([obs["past"][c] for c in cfg.cameras])[None], device=dev)
+        with self._clock(timing, "flow_image"):
+            motion = motion_input(cfg.variant, cfg.flow_max_speed, flow=flow, past=past)
+        with self._clock(timing, "encoders"):
+            tokens = self.model.encode_images(rgb_input(images), motion)
+        with self._clock(timing, "prefix"):
+            prefix, pad = self.model.encode_prefix(tokens, state, ids, mask)
+        generator = getattr(self, "generator", None)
+        noise = torch.randn((1, cfg.horizon, cfg.action_dim), generator=generator, device=dev)
+        steps: list[float] = []
+        last = [time.perf_counter()]
+
+        def lap(_):
+            now = time.perf_counter()
+            steps.append((now - last[0]) * 1e3)
+            last[0] = now
+
+        with self._clock(timing, "decode"):
+            chunk = self.model.sample(prefix, pad, noise, step_hook=lap)
+            actions = self.normalizer.unaction(chunk)[0].cpu().numpy().astype(np.float32)
+        timing["euler_step_mean"] = float(np.mean(steps))
+        timing["total"] = (time.perf_counter() - total) * 1e3
+        if not np.all(np.isfinite(actions)):
+            raise FloatingPointError(
+                "the planner produced non-finite actions; the checkpoint may be corrupted"
+            )
+        return {"actions": actions, "timing_ms": timing}

@@ -1,0 +1,383 @@
+"""train-planner: fit a Flow-Planner to demonstrations (with optical flow), on one or many processes.
+
+Under `torchrun --nproc-per-node N -m dsdyn train-planner ...` each process draws its share of every
+batch and DistributedDataParallel averages gradients (gloo on CPU, nccl on GPU); process 0 writes.
+Every random draw of step s comes from a generator seeded by (seed, s, rank), so a resumed run
+continues exactly where an uninterrupted one would be.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from dsdyn.configs.train_planner import RUN_OPTIONS, TrainPlannerConfig
+from dsdyn.errors import DsdynError
+from dsdyn.io.artifacts import (
+    CONFIG,
+    MANIFEST,
+    check_resumable,
+    config_dict,
+    prepare_output,
+    provenance,
+    sha256_file,
+    write_json_atomic,
+)
+from dsdyn.io.checkpoints import load_planner, load_resume, save_planner, save_resume
+from dsdyn.io.flow_episodes import load_flow_manifest
+from dsdyn.io.planner_data import PlannerData, build_cache, shift_indices
+from dsdyn.models.inputs import motion_input, rgb_input
+from dsdyn.models.normalizer import Normalizer
+from dsdyn.models.planner import FlowPlanner, PlannerConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Batch:
+    """One training batch, normalised, on the training device."""
+
+    rgb: torch.Tensor  # (B, C, 3, H, W)
+    motion: torch.Tensor | None  # (B, C, M, H, W)
+    state: torch.Tensor  # (B, 8)
+    text: torch.Tensor  # (B, L)
+    text_mask: torch.Tensor  # (B, L)
+    actions: torch.Tensor  # (B, H, 8) normalised
+    raw_actions: np.ndarray  # (B, H, 8) env units
+    valid: np.ndarray  # (B, H)
+    tasks: list[str]
+
+
+class Trainer:
+    """The data, model and optimiser of one training run; `run` below drives it."""
+
+    def __init__(self, cfg: TrainPlannerConfig, data: PlannerData, rank: int, world: int):
+        self.cfg, self.data, self.rank, self.world = cfg, data, rank, world
+        self.mcfg: PlannerConfig = cfg.model
+        self.device = torch.device(cfg.device if world == 1 or cfg.device == "cpu" else f"cuda:{rank}")
+        self.train_eps, self.val_eps = data.split(cfg.val_fraction, cfg.seed)
+        if len(self.train_eps) == 0:
+            raise DsdynError("no training episodes left after the validation split; record more demos")
+        self.train_rows = data.frames_of(self.train_eps)
+        self.val_rows = data.frames_of(self.val_eps)
+        self.starts = np.array([e["start"] for e in data.episodes])
+        self.lengths = np.array([e["length"] for e in data.episodes])
+        self.text_ids, self.text_mask = data.text(self.mcfg.vocab_size, self.mcfg.max_text)
+        self.normalizer = Normalizer.fit(
+            data.state[np.sort(self.train_rows)], data.action[np.sort(self.train_rows)]
+        )
+        torch.manual_seed(cfg.seed)  # the same initial weights on every process
+        self.model = FlowPlanner(self.mcfg).to(self.device)
+        loss = PlannerLoss(self.model)
+        # Under torchrun the whole loss is one DistributedDataParallel forward, so gradients sync.
+        self.loss = torch.nn.parallel.DistributedDataParallel(loss) if world > 1 else loss
+        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+    # --- data --------------------------------------------------------------------------------
+    def batch(self, rows: np.ndarray, shift: np.ndarray) -> Batch:
+        """Gather samples: images and motion at t, state at t + d, actions t + d .. t + d + H - 1."""
+        d, m = self.data, self.mcfg
+        order = np.argsort(rows)  # sorted reads from the memory map are much faster
+        rows, shift = rows[order], shift[order]
+        ep = d.episode[rows]
+        start, length, step = self.starts[ep], self.lengths[ep], d.step[rows]
+        state_step, chunk, valid = shift_indices(step, length, shift, m.horizon)
+        raw = np.array(d.action[(start[:, None] + chunk).ravel()]).reshape(len(rows), m.horizon, -1)
+        raw[..., :7] *= valid[..., None]  # past the end the robot holds still; gripper stays as last
+        dev = self.device
+        if m.variant in ("full", "no-future"):  # the cached polar image (see build_cache)
+            motion = torch.from_numpy(np.array(d.polar[rows], np.float32)).to(dev)
+        elif m.variant == "direct-flow":
+            flow = torch.from_numpy(np.array(d.flow[rows], np.float32)).to(dev)
+            motion = motion_input(m.variant, m.flow_max_speed, flow=flow)
+        elif m.variant == "frame-stack":
+            past = torch.from_numpy(np.array(d.rgb[start + np.maximum(step - m.flow_stride, 0)])).to(dev)
+            motion = motion_input(m.variant, m.flow_max_speed, past=past)
+        else:
+            motion = None
+        state = torch.from_numpy(np.array(d.state[start + state_step])).to(dev)
+        return Batch(
+            rgb=rgb_input(torch.from_numpy(np.array(d.rgb[rows])).to(dev)),
+            motion=motion,
+            state=self.normalizer.state(state),
+            text=torch.from_numpy(self.text_ids[ep]).to(dev),
+            text_mask=torch.from_numpy(self.text_mask[ep]).to(dev),
+            actions=self.normalizer.action(torch.from_numpy(raw).to(dev)),
+            raw_actions=raw,
+            valid=valid,
+            tasks=[d.episodes[e]["task"] for e in ep],
+        )
+
+    def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
+        """This process's sample rows and shifts for a step, and its generator for noise and time."""
+        rng = np.random.default_rng([self.cfg.seed, step, self.rank])
+        per_rank = max(1, self.cfg.batch_size // self.world)
+        rows = rng.choice(self.train_rows, per_rank, replace=len(self.train_rows) < per_rank)
+        shift = rng.integers(0, self.mcfg.max_shift + 1, per_rank)
+        gen = torch.Generator(device=self.device).manual_seed(int(rng.integers(2**62)))
+        return rows, shift, gen
+
+    # --- steps -------------------------------------------------------------------------------
+    def lr_at(self, step: int) -> float:
+        """Linear warm-up, then cosine decay to a tenth."""
+        cfg = self.cfg
+        if step < cfg.warmup_steps:
+            return cfg.lr * (step + 1) / cfg.warmup_steps
+        progress = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+        return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
+
+    def update_step(self, step: int) -> float:
+        """One optimiser step of the flow-matching loss; returns the loss."""
+        rows, shift, gen = self.draw(step)
+        batch = self.batch(rows, shift)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lr_at(step)
+        self.model.train()
+        loss = self.loss(batch, gen)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+        self.optimizer.step()
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def evaluate(self) -> dict[str, Any]:
+        """Validation loss, and the error of sampled chunks against the expert's, overall and per task."""
+        if len(self.val_rows) == 0:
+            return {}
+        self.model.eval()
+        rng = np.random.default_rng([self.cfg.seed, 1_000_003])
+        n = min(self.cfg.val_samples, len(self.val_rows))
+        rows = rng.choice(self.val_rows, n, replace=False)
+        shift = rng.integers(0, self.mcfg.max_shift + 1, n)
+        gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed + 7)
+        b = self.batch(rows, shift)
+        tokens = self.model.encode_images(b.rgb, b.motion)
+        prefix, pad = self.model.encode_prefix(tokens, b.state, b.text, b.text_mask)
+        val_loss = float(self.model.loss(prefix, pad, b.actions, gen))
+        noise = torch.randn(b.actions.shape, generator=gen, device=self.device)
+        pred = self.normalizer.unaction(self.model.sample(prefix, pad, noise)).cpu().numpy()
+        err = np.abs(pred - b.raw_actions)  # (B, H, 8)
+        joint = (err[..., :7].mean(-1) * b.valid).sum(1) / b.valid.sum(1)  # rad per joint per step
+        grip = (err[..., 7] * b.valid).sum(1) / b.valid.sum(1)
+        tasks = np.array(b.tasks)
+        per_task = {
+            t: {
+                "joint_mae_rad": float(joint[tasks == t].mean()),
+                "gripper_mae": float(grip[tasks == t].mean()),
+            }
+            for t in dict.fromkeys(b.tasks)
+        }
+        return {
+            "val_loss": val_loss,
+            "val_joint_mae_rad": float(joint.mean()),
+            "val_gripper_mae": float(grip.mean()),
+            "val_per_task": per_task,
+        }
+
+
+class PlannerLoss(torch.nn.Module):
+    """The flow-matching loss of a batch as one module (what DistributedDataParallel wraps)."""
+
+    def __init__(self, model: FlowPlanner):
+        super().__init__()
+        self.model = model
+
+    def forward(self, b: Batch, generator: torch.Generator) -> torch.Tensor:
+        tokens = self.model.encode_images(b.rgb, b.motion)
+        prefix, pad = self.model.encode_prefix(tokens, b.state, b.text, b.text_mask)
+        return self.model.loss(prefix, pad, b.actions, generator)
+
+
+def _with_flow_spec(model: PlannerConfig, data: tuple[Path, ...]) -> PlannerConfig:
+    """The planner takes its flow settings from the data, so the runtime computes flow as in training."""
+    specs = {json.dumps(load_flow_manifest(d)["config"]["flow"], sort_keys=True) for d in data}
+    if len(specs) > 1:
+        raise DsdynError("the --data datasets were extracted with different flow settings; use one setting")
+    spec = json.loads(specs.pop())
+    return replace(
+        model,
+        flow_method=spec["method"],
+        flow_quality=spec["quality"],
+        flow_stride=spec["stride"],
+        flow_max_speed=spec["max_speed"],
+    )
+
+
+def _distributed() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group(
+            "nccl" if torch.cuda.is_available() and os.environ.get("DSDYN_DDP_BACKEND") != "gloo" else "gloo"
+        )
+    return (dist.get_rank() if world > 1 else 0), world
+
+
+def _barrier(world: int) -> None:
+    if world > 1:
+        dist.barrier()
+
+
+def run(cfg: TrainPlannerConfig) -> Path:
+    """Train a planner; returns the output folder (the checkpoint is `<out>/model`)."""
+    rank, world = _distributed()
+    out = Path(cfg.out)
+    cfg = replace(cfg, model=_with_flow_spec(cfg.model, cfg.data))  # also: a clear error for a wrong --data
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise DsdynError("--device cuda asked for, but torch sees no GPU; use --device cpu")
+    settings = config_dict(cfg)
+    if rank == 0:
+        prepare_output(out, overwrite=cfg.overwrite, resume=cfg.resume, what="training")
+        check_resumable(out, settings, RUN_OPTIONS)
+        write_json_atomic(out / CONFIG, settings)
+        (out / MANIFEST).unlink(missing_ok=True)
+    cache = (tuple(cfg.data), cfg.model.cameras, cfg.cache_dir, cfg.include_failed, cfg.model.flow_max_speed)
+    if rank == 0:
+        build_cache(*cache)
+    _barrier(world)
+    data = PlannerData.open(build_cache(*cache))
+    cfg = replace(cfg, model=replace(cfg.model, image_size=int(data.rgb.shape[-2])))
+    trainer = Trainer(cfg, data, rank, world)
+    start_step = 0
+    if cfg.resume and (out / "resume" / "state.json").exists():
+        model, _ = load_planner(out / "model", trainer.device)
+        trainer.model.load_state_dict(model.state_dict())
+        start_step = load_resume(out / "resume", trainer.optimizer)
+        _truncate_log(out / "metrics.jsonl", start_step)
+        if rank == 0:
+            log.info("resuming %s at step %d", out, start_step)
+
+    metrics = _train_loop(trainer, out, start_step, rank)
+    _barrier(world)
+    if rank == 0:
+        save_checkpoint(trainer, out, cfg.steps)
+        write_json_atomic(
+            out / MANIFEST,
+            {
+                "schema": "dsdyn.planner-run/1",
+                "stage": "train-planner",
+                "config": settings,
+                "inputs": [
+                    {
+                        "path": str(Path(d).resolve()),
+                        "manifest_sha256": sha256_file(Path(d) / "manifest.json"),
+                    }
+                    for d in cfg.data
+                ],
+                **provenance(cfg.seed),
+                "world_size": world,
+                "final": metrics,
+                "outputs": {
+                    f: sha256_file(out / "model" / f)
+                    for f in ("model.safetensors", "config.json", "normalizer.json")
+                },
+            },
+        )
+        plot_curves(out / "metrics.jsonl", out / "curves.png")
+        _print_summary(metrics, out)
+    if world > 1:
+        dist.destroy_process_group()
+    return out
+
+
+def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict[str, Any]:
+    cfg = trainer.cfg
+    metrics: dict[str, Any] = {}
+    columns = (
+        TextColumn("[bold]train"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("loss {task.fields[loss]}"),
+        TextColumn("{task.fields[rate]} samples/s"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, disable=rank != 0) as progress:
+        bar = progress.add_task("train", total=cfg.steps, completed=start_step, loss="-", rate="-")
+        tick, losses = time.perf_counter(), []
+        for step in range(start_step, cfg.steps):
+            losses.append(trainer.update_step(step))
+            done = step + 1
+            if done % max(1, cfg.eval_every // 5) == 0 or done == cfg.steps:
+                rate = len(losses) * cfg.batch_size / (time.perf_counter() - tick)
+                row = {
+                    "step": done,
+                    "train_loss": float(np.mean(losses)),
+                    "lr": trainer.lr_at(step),
+                    "samples_per_s": rate,
+                }
+                progress.update(bar, loss=f"{row['train_loss']:.3f}", rate=f"{rate:.0f}")
+                if rank == 0:
+                    if done % cfg.eval_every == 0 or done == cfg.steps:
+                        metrics = trainer.evaluate()
+                        row.update(metrics)
+                    _append(out / "metrics.jsonl", row)
+                tick, losses = time.perf_counter(), []
+            if rank == 0 and done % cfg.save_every == 0 and done < cfg.steps:
+                save_checkpoint(trainer, out, done)
+            progress.advance(bar)
+    return metrics
+
+
+def save_checkpoint(trainer: Trainer, out: Path, step: int) -> None:
+    """The model folder, then the resume state that points at it."""
+    save_planner(out / "model", trainer.model, trainer.normalizer)
+    save_resume(out / "resume", trainer.optimizer, step)
+
+
+def _append(path: Path, row: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log lines written after the checkpoint a resumed run starts from."""
+    if path.exists():
+        rows = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= step]
+        path.write_text("".join(r + "\n" for r in rows))
+
+
+def plot_curves(log_path: Path, png: Path) -> None:
+    """Training and validation loss, and validation joint error, against steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in log_path.read_text().splitlines() if line]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.2))
+    ax1.plot([r["step"] for r in rows], [r["train_loss"] for r in rows], label="train")
+    val = [r for r in rows if "val_loss" in r]
+    if val:
+        ax1.plot([r["step"] for r in val], [r["val_loss"] for r in val], "o-", label="validation")
+        ax2.plot([r["step"] for r in val], [r["val_joint_mae_rad"] for r in val], "o-", color="C2")
+    ax1.set(xlabel="step", ylabel="flow-matching loss", yscale="log")
+    ax1.legend()
+    ax2.set(xlabel="step", ylabel="validation joint error (rad / step)")
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+
+
+def _print_summary(metrics: dict[str, Any], out: Path) -> None:
+    console = Console()
+    if metrics.get("val_per_task"):
+        table = Table(title=f"validation action error, {out}")
+        for col in ("task", "joint MAE (rad)", "gripper MAE"):
+            table.add_column(col, justify="left" if col == "task" else "right")
+        for task, r in metrics["val_per_task"].items():
+            table.add_row(task, f"{r['joint_mae_rad']:.4f}", f"{r['gripper_mae']:.3f}")
+        console.print(table)
+    console.print(f"checkpoint: {out / 'model'}   curves: {out / 'curves.png'}")

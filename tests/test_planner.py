@@ -1,0 +1,258 @@
+"""The Flow-Planner: shapes, flow matching, time-shift indices, training, checkpoints, resume, DDP."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from dsdyn.io.checkpoints import CheckpointError, load_planner, save_planner
+from dsdyn.io.planner_data import PlannerData, build_cache, shift_indices
+from dsdyn.models.normalizer import Normalizer
+from dsdyn.models.planner import VARIANTS, FlowPlanner, PlannerConfig
+from dsdyn.models.policy import PlannerPolicy
+from dsdyn.stages import train_planner
+from dsdyn.stages.train_planner import Trainer
+
+SMALL = PlannerConfig(
+    conv_width=8, dim=32, tokens_side=2, prefix_layers=1, expert_layers=1, heads=2, horizon=5
+)
+
+
+def _inputs(cfg, b=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    rgb = torch.rand(b, 2, 3, 64, 64, generator=g)
+    motion = torch.rand(b, 2, cfg.motion_channels, 64, 64, generator=g) if cfg.motion_channels else None
+    text = torch.randint(1, cfg.vocab_size, (b, cfg.max_text), generator=g)
+    mask = torch.arange(cfg.max_text)[None].expand(b, -1) < 5
+    return rgb, motion, torch.randn(b, 8, generator=g), text, mask
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_has_the_right_shapes(variant):
+    cfg = replace(SMALL, variant=variant)
+    model = FlowPlanner(cfg)
+    rgb, motion, state, text, mask = _inputs(cfg)
+    tokens = model.encode_images(rgb, motion)
+    streams = 1 if variant == "no-flow" else 2
+    assert tokens.shape == (3, streams * 2 * 4, 32)
+    prefix, pad = model.encode_prefix(tokens, state, text, mask)
+    assert prefix.shape == (3, tokens.shape[1] + cfg.max_text + 1, 32) and pad.shape == prefix.shape[:2]
+    assert pad[:, tokens.shape[1] + 5 : -1].all() and not pad[:, :5].any()
+    chunk = model.sample(prefix, pad, torch.randn(3, 5, 8))
+    assert chunk.shape == (3, 5, 8) and torch.isfinite(chunk).all()
+    assert model.loss(prefix, pad, torch.randn(3, 5, 8)).item() > 0
+
+
+def test_motion_stream_is_required_where_the_variant_has_one():
+    with pytest.raises(ValueError, match="needs a motion input"):
+        FlowPlanner(SMALL).encode_images(torch.rand(1, 2, 3, 64, 64), None)
+
+
+def test_sampling_with_the_true_velocity_recovers_the_chunk():
+    """On straight flow-matching paths the true velocity is (x_t - a) / t, so Euler lands on a."""
+    model = FlowPlanner(SMALL)
+    target = torch.randn(2, 5, 8)
+    model.velocity = lambda x, t, prefix, pad: (x - target) / t[:, None, None]
+    out = model.sample(
+        torch.zeros(2, 1, 32), torch.zeros(2, 1, dtype=torch.bool), torch.randn(2, 5, 8), steps=10
+    )
+    assert torch.allclose(out, target, atol=1e-5)
+
+
+def test_time_shift_indices_on_a_known_episode():
+    state_step, chunk, valid = shift_indices(
+        np.array([0, 5, 8, 9]), np.array([10, 10, 10, 10]), np.array([2, 3, 2, 0]), 4
+    )
+    assert state_step.tolist() == [2, 8, 9, 9]
+    assert chunk.tolist() == [[2, 3, 4, 5], [8, 9, 9, 9], [9, 9, 9, 9], [9, 9, 9, 9]]
+    assert valid.tolist() == [[1, 1, 1, 1], [1, 1, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0]]
+
+
+def test_training_batches_take_state_and_chunk_from_the_shifted_step(debug_planner_cfg):
+    cfg = debug_planner_cfg
+    folder = build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
+    data = PlannerData.open(folder)
+    trainer = Trainer(cfg, data, 0, 1)
+    ep = data.episodes[0]
+    rows = np.array([ep["start"] + 3, ep["start"] + ep["length"] - 2])
+    batch = trainer.batch(rows, np.array([2, 2]))
+    want_state = data.state[ep["start"] + 5]
+    assert torch.allclose(batch.state[0], trainer.normalizer.state(torch.from_numpy(np.array(want_state))))
+    assert np.array_equal(
+        batch.raw_actions[0], data.action[ep["start"] + 5 : ep["start"] + 5 + cfg.model.horizon]
+    )
+    last = ep["start"] + ep["length"] - 1  # shift clipped to the last step; beyond it the arm holds
+    assert np.array_equal(batch.raw_actions[1, 0], data.action[last])
+    assert (
+        not batch.raw_actions[1, 1:, :7].any() and (batch.raw_actions[1, 1:, 7] == data.action[last, 7]).all()
+    )
+    assert torch.equal(
+        batch.rgb[0], torch.from_numpy(np.array(data.rgb[rows[0]])).permute(0, 3, 1, 2).float() / 255
+    )
+
+
+def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
+    torch.manual_seed(0)
+    model = FlowPlanner(SMALL)
+    norm = Normalizer.fit(np.random.rand(20, 8), np.random.rand(20, 8))
+    save_planner(tmp_path / "ckpt", model, norm)
+    loaded, norm2 = load_planner(tmp_path / "ckpt")
+    assert loaded.cfg == SMALL and np.array_equal(norm2.action_std, norm.action_std)
+    rgb, motion, state, text, mask = _inputs(SMALL)
+    with torch.no_grad():
+        a = model.encode_prefix(model.encode_images(rgb, motion), state, text, mask)[0]
+        b = loaded.encode_prefix(loaded.encode_images(rgb, motion), state, text, mask)[0]
+    assert torch.equal(a, b)
+
+
+def test_bad_checkpoints_are_one_line_errors(tmp_path):
+    with pytest.raises(CheckpointError, match="no planner checkpoint there; train one"):
+        load_planner(tmp_path / "none")
+    model = FlowPlanner(SMALL)
+    save_planner(tmp_path / "ckpt", model, Normalizer.fit(np.zeros((2, 8)), np.zeros((2, 8))))
+    config = json.loads((tmp_path / "ckpt/config.json").read_text())
+    (tmp_path / "ckpt/config.json").write_text(json.dumps(config | {"dim": 48}))
+    with pytest.raises(CheckpointError, match="does not match its config.json") as err:
+        load_planner(tmp_path / "ckpt")
+    assert "\n" not in str(err.value)
+    (tmp_path / "ckpt/normalizer.json").unlink()
+    with pytest.raises(CheckpointError, match="missing normalizer.json"):
+        load_planner(tmp_path / "ckpt")
+
+
+def _weights(out):
+    model, _ = load_planner(out)
+    return model.state_dict()
+
+
+def test_training_writes_a_complete_run_and_learns(debug_planner_cfg, tmp_path):
+    """After 400 debug steps, sampled chunks are much closer to the expert's than an untrained model's,
+    and closer than always predicting the mean action."""
+    cfg = replace(
+        debug_planner_cfg,
+        out=tmp_path / "run",
+        steps=400,
+        batch_size=16,
+        lr=2e-3,
+        eval_every=100,
+        save_every=1000,
+        val_fraction=0,
+    )
+    out = train_planner.run(cfg)
+    for name in ("config.json", "manifest.json", "metrics.jsonl", "curves.png", "model/model.safetensors"):
+        assert (out / name).is_file(), name
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["step"] == 400 and rows[-1]["train_loss"] < 0.6 * rows[0]["train_loss"]
+
+    model, norm = load_planner(out)
+    data = PlannerData.open(
+        build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
+    )
+    trainer = Trainer(replace(cfg, val_fraction=0), data, 0, 1)
+    rows = np.random.default_rng(0).choice(len(data.step), 64, replace=False)
+    batch = trainer.batch(rows, np.zeros(64, int))
+
+    def chunk_error(m):
+        with torch.no_grad():
+            prefix, pad = m.encode_prefix(
+                m.encode_images(batch.rgb, batch.motion), batch.state, batch.text, batch.text_mask
+            )
+            pred = norm.unaction(
+                m.sample(
+                    prefix, pad, torch.randn(batch.actions.shape, generator=torch.Generator().manual_seed(1))
+                )
+            )
+        return float(np.abs(pred.numpy() - batch.raw_actions)[..., :7].mean())
+
+    torch.manual_seed(123)
+    untrained = FlowPlanner(model.cfg)
+    trained_error = chunk_error(model)
+    assert trained_error < 0.5 * chunk_error(untrained)
+    assert trained_error < 0.8 * float(np.abs(norm.action_mean[:7] - batch.raw_actions[..., :7]).mean())
+
+
+def test_resume_after_a_kill_matches_an_uninterrupted_run(debug_planner_cfg, tmp_path, monkeypatch):
+    cfg = replace(debug_planner_cfg, steps=20, save_every=10, eval_every=10)
+    whole = train_planner.run(replace(cfg, out=tmp_path / "whole"))
+
+    real = Trainer.update_step
+
+    def killed(self, step):
+        if step == 15:
+            raise KeyboardInterrupt
+        return real(self, step)
+
+    monkeypatch.setattr(Trainer, "update_step", killed)
+    with pytest.raises(KeyboardInterrupt):
+        train_planner.run(replace(cfg, out=tmp_path / "killed"))
+    assert not (tmp_path / "killed/manifest.json").exists()
+    monkeypatch.setattr(Trainer, "update_step", real)
+    train_planner.run(replace(cfg, out=tmp_path / "killed", resume=True))
+    a, b = _weights(whole), _weights(tmp_path / "killed")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    steps = [
+        json.loads(line)["step"] for line in (tmp_path / "killed/metrics.jsonl").read_text().splitlines()
+    ]
+    assert steps == sorted(set(steps))
+
+
+def test_existing_output_is_refused(debug_planner_cfg, tmp_path):
+    out = tmp_path / "exists"
+    out.mkdir()
+    (out / "x").write_text("x")
+    with pytest.raises(Exception, match="--overwrite"):
+        train_planner.run(replace(debug_planner_cfg, out=out))
+    with pytest.raises(Exception, match="not a flow dataset|no manifest.json"):
+        train_planner.run(replace(debug_planner_cfg, out=tmp_path / "new", data=(tmp_path,)))
+
+
+def test_policy_infer_returns_a_chunk_and_timings(debug_planner_cfg, tmp_path):
+    out = train_planner.run(replace(debug_planner_cfg, out=tmp_path / "p", steps=2, eval_every=2))
+    policy = PlannerPolicy(*load_planner(out))
+    result = policy.infer(policy.blank_obs())
+    assert result["actions"].shape == (debug_planner_cfg.model.horizon, 8)
+    assert {"encoders", "prefix", "decode", "euler_step_mean", "total"} <= set(result["timing_ms"])
+    assert policy.cfg.flow_quality == "ultrafast" and policy.cfg.flow_stride == 4  # taken from the data
+
+
+def test_torchrun_with_two_processes(debug_planner_cfg, tmp_path):
+    torchrun = shutil.which("torchrun", path=os.path.dirname(sys.executable))
+    assert torchrun, "torchrun comes with torch"
+    out = tmp_path / "ddp"
+    env = os.environ | {"DSDYN_DDP_BACKEND": "gloo", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [
+            torchrun,
+            "--nproc-per-node",
+            "2",
+            "--master-port",
+            "29517",
+            "-m",
+            "dsdyn",
+            "train-planner",
+            "--data",
+            str(debug_planner_cfg.data[0]),
+            "--out",
+            str(out),
+            "--preset",
+            "debug",
+            "--steps",
+            "6",
+            "--cache-dir",
+            str(debug_planner_cfg.cache_dir),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["world_size"] == 2 and manifest["config"]["steps"] == 6
+    assert (out / "model" / "model.safetensors").is_file()
