@@ -17,10 +17,13 @@ setup: $(STAMP)
 quickstart: $(STAMP)
 	$(DSDYN) generate-demos --task conveyor_pick,rolling_ball --episodes 4 --out $(QS)/demos --workers 2 --overwrite
 	$(DSDYN) extract-flow --in $(QS)/demos --out $(QS)/flow --overwrite
+	$(DSDYN) train-planner --data $(QS)/flow --out artifacts/quickstart/planner --preset cpu --steps 300 \
+		--cache-dir $(QS)/cache --overwrite
 	@echo
 	@echo "Demonstrations are in $(QS)/demos/<task>/episode_*.mcap, their optical flow in $(QS)/flow/."
 	@echo "View them: open a file in Foxglove (https://app.foxglove.dev, 'Open local file'): cameras, robot"
 	@echo "state and actions in the demos; /flow/<camera>/preview (polar-mapped flow) in the flow files."
+	@echo "The planner checkpoint is artifacts/quickstart/planner/model (curves: artifacts/quickstart/planner/curves.png)."
 
 ## The default test suite (under 10 minutes on 2 cores); CI runs exactly this.
 test: $(STAMP)
@@ -38,6 +41,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/demo_generation.py
 	$(PY) benchmarks/expert_success.py
 	$(PY) benchmarks/flow_speed.py
+	$(PY) benchmarks/planner_speed.py
 
 clean:
-	rm -rf $(QS) .pytest_cache
+	rm -rf $(QS) artifacts/quickstart .pytest_cache

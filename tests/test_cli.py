@@ -76,3 +76,14 @@ def test_bad_input_is_one_clear_line_and_exit_1(tmp_path):
         [sys.executable, "-m", "dsdyn", "info", str(tmp_path)], capture_output=True, text=True
     )
     assert proc.returncode == 1 and "no manifest.json" in proc.stderr
+
+
+def test_train_planner_bad_options_are_clear(tmp_path):
+    result = runner.invoke(app, ["train-planner", "--data", str(tmp_path), "--variant", "no-flo"])
+    assert result.exit_code != 0 and "Did you mean 'no-flow'" in str(result.exception)
+    result = runner.invoke(app, ["train-planner", "--data", str(tmp_path), "--preset", "tiny"])
+    assert "unknown preset 'tiny'" in str(result.exception)
+    result = runner.invoke(
+        app, ["train-planner", "--data", str(tmp_path), "--preset", "debug", "--out", str(tmp_path / "o")]
+    )
+    assert "no manifest.json" in str(result.exception) and not (tmp_path / "o").exists()

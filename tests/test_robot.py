@@ -1,6 +1,7 @@
 """Our Panda: its kinematics are Franka's published DH chain; the Menagerie option fails clearly."""
 
 import math
+import os
 
 import mujoco
 import numpy as np
@@ -57,3 +58,29 @@ def test_menagerie_without_the_package_is_a_clear_error(tmp_path, monkeypatch):
         ROBOTS["menagerie"].build()
     with pytest.raises(Exception, match="Did you mean 'panda'"):
         robot_model("pandas")
+
+
+@pytest.mark.skipif(not os.environ.get("MENAGERIE_ROOT"), reason="needs MENAGERIE_ROOT (franka_emika_panda/)")
+def test_menagerie_panda_has_our_kinematics_and_runs_a_task():
+    """With the Menagerie model available: its TCP matches our DH model's, and an expert succeeds on it."""
+    from dsdyn.dynbench.env import DynBenchEnv
+
+    ours, theirs = build_model("", "", ROBOTS["panda"]), build_model("", "", ROBOTS["menagerie"])
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        q = rng.uniform(S.JOINT_LOWER, S.JOINT_UPPER)
+        tcp = []
+        for model in (ours, theirs):
+            data = mujoco.MjData(model)
+            data.qpos[[model.jnt_qposadr[model.joint(f"joint{i}").id] for i in range(1, 8)]] = q
+            mujoco.mj_kinematics(model, data)
+            tcp.append(data.site_xpos[model.site("tcp").id].copy())
+        assert np.allclose(*tcp, atol=1e-6)
+    env = DynBenchEnv("conveyor_pick", robot="menagerie", cameras=())
+    env.reset(seed=0)
+    expert = env.expert()
+    for _ in range(env.task.time_limit):
+        _, _, terminated, truncated, _ = env.step(env.expert_action(expert))
+        if terminated or truncated:
+            break
+    assert terminated
