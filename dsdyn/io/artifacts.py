@@ -79,6 +79,18 @@ def prepare_output(out: Path, *, overwrite: bool, resume: bool, what: str) -> No
     out.mkdir(parents=True, exist_ok=True)
 
 
+def begin_output(out: Path, cfg: Any, *, run_options: tuple[str, ...], what: str) -> dict[str, Any]:
+    """Open a stage's output folder: refuse or clear it as told, check a resume matches, write
+    config.json, and remove any old manifest (the folder is incomplete until the new one lands).
+    Returns the settings written."""
+    prepare_output(out, overwrite=cfg.overwrite, resume=cfg.resume, what=what)
+    settings = config_dict(cfg)
+    check_resumable(out, settings, run_options)
+    write_json_atomic(Path(out) / CONFIG, settings)
+    (Path(out) / MANIFEST).unlink(missing_ok=True)
+    return settings
+
+
 def config_dict(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(cfg), default=_jsonable))
 

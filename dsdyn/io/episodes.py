@@ -232,24 +232,30 @@ def _open_reader(path: Path, profile: str = PROFILE):
     return f, reader
 
 
+def read_meta_and_summary(
+    path: Path, profile: str, prefix: str, schema: str, fix: str
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The JSON `<prefix>/meta` and `<prefix>/summary` messages of a file, checked: a missing meta
+    or wrong schema is a foreign file, a missing summary a truncated one; `fix` says what to run."""
+    f, reader = _open_reader(path, profile)
+    found: dict[str, Any] = {}
+    with f:
+        try:
+            for _, channel, message in reader.iter_messages(topics=[f"{prefix}/meta", f"{prefix}/summary"]):
+                found[channel.topic] = json.loads(message.data)
+        except (McapError, ValueError, EOFError) as exc:
+            raise EpisodeError(f"{path}: corrupted file ({exc}); {fix}") from exc
+    meta, summary = found.get(f"{prefix}/meta"), found.get(f"{prefix}/summary")
+    if meta is None or meta.get("schema") != schema:
+        raise EpisodeError(f"{path}: not a {schema} file (no or wrong {prefix}/meta)")
+    if summary is None:
+        raise EpisodeError(f"{path}: truncated file (no {prefix}/summary); {fix}")
+    return meta, summary
+
+
 def read_summary(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """Episode metadata and summary only, without decoding frames (cheap validity check)."""
-    f, reader = _open_reader(path)
-    with f:
-        meta, summary = None, None
-        try:
-            for _, channel, message in reader.iter_messages(topics=["/episode/meta", "/episode/summary"]):
-                if channel.topic == "/episode/meta":
-                    meta = json.loads(message.data)
-                else:
-                    summary = json.loads(message.data)
-        except (McapError, ValueError, EOFError) as exc:
-            raise EpisodeError(f"{path}: corrupted episode ({exc}); regenerate it with --resume") from exc
-    if meta is None or meta.get("schema") != SCHEMA:
-        raise EpisodeError(f"{path}: not a {SCHEMA} episode (no or wrong /episode/meta)")
-    if summary is None:
-        raise EpisodeError(f"{path}: truncated episode (no /episode/summary); regenerate it with --resume")
-    return meta, summary
+    return read_meta_and_summary(path, PROFILE, "/episode", SCHEMA, "regenerate it with --resume")
 
 
 def topic_counts(path: Path) -> dict[str, int]:

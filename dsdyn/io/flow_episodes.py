@@ -27,7 +27,14 @@ from mcap_protobuf.schema import register_schema
 
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import sha256_file, temp_sibling
-from dsdyn.io.episodes import Episode, EpisodeError, _open_reader, encode_image, read_episode
+from dsdyn.io.episodes import (
+    Episode,
+    EpisodeError,
+    _open_reader,
+    encode_image,
+    read_episode,
+    read_meta_and_summary,
+)
 
 FLOW_SCHEMA = "dsdyn.flow/1"
 FLOW_PROFILE = "dsdyn.flow"
@@ -91,24 +98,7 @@ def preview_images(flow: np.ndarray, max_speed: float) -> list[bytes]:
 
 def read_flow_meta(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """Metadata and summary of a flow episode (raises EpisodeError for a bad file)."""
-    f, reader = _open_reader(path, FLOW_PROFILE)
-    meta = summary = None
-    with f:
-        try:
-            for _, channel, message in reader.iter_messages(topics=["/flow/meta", "/flow/summary"]):
-                if channel.topic == "/flow/meta":
-                    meta = json.loads(message.data)
-                else:
-                    summary = json.loads(message.data)
-        except (McapError, ValueError, EOFError) as exc:
-            raise EpisodeError(
-                f"{path}: corrupted flow episode ({exc}); re-run extract-flow --resume"
-            ) from exc
-    if meta is None or meta.get("schema") != FLOW_SCHEMA:
-        raise EpisodeError(f"{path}: not a {FLOW_SCHEMA} episode")
-    if summary is None:
-        raise EpisodeError(f"{path}: truncated flow episode (no summary); re-run extract-flow --resume")
-    return meta, summary
+    return read_meta_and_summary(path, FLOW_PROFILE, "/flow", FLOW_SCHEMA, "re-run extract-flow --resume")
 
 
 def read_flow(path: Path, cameras: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:

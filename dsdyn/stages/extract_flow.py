@@ -15,11 +15,9 @@ from dsdyn.configs.extract_flow import RUN_OPTIONS, ExtractFlowConfig
 from dsdyn.errors import DsdynError
 from dsdyn.flow.backends import FlowSpec, make_flow
 from dsdyn.io.artifacts import (
-    CONFIG,
     MANIFEST,
-    check_resumable,
+    begin_output,
     config_dict,
-    prepare_output,
     provenance,
     sha256_file,
     write_json_atomic,
@@ -104,11 +102,7 @@ def run(cfg: ExtractFlowConfig) -> Path:
         raise DsdynError(
             f"{source_root} has no camera {', '.join(missing)} (it has {', '.join(sorted(available))})"
         )
-    prepare_output(out, overwrite=cfg.overwrite, resume=cfg.resume, what="flow extraction")
-    settings = config_dict(cfg)
-    check_resumable(out, settings, RUN_OPTIONS)
-    write_json_atomic(out / CONFIG, settings)
-    (out / MANIFEST).unlink(missing_ok=True)
+    settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="flow extraction")
 
     entries: dict[str, dict[str, Any]] = {}
     todo = []

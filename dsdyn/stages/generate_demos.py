@@ -17,11 +17,8 @@ from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
-    CONFIG,
     MANIFEST,
-    check_resumable,
-    config_dict,
-    prepare_output,
+    begin_output,
     provenance,
     sha256_file,
     write_json_atomic,
@@ -138,11 +135,7 @@ def run(cfg: GenerateDemosConfig) -> Path:
     if cfg.episodes < 1:
         raise DsdynError("--episodes must be at least 1")
     out = Path(cfg.out)
-    prepare_output(out, overwrite=cfg.overwrite, resume=cfg.resume, what="demo generation")
-    settings = config_dict(cfg)
-    check_resumable(out, settings, RUN_OPTIONS)
-    write_json_atomic(out / CONFIG, settings)
-    (out / MANIFEST).unlink(missing_ok=True)  # the folder is incomplete until the new manifest lands
+    settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="demo generation")
 
     entries: dict[str, dict[str, Any]] = {}
     todo = []

@@ -27,11 +27,9 @@ from rich.table import Table
 from dsdyn.configs.train_planner import RUN_OPTIONS, TrainPlannerConfig
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
-    CONFIG,
     MANIFEST,
-    check_resumable,
+    begin_output,
     config_dict,
-    prepare_output,
     provenance,
     sha256_file,
     write_json_atomic,
@@ -240,10 +238,7 @@ def run(cfg: TrainPlannerConfig) -> Path:
         raise DsdynError("--device cuda asked for, but torch sees no GPU; use --device cpu")
     settings = config_dict(cfg)
     if rank == 0:
-        prepare_output(out, overwrite=cfg.overwrite, resume=cfg.resume, what="training")
-        check_resumable(out, settings, RUN_OPTIONS)
-        write_json_atomic(out / CONFIG, settings)
-        (out / MANIFEST).unlink(missing_ok=True)
+        begin_output(out, cfg, run_options=RUN_OPTIONS, what="training")
     cache = (tuple(cfg.data), cfg.model.cameras, cfg.cache_dir, cfg.include_failed, cfg.model.flow_max_speed)
     if rank == 0:
         build_cache(*cache)
