@@ -37,25 +37,37 @@ SCHEMA = "dsdyn.episode/1"
 PROFILE = "dsdyn"
 STATE_KEYS = ("qpos", "qtarget", "gripper", "gripper_cmd", "ee_pos", "ee_quat")
 _NS = 1_000_000_000
+_ARRAY = {"type": "array", "items": {"type": "number"}}
 _JSON_SCHEMAS = {
-    "/robot/state": {"type": "object", "properties": {k: {"type": "array"} for k in ("step", *STATE_KEYS)}},
-    "/action": {"type": "object", "properties": {"step": {"type": "integer"}, "action": {"type": "array"}}},
+    "/robot/state": {
+        "type": "object",
+        "properties": {"step": {"type": "integer"}, **{k: _ARRAY for k in STATE_KEYS}},
+    },
+    "/action": {"type": "object", "properties": {"step": {"type": "integer"}, "action": _ARRAY}},
     "/object/state": {
         "type": "object",
         "properties": {
             "step": {"type": "integer"},
-            "privileged": {"type": "array"},
+            "privileged": _ARRAY,
             "success": {"type": "boolean"},
-            "diagnostics": {"type": "object"},
+            "diagnostics": {"type": "object", "additionalProperties": {"type": "number"}},
         },
     },
     "/episode/meta": {
         "type": "object",
-        "properties": {"task": {"type": "string"}, "seed": {"type": "integer"}},
+        "properties": {
+            "task": {"type": "string"},
+            "seed": {"type": "integer"},
+            "instruction": {"type": "string"},
+        },
     },
     "/episode/summary": {
         "type": "object",
-        "properties": {"steps": {"type": "integer"}, "success": {"type": "boolean"}},
+        "properties": {
+            "steps": {"type": "integer"},
+            "success": {"type": "boolean"},
+            "ended_by": {"type": "string"},
+        },
     },
 }
 

@@ -13,6 +13,7 @@ from rich.table import Table
 
 import dsdyn
 from dsdyn.configs.generate_demos import RUN_OPTIONS, GenerateDemosConfig
+from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.errors import DsdynError
@@ -62,7 +63,7 @@ def record_episode(env: DynBenchEnv, job: Job, path: Path, image_format: str) ->
         "cameras": list(env.cameras),
         "image_size": env.image_size,
         "robot": env.robot.name,
-        "control_hz": 30,
+        "control_hz": S.CONTROL_HZ,
         "time_limit": env.task.time_limit,
         "dsdyn": dsdyn.__version__,
     }
