@@ -58,12 +58,13 @@ class MobilePour(Task):
             + handle
             + "</body>"
         )
-        # "Water": slippery balls (their low friction wins every contact, through priority), so they
-        # flow out of the tilted cup instead of jamming against its walls and each other.
+        # "Water": frictionless balls (condim 1 wins every contact of theirs, through priority), so
+        # they flow out of the tilted cup instead of jamming against its walls and each other, and
+        # the solver has one row per contact instead of three (half the cost of a control step).
         balls = "".join(
             scene.free_ball(f"ball{i}", BALL_RADIUS, "0.2 0.6 1 1", mass=0.003).replace(
                 'condim="6" friction="1 0.005 0.00002"',
-                'condim="3" friction="0.05 0.001 0.00001" priority="1"',
+                'condim="1" friction="0.05 0.001 0.00001" priority="1"',
             )
             for i in range(N_BALLS)
         )

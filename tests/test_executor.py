@@ -1,0 +1,113 @@
+"""Chunk execution under simulated latency: which chunk's action runs at each step, per scheme."""
+
+import numpy as np
+import pytest
+
+from dsdyn.errors import DsdynError
+from dsdyn.flow import FlowSpec, make_flow
+from dsdyn.io import read_episode
+from dsdyn.runtime.executor import ChunkExecutor, Schedule
+from dsdyn.runtime.live_flow import LiveFlow
+
+H = 8
+HOLD = np.full(8, -1.0, np.float32)
+
+
+def run(scheme, delay, horizon, steps=12):
+    """A fake policy writes its observation step and each action's index into the chunk."""
+    seen_pending = []
+
+    def policy(obs, pending):
+        seen_pending.append((obs["step"], pending[:, 0].tolist()))
+        chunk = np.zeros((H, 8), np.float32)
+        chunk[:, 0] = obs["step"]
+        chunk[:, 1] = np.arange(H)
+        return chunk
+
+    ex = ChunkExecutor(policy, Schedule(scheme, delay, horizon))
+    trace = []
+    for t in range(steps):
+        a = ex.act(t, {"step": t}, HOLD)
+        trace.append(None if a[0] == -1 else (int(a[0]), int(a[1])))
+    return trace, seen_pending, ex
+
+
+def test_naive_replaces_the_queue_with_a_stale_chunk():
+    trace, _, ex = run("naive", delay=2, horizon=4)
+    assert trace == [
+        None,
+        None,
+        (0, 0),
+        (0, 1),
+        (0, 2),
+        (0, 3),
+        (4, 0),
+        (4, 1),
+        (4, 2),
+        (4, 3),
+        (8, 0),
+        (8, 1),
+    ]
+    assert ex.holds == 2
+
+
+def test_future_hands_the_policy_the_actions_still_to_run():
+    trace, pending, _ = run("future", delay=2, horizon=4)
+    assert trace[:8] == [None, None, (0, 0), (0, 1), (0, 2), (0, 3), (4, 0), (4, 1)]
+    # At step 4 the chunk from obs 0 still has to run its actions 2 and 3 (obs field 0) before arrival.
+    assert pending[0] == (0, []) and pending[1] == (4, [0.0, 0.0])
+
+
+def test_sync_holds_while_thinking():
+    trace, _, ex = run("sync", delay=2, horizon=4)
+    assert trace == [None, None, (0, 0), (0, 1), (0, 2), (0, 3), None, None, (6, 0), (6, 1), (6, 2), (6, 3)]
+    assert ex.holds == 4
+
+
+def test_streaming_drops_the_stale_prefix():
+    trace, _, _ = run("streaming", delay=2, horizon=4)
+    assert trace == [
+        None,
+        None,
+        (0, 2),
+        (0, 3),
+        (2, 2),
+        (2, 3),
+        (4, 2),
+        (4, 3),
+        (6, 2),
+        (6, 3),
+        (8, 2),
+        (8, 3),
+    ]
+
+
+@pytest.mark.parametrize("scheme", ["sync", "naive", "future", "streaming"])
+def test_without_latency_every_scheme_acts_from_the_first_step(scheme):
+    trace, _, ex = run(scheme, delay=0, horizon=3, steps=7)
+    assert None not in trace and ex.holds == 0
+    expected = {"streaming": [(t, 0) for t in range(7)]}.get(
+        scheme, [(0, 0), (0, 1), (0, 2), (3, 0), (3, 1), (3, 2), (6, 0)]
+    )
+    assert trace == expected
+
+
+def test_bad_schedules_and_chunks_are_clear_errors():
+    with pytest.raises(DsdynError, match="Did you mean 'naive'"):
+        Schedule("naiv")
+    with pytest.raises(DsdynError, match="horizon of at least"):
+        Schedule("naive", delay=5, horizon=3)
+    ex = ChunkExecutor(lambda obs, pending: np.zeros((2, 8)), Schedule("naive", 0, 4))
+    with pytest.raises(DsdynError, match="chunk of shape"):
+        ex.act(0, {}, HOLD)
+    nan = ChunkExecutor(lambda obs, pending: np.full((8, 8), np.nan), Schedule("naive", 0, 4))
+    with pytest.raises(DsdynError, match="non-finite"):
+        nan.act(0, {}, HOLD)
+
+
+def test_live_flow_matches_extract_flow(tiny_dataset):
+    episode = read_episode(next(tiny_dataset.rglob("*.mcap")))
+    spec = FlowSpec()
+    live = LiveFlow(spec, ("front",))
+    streamed = np.stack([live.update({"front": frame})["front"] for frame in episode.images["front"]])
+    assert np.array_equal(streamed, make_flow(spec).sequence(episode.images["front"]))
