@@ -124,3 +124,8 @@ def test_cli_extract_flow_and_info(tiny_dataset, tmp_path):
         and "stride 2" in result.output
         and "dynamic_drop" in result.output
     )
+
+
+def test_a_flow_dataset_given_as_demos_is_named(tiny_flow, tmp_path):
+    with pytest.raises(DsdynError, match="not a demonstration dataset.*dsdyn generate-demos"):
+        extract_flow.run(ExtractFlowConfig(input=tiny_flow, out=tmp_path / "z"))

@@ -91,6 +91,21 @@ def begin_output(out: Path, cfg: Any, *, run_options: tuple[str, ...], what: str
     return settings
 
 
+def load_manifest(root: Path, schema: str, what: str, command: str) -> dict[str, Any]:
+    """A finished stage's manifest, checked to be of `schema`; otherwise one line saying what to run."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise DsdynError(
+            f"{root}: no manifest.json (not a {what}, or its run did not finish); run or resume `{command}`"
+        )
+    manifest = json.loads(path.read_text())
+    if manifest.get("schema") != schema:
+        raise DsdynError(
+            f"{root}: not a {what} (schema {manifest.get('schema')!r}); give the output of `{command}`"
+        )
+    return manifest
+
+
 def config_dict(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(cfg), default=_jsonable))
 

@@ -31,7 +31,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
 from dsdyn.errors import DsdynError
-from dsdyn.io.artifacts import temp_sibling
+from dsdyn.io.artifacts import load_manifest, temp_sibling
 
 SCHEMA = "dsdyn.episode/1"
 PROFILE = "dsdyn"
@@ -358,13 +358,7 @@ def read_episode(path: Path, cameras: tuple[str, ...] | None = None, images: boo
 
 def load_dataset_manifest(root: Path) -> dict[str, Any]:
     """The manifest of a dataset folder written by generate-demos."""
-    path = Path(root) / "manifest.json"
-    if not path.is_file():
-        raise DsdynError(
-            f"{root}: no manifest.json (not a dataset, or its generation did not finish); "
-            "run or resume `dsdyn generate-demos`"
-        )
-    return json.loads(path.read_text())
+    return load_manifest(root, "dsdyn.demos/1", "demonstration dataset", "dsdyn generate-demos")
 
 
 def iter_episodes(

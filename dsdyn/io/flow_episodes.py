@@ -25,8 +25,7 @@ from mcap.exceptions import McapError
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
-from dsdyn.errors import DsdynError
-from dsdyn.io.artifacts import sha256_file, temp_sibling
+from dsdyn.io.artifacts import load_manifest, sha256_file, temp_sibling
 from dsdyn.io.episodes import (
     Episode,
     EpisodeError,
@@ -155,19 +154,8 @@ def read_flow_episode(
 
 
 def load_flow_manifest(root: Path) -> dict[str, Any]:
-    path = Path(root) / "manifest.json"
-    if not path.is_file():
-        raise DsdynError(
-            f"{root}: no manifest.json (not a flow dataset, or extraction did not finish); "
-            "run or resume `dsdyn extract-flow`"
-        )
-    manifest = json.loads(path.read_text())
-    if manifest.get("schema") != "dsdyn.flowset/1":
-        raise DsdynError(
-            f"{root}: not a flow dataset (schema {manifest.get('schema')!r}); point --data at "
-            "the output of `dsdyn extract-flow`"
-        )
-    return manifest
+    """The manifest of a flow dataset written by extract-flow."""
+    return load_manifest(root, "dsdyn.flowset/1", "flow dataset", "dsdyn extract-flow")
 
 
 def iter_flow_episodes(root: Path, include_failed: bool = False, **kwargs) -> Iterator[Episode]:
