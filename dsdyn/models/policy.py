@@ -36,9 +36,10 @@ class PlannerPolicy:
         self.cfg = model.cfg
         self.normalizer = normalizer
         self.device = torch.device(device)
+        self.generator = torch.Generator(device=self.device)
         if warmup:  # the first call pays for lazy initialisation; keep it out of measured latencies
             self.infer(self.blank_obs())
-        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.generator.manual_seed(seed)
 
     def blank_obs(self) -> dict:
         """An all-zero observation of the right shapes (for warm-up and tests)."""
@@ -83,8 +84,7 @@ class PlannerPolicy:
             tokens = self.model.encode_images(rgb_input(images), motion)
         with self._clock(timing, "prefix"):
             prefix, pad = self.model.encode_prefix(tokens, state, ids, mask)
-        generator = getattr(self, "generator", None)
-        noise = torch.randn((1, cfg.horizon, cfg.action_dim), generator=generator, device=dev)
+        noise = torch.randn((1, cfg.horizon, cfg.action_dim), generator=self.generator, device=dev)
         steps: list[float] = []
         last = [time.perf_counter()]
 

@@ -35,6 +35,7 @@ from dsdyn.io.artifacts import (
     write_json_atomic,
 )
 from dsdyn.io.checkpoints import load_planner, load_resume, save_planner, save_resume
+from dsdyn.io.episodes import load_dataset_manifest
 from dsdyn.io.flow_episodes import load_flow_manifest
 from dsdyn.io.planner_data import PlannerData, build_cache, shift_indices
 from dsdyn.models.inputs import motion_input, rgb_input
@@ -201,13 +202,17 @@ class PlannerLoss(torch.nn.Module):
 
 
 def _with_flow_spec(model: PlannerConfig, data: tuple[Path, ...]) -> PlannerConfig:
-    """The planner takes its flow settings from the data, so the runtime computes flow as in training."""
-    specs = {json.dumps(load_flow_manifest(d)["config"]["flow"], sort_keys=True) for d in data}
-    if len(specs) > 1:
-        raise DsdynError("the --data datasets were extracted with different flow settings; use one setting")
+    """The planner takes its flow settings and image size from the data, so the runtime computes its
+    inputs as in training."""
+    manifests = [load_flow_manifest(d) for d in data]
+    specs = {json.dumps(m["config"]["flow"], sort_keys=True) for m in manifests}
+    sizes = {load_dataset_manifest(m["source"]["path"])["config"]["image_size"] for m in manifests}
+    if len(specs) > 1 or len(sizes) > 1:
+        raise DsdynError("the --data datasets differ in flow settings or image size; train on one kind")
     spec = json.loads(specs.pop())
     return replace(
         model,
+        image_size=sizes.pop(),
         flow_method=spec["method"],
         flow_quality=spec["quality"],
         flow_stride=spec["stride"],
@@ -244,7 +249,6 @@ def run(cfg: TrainPlannerConfig) -> Path:
         build_cache(*cache)
     _barrier(world)
     data = PlannerData.open(build_cache(*cache))
-    cfg = replace(cfg, model=replace(cfg.model, image_size=int(data.rgb.shape[-2])))
     trainer = Trainer(cfg, data, rank, world)
     start_step = 0
     if cfg.resume and (out / "resume" / "state.json").exists():
