@@ -256,3 +256,27 @@ def test_torchrun_with_two_processes(debug_planner_cfg, tmp_path):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["world_size"] == 2 and manifest["config"]["steps"] == 6
     assert (out / "model" / "model.safetensors").is_file()
+
+
+def test_rtc_mask_worked_values():
+    from dsdyn.models.planner import rtc_weights
+
+    assert rtc_weights(8, 2, 3).tolist() == pytest.approx([1, 1, 0.488, 0.189, 0.041, 0, 0, 0], abs=1e-3)
+    assert rtc_weights(10, 0, 5)[5:].sum() == 0 and rtc_weights(10, 0, 5)[0] < 1
+
+
+def test_rtc_guidance_pulls_the_frozen_prefix_to_the_previous_chunk():
+    from dsdyn.models.planner import Guidance, rtc_weights
+
+    torch.manual_seed(0)
+    model = FlowPlanner(replace(SMALL, horizon=8)).eval()
+    rgb, motion, state, text, mask = _inputs(model.cfg, b=4)
+    with torch.no_grad():
+        prefix, pad = model.encode_prefix(model.encode_images(rgb, motion), state, text, mask)
+    previous = torch.randn(4, 8, 8)
+    noise = torch.randn(4, 8, 8)
+    free = model.sample(prefix, pad, noise)
+    guided = model.sample(prefix, pad, noise, guide=Guidance(previous, rtc_weights(8, 2, 3)))
+    gap = lambda chunk, idx: (chunk[:, idx] - previous[:, idx]).abs().mean()  # noqa: E731
+    assert gap(guided, slice(0, 2)) < 0.3 * gap(free, slice(0, 2))
+    assert gap(guided, slice(5, 8)) > 0.5 * gap(free, slice(5, 8))  # unweighted tail stays free

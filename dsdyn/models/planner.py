@@ -217,7 +217,6 @@ class FlowPlanner(nn.Module):
         x_t = t[:, None, None] * noise + (1 - t[:, None, None]) * actions
         return F.mse_loss(self.velocity(x_t, t, prefix, pad), noise - actions)
 
-    @torch.no_grad()
     def sample(
         self,
         prefix: torch.Tensor,
@@ -225,13 +224,61 @@ class FlowPlanner(nn.Module):
         noise: torch.Tensor,
         steps: int | None = None,
         step_hook=None,
+        guide: Guidance | None = None,
     ) -> torch.Tensor:
-        """Integrate from noise (t = 1) to a chunk (t = 0) with Euler steps; returns (B, H, A)."""
+        """Integrate from noise (t = 1) to a chunk (t = 0) with Euler steps; returns (B, H, A).
+
+        With `guide`, each step is pulled toward a previous chunk (Real-Time Chunking inpainting).
+        """
         steps = steps or self.cfg.flow_steps
         x, dt = noise, -1.0 / steps
         for i in range(steps):
             t = torch.full((x.shape[0],), 1.0 + i * dt, device=x.device, dtype=x.dtype)
-            x = x + dt * self.velocity(x, t, prefix, pad)
+            if guide is None:
+                with torch.no_grad():
+                    v = self.velocity(x, t, prefix, pad)
+            else:
+                v = guide.velocity(self, x, t, prefix, pad)
+            x = (x + dt * v).detach()
             if step_hook is not None:
                 step_hook(i)
         return x
+
+
+def rtc_weights(horizon: int, delay: int, execute: int) -> torch.Tensor:
+    """Real-Time Chunking's soft mask over a chunk: 1 on the `delay` actions frozen to the previous
+    chunk, then an exponential fall to 0 at horizon - execute (beyond it the old chunk has no say).
+
+    W_i = 1 for i < d;  c (e^c - 1) / (e - 1) with c = (H - s - i) / (H - s - d + 1) for d <= i < H - s;
+    0 for i >= H - s, where s is the execution horizon.
+    """
+    i = torch.arange(horizon, dtype=torch.float64)
+    c = (horizon - execute - i) / (horizon - execute - delay + 1)
+    w = c * (torch.exp(c) - 1) / (math.e - 1)
+    w = torch.where(i < delay, torch.ones_like(w), w)
+    return torch.where(i >= horizon - execute, torch.zeros_like(w), w).float()
+
+
+@dataclass
+class Guidance:
+    """Pulls sampling toward `previous` (B, H, A), normalised and aligned to the new chunk's steps,
+    weighted by `weights` (H,); guidance weight clipped at `beta` (RTC, after Pokle et al.'s PiGDM)."""
+
+    previous: torch.Tensor
+    weights: torch.Tensor
+    beta: float = 5.0
+
+    def velocity(
+        self, model: FlowPlanner, x: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
+    ) -> torch.Tensor:
+        with torch.enable_grad():
+            x = x.detach().requires_grad_(True)
+            v = model.velocity(x, t, prefix, pad)
+            clean = x - t[:, None, None] * v  # one-step estimate of the chunk (t = 0)
+            error = (self.previous - clean) * self.weights.to(x)[None, :, None]
+            (pull,) = torch.autograd.grad(clean, x, grad_outputs=error)
+        tau = 1.0 - float(t[0])  # RTC's time runs the other way: 0 noise, 1 data
+        r2 = (1 - tau) ** 2 / (tau**2 + (1 - tau) ** 2)
+        weight = self.beta if tau <= 0 else min(self.beta, (1 - tau) / (tau * r2))
+        # x moves along -v as t falls, so subtracting the pull moves the estimate toward `previous`.
+        return (v - weight * pull).detach()
