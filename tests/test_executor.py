@@ -111,3 +111,23 @@ def test_live_flow_matches_extract_flow(tiny_dataset):
     live = LiveFlow(spec, ("front",))
     streamed = np.stack([live.update({"front": frame})["front"] for frame in episode.images["front"]])
     assert np.array_equal(streamed, make_flow(spec).sequence(episode.images["front"]))
+
+
+def test_rtc_runs_every_action_at_its_planned_step_and_hands_over_the_plan():
+    trace, pending, _ = run("rtc", delay=2, horizon=4)
+    assert trace == [
+        None,
+        None,
+        (0, 2),
+        (0, 3),
+        (0, 4),
+        (0, 5),
+        (4, 2),
+        (4, 3),
+        (4, 4),
+        (4, 5),
+        (8, 2),
+        (8, 3),
+    ]
+    # At step 4 the rest of chunk 0 (its actions 4..7) is the plan the new chunk inpaints toward.
+    assert pending[1] == (4, [0.0, 0.0, 0.0, 0.0])

@@ -280,3 +280,19 @@ def test_rtc_guidance_pulls_the_frozen_prefix_to_the_previous_chunk():
     gap = lambda chunk, idx: (chunk[:, idx] - previous[:, idx]).abs().mean()  # noqa: E731
     assert gap(guided, slice(0, 2)) < 0.3 * gap(free, slice(0, 2))
     assert gap(guided, slice(5, 8)) > 0.5 * gap(free, slice(5, 8))  # unweighted tail stays free
+
+
+def test_policy_rtc_freezes_the_prefix_and_follows_the_plan():
+    torch.manual_seed(0)
+    model = FlowPlanner(replace(SMALL, horizon=8))
+    norm = Normalizer.fit(
+        np.random.default_rng(0).normal(size=(50, 8)), np.random.default_rng(1).normal(size=(50, 8))
+    )
+    policy = PlannerPolicy(model, norm)
+    obs = policy.blank_obs()
+    plan = np.random.default_rng(2).normal(size=(6, 8)).astype(np.float32)
+    free = policy.infer(obs)["actions"]
+    policy.generator.manual_seed(0)
+    guided = policy.infer(obs, previous=plan, delay=2, execute=3)["actions"]
+    assert np.array_equal(guided[:2], plan[:2])
+    assert np.abs(guided[2:4] - plan[2:4]).mean() < np.abs(free[2:4] - plan[2:4]).mean()

@@ -11,7 +11,7 @@ import torch
 
 from dsdyn.models.inputs import motion_input, rgb_input
 from dsdyn.models.normalizer import Normalizer
-from dsdyn.models.planner import FlowPlanner
+from dsdyn.models.planner import FlowPlanner, Guidance, rtc_weights
 from dsdyn.models.tokenizer import tokenize
 
 
@@ -54,6 +54,16 @@ class PlannerPolicy:
         )
         return obs
 
+    def _guidance(self, previous: np.ndarray, delay: int, execute: int, beta: float) -> Guidance:
+        h = self.cfg.horizon
+        n = min(len(previous), h)
+        target = np.zeros((h, self.cfg.action_dim), np.float32)
+        target[:n] = previous[:n]
+        weights = rtc_weights(h, delay, execute)
+        weights[n:] = 0.0  # no plan to follow beyond the old chunk's end
+        normalised = self.normalizer.action(torch.as_tensor(target, device=self.device))[None]
+        return Guidance(normalised, weights, beta)
+
     @contextmanager
     def _clock(self, timing: dict[str, float], name: str):
         start = time.perf_counter()
@@ -63,8 +73,20 @@ class PlannerPolicy:
         timing[name] = timing.get(name, 0.0) + (time.perf_counter() - start) * 1e3
 
     @torch.no_grad()
-    def infer(self, obs: dict) -> dict:
-        """{'actions': (H, 8) float32 in env units, 'timing_ms': per part}."""
+    def infer(
+        self,
+        obs: dict,
+        previous: np.ndarray | None = None,
+        delay: int = 0,
+        execute: int = 1,
+        beta: float = 5.0,
+    ) -> dict:
+        """{'actions': (H, 8) float32 in env units, 'timing_ms': per part}.
+
+        With `previous` (the rest of the current plan, aligned with the new chunk's steps), sampling
+        is guided toward it with Real-Time Chunking's mask for `delay` and execution horizon
+        `execute`, and the first `delay` actions are set to it (they run while this chunk computes).
+        """
         cfg, dev, timing = self.cfg, self.device, {}
         total = time.perf_counter()
         with self._clock(timing, "preprocess"):
@@ -93,9 +115,15 @@ class PlannerPolicy:
             steps.append((now - last[0]) * 1e3)
             last[0] = now
 
+        guide = (
+            self._guidance(previous, delay, execute, beta) if previous is not None and len(previous) else None
+        )
         with self._clock(timing, "decode"):
-            chunk = self.model.sample(prefix, pad, noise, step_hook=lap)
+            chunk = self.model.sample(prefix, pad, noise, step_hook=lap, guide=guide)
             actions = self.normalizer.unaction(chunk)[0].cpu().numpy().astype(np.float32)
+        if guide is not None:
+            frozen = min(delay, len(previous))
+            actions[:frozen] = previous[:frozen]
         timing["euler_step_mean"] = float(np.mean(steps))
         timing["total"] = (time.perf_counter() - total) * 1e3
         if not np.all(np.isfinite(actions)):

@@ -11,6 +11,10 @@ when inference starts and how an arriving chunk enters the action queue (the bas
   so a future-state-aware planner can roll the robot state forward (VLASH, DSDyn).
 - `streaming`: inference runs continuously on the latest observation; a chunk arriving `delay` steps
   after its observation drops its first `delay` actions and overrides the queue (DynamicVLA-style).
+- `rtc`: Real-Time Chunking: inference starts as for `naive` and the policy is handed the rest of the
+  current plan, to which it freezes its first `delay` actions and guides the next ones (the policy's
+  business); the arriving chunk runs from index `delay`, so every action runs at the step it was
+  planned for.
 
 Nothing here knows which model is behind `policy(obs, pending) -> (H, 8) chunk`.
 """
@@ -31,10 +35,13 @@ SCHEMES = {
     "naive": "new chunk replaces the queue from its first action",
     "future": "as naive, policy told the actions still to run (state roll-forward)",
     "streaming": "continuous inference; arriving chunk drops its stale actions",
+    "rtc": "as naive, policy inpaints toward the rest of the current plan; runs from index delay",
 }
 
 Policy = Callable[[dict, np.ndarray], np.ndarray]
-"""policy(observation, pending actions (n, 8)) -> chunk (H, 8)."""
+"""policy(observation, pending (n, 8)) -> chunk (H, 8). `pending` is empty for sync, naive and
+streaming; for future, the `delay` actions that run before the chunk arrives; for rtc, the whole rest
+of the current plan, aligned with the new chunk's steps."""
 
 
 @dataclass(frozen=True)
@@ -49,7 +56,7 @@ class Schedule:
         lookup(SCHEMES, self.scheme, "execution scheme")
         if self.delay < 0 or self.horizon < 1:
             raise DsdynError(f"delay must be >= 0 and horizon >= 1 (got {self.delay}, {self.horizon})")
-        if self.scheme in ("naive", "future") and self.delay > self.horizon:
+        if self.scheme in ("naive", "future", "rtc") and self.delay > self.horizon:
             raise DsdynError(f"a delay of {self.delay} steps needs a horizon of at least that many actions")
 
 
@@ -69,6 +76,8 @@ class ChunkExecutor:
 
     def reset(self) -> None:
         self.queue: deque[np.ndarray] = deque()
+        self.tail = np.zeros((0, 8), np.float32)
+        """The current chunk's actions after those queued (with the queue, what RTC inpaints toward)."""
         self.in_flight: _InFlight | None = None
         self.holds = 0
         """Steps on which no planned action was available and the arm held its targets."""
@@ -76,12 +85,14 @@ class ChunkExecutor:
         self.last_chunk: np.ndarray | None = None
 
     def _start(self, step: int, obs: dict) -> None:
-        d = self.schedule.delay
-        pending = (
-            np.array(list(self.queue)[:d], np.float32).reshape(-1, 8)
-            if self.schedule.scheme == "future"
-            else np.zeros((0, 8), np.float32)
-        )
+        d, scheme = self.schedule.delay, self.schedule.scheme
+        queued = np.array(list(self.queue), np.float32).reshape(-1, 8)
+        if scheme == "future":
+            pending = queued[:d]
+        elif scheme == "rtc":
+            pending = np.concatenate([queued, self.tail])
+        else:
+            pending = np.zeros((0, 8), np.float32)
         chunk = np.asarray(self.policy(obs, pending), np.float32)
         if chunk.ndim != 2 or chunk.shape[1] != 8 or len(chunk) < self.schedule.horizon:
             raise DsdynError(
@@ -95,9 +106,11 @@ class ChunkExecutor:
     def _arrive(self) -> None:
         s, chunk = self.schedule, self.in_flight.chunk
         if s.scheme == "streaming":
-            self.queue = deque(chunk[s.delay :])
+            self.queue, self.tail = deque(chunk[s.delay :]), chunk[len(chunk) :]
+        elif s.scheme == "rtc":  # its first `delay` actions ran from the old plan while it was computed
+            self.queue, self.tail = deque(chunk[s.delay : s.delay + s.horizon]), chunk[s.delay + s.horizon :]
         else:
-            self.queue = deque(chunk[: s.horizon])
+            self.queue, self.tail = deque(chunk[: s.horizon]), chunk[s.horizon :]
         self.last_chunk = chunk
         self.in_flight = None
 
@@ -112,7 +125,7 @@ class ChunkExecutor:
             if (
                 s.scheme == "streaming"
                 or (s.scheme == "sync" and idle)
-                or (s.scheme in ("naive", "future") and len(self.queue) <= s.delay)
+                or (s.scheme in ("naive", "future", "rtc") and len(self.queue) <= s.delay)
             ):
                 self._start(step, obs)
                 if self.in_flight.ready_step <= step:  # no latency: usable at once
