@@ -39,7 +39,7 @@ def test_every_variant_has_the_right_shapes(variant):
     model = FlowPlanner(cfg)
     rgb, motion, state, text, mask = _inputs(cfg)
     tokens = model.encode_images(rgb, motion)
-    streams = 1 if variant == "no-flow" else 2
+    streams = 1 if variant in ("no-flow", "base") else 2
     assert tokens.shape == (3, streams * 2 * 4, 32)
     prefix, pad = model.encode_prefix(tokens, state, text, mask)
     assert prefix.shape == (3, tokens.shape[1] + cfg.max_text + 1, 32) and pad.shape == prefix.shape[:2]

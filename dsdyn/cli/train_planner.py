@@ -15,7 +15,7 @@ def train_planner(
     ),
     out: Path = typer.Option(Path("artifacts/planner/full"), help="Output folder (checkpoint in OUT/model)."),
     preset: str = typer.Option("cpu", help="debug, cpu or paper."),
-    variant: str = typer.Option("full", help="full, no-flow, no-future, direct-flow or frame-stack."),
+    variant: str = typer.Option("full", help="full, no-flow, no-future, direct-flow, frame-stack or base."),
     steps: int | None = typer.Option(None, help="Optimiser steps (default: the preset's)."),
     batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from dsdyn.errors import DsdynError
-from dsdyn.models.planner import VARIANTS, PlannerConfig
+from dsdyn.models.planner import NO_TIME_SHIFT, VARIANTS, PlannerConfig
 from dsdyn.registry import lookup
 
 
@@ -88,12 +88,13 @@ PLANNER_PRESETS: dict[str, TrainPlannerConfig] = {
 
 
 def planner_config(preset: str, variant: str = "full", **overrides) -> TrainPlannerConfig:
-    """A preset with a variant applied ('no-future' turns the time shift off) and overrides (None ignored)."""
+    """A preset with a variant applied (no-future and base turn the time shift off) and overrides
+    (None ignored)."""
     if variant not in VARIANTS:
         lookup(dict.fromkeys(VARIANTS), variant, "planner variant")
     base = lookup(PLANNER_PRESETS, preset, "preset")
     model = replace(
-        base.model, variant=variant, max_shift=0 if variant == "no-future" else base.model.max_shift
+        base.model, variant=variant, max_shift=0 if variant in NO_TIME_SHIFT else base.model.max_shift
     )
     cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
     if cfg.steps < 1 or cfg.batch_size < 1:

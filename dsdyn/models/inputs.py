@@ -20,7 +20,7 @@ def motion_input(
 
     flow: (B, C, H, W, 2) pixels per stride; past: (B, C, H, W, 3) uint8. Returns (B, C, M, H, W).
     """
-    if variant == "no-flow":
+    if variant in ("no-flow", "base"):
         return None
     if variant == "frame-stack":
         if past is None:

@@ -24,8 +24,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-VARIANTS = ("full", "no-flow", "no-future", "direct-flow", "frame-stack")
-MOTION_CHANNELS = {"full": 3, "no-future": 3, "direct-flow": 2, "frame-stack": 3, "no-flow": 0}
+VARIANTS = ("full", "no-flow", "no-future", "direct-flow", "frame-stack", "base")
+"""full: RGB + polar flow + time shift; no-flow: RGB + time shift (VLASH); no-future: RGB + flow;
+direct-flow, frame-stack: the motion-input ablations; base: RGB only, no time shift (the plain VLA
+that the execution-scheme baselines run)."""
+MOTION_CHANNELS = {"full": 3, "no-future": 3, "direct-flow": 2, "frame-stack": 3, "no-flow": 0, "base": 0}
+NO_TIME_SHIFT = ("no-future", "base")
 
 
 @dataclass(frozen=True)
@@ -33,7 +37,7 @@ class PlannerConfig:
     """Everything needed to rebuild a Flow-Planner (saved as the checkpoint's config.json)."""
 
     variant: str = "full"
-    """full | no-flow | no-future | direct-flow | frame-stack (the paper's ablations)."""
+    """One of VARIANTS."""
     cameras: tuple[str, ...] = ("front", "wrist")
     image_size: int = 64
     """Camera resolution the planner was trained on (set from the data)."""
