@@ -19,11 +19,14 @@ quickstart: $(STAMP)
 	$(DSDYN) extract-flow --in $(QS)/demos --out $(QS)/flow --overwrite
 	$(DSDYN) train-planner --data $(QS)/flow --out artifacts/quickstart/planner --preset cpu --steps 300 \
 		--cache-dir $(QS)/cache --overwrite
+	$(DSDYN) eval --method dsdyn --planner artifacts/quickstart/planner --tasks conveyor_pick,rolling_ball \
+		--episodes 2 --delay 0,2 --out artifacts/quickstart/eval --overwrite
 	@echo
 	@echo "Demonstrations are in $(QS)/demos/<task>/episode_*.mcap, their optical flow in $(QS)/flow/."
 	@echo "View them: open a file in Foxglove (https://app.foxglove.dev, 'Open local file'): cameras, robot"
 	@echo "state and actions in the demos; /flow/<camera>/preview (polar-mapped flow) in the flow files."
 	@echo "The planner checkpoint is artifacts/quickstart/planner/model (curves: artifacts/quickstart/planner/curves.png)."
+	@echo "Its evaluation: artifacts/quickstart/eval/report.md (a 300-step planner: expect low success)."
 
 ## The default test suite (under 10 minutes on 2 cores); CI runs exactly this.
 test: $(STAMP)

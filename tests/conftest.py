@@ -36,3 +36,14 @@ def debug_planner_cfg(tiny_flow, tmp_path_factory):
 
     cache = tmp_path_factory.mktemp("cache")
     return planner_config("debug", data=(tiny_flow,), cache_dir=cache, out=cache / "unused")
+
+
+@pytest.fixture(scope="session")
+def debug_planner(debug_planner_cfg, tmp_path_factory):
+    """A full-variant debug planner trained for a few steps on the tiny data (for runtime tests)."""
+    from dataclasses import replace
+
+    from dsdyn.stages import train_planner
+
+    out = tmp_path_factory.mktemp("planner") / "full"
+    return train_planner.run(replace(debug_planner_cfg, out=out, steps=4, eval_every=4))

@@ -8,7 +8,6 @@ import typer
 
 PENDING = {
     "train-refiner": "Train the Res-Refiner (residual RL on the frozen planner).",
-    "eval": "Evaluate methods on DynBench under simulated latency.",
     "profile": "Time each module of the planner and refiner.",
     "deploy": "Run the dual-stream runtime in wall-clock time, with a remote planner.",
 }

@@ -1,0 +1,96 @@
+"""`dsdyn eval`: evaluate a method over tasks and delays; `dsdyn eval report` combines runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from dsdyn.errors import DsdynError
+
+app = typer.Typer(
+    help="Evaluate methods on DynBench under simulated latency.", no_args_is_help=True, add_completion=False
+)
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError as exc:
+        raise DsdynError(f"--delay takes comma-separated integers, not {text!r}") from exc
+
+
+@app.callback(invoke_without_command=True)
+def evaluate(
+    ctx: typer.Context,
+    method: str = typer.Option("dsdyn", help="Method name (see --list-methods)."),
+    planner: Path | None = typer.Option(None, help="Planner run folder (from train-planner)."),
+    tasks: str = typer.Option("all", help="'all' or comma-separated task names."),
+    episodes: int = typer.Option(50, help="Trials per task and delay."),
+    delay: str = typer.Option("0,1,2,3,4", help="Comma-separated inference delays (control steps)."),
+    horizon: int = typer.Option(5, help="Execution horizon K: actions used per chunk."),
+    seed: int = typer.Option(0, help="Episode i uses seed 1000000 + seed + i."),
+    workers: int = typer.Option(1, help="Worker processes (results do not depend on it)."),
+    out: Path = typer.Option(Path("artifacts/eval/run"), help="Output folder."),
+    perturb: str | None = typer.Option(None, help="occlusion=0.2, low-light, high-light, noise or blink."),
+    record_rerun: int = typer.Option(0, help="Save this many episodes as Rerun .rrd files."),
+    device: str = typer.Option("cpu", help="Planner device."),
+    list_methods: bool = typer.Option(False, "--list-methods", help="Print the methods and exit."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
+    resume: bool = typer.Option(False, "--resume", help="Continue a killed run."),
+) -> None:
+    """Run one method on DynBench tasks over a sweep of inference delays."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from dsdyn.runtime.methods import METHODS
+
+    if list_methods:
+        for name, m in METHODS.items():
+            planner_note = f"planner variant {m.variant}" if m.variant else "no planner"
+            typer.echo(f"{name:18s} {m.description} [{planner_note}]")
+        return
+    from dsdyn.configs.evaluate import EvalConfig
+    from dsdyn.stages import evaluate as stage
+
+    cfg = EvalConfig(
+        method=method,
+        planner=planner,
+        tasks=tuple(tasks.split(",")),
+        episodes=episodes,
+        delays=_ints(delay),
+        horizon=horizon,
+        seed=seed,
+        perturb=perturb,
+        record_rerun=record_rerun,
+        out=out,
+        workers=workers,
+        device=device,
+        overwrite=overwrite,
+        resume=resume,
+    )
+    path = stage.run(cfg)
+    typer.echo(f"wrote {path}/results.json, report.md, success_vs_delay.png, success_per_task.png")
+
+
+@app.command("report")
+def report(
+    runs: list[Path] = typer.Argument(..., help="Eval output folders to combine."),
+    out: Path = typer.Option(Path("artifacts/eval/report"), help="Where the combined report goes."),
+) -> None:
+    """Combine several eval runs into one report (methods as rows)."""
+    from dsdyn.io.reports import write_report
+
+    results = []
+    for run in runs:
+        path = run / "results.json"
+        if not path.is_file():
+            raise DsdynError(f"{run}: no results.json (not an eval run, or it did not finish)")
+        results.append(json.loads(path.read_text()))
+    out.mkdir(parents=True, exist_ok=True)
+    write_report(results, out)
+    typer.echo(f"wrote {out}/report.md and plots")
+
+
+def register(root: typer.Typer) -> None:
+    root.add_typer(app, name="eval")

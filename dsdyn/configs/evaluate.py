@@ -1,0 +1,38 @@
+"""Configuration of `dsdyn eval`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+EVAL_SEED_BASE = 1_000_000
+"""Evaluation episode i uses seed EVAL_SEED_BASE + seed + i, far from demonstration seeds (checked)."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What to evaluate and how."""
+
+    method: str = "dsdyn"
+    planner: Path | None = None
+    """Planner checkpoint (a train-planner output folder); not needed for `expert`."""
+    tasks: tuple[str, ...] = ("conveyor_pick",)
+    episodes: int = 50
+    """Trials per task and delay."""
+    delays: tuple[int, ...] = (0, 1, 2, 3, 4)
+    """Inference latency in control steps."""
+    horizon: int = 5
+    """Execution horizon K: actions used from each chunk."""
+    seed: int = 0
+    perturb: str | None = None
+    """Camera perturbation, e.g. occlusion=0.2, low-light, high-light, noise, blink."""
+    record_rerun: int = 0
+    """Save this many episodes as Rerun recordings."""
+    out: Path = Path("artifacts/eval/run")
+    workers: int = 1
+    device: str = "cpu"
+    overwrite: bool = False
+    resume: bool = False
+
+
+RUN_OPTIONS = ("workers", "overwrite", "resume", "out", "device", "record_rerun")

@@ -1,0 +1,107 @@
+"""Evaluation reports: success rates with Wilson intervals, Markdown tables like the paper's, plots."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+
+def wilson(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate."""
+    if trials == 0:
+        return (0.0, 1.0)
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """Per task and delay: successes, trials, rate, Wilson interval, mean time to success, seeds."""
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for task in dict.fromkeys(r["task"] for r in rows):
+        for delay in sorted({r["delay"] for r in rows if r["task"] == task}):
+            cell = [r for r in rows if r["task"] == task and r["delay"] == delay]
+            wins = [r for r in cell if r["success"]]
+            low, high = wilson(len(wins), len(cell))
+            out.setdefault(task, {})[str(delay)] = {
+                "successes": len(wins),
+                "trials": len(cell),
+                "success_rate": len(wins) / len(cell),
+                "wilson_95": [low, high],
+                "mean_time_to_success_s": (sum(r["time_to_success_s"] for r in wins) / len(wins))
+                if wins
+                else None,
+                "seeds": [r["seed"] for r in cell],
+            }
+    return out
+
+
+def write_report(results: list[dict[str, Any]], out: Path) -> None:
+    """report.md (per delay: methods as rows, tasks as columns, average) and PNG plots."""
+    out = Path(out)
+    tasks = list(dict.fromkeys(t for r in results for t in r["summary"]))
+    delays = sorted({int(d) for r in results for cells in r["summary"].values() for d in cells})
+    lines = ["# DynBench evaluation", ""]
+    for r in results:
+        lines.append(
+            f"- **{r['method']}**: {r['description']} (planner: {r['planner'] or '-'}, "
+            f"horizon {r['horizon']}, perturbation {r['perturb'] or 'none'})"
+        )
+    for delay in delays:
+        lines += [
+            "",
+            f"## Delay {delay} (control steps at 30 Hz)",
+            "",
+            "| method | " + " | ".join(tasks) + " | average |",
+            "|---" * (len(tasks) + 2) + "|",
+        ]
+        for r in results:
+            rates = [r["summary"].get(t, {}).get(str(delay)) for t in tasks]
+            cells = [f"{c['success_rate']:.0%} ({c['successes']}/{c['trials']})" if c else "-" for c in rates]
+            known = [c["success_rate"] for c in rates if c]
+            avg = f"{sum(known) / len(known):.0%}" if known else "-"
+            lines.append(f"| {r['method']} | " + " | ".join(cells) + f" | {avg} |")
+    lines += ["", "Success rate (successes/trials); 95% Wilson intervals and seeds are in results.json.", ""]
+    (out / "report.md").write_text("\n".join(lines))
+    _plots(results, tasks, delays, out)
+
+
+def _plots(results, tasks, delays, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for r in results:
+        avg = []
+        for d in delays:
+            cells = [r["summary"][t][str(d)] for t in r["summary"] if str(d) in r["summary"][t]]
+            avg.append(sum(c["success_rate"] for c in cells) / len(cells) if cells else float("nan"))
+        ax.plot(delays, avg, "o-", label=r["method"])
+    ax.set(
+        xlabel="inference delay (control steps)", ylabel="success rate (mean over tasks)", ylim=(-0.02, 1.02)
+    )
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "success_vs_delay.png", dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(max(5, 1.2 * len(tasks)), 3.5))
+    width = 0.8 / max(1, len(results))
+    for k, r in enumerate(results):
+        rates = []
+        for t in tasks:
+            cells = r["summary"].get(t, {})
+            rates.append(sum(c["success_rate"] for c in cells.values()) / len(cells) if cells else 0.0)
+        ax.bar([i + k * width for i in range(len(tasks))], rates, width, label=r["method"])
+    ax.set_xticks(
+        [i + 0.4 - width / 2 for i in range(len(tasks))], tasks, rotation=30, ha="right", fontsize=8
+    )
+    ax.set(ylabel="success rate (mean over delays)", ylim=(0, 1.02))
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "success_per_task.png", dpi=100)
+    plt.close(fig)

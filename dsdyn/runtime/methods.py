@@ -1,0 +1,50 @@
+"""The methods `dsdyn eval` compares: a planner variant plus an execution scheme (rows of the paper).
+
+The Res-Refiner is not built yet; `dsdyn` and `dsdyn-no-refiner` therefore run the same planner
+until it lands.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Method:
+    """How one method acts: which planner variant it expects and how its chunks are executed."""
+
+    description: str
+    scheme: str | None
+    """Execution scheme (see dsdyn.runtime.executor); None for the scripted expert."""
+    variant: str | None
+    """The planner variant the method needs (`train-planner --variant`)."""
+    rollout: bool = False
+    """Hand the planner the commanded state rolled forward over the delay (future-state awareness)."""
+
+
+METHODS: dict[str, Method] = {
+    "expert": Method("scripted expert with privileged state, no latency (upper bound)", None, None),
+    "pi05": Method("synchronous: the robot holds still while the plain planner thinks", "sync", "base"),
+    "naive": Method("asynchronous: each new chunk replaces the queue from its first action", "naive", "base"),
+    "dynamicvla": Method(
+        "continuous inference; an arriving chunk drops its stale actions", "streaming", "base"
+    ),
+    "rtc": Method(
+        "Real-Time Chunking: inpaint toward the current plan, frozen delayed prefix", "rtc", "base"
+    ),
+    "vlash": Method(
+        "RGB planner trained with time shift, given the rolled-forward state", "future", "no-flow", True
+    ),
+    "dsdyn": Method(
+        "full planner (RGB + polar flow + time shift), rolled-forward state", "future", "full", True
+    ),
+    "dsdyn-no-flow": Method("dsdyn without optical flow", "future", "no-flow", True),
+    "dsdyn-no-future": Method("dsdyn without time shift or roll-forward", "naive", "no-future"),
+    "dsdyn-no-refiner": Method(
+        "dsdyn's planner alone (the refiner is not built yet)", "future", "full", True
+    ),
+    "dsdyn-direct-flow": Method(
+        "dsdyn with 2-channel flow instead of the polar image", "future", "direct-flow", True
+    ),
+    "dsdyn-frame-stack": Method("dsdyn with the past frame instead of flow", "future", "frame-stack", True),
+}

@@ -1,0 +1,257 @@
+"""eval: run a method on DynBench tasks over a sweep of inference delays; results, report, plots."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dsdyn.configs.evaluate import EVAL_SEED_BASE, RUN_OPTIONS, EvalConfig
+from dsdyn.dynbench.env import DynBenchEnv
+from dsdyn.dynbench.tasks import resolve_tasks
+from dsdyn.errors import DsdynError
+from dsdyn.flow.perturb import parse_perturbation
+from dsdyn.io.artifacts import MANIFEST, begin_output, provenance, sha256_file, write_json_atomic
+from dsdyn.io.checkpoints import load_planner, planner_folder
+from dsdyn.io.reports import summarise, write_report
+from dsdyn.models.policy import PlannerPolicy
+from dsdyn.registry import lookup
+from dsdyn.runtime.agent import PlannerAgent
+from dsdyn.runtime.methods import METHODS, Method
+from dsdyn.stages.common import parallel_map, track
+
+log = logging.getLogger(__name__)
+EPISODES = "episodes.jsonl"
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One evaluation episode."""
+
+    task: str
+    delay: int
+    index: int
+    seed: int
+    record: bool
+
+    @property
+    def key(self) -> str:
+        return f"{self.task}/{self.delay}/{self.seed}"
+
+
+def plan_trials(cfg: EvalConfig) -> list[Trial]:
+    trials = [
+        Trial(task, delay, i, EVAL_SEED_BASE + cfg.seed + i, False)
+        for task in cfg.tasks
+        for delay in cfg.delays
+        for i in range(cfg.episodes)
+    ]
+    return [Trial(t.task, t.delay, t.index, t.seed, n < cfg.record_rerun) for n, t in enumerate(trials)]
+
+
+def check_method(cfg: EvalConfig) -> Method:
+    """The method, and a planner checkpoint of the variant it needs (clear errors otherwise)."""
+    method = lookup(METHODS, cfg.method, "method")
+    if method.scheme is None:
+        return method
+    make = f"dsdyn train-planner --variant {method.variant} --out <dir>"
+    if cfg.planner is None:
+        raise DsdynError(
+            f"method {cfg.method} needs --planner (a {method.variant} planner; make one with `{make}`)"
+        )
+    model, _ = load_planner(cfg.planner)
+    if model.cfg.variant != method.variant:
+        raise DsdynError(
+            f"method {cfg.method} needs a {method.variant} planner, but {cfg.planner} is "
+            f"{model.cfg.variant}; make one with `{make}`"
+        )
+    if method.scheme in ("naive", "future", "rtc") and max(cfg.delays) > cfg.horizon:
+        raise DsdynError(f"--horizon {cfg.horizon} is below the largest delay {max(cfg.delays)}")
+    if cfg.horizon > model.cfg.horizon:
+        raise DsdynError(
+            f"--horizon {cfg.horizon} exceeds the planner's chunk of {model.cfg.horizon} actions"
+        )
+    return method
+
+
+def demo_seeds(planner: Path) -> dict[str, set[int]]:
+    """Seeds of the demonstrations a planner was trained on, per task (from its run manifest)."""
+    run = json.loads((planner_folder(planner).parent / MANIFEST).read_text())
+    seeds: dict[str, set[int]] = {}
+    for inp in run["inputs"]:
+        flow = json.loads((Path(inp["path"]) / MANIFEST).read_text())
+        for e in flow["episodes"]:
+            seeds.setdefault(e["task"], set()).add(e["seed"])
+    return seeds
+
+
+def check_seeds(cfg: EvalConfig, trials: list[Trial]) -> None:
+    if cfg.planner is None or not (planner_folder(cfg.planner).parent / MANIFEST).exists():
+        return
+    used = demo_seeds(cfg.planner)
+    clash = sorted({t.seed for t in trials if t.seed in used.get(t.task, set())})
+    if clash:
+        raise DsdynError(f"evaluation seeds {clash[:5]} were used for demonstrations; pick another --seed")
+
+
+_worker: dict[str, Any] = {}
+
+
+def _policy(cfg: EvalConfig) -> PlannerPolicy:
+    if "policy" not in _worker:
+        torch.set_num_threads(1)  # batch-1 inference stalls with more threads beside other work
+        _worker["policy"] = PlannerPolicy(*load_planner(cfg.planner, cfg.device), device=cfg.device)
+    return _worker["policy"]
+
+
+def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
+    """One episode of the method; returns its result row."""
+    trial, cfg, out = args
+    method = METHODS[cfg.method]
+    size = 64 if method.scheme is None else _policy(cfg).cfg.image_size
+    key = (trial.task, size)
+    env = _worker.get(key) or _worker.setdefault(key, DynBenchEnv(trial.task, image_size=size))
+    obs, info = env.reset(seed=trial.seed)
+    perturbation = parse_perturbation(cfg.perturb, trial.seed) if cfg.perturb else None
+    agent = None
+    if method.scheme is None:
+        expert = env.expert()
+    else:
+        agent = PlannerAgent(method, _policy(cfg), trial.delay, cfg.horizon, perturbation)
+        agent.reset(trial.seed)
+    recorder = (
+        _Recorder(Path(out) / "rerun" / f"{trial.task}_d{trial.delay}_{trial.seed}.rrd")
+        if trial.record
+        else None
+    )
+    start = time.perf_counter()
+    terminated = False
+    while True:
+        action = env.expert_action(expert) if agent is None else agent.act(env.steps, obs, env.gripper_cmd)
+        if recorder is not None:
+            recorder.log(env.steps, obs, action, agent)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    if recorder is not None:
+        recorder.finish(terminated)
+    return {
+        "key": trial.key,
+        "task": trial.task,
+        "delay": trial.delay,
+        "seed": trial.seed,
+        "success": bool(terminated),
+        "steps": env.steps,
+        "time_to_success_s": env.steps / 30 if terminated else None,
+        "holds": agent.executor.holds if agent else 0,
+        "chunks": agent.executor.chunks if agent else 0,
+        "seconds": time.perf_counter() - start,
+    }
+
+
+class _Recorder:
+    """A Rerun recording of one episode: cameras, flow images, the executed action, success."""
+
+    def __init__(self, path: Path):
+        import rerun as rr
+
+        self.rr, self.path = rr, path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream("dsdyn-eval")
+        self.rec.save(str(path))
+
+    def log(self, step: int, obs: dict, action: np.ndarray, agent: PlannerAgent | None) -> None:
+        rr, rec = self.rr, self.rec
+        rec.set_time("step", sequence=step)
+        for cam in ("front", "wrist"):
+            if cam in obs:
+                rec.log(f"camera/{cam}", rr.Image(obs[cam]))
+        if agent is not None:
+            for cam, image in agent.flow_images().items():
+                rec.log(f"flow/{cam}", rr.Image(image))
+            if agent.executor.last_chunk is not None:
+                rec.log("plan/joint_delta", rr.Scalars(agent.executor.last_chunk[:, :7].mean(1)))
+        rec.log("action/joint_delta", rr.Scalars(np.asarray(action[:7], float)))
+        rec.log("action/gripper", rr.Scalars([float(action[7])]))
+
+    def finish(self, success: bool) -> None:
+        self.rec.log("success", self.rr.Scalars([float(success)]))
+        self.rec.flush()
+
+
+def run(cfg: EvalConfig) -> Path:
+    """Evaluate; returns the output folder (results.json, report.md, plots, episodes.jsonl)."""
+    cfg = _normalise(cfg)
+    method = check_method(cfg)
+    trials = plan_trials(cfg)
+    check_seeds(cfg, trials)
+    out = Path(cfg.out)
+    settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="evaluation")
+    done = _load_done(out / EPISODES) if cfg.resume else {}
+    # Rewrite the log with only the complete rows, so a line torn by a kill is not appended to.
+    (out / EPISODES).write_text("".join(json.dumps(r) + "\n" for r in done.values()))
+    todo = [t for t in trials if t.key not in done]
+    work = [(t, cfg, str(out)) for t in todo]
+    rows = dict(done)
+    with open(out / EPISODES, "a") as log_file:
+        results = parallel_map(run_trial, work, cfg.workers)
+        for row in track(results, len(trials), len(done), f"eval {cfg.method}"):
+            rows[row["key"]] = row
+            log_file.write(json.dumps(row) + "\n")
+            log_file.flush()
+    ordered = [rows[t.key] for t in trials]
+    results = {
+        "schema": "dsdyn.eval/1",
+        "method": cfg.method,
+        "description": method.description,
+        "planner": str(cfg.planner) if cfg.planner else None,
+        "horizon": cfg.horizon,
+        "perturb": cfg.perturb,
+        "summary": summarise(ordered),
+        "episodes": ordered,
+    }
+    write_json_atomic(out / "results.json", results)
+    write_report([results], out)
+    inputs = (
+        {"planner": sha256_file(planner_folder(cfg.planner) / "model.safetensors")} if cfg.planner else {}
+    )
+    write_json_atomic(
+        out / MANIFEST,
+        {
+            "schema": "dsdyn.eval-run/1",
+            "stage": "eval",
+            "config": settings,
+            "inputs": inputs,
+            **provenance(cfg.seed),
+        },
+    )
+    return out
+
+
+def _normalise(cfg: EvalConfig) -> EvalConfig:
+    from dataclasses import replace
+
+    if cfg.episodes < 1:
+        raise DsdynError("--episodes must be at least 1")
+    if any(d < 0 for d in cfg.delays):
+        raise DsdynError("delays must be non-negative")
+    return replace(cfg, tasks=tuple(resolve_tasks(",".join(cfg.tasks))))
+
+
+def _load_done(path: Path) -> dict[str, dict]:
+    """Finished episodes of an interrupted run (a torn last line is ignored)."""
+    done: dict[str, dict] = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            done[row["key"]] = row
+    return done

@@ -1,0 +1,141 @@
+"""eval: methods against checkpoints, results and reports, workers, resume, seed hygiene."""
+
+import json
+from dataclasses import replace
+
+import pytest
+from typer.testing import CliRunner
+
+from dsdyn.cli import app
+from dsdyn.configs.evaluate import EvalConfig
+from dsdyn.errors import DsdynError
+from dsdyn.io.reports import wilson
+from dsdyn.stages import evaluate
+
+runner = CliRunner()
+
+
+def test_wilson_interval_known_values():
+    low, high = wilson(5, 10)
+    assert low == pytest.approx(0.2366, abs=1e-3) and high == pytest.approx(0.7634, abs=1e-3)
+    assert wilson(0, 20)[0] == 0 and wilson(20, 20)[1] == 1
+
+
+def test_expert_eval_writes_results_report_and_plots(tmp_path):
+    out = evaluate.run(
+        EvalConfig(
+            method="expert",
+            tasks=("rolling_ball", "dynamic_drop"),
+            episodes=2,
+            delays=(0,),
+            out=tmp_path / "e",
+        )
+    )
+    results = json.loads((out / "results.json").read_text())
+    cell = results["summary"]["rolling_ball"]["0"]
+    assert cell["successes"] == 2 and cell["trials"] == 2 and cell["wilson_95"][1] == 1.0
+    assert cell["seeds"] == [1_000_000, 1_000_001]
+    report = (out / "report.md").read_text()
+    assert "| expert | 100% (2/2) | 100% (2/2) | 100% |" in report
+    assert (out / "success_vs_delay.png").stat().st_size > 1000 and (out / "manifest.json").exists()
+
+
+def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_path):
+    cfg = EvalConfig(
+        method="dsdyn", planner=debug_planner, tasks=("conveyor_pick",), episodes=2, delays=(0, 2), horizon=3
+    )
+    one = evaluate.run(replace(cfg, out=tmp_path / "one"))
+    two = evaluate.run(replace(cfg, out=tmp_path / "two", workers=2))
+
+    def rows(out):
+        return [
+            (r["key"], r["success"], r["steps"], r["holds"])
+            for r in json.loads((out / "results.json").read_text())["episodes"]
+        ]
+
+    assert rows(one) == rows(two) and len(rows(one)) == 4
+    assert [r[3] for r in rows(one)] == [0, 0, 2, 2]  # the delay-2 episodes wait for their first chunk
+
+
+def test_resume_does_not_redo_finished_episodes(debug_planner, tmp_path, monkeypatch):
+    cfg = EvalConfig(
+        method="dsdyn",
+        planner=debug_planner,
+        tasks=("rolling_ball",),
+        episodes=3,
+        delays=(1,),
+        horizon=3,
+        out=tmp_path / "r",
+    )
+    real = evaluate.run_trial
+    calls = []
+
+    def flaky(args):
+        calls.append(args[0].key)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(args)
+
+    monkeypatch.setattr(evaluate, "run_trial", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate.run(cfg)
+    assert not (tmp_path / "r/results.json").exists()
+    monkeypatch.setattr(evaluate, "run_trial", real)
+    out = evaluate.run(replace(cfg, resume=True))
+    whole = evaluate.run(replace(cfg, out=tmp_path / "whole"))
+    load = lambda p: json.loads((p / "results.json").read_text())["episodes"]  # noqa: E731
+    assert [(r["key"], r["steps"]) for r in load(out)] == [(r["key"], r["steps"]) for r in load(whole)]
+
+
+def test_bad_method_planner_and_seeds_are_clear_errors(debug_planner, tmp_path):
+    with pytest.raises(DsdynError, match="Did you mean 'dsdyn'"):
+        evaluate.run(EvalConfig(method="dsdin", out=tmp_path / "a"))
+    with pytest.raises(DsdynError, match="needs --planner"):
+        evaluate.run(EvalConfig(method="dsdyn", out=tmp_path / "b"))
+    with pytest.raises(DsdynError, match="needs a base planner.*--variant base"):
+        evaluate.run(EvalConfig(method="naive", planner=debug_planner, out=tmp_path / "c"))
+    with pytest.raises(DsdynError, match="no planner checkpoint"):
+        evaluate.run(EvalConfig(method="dsdyn", planner=tmp_path / "none", out=tmp_path / "d"))
+    # The tiny dataset's demos use seeds 3 and 4: an eval seed range that reaches them is refused.
+    with pytest.raises(DsdynError, match="used for demonstrations"):
+        evaluate.run(
+            EvalConfig(
+                method="dsdyn",
+                planner=debug_planner,
+                tasks=("conveyor_pick",),
+                episodes=2,
+                horizon=3,
+                delays=(0,),
+                seed=-1_000_000 + 3,
+                out=tmp_path / "e",
+            )
+        )
+
+
+def test_cli_lists_methods_and_combines_reports(tmp_path):
+    result = runner.invoke(app, ["eval", "--list-methods"])
+    assert result.exit_code == 0 and "rtc" in result.output and "dsdyn-frame-stack" in result.output
+    for name in ("a", "b"):
+        result = runner.invoke(
+            app,
+            [
+                "eval",
+                "--method",
+                "expert",
+                "--tasks",
+                "rolling_can",
+                "--episodes",
+                "1",
+                "--delay",
+                "0,1",
+                "--out",
+                str(tmp_path / name),
+            ],
+        )
+        assert result.exit_code == 0, result.output
+    result = runner.invoke(
+        app, ["eval", "report", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "combined")]
+    )
+    assert result.exit_code == 0, result.output
+    report = (tmp_path / "combined/report.md").read_text()
+    assert report.count("| expert |") == 4 and "## Delay 1" in report
