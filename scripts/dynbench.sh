@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# The whole DynBench benchmark from nothing, cpu preset: demos, flow, every planner variant, eval of
+# every method over the delay sweep, one combined report.
+#
+#   scripts/dynbench.sh [WORK_DIR]          (defaults: data/dynbench, artifacts/dynbench)
+#   EPISODES=50 DEMOS=30 STEPS=3000 WORKERS=2 DELAYS=0,1,2,3,4 HORIZON=5 scripts/dynbench.sh
+#
+# Stages resume where a killed run stopped (--resume). On a 2-core CPU machine, measured pieces:
+# demos (270 episodes) 1 min, flow 1 min, each planner variant about 9 min (6 variants), and eval
+# about 1.5 s per episode per worker, so the default 12 methods x 9 tasks x 5 delays x 50 trials take
+# several hours; lower EPISODES or TASKS for a first look.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+make setup >/dev/null
+DSDYN=.venv/bin/dsdyn
+DATA=${1:-data/dynbench}
+ART=${ART:-artifacts/dynbench}
+EPISODES=${EPISODES:-50}
+DEMOS=${DEMOS:-30}
+STEPS=${STEPS:-3000}
+WORKERS=${WORKERS:-2}
+DELAYS=${DELAYS:-0,1,2,3,4}
+HORIZON=${HORIZON:-5}
+TASKS=${TASKS:-all}
+
+$DSDYN generate-demos --task all --episodes "$DEMOS" --out "$DATA/demos" --workers "$WORKERS" --resume
+$DSDYN extract-flow --in "$DATA/demos" --out "$DATA/flow" --workers "$WORKERS" --resume
+for variant in full no-flow no-future direct-flow frame-stack base; do
+  $DSDYN train-planner --data "$DATA/flow" --out "$ART/planner/$variant" --preset cpu --variant "$variant" \
+    --steps "$STEPS" --cache-dir "$DATA/cache" --resume
+done
+
+planner_for() {  # the planner variant each method needs (dsdyn eval --list-methods)
+  case "$1" in
+    expert) echo "";;
+    pi05|naive|dynamicvla|rtc) echo base;;
+    vlash|dsdyn-no-flow) echo no-flow;;
+    dsdyn|dsdyn-no-refiner) echo full;;
+    dsdyn-no-future) echo no-future;;
+    dsdyn-direct-flow) echo direct-flow;;
+    dsdyn-frame-stack) echo frame-stack;;
+  esac
+}
+runs=()
+for method in expert pi05 naive dynamicvla rtc vlash dsdyn dsdyn-no-flow dsdyn-no-future dsdyn-no-refiner \
+              dsdyn-direct-flow dsdyn-frame-stack; do
+  variant=$(planner_for "$method")
+  planner_args=()
+  [ -n "$variant" ] && planner_args=(--planner "$ART/planner/$variant")
+  $DSDYN eval --method "$method" "${planner_args[@]}" --tasks "$TASKS" --episodes "$EPISODES" \
+    --delay "$DELAYS" --horizon "$HORIZON" --workers "$WORKERS" --out "$ART/eval/$method" --resume
+  runs+=("$ART/eval/$method")
+done
+$DSDYN eval report "${runs[@]}" --out "$ART/report"
+echo "combined report: $ART/report/report.md"
