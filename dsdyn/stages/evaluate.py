@@ -100,14 +100,23 @@ def check_seeds(cfg: EvalConfig, trials: list[Trial]) -> None:
         raise DsdynError(f"evaluation seeds {clash[:5]} were used for demonstrations; pick another --seed")
 
 
-_worker: dict[str, Any] = {}
+_worker: dict[Any, Any] = {}
+"""What a process keeps between its episodes: policies by (checkpoint, device), envs by (task, size)."""
 
 
 def _policy(cfg: EvalConfig) -> PlannerPolicy:
-    if "policy" not in _worker:
+    key = ("policy", str(Path(cfg.planner).resolve()), cfg.device)
+    if key not in _worker:
         torch.set_num_threads(1)  # batch-1 inference stalls with more threads beside other work
-        _worker["policy"] = PlannerPolicy(*load_planner(cfg.planner, cfg.device), device=cfg.device)
-    return _worker["policy"]
+        _worker[key] = PlannerPolicy(*load_planner(cfg.planner, cfg.device), device=cfg.device)
+    return _worker[key]
+
+
+def _env(task: str, size: int) -> DynBenchEnv:
+    key = ("env", task, size)
+    if key not in _worker:
+        _worker[key] = DynBenchEnv(task, image_size=size)
+    return _worker[key]
 
 
 def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
@@ -115,8 +124,7 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     trial, cfg, out = args
     method = METHODS[cfg.method]
     size = 64 if method.scheme is None else _policy(cfg).cfg.image_size
-    key = (trial.task, size)
-    env = _worker.get(key) or _worker.setdefault(key, DynBenchEnv(trial.task, image_size=size))
+    env = _env(trial.task, size)
     obs, info = env.reset(seed=trial.seed)
     perturbation = parse_perturbation(cfg.perturb, trial.seed) if cfg.perturb else None
     agent = None
@@ -199,12 +207,16 @@ def run(cfg: EvalConfig) -> Path:
     todo = [t for t in trials if t.key not in done]
     work = [(t, cfg, str(out)) for t in todo]
     rows = dict(done)
-    with open(out / EPISODES, "a") as log_file:
-        results = parallel_map(run_trial, work, cfg.workers)
-        for row in track(results, len(trials), len(done), f"eval {cfg.method}"):
-            rows[row["key"]] = row
-            log_file.write(json.dumps(row) + "\n")
-            log_file.flush()
+    threads = torch.get_num_threads()  # in-process episodes run the policy on one thread
+    try:
+        with open(out / EPISODES, "a") as log_file:
+            results = parallel_map(run_trial, work, cfg.workers)
+            for row in track(results, len(trials), len(done), f"eval {cfg.method}"):
+                rows[row["key"]] = row
+                log_file.write(json.dumps(row) + "\n")
+                log_file.flush()
+    finally:
+        torch.set_num_threads(threads)
     ordered = [rows[t.key] for t in trials]
     results = {
         "schema": "dsdyn.eval/1",
