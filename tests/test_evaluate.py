@@ -139,3 +139,15 @@ def test_cli_lists_methods_and_combines_reports(tmp_path):
     assert result.exit_code == 0, result.output
     report = (tmp_path / "combined/report.md").read_text()
     assert report.count("| expert |") == 4 and "## Delay 1" in report
+
+
+def test_bad_delays_and_perturbations_are_refused(tmp_path):
+    with pytest.raises(DsdynError, match="Valid: blink"):
+        evaluate.run(EvalConfig(method="expert", perturb="fog", out=tmp_path / "a"))
+    with pytest.raises(DsdynError, match="non-negative"):
+        evaluate.run(EvalConfig(method="expert", delays=(-1,), out=tmp_path / "b"))
+    result = runner.invoke(
+        app, ["eval", "--method", "expert", "--delay", "0,x", "--out", str(tmp_path / "c")]
+    )
+    assert "comma-separated integers" in str(result.exception)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

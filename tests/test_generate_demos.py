@@ -91,3 +91,13 @@ def test_failed_expert_episodes_are_recorded_marked_and_left_out(tmp_path, monke
     assert list(iter_episodes(out)) == []
     [episode] = iter_episodes(out, include_failed=True)
     assert episode.summary["ended_by"] == "time_limit" and not episode.success
+
+
+def test_bad_sizes_and_formats_are_refused_before_any_work(tmp_path):
+    with pytest.raises(DsdynError, match="image-size"):
+        generate_demos.run(replace(CFG, out=tmp_path / "a", image_size=4))
+    with pytest.raises(DsdynError, match="image-format"):
+        generate_demos.run(replace(CFG, out=tmp_path / "b", image_format="gif"))
+    with pytest.raises(DsdynError, match="at least 1"):
+        generate_demos.run(replace(CFG, out=tmp_path / "c", episodes=0))
+    assert not any((tmp_path / n).exists() for n in "abc")

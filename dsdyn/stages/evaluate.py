@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -247,12 +247,12 @@ def run(cfg: EvalConfig) -> Path:
 
 
 def _normalise(cfg: EvalConfig) -> EvalConfig:
-    from dataclasses import replace
-
     if cfg.episodes < 1:
         raise DsdynError("--episodes must be at least 1")
-    if any(d < 0 for d in cfg.delays):
-        raise DsdynError("delays must be non-negative")
+    if not cfg.delays or any(d < 0 for d in cfg.delays):
+        raise DsdynError("--delay needs one or more non-negative integers")
+    if cfg.perturb:
+        parse_perturbation(cfg.perturb)  # a bad spec fails here, not inside a worker
     return replace(cfg, tasks=tuple(resolve_tasks(",".join(cfg.tasks))))
 
 

@@ -135,6 +135,10 @@ def run(cfg: GenerateDemosConfig) -> Path:
     jobs = plan(cfg)
     if cfg.episodes < 1:
         raise DsdynError("--episodes must be at least 1")
+    if not 16 <= cfg.image_size <= 1024:
+        raise DsdynError(f"--image-size must be between 16 and 1024 pixels, not {cfg.image_size}")
+    if cfg.image_format not in ("png", "jpeg"):
+        raise DsdynError(f"--image-format must be png or jpeg, not {cfg.image_format!r}")
     out = Path(cfg.out)
     settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="demo generation")
 
