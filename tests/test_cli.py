@@ -14,8 +14,19 @@ runner = CliRunner()
 def test_help_lists_every_command_of_the_design():
     result = runner.invoke(app, ["--help"])
     assert result.exit_code == 0
-    for name in ["generate-demos", "info", *PENDING]:
+    design = [
+        "generate-demos",
+        "extract-flow",
+        "train-planner",
+        "train-refiner",
+        "eval",
+        "profile",
+        "deploy",
+        "info",
+    ]
+    for name in design:
         assert name in result.output
+    assert set(PENDING) == {"train-refiner", "profile", "deploy"}
 
 
 def test_commands_not_built_yet_say_so_and_exit_2():
