@@ -5,6 +5,7 @@ import os
 import shutil
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from dsdyn.configs.generate_demos import GenerateDemosConfig
@@ -101,3 +102,29 @@ def test_bad_sizes_and_formats_are_refused_before_any_work(tmp_path):
     with pytest.raises(DsdynError, match="at least 1"):
         generate_demos.run(replace(CFG, out=tmp_path / "c", episodes=0))
     assert not any((tmp_path / n).exists() for n in "abc")
+
+
+def test_noise_injection_records_the_clean_expert_action(tmp_path):
+    """With --action-noise the arm executes noisy deltas (the commanded state drifts away from the sum
+    of recorded actions) while the recorded labels are the expert's; without it they agree exactly."""
+    from dsdyn.dynbench import spec as S
+    from dsdyn.io import read_episode
+
+    def drift(noise, name):
+        out = generate_demos.run(
+            replace(CFG, out=tmp_path / name, tasks=("rolling_ball",), episodes=1, action_noise=noise)
+        )
+        ep = read_episode(out / "rolling_ball/episode_000000.mcap", images=False)
+        integrated = np.clip(
+            ep.state["qtarget"][:-1] + np.clip(ep.actions[:-1, :7], S.ACTION_LOW[:7], S.ACTION_HIGH[:7]),
+            S.JOINT_LOWER,
+            S.JOINT_UPPER,
+        )
+        return np.abs(ep.state["qtarget"][1:] - integrated).max(), ep
+
+    clean, _ = drift(0.0, "clean")
+    noisy, ep = drift(0.3, "noisy")
+    assert clean < 1e-6 and noisy > 1e-3
+    assert ep.meta["action_noise"] == 0.3 and ep.success
+    with pytest.raises(DsdynError, match="action-noise"):
+        generate_demos.run(replace(CFG, out=tmp_path / "bad", action_noise=2.0))

@@ -21,6 +21,9 @@ def generate_demos(
     robot: str = typer.Option("panda", help="'panda' (built in) or 'menagerie'."),
     image_format: str = typer.Option("png", help="png (exact pixels) or jpeg (smaller)."),
     preset: str = typer.Option("cpu", help="Named preset: debug, cpu, paper."),
+    action_noise: float | None = typer.Option(
+        None, help="DART noise on executed joint deltas (fraction of bound)."
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(
         False, "--resume", help="Keep complete episodes already there, redo the rest."
@@ -41,6 +44,7 @@ def generate_demos(
         image_format=image_format,
         overwrite=overwrite,
         resume=resume,
+        action_noise=action_noise,
     )
     path = stage.run(cfg)
     typer.echo(f"wrote {path}  (inspect: dsdyn info {path}; view: open any .mcap in Foxglove)")

@@ -24,6 +24,9 @@ class GenerateDemosConfig:
     """Robot model: 'panda' (ours, built in) or 'menagerie' (needs the mujoco-menagerie package)."""
     image_format: str = "png"
     """png keeps exact pixels (optical flow needs them); jpeg is about 4x smaller."""
+    action_noise: float = 0.0
+    """Noise injection (DART): the executed joint deltas get Gaussian noise of this fraction of their
+    bound, while the expert's clean action is what is recorded, so demos show recoveries."""
     workers: int = 1
     """Processes; results are identical for any number."""
     overwrite: bool = False

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
@@ -50,10 +51,17 @@ def plan(cfg: GenerateDemosConfig) -> list[Job]:
     ]
 
 
-def record_episode(env: DynBenchEnv, job: Job, path: Path, image_format: str) -> dict[str, Any]:
-    """Run the task's expert for one seeded episode and write it to `path`; returns its manifest entry."""
+def record_episode(
+    env: DynBenchEnv, job: Job, path: Path, image_format: str, action_noise: float = 0.0
+) -> dict[str, Any]:
+    """Run the task's expert for one seeded episode and write it to `path`; returns its manifest entry.
+
+    With `action_noise`, the arm executes the expert's action plus Gaussian noise on the joint deltas
+    (seeded by the episode) while the clean action is recorded as the label.
+    """
     obs, info = env.reset(seed=job.seed)
     expert = env.expert()
+    noise = np.random.default_rng([job.seed, 7919])
     meta = {
         "task": job.task,
         "index": job.index,
@@ -66,11 +74,16 @@ def record_episode(env: DynBenchEnv, job: Job, path: Path, image_format: str) ->
         "control_hz": S.CONTROL_HZ,
         "time_limit": env.task.time_limit,
         "dsdyn": dsdyn.__version__,
+        "action_noise": action_noise,
     }
     with EpisodeWriter(path, meta, env.cameras, image_format) as writer:
         while True:
             action = env.expert_action(expert)
-            next_obs, _, terminated, truncated, next_info = env.step(action)
+            executed = action
+            if action_noise > 0:
+                executed = action.copy()
+                executed[:7] += noise.normal(0.0, action_noise * S.JOINT_DELTA_MAX).astype(np.float32)
+            next_obs, _, terminated, truncated, next_info = env.step(executed)
             writer.add_step(obs, action, info["success"], _diagnostics(info))
             obs, info = next_obs, next_info
             if terminated or truncated:
@@ -127,7 +140,7 @@ def _work(args: tuple[Job, str, GenerateDemosConfig]) -> dict[str, Any]:
     env = _worker_envs.get(job.task)
     if env is None:
         env = _worker_envs[job.task] = DynBenchEnv(job.task, cfg.robot, cfg.image_size, cfg.cameras)
-    return record_episode(env, job, Path(out) / job.file, cfg.image_format)
+    return record_episode(env, job, Path(out) / job.file, cfg.image_format, cfg.action_noise)
 
 
 def run(cfg: GenerateDemosConfig) -> Path:
@@ -137,6 +150,8 @@ def run(cfg: GenerateDemosConfig) -> Path:
         raise DsdynError("--episodes must be at least 1")
     if not 16 <= cfg.image_size <= 1024:
         raise DsdynError(f"--image-size must be between 16 and 1024 pixels, not {cfg.image_size}")
+    if not 0 <= cfg.action_noise <= 1:
+        raise DsdynError(f"--action-noise is a fraction of the bound in [0, 1], not {cfg.action_noise}")
     if cfg.image_format not in ("png", "jpeg"):
         raise DsdynError(f"--image-format must be png or jpeg, not {cfg.image_format!r}")
     out = Path(cfg.out)
