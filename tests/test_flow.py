@@ -9,7 +9,7 @@ import torch
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.flow_truth import FlowTruth, flow_errors
 from dsdyn.flow import FLOW_METHODS, FlowSpec, direct_encoding, make_flow, polar_rgb
-from dsdyn.flow.encode import polar_rgb_uint8, stacked_frames
+from dsdyn.flow.encode import polar_rgb_uint8
 from dsdyn.flow.perturb import parse_perturbation
 from dsdyn.registry import UnknownName
 
@@ -49,13 +49,9 @@ def test_uint8_preview_matches_the_torch_function():
     assert preview.shape == (3, 6, 6, 3) and np.abs(preview / 255.0 - reference).max() <= 0.5 / 255 + 1e-6
 
 
-def test_direct_encoding_and_frame_stacking():
+def test_direct_encoding():
     flow = torch.tensor([[[8.0]], [[-1.0]]])
     assert direct_encoding(flow, 4.0).reshape(2).tolist() == [1.0, -0.25]
-    frames = np.arange(5 * 2 * 2 * 3, dtype=np.uint8).reshape(5, 2, 2, 3)
-    stacked = stacked_frames(frames, 3, 2)
-    assert stacked.shape == (2, 2, 6) and np.array_equal(stacked[..., :3], frames[1])
-    assert np.array_equal(stacked_frames(frames, 0, 2)[..., :3], frames[0])
 
 
 def _texture(seed=0, size=64):

@@ -167,9 +167,6 @@ class Expert:
         dq = self.reach.delta(qtarget, np.asarray(pos, dtype=float), rot, velocity, speed)
         return np.concatenate([dq, [gripper]]).astype(np.float32)
 
-    def tcp(self, qtarget: np.ndarray) -> np.ndarray:
-        return self.reach.tcp_pose(qtarget)[0]
-
     def nearest_yaw(self, yaw: float, qtarget: np.ndarray) -> float:
         """Of yaw and yaw + pi (the gripper is symmetric), the one closest to the current heading."""
         _, rot = self.reach.tcp_pose(qtarget)

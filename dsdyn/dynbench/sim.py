@@ -125,10 +125,6 @@ class Sim:
             self.data.qvel[joint.dofadr[0]] = velocity[k]
             self.data.ctrl[self.model.actuator(f"{name}_{ax}").id] = velocity[k]
 
-    def drive_mover(self, name: str, velocity) -> None:
-        for k, ax in enumerate("xy"):
-            self.data.ctrl[self.model.actuator(f"{name}_{ax}").id] = velocity[k]
-
     def geoms_of(self, body: str) -> frozenset[int]:
         """Ids of the geoms attached to a body (cached: the success checks ask every step)."""
         if body not in self._geoms:

@@ -5,10 +5,9 @@ so a planner always sees flow computed with the parameters it was trained with.
 """
 
 from dsdyn.flow.backends import FLOW_METHODS, FlowBackend, FlowSpec, make_flow
-from dsdyn.flow.encode import ENCODINGS, direct_encoding, polar_rgb, polar_rgb_uint8
+from dsdyn.flow.encode import direct_encoding, polar_rgb, polar_rgb_uint8
 
 __all__ = [
-    "ENCODINGS",
     "FLOW_METHODS",
     "FlowBackend",
     "FlowSpec",

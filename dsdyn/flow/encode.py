@@ -1,5 +1,6 @@
-"""How flow is shown to a network: the polar RGB image (the paper's), a direct 2-channel encoding
-(the 'w/o polar map' ablation), and stacked frames (the 'frame stacking' ablation).
+"""How flow is shown to a network: the polar RGB image (the paper's) and a direct 2-channel encoding
+(the 'w/o polar map' ablation). The frame-stacking ablation needs no encoding: the planner's motion
+stream then takes the frame `stride` steps back (see dsdyn.models.inputs).
 
 `polar_rgb` is the one implementation used by training, evaluation and deployment. It is written in
 torch so it runs batched on any device and gradients flow through it.
@@ -8,7 +9,6 @@ torch so it runs batched on any device and gradients flow through it.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -47,16 +47,3 @@ def polar_rgb_uint8(flow: np.ndarray, max_speed: float) -> np.ndarray:
 def direct_encoding(flow: torch.Tensor, max_speed: float) -> torch.Tensor:
     """Flow scaled by max_speed and clipped to [-1, 1]: (..., 2, H, W) -> (..., 2, H, W)."""
     return torch.clamp(flow / max_speed, -1.0, 1.0)
-
-
-ENCODINGS: dict[str, Callable[[torch.Tensor, float], torch.Tensor]] = {
-    "polar": polar_rgb,
-    "direct": direct_encoding,
-}
-"""Flow encodings by name, with their channel counts in ENCODING_CHANNELS."""
-ENCODING_CHANNELS = {"polar": 3, "direct": 2}
-
-
-def stacked_frames(frames: np.ndarray, t: int, stride: int) -> np.ndarray:
-    """Frames t - stride and t of a (T, H, W, 3) clip, channel-stacked to (H, W, 6); clamps at the start."""
-    return np.concatenate([frames[max(t - stride, 0)], frames[t]], axis=-1)
