@@ -69,6 +69,16 @@ class PlannerConfig:
     def motion_channels(self) -> int:
         return MOTION_CHANNELS[self.variant]
 
+    @property
+    def uses_flow(self) -> bool:
+        """Whether the motion stream is optical flow (so the runtime must compute it)."""
+        return self.variant in ("full", "no-future", "direct-flow")
+
+    @property
+    def uses_past_frame(self) -> bool:
+        """Whether the motion stream is the frame `flow_stride` steps back."""
+        return self.variant == "frame-stack"
+
 
 class ConvTokens(nn.Module):
     """Image -> tokens: a 4x4 patchifying conv, a stride-2 conv, a 1x1 projection to the model width

@@ -37,9 +37,20 @@ class PlannerPolicy:
         self.normalizer = normalizer
         self.device = torch.device(device)
         self.generator = torch.Generator(device=self.device)
+        self._text: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
         if warmup:  # the first call pays for lazy initialisation; keep it out of measured latencies
             self.infer(self.blank_obs())
         self.generator.manual_seed(seed)
+
+    def _tokens(self, instruction: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """Token ids and mask (1, L) of an instruction; an episode repeats one, so it is kept."""
+        if instruction not in self._text:
+            ids, mask = tokenize(instruction, self.cfg.vocab_size, self.cfg.max_text)
+            self._text[instruction] = (
+                torch.as_tensor(ids[None], device=self.device),
+                torch.as_tensor(mask[None], device=self.device),
+            )
+        return self._text[instruction]
 
     def blank_obs(self) -> dict:
         """An all-zero observation of the right shapes (for warm-up and tests)."""
@@ -93,12 +104,11 @@ class PlannerPolicy:
             images = torch.as_tensor(np.stack([obs[c] for c in cfg.cameras])[None], device=dev)
             state = np.concatenate([obs["qtarget"], obs["gripper_cmd"]]).astype(np.float32)
             state = self.normalizer.state(torch.as_tensor(state, device=dev)[None])
-            ids, mask = tokenize(obs["instruction"], cfg.vocab_size, cfg.max_text)
-            ids, mask = torch.as_tensor(ids[None], device=dev), torch.as_tensor(mask[None], device=dev)
+            ids, mask = self._tokens(obs["instruction"])
             flow = past = None
-            if "flow" in obs and cfg.variant not in ("no-flow", "frame-stack"):
+            if cfg.uses_flow:
                 flow = torch.as_tensor(np.stack([obs["flow"][c] for c in cfg.cameras])[None], device=dev)
-            if cfg.variant == "frame-stack":
+            if cfg.uses_past_frame:
                 past = torch.as_tensor(np.stack([obs["past"][c] for c in cfg.cameras])[None], device=dev)
         with self._clock(timing, "flow_image"):
             motion = motion_input(cfg.variant, cfg.flow_max_speed, flow=flow, past=past)

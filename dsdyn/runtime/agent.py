@@ -55,9 +55,13 @@ class PlannerAgent:
         cams = self.policy.cfg.cameras
         if self.perturbation is not None:
             obs = dict(obs, **{c: self.perturbation.apply(obs[c], step) for c in cams})
-        for c in cams:
-            self.frames[c].append(obs[c])
-        obs = dict(obs, flow=self.flow.update(obs), past={c: self.frames[c][0] for c in cams})
+        # Only what this planner's motion stream reads: flow costs ~0.4 ms per camera and step.
+        if self.policy.cfg.uses_flow:
+            obs = dict(obs, flow=self.flow.update(obs))
+        if self.policy.cfg.uses_past_frame:
+            for c in cams:
+                self.frames[c].append(obs[c])
+            obs = dict(obs, past={c: self.frames[c][0] for c in cams})
         self.last_obs = obs
         hold = np.r_[np.zeros(7), gripper_cmd].astype(np.float32)
         return self.executor.act(step, obs, hold)

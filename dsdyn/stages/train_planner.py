@@ -102,7 +102,7 @@ class Trainer:
         elif m.variant == "direct-flow":
             flow = torch.from_numpy(np.array(d.flow[rows], np.float32)).to(dev)
             motion = motion_input(m.variant, m.flow_max_speed, flow=flow)
-        elif m.variant == "frame-stack":
+        elif m.uses_past_frame:
             past = torch.from_numpy(np.array(d.rgb[start + np.maximum(step - m.flow_stride, 0)])).to(dev)
             motion = motion_input(m.variant, m.flow_max_speed, past=past)
         else:
