@@ -11,9 +11,11 @@ half-written checkpoint in place.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
+from collections.abc import Iterator
 from dataclasses import asdict, fields
 from pathlib import Path
 
@@ -32,7 +34,18 @@ class CheckpointError(DsdynError):
     """A checkpoint folder that is missing, incomplete or does not match its config."""
 
 
-def _replace_dir(tmp: Path, folder: Path) -> None:
+@contextlib.contextmanager
+def _atomic_dir(folder: Path) -> Iterator[Path]:
+    """Yield an empty temporary folder that replaces `folder` only if the block finishes."""
+    folder = Path(folder)
+    tmp = folder.with_name(f".{folder.name}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     old = folder.with_name(f".{folder.name}.old")
     shutil.rmtree(old, ignore_errors=True)
     if folder.exists():
@@ -42,15 +55,11 @@ def _replace_dir(tmp: Path, folder: Path) -> None:
 
 
 def save_planner(folder: Path, model: FlowPlanner, normalizer: Normalizer) -> None:
-    folder = Path(folder)
-    tmp = folder.with_name(f".{folder.name}.{os.getpid()}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    save_file(state, str(tmp / "model.safetensors"))
-    (tmp / "config.json").write_text(json.dumps({"kind": KIND, **asdict(model.cfg)}, indent=2))
-    (tmp / "normalizer.json").write_text(json.dumps(normalizer.to_dict(), indent=2))
-    _replace_dir(tmp, folder)
+    with _atomic_dir(folder) as tmp:
+        state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+        save_file(state, str(tmp / "model.safetensors"))
+        (tmp / "config.json").write_text(json.dumps({"kind": KIND, **asdict(model.cfg)}, indent=2))
+        (tmp / "normalizer.json").write_text(json.dumps(normalizer.to_dict(), indent=2))
 
 
 def planner_folder(path: Path) -> Path:
@@ -89,13 +98,9 @@ def load_planner(path: Path, device: str = "cpu") -> tuple[FlowPlanner, Normaliz
 
 def save_resume(folder: Path, optimizer: torch.optim.Optimizer, step: int) -> None:
     """Optimiser state and step (tensors and numbers only; loaded with weights_only=True)."""
-    folder = Path(folder)
-    tmp = folder.with_name(f".{folder.name}.{os.getpid()}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    torch.save(optimizer.state_dict(), tmp / "optimizer.pt")
-    (tmp / "state.json").write_text(json.dumps({"step": step}))
-    _replace_dir(tmp, folder)
+    with _atomic_dir(folder) as tmp:
+        torch.save(optimizer.state_dict(), tmp / "optimizer.pt")
+        (tmp / "state.json").write_text(json.dumps({"step": step}))
 
 
 def load_resume(folder: Path, optimizer: torch.optim.Optimizer) -> int:

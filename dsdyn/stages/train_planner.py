@@ -243,7 +243,7 @@ def run(cfg: TrainPlannerConfig) -> Path:
         raise DsdynError("--device cuda asked for, but torch sees no GPU; use --device cpu")
     settings = config_dict(cfg)
     if rank == 0:
-        begin_output(out, cfg, run_options=RUN_OPTIONS, what="training")
+        begin_output(out, cfg, run_options=RUN_OPTIONS, what="training")  # writes these settings
     cache = (tuple(cfg.data), cfg.model.cameras, cfg.cache_dir, cfg.include_failed, cfg.model.flow_max_speed)
     if rank == 0:
         build_cache(*cache)
