@@ -151,3 +151,20 @@ def test_bad_delays_and_perturbations_are_refused(tmp_path):
     )
     assert "comma-separated integers" in str(result.exception)
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_record_rerun_saves_the_first_episodes(debug_planner, tmp_path):
+    out = evaluate.run(
+        EvalConfig(
+            method="dsdyn",
+            planner=debug_planner,
+            tasks=("rolling_ball",),
+            episodes=2,
+            delays=(0,),
+            horizon=3,
+            record_rerun=1,
+            out=tmp_path / "rec",
+        )
+    )
+    files = sorted((out / "rerun").glob("*.rrd"))
+    assert [f.name for f in files] == ["rolling_ball_d0_1000000.rrd"] and files[0].stat().st_size > 10_000
