@@ -26,7 +26,7 @@ def test_help_lists_every_command_of_the_design():
     ]
     for name in design:
         assert name in result.output
-    assert set(PENDING) == {"train-refiner", "profile", "deploy"}
+    assert set(PENDING) == {"profile", "deploy"}
 
 
 def test_commands_not_built_yet_say_so_and_exit_2():

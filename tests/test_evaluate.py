@@ -42,7 +42,12 @@ def test_expert_eval_writes_results_report_and_plots(tmp_path):
 
 def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_path):
     cfg = EvalConfig(
-        method="dsdyn", planner=debug_planner, tasks=("conveyor_pick",), episodes=2, delays=(0, 2), horizon=3
+        method="dsdyn-no-refiner",
+        planner=debug_planner,
+        tasks=("conveyor_pick",),
+        episodes=2,
+        delays=(0, 2),
+        horizon=3,
     )
     one = evaluate.run(replace(cfg, out=tmp_path / "one"))
     two = evaluate.run(replace(cfg, out=tmp_path / "two", workers=2))
@@ -59,7 +64,7 @@ def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_pa
 
 def test_resume_does_not_redo_finished_episodes(debug_planner, tmp_path, monkeypatch):
     cfg = EvalConfig(
-        method="dsdyn",
+        method="dsdyn-no-refiner",
         planner=debug_planner,
         tasks=("rolling_ball",),
         episodes=3,
@@ -95,12 +100,12 @@ def test_bad_method_planner_and_seeds_are_clear_errors(debug_planner, tmp_path):
     with pytest.raises(DsdynError, match="needs a base planner.*--variant base"):
         evaluate.run(EvalConfig(method="naive", planner=debug_planner, out=tmp_path / "c"))
     with pytest.raises(DsdynError, match="no planner checkpoint"):
-        evaluate.run(EvalConfig(method="dsdyn", planner=tmp_path / "none", out=tmp_path / "d"))
+        evaluate.run(EvalConfig(method="dsdyn-no-refiner", planner=tmp_path / "none", out=tmp_path / "d"))
     # The tiny dataset's demos use seeds 3 and 4: an eval seed range that reaches them is refused.
     with pytest.raises(DsdynError, match="used for demonstrations"):
         evaluate.run(
             EvalConfig(
-                method="dsdyn",
+                method="dsdyn-no-refiner",
                 planner=debug_planner,
                 tasks=("conveyor_pick",),
                 episodes=2,
@@ -156,7 +161,7 @@ def test_bad_delays_and_perturbations_are_refused(tmp_path):
 def test_record_rerun_saves_the_first_episodes(debug_planner, tmp_path):
     out = evaluate.run(
         EvalConfig(
-            method="dsdyn",
+            method="dsdyn-no-refiner",
             planner=debug_planner,
             tasks=("rolling_ball",),
             episodes=2,

@@ -7,7 +7,7 @@ import sys
 
 import typer
 
-from dsdyn.cli import evaluate, extract_flow, generate_demos, info, pending, train_planner
+from dsdyn.cli import evaluate, extract_flow, generate_demos, info, pending, train_planner, train_refiner
 from dsdyn.errors import DsdynError
 
 app = typer.Typer(
@@ -19,6 +19,7 @@ app = typer.Typer(
 generate_demos.register(app)
 extract_flow.register(app)
 train_planner.register(app)
+train_refiner.register(app)
 evaluate.register(app)
 pending.register(app)
 info.register(app)

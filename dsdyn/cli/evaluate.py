@@ -26,6 +26,9 @@ def evaluate(
     ctx: typer.Context,
     method: str = typer.Option("dsdyn", help="Method name (see --list-methods)."),
     planner: Path | None = typer.Option(None, help="Planner run folder (from train-planner)."),
+    refiner: Path | None = typer.Option(
+        None, help="Refiner run folder (from train-refiner), for dsdyn / refiner-sft."
+    ),
     tasks: str = typer.Option("all", help="'all' or comma-separated task names."),
     episodes: int = typer.Option(50, help="Trials per task and delay."),
     delay: str = typer.Option("0,1,2,3,4", help="Comma-separated inference delays (control steps)."),
@@ -48,6 +51,8 @@ def evaluate(
     if list_methods:
         for name, m in METHODS.items():
             planner_note = f"planner variant {m.variant}" if m.variant else "no planner"
+            if m.refiner:
+                planner_note += f", {m.refiner} refiner"
             typer.echo(f"{name:18s} {m.description} [{planner_note}]")
         return
     from dsdyn.configs.evaluate import EvalConfig
@@ -56,6 +61,7 @@ def evaluate(
     cfg = EvalConfig(
         method=method,
         planner=planner,
+        refiner=refiner,
         tasks=tuple(tasks.split(",")),
         episodes=episodes,
         delays=_ints(delay),

@@ -7,7 +7,6 @@ import sys
 import typer
 
 PENDING = {
-    "train-refiner": "Train the Res-Refiner (residual RL on the frozen planner).",
     "profile": "Time each module of the planner and refiner.",
     "deploy": "Run the dual-stream runtime in wall-clock time, with a remote planner.",
 }

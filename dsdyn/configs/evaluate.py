@@ -16,6 +16,8 @@ class EvalConfig:
     method: str = "dsdyn"
     planner: Path | None = None
     """Planner checkpoint (a train-planner output folder); not needed for `expert`."""
+    refiner: Path | None = None
+    """Res-Refiner checkpoint (a train-refiner output folder), for methods with a refiner."""
     tasks: tuple[str, ...] = ("conveyor_pick",)
     episodes: int = 50
     """Trials per task and delay."""

@@ -1,8 +1,9 @@
-"""Planner checkpoints: a folder that rebuilds its model with nothing else.
+"""Planner and refiner checkpoints: a folder that rebuilds its model with nothing else.
 
     <folder>/model.safetensors   weights
-    <folder>/config.json         the PlannerConfig (constructor arguments) and a kind tag
-    <folder>/normalizer.json     state and action statistics from the training data
+    <folder>/config.json         the PlannerConfig or RefinerConfig (constructor arguments), a kind tag
+                                 and, for a refiner, what it was trained with (`trained_with`)
+    <folder>/normalizer.json     planner only: state and action statistics from the training data
 
 Training writes this as `<out>/model/` with the resume state (optimiser, step) beside it in
 `<out>/resume/`. Folders are written under a temporary name and renamed, so a kill never leaves a
@@ -25,9 +26,12 @@ from safetensors.torch import load_file, save_file
 from dsdyn.errors import DsdynError
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import FlowPlanner, PlannerConfig
+from dsdyn.models.refiner import Refiner, RefinerConfig
 
 KIND = "dsdyn.planner/1"
 FILES = ("model.safetensors", "config.json", "normalizer.json")
+REFINER_KIND = "dsdyn.refiner/1"
+REFINER_FILES = ("model.safetensors", "config.json")
 
 
 class CheckpointError(DsdynError):
@@ -35,7 +39,7 @@ class CheckpointError(DsdynError):
 
 
 @contextlib.contextmanager
-def _atomic_dir(folder: Path) -> Iterator[Path]:
+def atomic_dir(folder: Path) -> Iterator[Path]:
     """Yield an empty temporary folder that replaces `folder` only if the block finishes."""
     folder = Path(folder)
     tmp = folder.with_name(f".{folder.name}.{os.getpid()}.tmp")
@@ -55,7 +59,7 @@ def _atomic_dir(folder: Path) -> Iterator[Path]:
 
 
 def save_planner(folder: Path, model: FlowPlanner, normalizer: Normalizer) -> None:
-    with _atomic_dir(folder) as tmp:
+    with atomic_dir(folder) as tmp:
         state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
         save_file(state, str(tmp / "model.safetensors"))
         (tmp / "config.json").write_text(json.dumps({"kind": KIND, **asdict(model.cfg)}, indent=2))
@@ -63,7 +67,7 @@ def save_planner(folder: Path, model: FlowPlanner, normalizer: Normalizer) -> No
 
 
 def planner_folder(path: Path) -> Path:
-    """Accept a training output folder or its model/ folder."""
+    """Accept a training output folder or its model/ folder (planners and refiners alike)."""
     path = Path(path)
     return path / "model" if (path / "model" / "config.json").exists() else path
 
@@ -82,23 +86,62 @@ def load_planner(path: Path, device: str = "cpu") -> tuple[FlowPlanner, Normaliz
         )
     raw = json.loads((folder / "config.json").read_text())
     if raw.pop("kind", None) != KIND:
-        raise CheckpointError(f"{folder}: not a {KIND} checkpoint")
-    known = {f.name for f in fields(PlannerConfig)}
-    cfg = PlannerConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items() if k in known})
-    model = FlowPlanner(cfg)
-    try:
-        state = load_file(str(folder / "model.safetensors"))
-        model.load_state_dict(state, strict=True)
-    except (RuntimeError, OSError, ValueError) as exc:
-        first = str(exc).strip().splitlines()[0][:200]
-        raise CheckpointError(f"{folder}/model.safetensors does not match its config.json ({first})") from exc
+        raise CheckpointError(f"{folder}: not a {KIND} checkpoint (a refiner? see --refiner)")
+    model = FlowPlanner(_config(PlannerConfig, raw))
+    _load_weights(model, folder)
     normalizer = Normalizer.from_dict(json.loads((folder / "normalizer.json").read_text()))
     return model.to(device), normalizer
 
 
+def _config(kind, raw: dict):
+    """A config dataclass from its JSON (lists back to tuples; keys it does not know ignored)."""
+    known = {f.name for f in fields(kind)}
+    return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items() if k in known})
+
+
+def _load_weights(model: torch.nn.Module, folder: Path) -> None:
+    try:
+        model.load_state_dict(load_file(str(folder / "model.safetensors")), strict=True)
+    except (RuntimeError, OSError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0][:200]
+        raise CheckpointError(f"{folder}/model.safetensors does not match its config.json ({first})") from exc
+
+
+def save_refiner(folder: Path, model: Refiner, trained_with: dict) -> None:
+    """Weights and constructor config of a refiner, and what it was trained with (planner hash,
+    delay, horizon, method) under `trained_with`."""
+    with atomic_dir(folder) as tmp:
+        state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+        save_file(state, str(tmp / "model.safetensors"))
+        config = {"kind": REFINER_KIND, **asdict(model.cfg), "trained_with": trained_with}
+        (tmp / "config.json").write_text(json.dumps(config, indent=2))
+
+
+def load_refiner(path: Path, device: str = "cpu") -> tuple[Refiner, dict]:
+    """Rebuild a refiner from its folder (or its training output folder): the model and its
+    `trained_with` record. A missing file or wrong shapes is a CheckpointError."""
+    folder = planner_folder(path)
+    if not folder.is_dir():
+        raise CheckpointError(
+            f"{path}: no refiner checkpoint there; train one with `dsdyn train-refiner --out {path}`"
+        )
+    missing = [f for f in REFINER_FILES if not (folder / f).is_file()]
+    if missing:
+        raise CheckpointError(
+            f"{folder}: incomplete refiner checkpoint (missing {', '.join(missing)}); retrain or resume it"
+        )
+    raw = json.loads((folder / "config.json").read_text())
+    if raw.pop("kind", None) != REFINER_KIND:
+        raise CheckpointError(f"{folder}: not a {REFINER_KIND} checkpoint (a planner? see --planner)")
+    trained_with = raw.pop("trained_with", {})
+    model = Refiner(_config(RefinerConfig, raw))
+    _load_weights(model, folder)
+    return model.to(device), trained_with
+
+
 def save_resume(folder: Path, optimizer: torch.optim.Optimizer, step: int) -> None:
     """Optimiser state and step (tensors and numbers only; loaded with weights_only=True)."""
-    with _atomic_dir(folder) as tmp:
+    with atomic_dir(folder) as tmp:
         torch.save(optimizer.state_dict(), tmp / "optimizer.pt")
         (tmp / "state.json").write_text(json.dumps({"step": step}))
 

@@ -35,6 +35,10 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]
                 else None,
                 "seeds": [r["seed"] for r in cell],
             }
+            for key in ("residual_under_80", "residual_under_95"):  # methods with a refiner
+                shares = [r[key] for r in cell if key in r]
+                if shares:
+                    out[task][str(delay)][key] = sum(shares) / len(shares)
     return out
 
 
@@ -47,7 +51,8 @@ def write_report(results: list[dict[str, Any]], out: Path) -> None:
     for r in results:
         lines.append(
             f"- **{r['method']}**: {r['description']} (planner: {r['planner'] or '-'}, "
-            f"horizon {r['horizon']}, perturbation {r['perturb'] or 'none'})"
+            + (f"refiner: {r['refiner']}, " if r.get("refiner") else "")
+            + f"horizon {r['horizon']}, perturbation {r['perturb'] or 'none'})"
         )
     for delay in delays:
         lines += [
@@ -63,9 +68,40 @@ def write_report(results: list[dict[str, Any]], out: Path) -> None:
             known = [c["success_rate"] for c in rates if c]
             avg = f"{sum(known) / len(known):.0%}" if known else "-"
             lines.append(f"| {r['method']} | " + " | ".join(cells) + f" | {avg} |")
-    lines += ["", "Success rate (successes/trials); 95% Wilson intervals and seeds are in results.json.", ""]
+    lines += ["", "Success rate (successes/trials); 95% Wilson intervals and seeds are in results.json."]
+    lines += _residual_table(results, tasks, delays)
+    lines.append("")
     (out / "report.md").write_text("\n".join(lines))
     _plots(results, tasks, delays, out)
+
+
+def _residual_table(results: list[dict[str, Any]], tasks: list[str], delays: list[int]) -> list[str]:
+    """Share of steps whose residual stays under 80% / 95% of its bound, for methods with a refiner."""
+    rows = []
+    for r in results:
+        cells = [
+            c
+            for t in tasks
+            for d in delays
+            if "residual_under_80" in (c := r["summary"].get(t, {}).get(str(d), {}))
+        ]
+        if cells:
+            u80 = sum(c["residual_under_80"] for c in cells) / len(cells)
+            u95 = sum(c["residual_under_95"] for c in cells) / len(cells)
+            rows.append(f"| {r['method']} | {u80:.1%} | {u95:.1%} |")
+    if not rows:
+        return []
+    return [
+        "",
+        "## Residuals",
+        "",
+        "Share of steps where every dimension of the refiner's residual stays under 80% / 95% of its bound",
+        "(mean over tasks and delays).",
+        "",
+        "| method | < 80% | < 95% |",
+        "|---|---|---|",
+        *rows,
+    ]
 
 
 def _plots(results, tasks, delays, out: Path) -> None:

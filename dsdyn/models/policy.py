@@ -1,17 +1,20 @@
 """The planner as a policy: `infer(obs) -> chunk`, the one entry point the runtime, eval, profile and
-deploy use. It knows nothing about where observations come from."""
+deploy use; and the refiner as a per-step policy: `residual(obs, planned)`. Neither knows where
+observations come from."""
 
 from __future__ import annotations
 
 import time
 from contextlib import contextmanager
 
+import cv2
 import numpy as np
 import torch
 
 from dsdyn.models.inputs import motion_input, rgb_input
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import FlowPlanner, Guidance, rtc_weights
+from dsdyn.models.refiner import Refiner, RefinerConfig
 from dsdyn.models.tokenizer import tokenize
 
 
@@ -141,3 +144,64 @@ class PlannerPolicy:
                 "the planner produced non-finite actions; the checkpoint may be corrupted"
             )
         return {"actions": actions, "timing_ms": timing}
+
+
+@contextmanager
+def small_batch_convolutions(device: torch.device):
+    """At batch 1 on a CPU, oneDNN's convolutions cost more than they save (the refiner's step: 3.5
+    vs 2.3 ms); turn it off for the block. (`torch.backends.mkldnn.flags` would also reset TF32
+    settings and warn on every call.)"""
+    before = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = device.type != "cpu" and before
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = before
+
+
+def refiner_inputs(obs: dict, cfg: RefinerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """What the refiner sees of an observation: camera images area-resized to its input size
+    (n, S, S, 3) uint8, and proprioception [qpos, qtarget, gripper, gripper_cmd] (16) float32."""
+    size = cfg.image_size
+    images = np.stack(
+        [
+            obs[c]
+            if obs[c].shape[0] == size
+            else cv2.resize(obs[c], (size, size), interpolation=cv2.INTER_AREA)
+            for c in cfg.cameras
+        ]
+    )
+    state = np.concatenate([obs["qpos"], obs["qtarget"], obs["gripper"], obs["gripper_cmd"]]).astype(
+        np.float32
+    )
+    return images, state
+
+
+class RefinerPolicy:
+    """A trained Res-Refiner as a per-step policy: `residual(obs, planned) -> (A,)` in env units
+    (deterministic: the tanh of the Gaussian's mean). The runtime adds it to the planned action."""
+
+    def __init__(self, model: Refiner, device: str = "cpu"):
+        self.model = model.to(device).eval()
+        self.cfg = model.cfg
+        self.device = torch.device(device)
+
+    @torch.no_grad()
+    def residual(self, obs: dict, planned: np.ndarray) -> np.ndarray:
+        images, state = refiner_inputs(obs, self.cfg)
+        dev = self.device
+        with small_batch_convolutions(dev):
+            out = self.model.act(
+                torch.as_tensor(images[None], device=dev),
+                torch.as_tensor(state[None], device=dev),
+                torch.as_tensor(np.asarray(planned, np.float32)[None], device=dev),
+            )
+        residual = out[0].cpu().numpy()
+        if not np.all(np.isfinite(residual)):
+            raise FloatingPointError(
+                "the refiner produced a non-finite residual; the checkpoint may be corrupted"
+            )
+        return residual
+
+    def __call__(self, obs: dict, planned: np.ndarray) -> np.ndarray:
+        return self.residual(obs, planned)

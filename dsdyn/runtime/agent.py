@@ -1,11 +1,14 @@
-"""An agent that runs one method in one episode: perturbation, live flow, roll-forward, execution."""
+"""An agent that runs one method in one episode: perturbation, live flow, roll-forward, execution, and
+the refiner's residual on every step."""
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
+from dsdyn.dynbench.spec import clip_action
 from dsdyn.flow.backends import FlowSpec
 from dsdyn.flow.encode import polar_rgb_uint8
 from dsdyn.flow.perturb import Perturbation
@@ -14,6 +17,9 @@ from dsdyn.runtime.executor import ChunkExecutor, Schedule
 from dsdyn.runtime.live_flow import LiveFlow
 from dsdyn.runtime.methods import Method
 from dsdyn.runtime.rollout import roll_forward
+
+Refiner = Callable[[dict, np.ndarray], np.ndarray]
+"""refiner(observation, planned action (8,)) -> residual (8,) in env units."""
 
 
 class PlannerAgent:
@@ -26,15 +32,18 @@ class PlannerAgent:
         delay: int,
         horizon: int,
         perturbation: Perturbation | None = None,
+        refiner: Refiner | None = None,
     ):
         cfg = policy.cfg
         self.method, self.policy, self.delay, self.horizon = method, policy, delay, horizon
-        self.perturbation = perturbation
+        self.perturbation, self.refiner = perturbation, refiner
         self.spec = FlowSpec(cfg.flow_method, cfg.flow_quality, cfg.flow_stride, cfg.flow_max_speed)
         self.flow = LiveFlow(self.spec, cfg.cameras)
         self.executor = ChunkExecutor(self._plan, Schedule(method.scheme, delay, horizon))
         self.frames = {c: deque(maxlen=cfg.flow_stride + 1) for c in cfg.cameras}
         self.last_obs: dict = {}
+        self.last_planned = np.zeros(8, np.float32)
+        self.last_residual = np.zeros(8, np.float32)
 
     def reset(self, seed: int) -> None:
         self.policy.generator.manual_seed(seed)  # the same noise whichever worker runs the episode
@@ -64,8 +73,24 @@ class PlannerAgent:
             obs = dict(obs, past={c: self.frames[c][0] for c in cams})
         self.last_obs = obs
         hold = np.r_[np.zeros(7), gripper_cmd].astype(np.float32)
-        return self.executor.act(step, obs, hold)
+        planned = self.executor.act(step, obs, hold)
+        self.last_planned = planned
+        if self.refiner is None:
+            return planned
+        self.last_residual = np.asarray(self.refiner(obs, planned), np.float32)
+        return clip_action(planned + self.last_residual).astype(np.float32)
 
     def flow_images(self) -> dict[str, np.ndarray]:
         """Polar images of the latest flow (for recordings)."""
         return {c: polar_rgb_uint8(f, self.spec.max_speed) for c, f in self.last_obs.get("flow", {}).items()}
+
+
+def residual_shares(residuals: list[np.ndarray], bound: np.ndarray) -> dict[str, float]:
+    """Share of steps whose residual stays under 80% and 95% of its bound in every dimension."""
+    if not residuals:
+        return {}
+    worst = (np.abs(np.stack(residuals)) / bound).max(1)
+    return {
+        "residual_under_80": float((worst < 0.8).mean()),
+        "residual_under_95": float((worst < 0.95).mean()),
+    }

@@ -1,7 +1,8 @@
-"""The methods `dsdyn eval` compares: a planner variant plus an execution scheme (rows of the paper).
+"""The methods `dsdyn eval` compares: a planner variant plus an execution scheme, plus for some a
+Res-Refiner (rows of the paper).
 
-The Res-Refiner is not built yet; `dsdyn` and `dsdyn-no-refiner` therefore run the same planner
-until it lands.
+The planner ablations (no-flow, no-future, direct-flow, frame-stack) run without a refiner: each would
+need its own RL run on its own planner, and they isolate the planner's inputs.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ class Method:
     """The planner variant the method needs (`train-planner --variant`)."""
     rollout: bool = False
     """Hand the planner the commanded state rolled forward over the delay (future-state awareness)."""
+    refiner: str | None = None
+    """The refiner mode the method needs (`train-refiner --mode`), or None for none."""
 
 
 METHODS: dict[str, Method] = {
@@ -36,13 +39,18 @@ METHODS: dict[str, Method] = {
         "RGB planner trained with time shift, given the rolled-forward state", "future", "no-flow", True
     ),
     "dsdyn": Method(
-        "full planner (RGB + polar flow + time shift), rolled-forward state", "future", "full", True
+        "full planner (RGB + polar flow + time shift), rolled-forward state, RL Res-Refiner",
+        "future",
+        "full",
+        True,
+        "rl",
+    ),
+    "refiner-sft": Method(
+        "dsdyn with a refiner trained by SFT on residual labels", "future", "full", True, "sft"
     ),
     "dsdyn-no-flow": Method("dsdyn without optical flow", "future", "no-flow", True),
     "dsdyn-no-future": Method("dsdyn without time shift or roll-forward", "naive", "no-future"),
-    "dsdyn-no-refiner": Method(
-        "dsdyn's planner alone (the refiner is not built yet)", "future", "full", True
-    ),
+    "dsdyn-no-refiner": Method("dsdyn's planner alone", "future", "full", True),
     "dsdyn-direct-flow": Method(
         "dsdyn with 2-channel flow instead of the polar image", "future", "direct-flow", True
     ),

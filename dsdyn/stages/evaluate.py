@@ -18,11 +18,11 @@ from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.errors import DsdynError
 from dsdyn.flow.perturb import parse_perturbation
 from dsdyn.io.artifacts import MANIFEST, begin_output, provenance, sha256_file, write_json_atomic
-from dsdyn.io.checkpoints import load_planner, planner_folder
+from dsdyn.io.checkpoints import load_planner, load_refiner, planner_folder
 from dsdyn.io.reports import summarise, write_report
-from dsdyn.models.policy import PlannerPolicy
+from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.registry import lookup
-from dsdyn.runtime.agent import PlannerAgent
+from dsdyn.runtime.agent import PlannerAgent, residual_shares
 from dsdyn.runtime.methods import METHODS, Method
 from dsdyn.stages.common import parallel_map, track
 
@@ -77,7 +77,32 @@ def check_method(cfg: EvalConfig) -> Method:
         raise DsdynError(
             f"--horizon {cfg.horizon} exceeds the planner's chunk of {model.cfg.horizon} actions"
         )
+    check_refiner(cfg, method)
     return method
+
+
+def check_refiner(cfg: EvalConfig, method: Method) -> None:
+    """A refiner exactly when the method has one, of its mode, trained on this very planner."""
+    if method.refiner is None:
+        if cfg.refiner is not None:
+            raise DsdynError(f"method {cfg.method} runs no refiner; drop --refiner (or use --method dsdyn)")
+        return
+    make = f"dsdyn train-refiner --mode {method.refiner} --planner {cfg.planner} --out <dir>"
+    if cfg.refiner is None:
+        raise DsdynError(
+            f"method {cfg.method} needs --refiner (a {method.refiner} refiner; make one with `{make}`)"
+        )
+    model, trained_with = load_refiner(cfg.refiner)
+    if model.cfg.mode != method.refiner:
+        raise DsdynError(
+            f"method {cfg.method} needs a {method.refiner} refiner, but {cfg.refiner} is {model.cfg.mode}"
+        )
+    planner_hash = sha256_file(planner_folder(cfg.planner) / "model.safetensors")
+    if trained_with.get("planner_sha256") != planner_hash:
+        raise DsdynError(
+            f"{cfg.refiner} was trained on another planner ({trained_with.get('planner')}); "
+            f"residuals only fit the planner they were learnt on: retrain with `{make}`"
+        )
 
 
 def demo_seeds(planner: Path) -> dict[str, set[int]]:
@@ -112,6 +137,13 @@ def _policy(cfg: EvalConfig) -> PlannerPolicy:
     return _worker[key]
 
 
+def _refiner(cfg: EvalConfig) -> RefinerPolicy:
+    key = ("refiner", str(Path(cfg.refiner).resolve()), cfg.device)
+    if key not in _worker:
+        _worker[key] = RefinerPolicy(load_refiner(cfg.refiner, cfg.device)[0], device=cfg.device)
+    return _worker[key]
+
+
 def _env(task: str, size: int) -> DynBenchEnv:
     key = ("env", task, size)
     if key not in _worker:
@@ -131,8 +163,10 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     if method.scheme is None:
         expert = env.expert()
     else:
-        agent = PlannerAgent(method, _policy(cfg), trial.delay, cfg.horizon, perturbation)
+        refiner = _refiner(cfg) if method.refiner else None
+        agent = PlannerAgent(method, _policy(cfg), trial.delay, cfg.horizon, perturbation, refiner)
         agent.reset(trial.seed)
+    residuals = []
     recorder = (
         _Recorder(Path(out) / "rerun" / f"{trial.task}_d{trial.delay}_{trial.seed}.rrd")
         if trial.record
@@ -144,6 +178,8 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         action = env.expert_action(expert) if agent is None else agent.act(env.steps, obs, env.gripper_cmd)
         if recorder is not None:
             recorder.log(env.steps, obs, action, agent)
+        if agent is not None and agent.refiner is not None:
+            residuals.append(agent.last_residual)
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break
@@ -160,6 +196,7 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         "holds": agent.executor.holds if agent else 0,
         "chunks": agent.executor.chunks if agent else 0,
         "seconds": time.perf_counter() - start,
+        **(residual_shares(residuals, _refiner(cfg).cfg.bound.numpy()) if residuals else {}),
     }
 
 
@@ -185,6 +222,8 @@ class _Recorder:
                 rec.log(f"flow/{cam}", rr.Image(image))
             if agent.executor.last_chunk is not None:
                 rec.log("plan/joint_delta", rr.Scalars(agent.executor.last_chunk[:, :7].mean(1)))
+            if agent.refiner is not None:
+                rec.log("action/residual", rr.Scalars(np.asarray(agent.last_residual, float)))
         rec.log("action/joint_delta", rr.Scalars(np.asarray(action[:7], float)))
         rec.log("action/gripper", rr.Scalars([float(action[7])]))
 
@@ -223,6 +262,7 @@ def run(cfg: EvalConfig) -> Path:
         "method": cfg.method,
         "description": method.description,
         "planner": str(cfg.planner) if cfg.planner else None,
+        "refiner": str(cfg.refiner) if cfg.refiner else None,
         "horizon": cfg.horizon,
         "perturb": cfg.perturb,
         "summary": summarise(ordered),
@@ -230,9 +270,11 @@ def run(cfg: EvalConfig) -> Path:
     }
     write_json_atomic(out / "results.json", results)
     write_report([results], out)
-    inputs = (
-        {"planner": sha256_file(planner_folder(cfg.planner) / "model.safetensors")} if cfg.planner else {}
-    )
+    inputs = {
+        name: sha256_file(planner_folder(path) / "model.safetensors")
+        for name, path in (("planner", cfg.planner), ("refiner", cfg.refiner))
+        if path
+    }
     write_json_atomic(
         out / MANIFEST,
         {

@@ -1,0 +1,64 @@
+"""`dsdyn train-refiner`: train the Res-Refiner on top of a frozen planner (RLPD, SFT or scratch)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from dsdyn.configs.train_refiner import refiner_config
+
+
+def train_refiner(
+    planner: Path | None = typer.Option(None, help="Frozen planner (train-planner output); not for scratch."),
+    task: str = typer.Option("conveyor_pick", help="'all' or comma-separated task names."),
+    demos: Path = typer.Option(Path("data/demos"), help="Demonstrations (generate-demos output)."),
+    out: Path = typer.Option(Path("artifacts/refiner/run"), help="Output folder (checkpoint in OUT/model)."),
+    preset: str = typer.Option("cpu", help="debug, cpu or paper."),
+    mode: str = typer.Option("rl", help="rl (RLPD residual), sft (residual labels) or scratch (no planner)."),
+    env_steps: int | None = typer.Option(None, help="Online environment steps (default: the preset's)."),
+    sft_steps: int | None = typer.Option(None, help="Gradient steps in sft mode (default: the preset's)."),
+    delay: int | None = typer.Option(None, help="Simulated planner latency in control steps (default 2)."),
+    horizon: int | None = typer.Option(None, help="Execution horizon K (default 5)."),
+    utd_ratio: int | None = typer.Option(None, help="Critic updates per environment step."),
+    batch_size: int | None = typer.Option(None, help="Batch size (half offline, half online)."),
+    max_demos: int | None = typer.Option(None, help="Demonstrations per task used at most."),
+    eval_every: int | None = typer.Option(
+        None, help="Environment (sft: gradient) steps between evaluations."
+    ),
+    eval_episodes: int | None = typer.Option(None, help="Evaluation episodes per task."),
+    device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
+    seed: int = typer.Option(0),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT."),
+) -> None:
+    """Train a Res-Refiner: a bounded residual on every planned action, learnt in DynBench."""
+    from dsdyn.stages import train_refiner as stage
+
+    cfg = refiner_config(
+        preset,
+        mode,
+        planner=planner,
+        tasks=tuple(task.split(",")),
+        demos=demos,
+        out=out,
+        env_steps=env_steps,
+        sft_steps=sft_steps,
+        delay=delay,
+        horizon=horizon,
+        utd_ratio=utd_ratio,
+        batch_size=batch_size,
+        max_demos=max_demos,
+        eval_every=eval_every,
+        eval_episodes=eval_episodes,
+        device=device,
+        seed=seed,
+        overwrite=overwrite,
+        resume=resume,
+    )
+    path = stage.run(cfg)
+    typer.echo(f"wrote {path}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train-refiner")(train_refiner)

@@ -1,0 +1,114 @@
+"""Configuration of `dsdyn train-refiner`, and the refiner presets (debug, cpu, paper)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from dsdyn.dynbench import spec as S
+from dsdyn.errors import DsdynError
+from dsdyn.models.refiner import MODES, RefinerConfig
+from dsdyn.models.rlpd import RLPDConfig
+from dsdyn.registry import lookup
+
+REFINER_SEED_BASE = 2_000_000
+"""Online training episode i uses seed REFINER_SEED_BASE + seed * 100_000 + i; the periodic evaluation
+uses REFINER_SEED_BASE + 90_000_000 + i: apart from demonstration and `dsdyn eval` seeds."""
+
+
+@dataclass(frozen=True)
+class TrainRefinerConfig:
+    """How to train a Res-Refiner."""
+
+    planner: Path | None = Path("artifacts/planner/full")
+    """The frozen planner (a train-planner output folder); not used in scratch mode."""
+    tasks: tuple[str, ...] = ("conveyor_pick",)
+    demos: Path = Path("data/demos")
+    """Demonstrations for the offline half of each batch (generate-demos output)."""
+    max_demos: int = 30
+    """Demonstrations per task used at most."""
+    out: Path = Path("artifacts/refiner/run")
+    mode: str = "rl"
+    """rl (RLPD residual), sft (supervised on residual labels) or scratch (RL without a planner)."""
+    method: str = "dsdyn-no-refiner"
+    """How the planner is executed while the refiner acts (an eval method without a refiner)."""
+    model: RefinerConfig = field(default_factory=RefinerConfig)
+    rlpd: RLPDConfig = field(default_factory=RLPDConfig)
+    env_steps: int = 5000
+    """Online environment steps (rl, scratch)."""
+    sft_steps: int = 2000
+    """Gradient steps (sft)."""
+    delay: int = 2
+    """Simulated planner latency during training (control steps)."""
+    horizon: int = 5
+    """Execution horizon K of the planner's chunks."""
+    batch_size: int = 256
+    offline_ratio: float = 0.5
+    """Share of each batch drawn from the demonstrations."""
+    utd_ratio: int = 1
+    """Critic updates per environment step."""
+    learning_starts: int = 200
+    """Environment steps collected before the first update."""
+    drq_pad: int = 4
+    """DrQ random shift, pixels each way (at the refiner's image size)."""
+    eval_every: int = 1000
+    """Environment steps (or, for sft, gradient steps) between evaluations."""
+    eval_episodes: int = 10
+    save_every: int = 1000
+    seed: int = 0
+    device: str = "cpu"
+    overwrite: bool = False
+    resume: bool = False
+
+
+RUN_OPTIONS = ("overwrite", "resume", "out", "device", "env_steps", "sft_steps")
+"""Fields that may differ on --resume (how far and where the run goes, not what it makes)."""
+
+_BOUNDS = {"action_low": tuple(map(float, S.ACTION_LOW)), "action_high": tuple(map(float, S.ACTION_HIGH))}
+
+REFINER_PRESETS: dict[str, TrainRefinerConfig] = {
+    "debug": TrainRefinerConfig(
+        model=RefinerConfig(
+            widths=(4, 4, 8, 8),
+            norm_groups=2,
+            spatial_blocks=2,
+            feature_dim=16,
+            proprio_dim=8,
+            hidden=32,
+            **_BOUNDS,
+        ),
+        max_demos=2,
+        env_steps=60,
+        sft_steps=30,
+        batch_size=16,
+        learning_starts=20,
+        eval_every=30,
+        eval_episodes=1,
+        save_every=30,
+    ),
+    "cpu": TrainRefinerConfig(model=RefinerConfig(**_BOUNDS)),
+    "paper": TrainRefinerConfig(
+        model=RefinerConfig(image_size=128, widths=(64, 128, 256, 512), num_qs=10, **_BOUNDS),
+        env_steps=100_000,
+        utd_ratio=4,
+        max_demos=100,
+        eval_every=5000,
+        eval_episodes=50,
+        save_every=5000,
+        device="cuda",
+    ),
+}
+
+
+def refiner_config(preset: str, mode: str = "rl", **overrides) -> TrainRefinerConfig:
+    """A preset with the mode applied and overrides (None ignored)."""
+    if mode not in MODES:
+        lookup(dict.fromkeys(MODES), mode, "refiner mode")
+    base = lookup(REFINER_PRESETS, preset, "preset")
+    cfg = replace(base, mode=mode, model=replace(base.model, mode=mode))
+    cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    if cfg.env_steps < 1 or cfg.sft_steps < 1 or cfg.batch_size < 2:
+        raise DsdynError("--env-steps and --sft-steps must be positive, --batch-size at least 2")
+    if not 0.0 <= cfg.offline_ratio <= 1.0:
+        raise DsdynError(f"--offline-ratio must be in [0, 1], not {cfg.offline_ratio}")
+    return cfg

@@ -1,0 +1,114 @@
+"""The refiner's replay buffer: observations stored once, as rows in episode order.
+
+Row i holds an observation (images at the refiner's size, proprioception, the planner's action for
+that step) and, once the step is taken, the refiner's action u, the reward and the done flag. Row i
+then starts a transition whose next observation is row i + 1 (`valid[i]`). An episode's last row (its
+final observation) starts none. Storing each observation once halves the memory of (s, s') pairs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dsdyn.errors import DsdynError
+from dsdyn.io.artifacts import atomic_path
+
+FIELDS = ("images", "state", "planned", "u", "reward", "done", "valid")
+
+
+class ReplayBuffer:
+    """Fixed-capacity buffer of rows (see the module docstring)."""
+
+    def __init__(self, capacity: int, image_shape: tuple[int, ...], state_dim: int, action_dim: int):
+        self.capacity = capacity
+        self.images = np.zeros((capacity, *image_shape), np.uint8)
+        self.state = np.zeros((capacity, state_dim), np.float32)
+        self.planned = np.zeros((capacity, action_dim), np.float32)
+        self.u = np.zeros((capacity, action_dim), np.float32)
+        self.reward = np.zeros(capacity, np.float32)
+        self.done = np.zeros(capacity, np.float32)
+        self.valid = np.zeros(capacity, bool)
+        self.size = 0
+        self._open = False  # whether the last row awaits its step
+
+    def __len__(self) -> int:
+        """Number of transitions."""
+        return int(self.valid[: self.size].sum())
+
+    def _append(self, images: np.ndarray, state: np.ndarray, planned: np.ndarray) -> None:
+        if self.size >= self.capacity:
+            raise DsdynError(f"replay buffer full ({self.capacity} rows)")
+        i = self.size
+        self.images[i], self.state[i], self.planned[i] = images, state, planned
+        self.valid[i] = False
+        self.size += 1
+
+    def start(self, images: np.ndarray, state: np.ndarray, planned: np.ndarray) -> None:
+        """The first observation of an episode."""
+        self._append(images, state, planned)
+        self._open = True
+
+    def step(
+        self,
+        u: np.ndarray,
+        reward: float,
+        done: bool,
+        next_images: np.ndarray,
+        next_state: np.ndarray,
+        next_planned: np.ndarray,
+    ) -> None:
+        """The action taken from the last observation, its outcome and the next observation."""
+        if not self._open:
+            raise RuntimeError("step() before start()")
+        i = self.size - 1
+        self.u[i], self.reward[i], self.done[i], self.valid[i] = u, reward, float(done), True
+        self._append(next_images, next_state, next_planned)
+
+    def sample(self, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+        """n transitions drawn uniformly: obs fields, and next_* from the following row."""
+        starts = np.flatnonzero(self.valid[: self.size])
+        if len(starts) == 0:
+            raise DsdynError("the replay buffer holds no transitions yet")
+        i = rng.choice(starts, n, replace=True)
+        return {
+            "images": self.images[i],
+            "state": self.state[i],
+            "planned": self.planned[i],
+            "u": self.u[i],
+            "reward": self.reward[i],
+            "done": self.done[i],
+            "next_images": self.images[i + 1],
+            "next_state": self.state[i + 1],
+            "next_planned": self.planned[i + 1],
+        }
+
+    def save(self, path: Path) -> None:
+        """The used rows, atomically (uncompressed .npz: images barely compress and speed matters)."""
+        with atomic_path(Path(path)) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **{k: getattr(self, k)[: self.size] for k in FIELDS})
+
+    def load(self, path: Path) -> None:
+        try:
+            with np.load(path) as data:
+                n = len(data["valid"])
+                if n > self.capacity:
+                    raise DsdynError(f"{path}: {n} rows do not fit a buffer of {self.capacity}")
+                for k in FIELDS:
+                    getattr(self, k)[:n] = data[k]
+        except (OSError, KeyError, ValueError) as exc:
+            raise DsdynError(
+                f"{path}: unreadable replay buffer ({exc}); use --overwrite to start again"
+            ) from exc
+        self.size, self._open = n, False
+
+
+def sample_mixed(
+    offline: ReplayBuffer, online: ReplayBuffer | None, rng: np.random.Generator, n: int, offline_ratio: float
+) -> dict[str, np.ndarray]:
+    """RLPD's symmetric sampling: round(n * offline_ratio) transitions from the demonstrations, the
+    rest from online experience (all offline while there is none yet)."""
+    n_off = n if online is None or len(online) == 0 else round(n * offline_ratio)
+    parts = [buf.sample(rng, k) for buf, k in ((offline, n_off), (online, n - n_off)) if k > 0]
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}

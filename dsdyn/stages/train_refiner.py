@@ -1,0 +1,493 @@
+"""train-refiner: the Res-Refiner on top of a frozen planner, by RLPD (rl), SFT (sft) or without a
+planner (scratch).
+
+The refiner acts through the same runtime as `dsdyn eval` (PlannerAgent: live flow, roll-forward,
+chunk execution at the training delay), adding its residual to every planned action. Each RL batch is
+half demonstrations (with residual labels, see `offline_buffer`) and half online experience; the
+reward is 1 on the step an episode succeeds and 0 otherwise. Checkpoints are saved at episode
+boundaries, with the replay buffer and every random generator, so `--resume` continues a killed run.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from dsdyn.configs.train_refiner import REFINER_SEED_BASE, RUN_OPTIONS, TrainRefinerConfig
+from dsdyn.dynbench.env import DynBenchEnv
+from dsdyn.dynbench.spec import clip_action
+from dsdyn.dynbench.tasks import make_task, resolve_tasks
+from dsdyn.errors import DsdynError
+from dsdyn.io.artifacts import MANIFEST, begin_output, provenance, sha256_file, write_json_atomic
+from dsdyn.io.checkpoints import atomic_dir, load_planner, planner_folder, save_refiner
+from dsdyn.io.episodes import Episode, iter_episodes, load_dataset_manifest
+from dsdyn.io.replay import ReplayBuffer, sample_mixed
+from dsdyn.models.policy import PlannerPolicy, refiner_inputs, small_batch_convolutions
+from dsdyn.models.refiner import Refiner
+from dsdyn.models.rlpd import Batch, Learner, random_shift, sft_loss
+from dsdyn.registry import lookup
+from dsdyn.runtime.agent import PlannerAgent, residual_shares
+from dsdyn.runtime.methods import METHODS
+
+log = logging.getLogger(__name__)
+EVAL_SEEDS = REFINER_SEED_BASE + 90_000_000
+
+
+class RefinerActor:
+    """The refiner as the runtime calls it, `(obs, planned) -> residual`, remembering what it saw and
+    chose (the replay row). Samples from the policy while training, takes its mode when evaluating."""
+
+    def __init__(self, model: Refiner, generator: torch.Generator, sample: bool):
+        self.model, self.generator, self.sample = model, generator, sample
+        self.row: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @torch.no_grad()
+    def __call__(self, obs: dict, planned: np.ndarray) -> np.ndarray:
+        images, state = refiner_inputs(obs, self.model.cfg)
+        planned = np.asarray(planned, np.float32)
+        dev = next(self.model.parameters()).device
+        with small_batch_convolutions(dev):
+            feats = self.model.encoder(
+                torch.as_tensor(images[None], device=dev), torch.as_tensor(state[None], device=dev)
+            )
+            p = torch.as_tensor(planned[None], device=dev)
+            u = (
+                self.model.actor.sample(feats, p, self.generator)[0]
+                if self.sample
+                else self.model.actor.mode(feats, p)
+            )
+        u = u[0].cpu().numpy()
+        self.row = (images, state, planned, u)
+        return self.model.to_action(torch.as_tensor(u)).numpy()
+
+
+class ScratchAgent:
+    """Scratch mode: no planner; the refiner's output is the whole action (planned action = 0)."""
+
+    def __init__(self, refiner: RefinerActor):
+        self.refiner = refiner
+
+    def reset(self, seed: int) -> None:
+        pass
+
+    def act(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:
+        return clip_action(self.refiner(obs, np.zeros(8, np.float32))).astype(np.float32)
+
+
+# --- the offline half ----------------------------------------------------------------------------
+def demo_observation(ep: Episode, t: int) -> dict:
+    """Step t of a recorded episode as the runtime's observation."""
+    obs = {c: ep.images[c][t] for c in ep.images}
+    obs.update({k: v[t] for k, v in ep.state.items()}, instruction=ep.instruction)
+    return obs
+
+
+def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolicy | None) -> ReplayBuffer:
+    """Demonstrations as refiner transitions, with residual labels.
+
+    A demonstration step's label is the expert's action minus the frozen planner's action at that
+    step, clipped to the residual bound. The planner's action comes from the runtime exactly as at
+    execution: a PlannerAgent of the training method and delay steps through the recorded observations
+    (live flow from the recorded frames, the state rolled forward over the actions still buffered), so
+    "planner's action at step t" is what the executor would have run at t had the expert's
+    observations come in. In scratch mode the label is the expert action itself. Reward 1 and done on
+    the last step of each (successful) demonstration.
+    """
+    episodes = []
+    for task in cfg.tasks:
+        found = list(iter_episodes(cfg.demos, tasks=(task,), cameras=model.cfg.cameras))[: cfg.max_demos]
+        if not found:
+            raise DsdynError(
+                f"{cfg.demos} has no successful {task} demonstrations; record some with generate-demos"
+            )
+        episodes += found
+    rows = sum(len(e) + 1 for e in episodes)
+    buffer = ReplayBuffer(
+        rows, (len(model.cfg.cameras), model.cfg.image_size, model.cfg.image_size, 3), 16, 8
+    )
+    agent = _agent(cfg, policy, None) if policy is not None else None
+    for ep in episodes:
+        if agent is not None:
+            agent.reset(ep.meta["seed"])
+        prev_u = np.zeros(8, np.float32)
+        for t in range(len(ep)):
+            obs = demo_observation(ep, t)
+            images, state = refiner_inputs(obs, model.cfg)
+            if agent is None:
+                planned = np.zeros(8, np.float32)
+                target = ep.actions[t]
+            else:
+                planned = agent.act(t, obs, float(ep.state["gripper_cmd"][t, 0]))
+                target = ep.actions[t] - planned
+            u = model.from_action(torch.as_tensor(target)).numpy()
+            if t == 0:
+                buffer.start(images, state, planned)
+            else:
+                buffer.step(prev_u, 0.0, False, images, state, planned)
+            prev_u = u
+        buffer.step(prev_u, 1.0, True, images, state, np.zeros(8, np.float32))  # the final row repeats
+    return buffer
+
+
+# --- the run -------------------------------------------------------------------------------------
+def _agent(cfg: TrainRefinerConfig, policy: PlannerPolicy, refiner: RefinerActor | None) -> PlannerAgent:
+    return PlannerAgent(METHODS[cfg.method], policy, cfg.delay, cfg.horizon, refiner=refiner)
+
+
+class RefinerRun:
+    """Model, learner, buffers, generators and counters of one training run."""
+
+    def __init__(self, cfg: TrainRefinerConfig, policy: PlannerPolicy | None):
+        self.cfg, self.policy = cfg, policy
+        self.device = torch.device(cfg.device)
+        torch.manual_seed(cfg.seed)
+        self.model = Refiner(cfg.model).to(self.device)
+        self.learner = Learner(self.model, cfg.rlpd, self.device)
+        self.rng = np.random.default_rng([cfg.seed, 11])
+        self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed + 13)
+        self.act_generator = torch.Generator().manual_seed(cfg.seed + 17)
+        shape = (len(cfg.model.cameras), cfg.model.image_size, cfg.model.image_size, 3)
+        # Each episode adds one row beyond its steps, and the last may run past env_steps.
+        rows = 2 * cfg.env_steps + max(make_task(t).time_limit for t in cfg.tasks) + 2
+        self.online = ReplayBuffer(rows, shape, 16, 8) if cfg.mode != "sft" else None
+        self.offline = offline_buffer(cfg, self.model, policy)
+        self.env_steps = self.updates = self.episodes = 0
+        self.envs: dict[str, DynBenchEnv] = {}
+        self.seconds = {"env": 0.0, "update": 0.0}
+        self.bound = cfg.model.bound.numpy()
+
+    def env(self, task: str) -> DynBenchEnv:
+        if task not in self.envs:
+            size = self.policy.cfg.image_size if self.policy is not None else 64
+            self.envs[task] = DynBenchEnv(task, image_size=size)
+        return self.envs[task]
+
+    def agent(self, actor: RefinerActor) -> PlannerAgent | ScratchAgent:
+        return ScratchAgent(actor) if self.policy is None else _agent(self.cfg, self.policy, actor)
+
+    # --- data -------------------------------------------------------------------------------
+    def batch(self) -> Batch:
+        """Half offline, half online (offline_ratio), DrQ-shifted, on the device."""
+        cfg, dev = self.cfg, self.device
+        raw = sample_mixed(self.offline, self.online, self.rng, cfg.batch_size, cfg.offline_ratio)
+        t = {k: torch.as_tensor(v, device=dev) for k, v in raw.items()}
+        for k in ("images", "next_images"):
+            t[k] = random_shift(t[k], cfg.drq_pad, self.generator)
+        return Batch(**t)
+
+    # --- acting -----------------------------------------------------------------------------
+    def episode(self, task: str, seed: int, train: bool) -> dict[str, Any]:
+        """One episode; while training, every step goes to the online buffer and triggers updates."""
+        env = self.env(task)
+        actor = RefinerActor(self.model, self.act_generator, sample=train)
+        agent = self.agent(actor)
+        obs, _ = env.reset(seed=seed)
+        agent.reset(seed)
+        residuals: list[np.ndarray] = []
+        info: dict[str, float] = {}
+        self.model.eval()
+        tick = time.perf_counter()
+        action = agent.act(env.steps, obs, env.gripper_cmd)
+        if train:
+            self.online.start(*actor.row[:3])
+        while True:
+            u = actor.row[3]
+            if self.policy is not None:
+                residuals.append(agent.last_residual)
+            obs, _, terminated, truncated, _ = env.step(action)
+            if train:
+                self.env_steps += 1
+            if terminated:
+                if train:
+                    images, state = refiner_inputs(obs, self.model.cfg)
+                    self.online.step(u, 1.0, True, images, state, np.zeros(8, np.float32))
+                break
+            action = agent.act(env.steps, obs, env.gripper_cmd)  # also the next row's planned action
+            if train:
+                self.online.step(u, 0.0, False, *actor.row[:3])
+                if self.env_steps >= self.cfg.learning_starts:
+                    self.seconds["env"] += time.perf_counter() - tick
+                    info = self.update()
+                    self.model.eval()
+                    tick = time.perf_counter()
+            if truncated:
+                break
+        self.seconds["env"] += time.perf_counter() - tick
+        if train:
+            self.episodes += 1
+        return {
+            "success": bool(terminated),
+            "steps": env.steps,
+            **residual_shares(residuals, self.bound),
+            **info,
+        }
+
+    def update(self) -> dict[str, float]:
+        start = time.perf_counter()
+        info = self.learner.update([self.batch() for _ in range(self.cfg.utd_ratio)], self.generator)
+        self.updates += 1
+        self.seconds["update"] += time.perf_counter() - start
+        return info
+
+    def sft_step(self) -> dict[str, float]:
+        start = time.perf_counter()
+        self.model.train()
+        loss = sft_loss(self.model, self.batch())
+        self.learner.actor_opt.zero_grad(set_to_none=True)
+        self.learner.critic_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.learner.actor_opt.step()
+        self.learner.critic_opt.step()  # the encoder's parameters live in the critic's optimiser
+        self.updates += 1
+        self.seconds["update"] += time.perf_counter() - start
+        return {"sft_loss": float(loss.detach())}
+
+    def evaluate(self) -> dict[str, Any]:
+        """Success over the fixed evaluation seeds, deterministic refiner, every task."""
+        if self.cfg.eval_episodes == 0:
+            return {}
+        rows = [
+            self.episode(task, EVAL_SEEDS + i, train=False)
+            for task in self.cfg.tasks
+            for i in range(self.cfg.eval_episodes)
+        ]
+        shares = [r for r in rows if "residual_under_80" in r]
+        out = {"success_rate": float(np.mean([r["success"] for r in rows])), "eval_episodes": len(rows)}
+        if shares:
+            for k in ("residual_under_80", "residual_under_95"):
+                out[k] = float(np.mean([r[k] for r in shares]))
+        return out
+
+    # --- checkpoints ------------------------------------------------------------------------
+    def save(self, out: Path, trained_with: dict) -> None:
+        save_refiner(out / "model", self.model, trained_with)
+        with atomic_dir(out / "resume") as tmp:
+            torch.save(
+                {
+                    "model": self.model.state_dict(),
+                    "target": self.learner.target.state_dict(),
+                    "log_alpha": self.learner.log_alpha.detach(),
+                    **{f"opt_{k}": o.state_dict() for k, o in self.learner.optimizers().items()},
+                    "generator": self.generator.get_state(),
+                    "act_generator": self.act_generator.get_state(),
+                },
+                tmp / "learner.pt",
+            )
+            if self.online is not None:
+                self.online.save(tmp / "online.npz")
+            state = {
+                "env_steps": self.env_steps,
+                "updates": self.updates,
+                "episodes": self.episodes,
+                "seconds": self.seconds,
+                "rng": self.rng.bit_generator.state,
+            }
+            (tmp / "state.json").write_text(json.dumps(state))
+
+    def load(self, folder: Path) -> None:
+        try:
+            saved = torch.load(folder / "learner.pt", weights_only=True)
+            state = json.loads((folder / "state.json").read_text())
+            self.model.load_state_dict(saved["model"])
+            self.learner.target.load_state_dict(saved["target"])
+            with torch.no_grad():
+                self.learner.log_alpha.copy_(saved["log_alpha"])
+            for k, o in self.learner.optimizers().items():
+                o.load_state_dict(saved[f"opt_{k}"])
+            self.generator.set_state(saved["generator"])
+            self.act_generator.set_state(saved["act_generator"])
+        except (OSError, KeyError, ValueError, RuntimeError) as exc:
+            raise DsdynError(
+                f"{folder}: unreadable resume state ({exc}); use --overwrite to start again"
+            ) from exc
+        if self.online is not None:
+            self.online.load(folder / "online.npz")
+        self.env_steps, self.updates, self.episodes = state["env_steps"], state["updates"], state["episodes"]
+        self.seconds = state["seconds"]
+        self.rng.bit_generator.state = state["rng"]
+
+
+def run(cfg: TrainRefinerConfig) -> Path:
+    """Train a refiner; returns the output folder (the checkpoint is `<out>/model`)."""
+    cfg = _normalise(cfg)
+    out = Path(cfg.out)
+    settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="refiner training")
+    policy = _planner_policy(cfg)
+    trained_with = {
+        "planner": str(cfg.planner) if policy else None,
+        "planner_sha256": sha256_file(planner_folder(cfg.planner) / "model.safetensors") if policy else None,
+        "method": cfg.method if policy else None,
+        "delay": cfg.delay,
+        "horizon": cfg.horizon,
+        "tasks": list(cfg.tasks),
+    }
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    run_ = RefinerRun(cfg, policy)
+    if cfg.resume and (out / "resume" / "state.json").exists():
+        run_.load(out / "resume")
+        _truncate_log(out / "metrics.jsonl", run_.env_steps if cfg.mode != "sft" else run_.updates)
+        log.info("resuming %s at %d env steps, %d updates", out, run_.env_steps, run_.updates)
+    elif (out / "metrics.jsonl").exists():
+        (out / "metrics.jsonl").unlink()
+    if cfg.mode == "sft":
+        final = _train_sft(run_, out, trained_with)
+    else:
+        final = _train_rl(run_, out, trained_with)
+    run_.save(out, trained_with)
+    timing = {
+        "update_ms": 1e3 * run_.seconds["update"] / max(1, run_.updates),
+        "env_step_ms": 1e3 * run_.seconds["env"] / max(1, run_.env_steps) if cfg.mode != "sft" else None,
+        "wall_s": run_.seconds["update"] + run_.seconds["env"],
+    }
+    write_json_atomic(
+        out / MANIFEST,
+        {
+            "schema": "dsdyn.refiner-run/1",
+            "stage": "train-refiner",
+            "config": settings,
+            "inputs": {
+                "demos_manifest_sha256": sha256_file(Path(cfg.demos) / MANIFEST),
+                "planner_sha256": trained_with["planner_sha256"],
+            },
+            **provenance(cfg.seed),
+            "final": final,
+            "timing": timing,
+            "outputs": {f: sha256_file(out / "model" / f) for f in ("model.safetensors", "config.json")},
+        },
+    )
+    plot_curve(out / "metrics.jsonl", out / "curve.png", "updates" if cfg.mode == "sft" else "env_steps")
+    Console().print(
+        f"[bold]{cfg.mode}[/] refiner: success {final.get('success_rate', float('nan')):.0%} over "
+        f"{final.get('eval_episodes', 0)} episodes; {timing['update_ms']:.0f} ms per update; "
+        f"checkpoint {out / 'model'}, curve {out / 'curve.png'}"
+    )
+    return out
+
+
+def _train_rl(run_: RefinerRun, out: Path, trained_with: dict) -> dict[str, Any]:
+    cfg = run_.cfg
+    final: dict[str, Any] = {}
+    if run_.env_steps == 0:
+        final = _log_eval(run_, out, {})
+    next_eval = (run_.env_steps // cfg.eval_every + 1) * cfg.eval_every
+    next_save = (run_.env_steps // cfg.save_every + 1) * cfg.save_every
+    with _progress() as bar:
+        task_id = bar.add_task(
+            f"{cfg.mode} {','.join(cfg.tasks)}", total=cfg.env_steps, completed=run_.env_steps
+        )
+        while run_.env_steps < cfg.env_steps:
+            task = cfg.tasks[run_.episodes % len(cfg.tasks)]
+            seed = REFINER_SEED_BASE + cfg.seed * 100_000 + run_.episodes
+            before = run_.env_steps
+            row = run_.episode(task, seed, train=True)
+            bar.advance(task_id, run_.env_steps - before)
+            train_info = {k: row[k] for k in ("critic_loss", "q", "alpha", "entropy") if k in row}
+            if run_.env_steps >= next_eval or run_.env_steps >= cfg.env_steps:
+                final = _log_eval(run_, out, train_info)
+                next_eval += cfg.eval_every * max(1, (run_.env_steps - next_eval) // cfg.eval_every + 1)
+            if run_.env_steps >= next_save and run_.env_steps < cfg.env_steps:
+                run_.save(out, trained_with)
+                next_save += cfg.save_every * max(1, (run_.env_steps - next_save) // cfg.save_every + 1)
+    return final or _log_eval(run_, out, {})
+
+
+def _train_sft(run_: RefinerRun, out: Path, trained_with: dict) -> dict[str, Any]:
+    cfg = run_.cfg
+    final: dict[str, Any] = {}
+    if run_.updates == 0:
+        final = _log_eval(run_, out, {})
+    with _progress() as bar:
+        task_id = bar.add_task(f"sft {','.join(cfg.tasks)}", total=cfg.sft_steps, completed=run_.updates)
+        losses = []
+        while run_.updates < cfg.sft_steps:
+            losses.append(run_.sft_step()["sft_loss"])
+            bar.advance(task_id)
+            if run_.updates % cfg.eval_every == 0 or run_.updates == cfg.sft_steps:
+                final = _log_eval(run_, out, {"sft_loss": float(np.mean(losses))})
+                losses = []
+            if run_.updates % cfg.save_every == 0 and run_.updates < cfg.sft_steps:
+                run_.save(out, trained_with)
+    return final or _log_eval(run_, out, {})
+
+
+def _log_eval(run_: RefinerRun, out: Path, train_info: dict) -> dict[str, Any]:
+    row = {"env_steps": run_.env_steps, "updates": run_.updates, "episodes": run_.episodes, **train_info}
+    row.update(run_.evaluate())
+    with open(out / "metrics.jsonl", "a") as f:
+        f.write(json.dumps(row) + "\n")
+    return row
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn()
+    )
+
+
+def _truncate_log(path: Path, upto: int) -> None:
+    """Drop log lines written after the checkpoint a resumed run starts from."""
+    if path.exists():
+        key = "updates" if '"sft_loss"' in path.read_text() else "env_steps"
+        rows = [line for line in path.read_text().splitlines() if line and json.loads(line)[key] <= upto]
+        path.write_text("".join(r + "\n" for r in rows))
+
+
+def _planner_policy(cfg: TrainRefinerConfig) -> PlannerPolicy | None:
+    if cfg.mode == "scratch":
+        return None
+    method = METHODS[cfg.method]
+    if cfg.planner is None:
+        raise DsdynError(f"--mode {cfg.mode} needs --planner (a {method.variant} planner from train-planner)")
+    model, normalizer = load_planner(cfg.planner, cfg.device)
+    if model.cfg.variant != method.variant:
+        raise DsdynError(
+            f"method {cfg.method} runs a {method.variant} planner, but {cfg.planner} is {model.cfg.variant}"
+        )
+    size = load_dataset_manifest(cfg.demos)["config"]["image_size"]
+    if size != model.cfg.image_size:
+        raise DsdynError(
+            f"{cfg.demos} has {size}px images but the planner was trained on {model.cfg.image_size}px"
+        )
+    if cfg.horizon > model.cfg.horizon:
+        raise DsdynError(
+            f"--horizon {cfg.horizon} exceeds the planner's chunk of {model.cfg.horizon} actions"
+        )
+    return PlannerPolicy(model, normalizer, device=cfg.device, seed=cfg.seed)
+
+
+def _normalise(cfg: TrainRefinerConfig) -> TrainRefinerConfig:
+    method = lookup(METHODS, cfg.method, "method")
+    if method.scheme is None or method.refiner is not None:
+        raise DsdynError(f"--method must be a planner method without a refiner, not {cfg.method}")
+    if cfg.delay < 0 or (cfg.delay > cfg.horizon and method.scheme in ("naive", "future", "rtc")):
+        raise DsdynError(f"--delay must be in 0..horizon ({cfg.horizon}), not {cfg.delay}")
+    load_dataset_manifest(cfg.demos)  # a clear error for a wrong --demos, before anything is written
+    if cfg.eval_episodes < 0 or cfg.eval_every < 1 or cfg.save_every < 1:
+        raise DsdynError("--eval-every and --save-every must be positive")
+    return replace(cfg, tasks=tuple(resolve_tasks(",".join(cfg.tasks))))
+
+
+def plot_curve(log_path: Path, png: Path, x: str) -> None:
+    """Evaluation success against environment steps (or, for sft, gradient steps)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in log_path.read_text().splitlines() if line]
+    rows = [r for r in rows if "success_rate" in r]
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.plot([r[x] for r in rows], [r["success_rate"] for r in rows], "o-")
+    ax.set(xlabel=x.replace("_", " "), ylabel="success rate", ylim=(-0.05, 1.05))
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,344 @@
+"""The Res-Refiner: networks, RLPD pieces, the replay buffer, train-refiner and eval with a refiner."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from dsdyn.configs.evaluate import EvalConfig
+from dsdyn.configs.train_refiner import REFINER_PRESETS, refiner_config
+from dsdyn.errors import DsdynError
+from dsdyn.io.checkpoints import CheckpointError, load_refiner
+from dsdyn.io.replay import ReplayBuffer, sample_mixed
+from dsdyn.models.refiner import Refiner, SpatialEmbedding
+from dsdyn.models.rlpd import Batch, Learner, RLPDConfig, random_shift, sft_loss
+from dsdyn.stages import evaluate, train_refiner
+
+DEBUG = REFINER_PRESETS["debug"].model
+
+
+def _inputs(b: int, cfg=DEBUG, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    s = cfg.image_size
+    images = torch.randint(0, 256, (b, len(cfg.cameras), s, s, 3), generator=g, dtype=torch.uint8)
+    return images, torch.randn(b, cfg.state_dim, generator=g), torch.randn(b, cfg.action_dim, generator=g)
+
+
+def test_shapes_of_encoder_actor_and_critics():
+    cfg = replace(DEBUG, num_qs=3)
+    model = Refiner(cfg)
+    images, state, planned = _inputs(5, cfg)
+    feats = model.encoder(images, state)
+    assert feats.shape == (5, 2 * cfg.feature_dim + cfg.proprio_dim) == (5, model.encoder.out_dim)
+    u, log_prob = model.actor.sample(feats, planned)
+    assert u.shape == (5, 8) and log_prob.shape == (5,) and torch.all(u.abs() < 1)
+    assert model.critic(feats, planned, u).shape == (3, 5)
+    assert model.act(images, state, planned).shape == (5, 8)
+
+
+def test_cameras_have_separate_encoders():
+    """The grouped network must not mix cameras: changing the wrist image leaves front features alone."""
+    model = Refiner(DEBUG)
+    images, state, _ = _inputs(2)
+    other = images.clone()
+    other[:, 1] = 255 - other[:, 1]
+    f, g = model.encoder(images, state), model.encoder(other, state)
+    n = DEBUG.feature_dim
+    assert torch.allclose(f[:, :n], g[:, :n]) and not torch.allclose(f[:, n : 2 * n], g[:, n : 2 * n])
+
+
+def test_spatial_embedding_matches_a_hand_computed_case():
+    emb = SpatialEmbedding(cams=1, height=2, width=2, channels=1, blocks=2)
+    with torch.no_grad():
+        emb.kernel.copy_(torch.tensor([[[[1.0, 0.0]], [[2.0, 1.0]]], [[[0.0, -1.0]], [[3.0, 0.5]]]])[None])
+    x = torch.tensor([[1.0, 2.0], [3.0, 4.0]]).view(1, 1, 1, 2, 2)
+    # block 0: 1*1 + 2*2 + 3*0 + 4*3 = 17; block 1: 1*0 + 2*1 + 3*(-1) + 4*0.5 = 1
+    assert emb(x).tolist() == [[[17.0, 1.0]]]
+
+
+def test_residual_stays_within_its_bound_for_any_input():
+    model = Refiner(DEBUG)
+    with torch.no_grad():  # push the actor to saturation
+        model.actor.mean.weight.mul_(1e4)
+    images, state, planned = _inputs(64)
+    residual = model.act(images, state * 100, planned * 100)
+    bound = DEBUG.bound
+    assert torch.all(residual.abs() <= bound + 1e-7)
+    assert (residual.abs() > 0.9 * bound).any()  # it did saturate: the bound, not luck, held it
+    assert torch.allclose(bound[:7], 0.1 * 2 * torch.tensor(DEBUG.action_high[:7]))
+    assert bound[7] == pytest.approx(0.1)
+
+
+def test_a_new_refiner_starts_near_a_zero_residual():
+    model = Refiner(REFINER_PRESETS["cpu"].model)
+    images, state, planned = _inputs(32, REFINER_PRESETS["cpu"].model)
+    residual = model.act(images, state, planned)
+    assert torch.all(residual.abs() < 0.1 * model.cfg.bound)
+
+
+def test_scratch_mode_covers_the_whole_action_range():
+    model = Refiner(replace(DEBUG, mode="scratch"))
+    low, high = torch.tensor(DEBUG.action_low), torch.tensor(DEBUG.action_high)
+    assert torch.allclose(model.to_action(-torch.ones(8)), low) and torch.allclose(
+        model.to_action(torch.ones(8)), high
+    )
+    assert torch.allclose(
+        model.from_action(model.to_action(torch.full((8,), 0.3))), torch.full((8,), 0.3), atol=1e-6
+    )
+
+
+def _batch(b: int, seed: int = 0, u=None, reward=None, done=None) -> Batch:
+    images, state, planned = _inputs(b, seed=seed)
+    g = torch.Generator().manual_seed(seed + 1)
+    return Batch(
+        images=images,
+        state=state,
+        planned=planned,
+        u=torch.rand(b, 8, generator=g) * 2 - 1 if u is None else u,
+        reward=torch.zeros(b) if reward is None else reward,
+        done=torch.zeros(b) if done is None else done,
+        next_images=images,
+        next_state=state,
+        next_planned=planned,
+    )
+
+
+def test_critic_target_takes_the_min_over_the_chosen_subset(monkeypatch):
+    model = Refiner(replace(DEBUG, num_qs=4))
+    learner = Learner(
+        model, RLPDConfig(num_min_qs=2, backup_entropy=False, discount=0.5), torch.device("cpu")
+    )
+    values = torch.tensor([4.0, 1.0, 3.0, 2.0])
+    monkeypatch.setattr(learner.target.critic, "forward", lambda f, p, u: values[:, None].expand(4, len(f)))
+    b = _batch(3, reward=torch.tensor([1.0, 0.0, 1.0]), done=torch.tensor([0.0, 0.0, 1.0]))
+    gen = torch.Generator().manual_seed(5)
+    y = learner.critic_target(b, gen)
+    # Replay the same draws: the actor's sample, then the subset permutation.
+    replay = torch.Generator().manual_seed(5)
+    model.actor.sample(model.encoder(b.next_images, b.next_state), b.next_planned, replay)
+    subset = torch.randperm(4, generator=replay)[:2]
+    expected_min = values[subset].min()
+    assert torch.allclose(
+        y, torch.tensor([1.0, 0.0, 1.0]) + 0.5 * torch.tensor([1.0, 1.0, 0.0]) * expected_min
+    )
+    assert expected_min != values.min() or set(subset.tolist()) >= {1}  # a subset, not always the global min
+
+
+def test_rlpd_sampling_is_half_offline_half_online():
+    def buffer(value: float, rows: int) -> ReplayBuffer:
+        buf = ReplayBuffer(rows + 1, (2, 4, 4, 3), 16, 8)
+        buf.start(np.zeros((2, 4, 4, 3), np.uint8), np.full(16, value, np.float32), np.zeros(8, np.float32))
+        for _ in range(rows):
+            buf.step(
+                np.zeros(8), 0.0, False, np.zeros((2, 4, 4, 3), np.uint8), np.full(16, value), np.zeros(8)
+            )
+        return buf
+
+    offline, online = buffer(0.0, 10), buffer(1.0, 10)
+    rng = np.random.default_rng(0)
+    batch = sample_mixed(offline, online, rng, 256, 0.5)
+    assert (batch["state"][:, 0] == 0).sum() == 128 and (batch["state"][:, 0] == 1).sum() == 128
+    empty = ReplayBuffer(4, (2, 4, 4, 3), 16, 8)
+    assert (sample_mixed(offline, empty, rng, 32, 0.5)["state"] == 0).all()  # no online data yet
+    # next_* come from the following row; the last row of an episode starts no transition
+    assert len(offline) == 10 and not offline.valid[10]
+
+
+def test_replay_buffer_saves_and_loads(tmp_path):
+    buf = ReplayBuffer(8, (1, 2, 2, 3), 16, 8)
+    buf.start(np.full((1, 2, 2, 3), 7, np.uint8), np.ones(16), np.ones(8))
+    buf.step(np.full(8, 0.5), 1.0, True, np.full((1, 2, 2, 3), 9, np.uint8), np.zeros(16), np.zeros(8))
+    buf.save(tmp_path / "b.npz")
+    other = ReplayBuffer(8, (1, 2, 2, 3), 16, 8)
+    other.load(tmp_path / "b.npz")
+    sample = other.sample(np.random.default_rng(0), 3)
+    assert len(other) == 1 and (sample["next_images"] == 9).all() and (sample["reward"] == 1).all()
+    (tmp_path / "bad.npz").write_bytes(b"not a buffer")
+    with pytest.raises(DsdynError, match="unreadable replay buffer"):
+        other.load(tmp_path / "bad.npz")
+
+
+def test_drq_shift_keeps_shapes_and_is_deterministic_per_seed():
+    images = (
+        torch.arange(2 * 2 * 8 * 8 * 3, dtype=torch.int64).remainder(251).to(torch.uint8).view(2, 2, 8, 8, 3)
+    )
+    a = random_shift(images, 4, torch.Generator().manual_seed(0))
+    b = random_shift(images, 4, torch.Generator().manual_seed(0))
+    c = random_shift(images, 4, torch.Generator().manual_seed(1))
+    assert a.shape == images.shape and a.dtype == torch.uint8
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    assert torch.equal(random_shift(images, 0, torch.Generator()), images)
+    # Each output image is its source read at clamped indices (r + dy, c + dx), |dy|, |dx| <= 4.
+    grid = torch.arange(8)
+    for out, src in zip(a.view(4, 8, 8, 3), images.view(4, 8, 8, 3)):
+        assert any(
+            torch.equal(out, src[(grid + dy).clamp(0, 7)][:, (grid + dx).clamp(0, 7)])
+            for dy in range(-4, 5)
+            for dx in range(-4, 5)
+        )
+
+
+def test_sft_learns_residual_labels_on_a_tiny_set():
+    torch.manual_seed(0)
+    model = Refiner(DEBUG)
+    b = _batch(16)
+    b.u = torch.tanh(b.planned * 0.8)  # labels that depend on the input
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = float(sft_loss(model, b).detach())
+    for _ in range(150):
+        loss = sft_loss(model, b)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(sft_loss(model, b).detach()) < 0.1 * first
+
+
+def test_rlpd_finds_the_best_action_of_a_known_bandit():
+    """One-step episodes with reward -|u - u*|^2: the critic learns it, the actor moves to u*."""
+    torch.manual_seed(0)
+    model = Refiner(replace(DEBUG, hidden=64))
+    learner = Learner(model, RLPDConfig(lr=3e-3, init_temperature=0.01), torch.device("cpu"))
+    best = torch.tensor([0.6, -0.4, 0.2, 0.0, 0.5, -0.6, 0.3, 0.4])
+    gen = torch.Generator().manual_seed(0)
+    images, state, planned = _inputs(1)
+
+    def start_error() -> float:
+        u = model.actor.mode(model.encoder(images, state), planned)
+        return float((u - best).abs().max().detach())
+
+    before = start_error()
+    for _step in range(300):
+        u = torch.rand(64, 8, generator=gen) * 2 - 1
+        b = _batch(64, seed=0, u=u, reward=-((u - best) ** 2).sum(1), done=torch.ones(64))
+        b.images, b.state, b.planned = (x[:1].expand(64, *x.shape[1:]) for x in (images, state, planned))
+        learner.update([b], gen)
+    assert before > 0.5 and start_error() < 0.25
+
+
+# --- the stage -----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def debug_refiner(debug_planner, tiny_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("refiner") / "rl"
+    cfg = refiner_config(
+        "debug",
+        planner=debug_planner,
+        tasks=("conveyor_pick",),
+        demos=tiny_dataset,
+        out=out,
+        env_steps=40,
+        delay=1,
+        horizon=3,
+    )
+    return train_refiner.run(cfg), cfg
+
+
+def test_train_refiner_writes_a_checkpoint_curve_and_manifest(debug_refiner):
+    out, cfg = debug_refiner
+    model, trained_with = load_refiner(out)
+    assert model.cfg.mode == "rl" and trained_with["delay"] == 1 and len(trained_with["planner_sha256"]) == 64
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert rows[0]["env_steps"] == 0 and rows[-1]["env_steps"] >= 40 and rows[-1]["updates"] > 0
+    assert {"success_rate", "residual_under_80", "residual_under_95", "critic_loss"} <= set(rows[-1])
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["timing"]["update_ms"] > 0 and manifest["outputs"]["model.safetensors"]
+    assert (out / "curve.png").stat().st_size > 1000 and (out / "resume" / "online.npz").is_file()
+
+
+def test_offline_labels_are_expert_minus_planner_clipped(debug_refiner, tiny_dataset):
+    """Rebuild the labels of the first demonstration by hand through the runtime and compare."""
+    from dsdyn.io.checkpoints import load_planner
+    from dsdyn.io.episodes import iter_episodes
+    from dsdyn.models.policy import PlannerPolicy
+    from dsdyn.runtime.agent import PlannerAgent
+    from dsdyn.runtime.methods import METHODS
+
+    out, cfg = debug_refiner
+    model = Refiner(cfg.model)
+    policy = PlannerPolicy(*load_planner(cfg.planner), seed=cfg.seed)
+    buffer = train_refiner.offline_buffer(cfg, model, policy)
+    ep = next(iter_episodes(tiny_dataset, tasks=("conveyor_pick",)))
+    agent = PlannerAgent(METHODS["dsdyn-no-refiner"], policy, cfg.delay, cfg.horizon)
+    agent.reset(ep.meta["seed"])
+    bound = cfg.model.bound.numpy()
+    for t in range(5):
+        planned = agent.act(t, train_refiner.demo_observation(ep, t), float(ep.state["gripper_cmd"][t, 0]))
+        label = np.clip(ep.actions[t] - planned, -bound, bound)
+        assert np.allclose(buffer.planned[t], planned)
+        assert np.allclose(
+            model.to_action(torch.as_tensor(buffer.u[t])).numpy(), label, atol=2e-3 * bound.max()
+        )
+    n = len(ep)
+    assert buffer.reward[n - 1] == 1.0 and buffer.done[n - 1] == 1.0 and buffer.reward[: n - 1].sum() == 0
+
+
+def test_resume_continues_with_the_replay_buffer(debug_refiner, tmp_path):
+    _, cfg = debug_refiner
+    cfg = replace(cfg, eval_episodes=0)
+    first = train_refiner.run(replace(cfg, out=tmp_path / "r", env_steps=20))
+    size_before = np.load(first / "resume" / "online.npz")["valid"].shape[0]
+    steps_before = json.loads((first / "resume" / "state.json").read_text())["env_steps"]
+    resumed = train_refiner.run(replace(cfg, out=tmp_path / "r", env_steps=steps_before + 20, resume=True))
+    state = json.loads((resumed / "resume" / "state.json").read_text())
+    assert state["env_steps"] >= steps_before + 20 and state["episodes"] >= 2
+    assert np.load(resumed / "resume" / "online.npz")["valid"].shape[0] > size_before
+    rows = [json.loads(line)["env_steps"] for line in (resumed / "metrics.jsonl").read_text().splitlines()]
+    assert rows == sorted(rows) and rows[0] == 0  # the first run's log kept, then continued
+    whole = train_refiner.run(replace(cfg, out=tmp_path / "w", env_steps=steps_before + 20))
+    a, b = load_refiner(resumed)[0].state_dict(), load_refiner(whole)[0].state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)  # as if never interrupted
+
+
+def test_sft_and_scratch_modes_run(debug_refiner, tmp_path):
+    _, cfg = debug_refiner
+    sft = train_refiner.run(
+        replace(cfg, mode="sft", model=replace(cfg.model, mode="sft"), out=tmp_path / "s")
+    )
+    rows = [json.loads(line) for line in (sft / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["updates"] == cfg.sft_steps and rows[-1]["sft_loss"] < 1.0
+    scratch = train_refiner.run(
+        replace(
+            cfg, mode="scratch", model=replace(cfg.model, mode="scratch"), planner=None, out=tmp_path / "x"
+        )
+    )
+    model, trained_with = load_refiner(scratch)
+    assert model.cfg.mode == "scratch" and trained_with["planner_sha256"] is None
+
+
+def test_bad_inputs_are_clear_errors(debug_refiner, tmp_path):
+    _, cfg = debug_refiner
+    with pytest.raises(DsdynError, match="needs --planner"):
+        train_refiner.run(replace(cfg, planner=None, out=tmp_path / "a"))
+    with pytest.raises(DsdynError, match="no manifest.json"):
+        train_refiner.run(replace(cfg, demos=tmp_path / "nothing", out=tmp_path / "b"))
+    with pytest.raises(DsdynError, match="Did you mean 'conveyor_pick'"):
+        train_refiner.run(replace(cfg, tasks=("conveyor_pik",), out=tmp_path / "c"))
+    with pytest.raises(DsdynError, match="already exists"):
+        train_refiner.run(replace(cfg, out=debug_refiner[0]))
+    with pytest.raises(CheckpointError, match="not a dsdyn.refiner/1 checkpoint"):
+        load_refiner(cfg.planner)
+    assert not (tmp_path / "a" / "manifest.json").exists()
+
+
+def test_eval_applies_the_refiner_and_checks_it(debug_refiner, debug_planner, tmp_path):
+    out, cfg = debug_refiner
+    base = EvalConfig(
+        method="dsdyn",
+        planner=debug_planner,
+        refiner=out,
+        tasks=("conveyor_pick",),
+        episodes=1,
+        delays=(1,),
+        horizon=3,
+    )
+    res = evaluate.run(replace(base, out=tmp_path / "e", record_rerun=1))
+    cell = json.loads((res / "results.json").read_text())["summary"]["conveyor_pick"]["1"]
+    assert 0.0 <= cell["residual_under_80"] <= cell["residual_under_95"] <= 1.0
+    assert "## Residuals" in (res / "report.md").read_text()
+    with pytest.raises(DsdynError, match="needs --refiner"):
+        evaluate.run(replace(base, refiner=None, out=tmp_path / "f"))
+    with pytest.raises(DsdynError, match="needs a sft refiner"):
+        evaluate.run(replace(base, method="refiner-sft", out=tmp_path / "g"))
+    with pytest.raises(DsdynError, match="runs no refiner"):
+        evaluate.run(replace(base, method="dsdyn-no-refiner", out=tmp_path / "h"))
