@@ -86,9 +86,11 @@ class Learner:
                 q_next = q_next - self.alpha * log_prob
             return b.reward + self.cfg.discount * (1.0 - b.done) * q_next
 
-    def update_critic(self, b: Batch, generator: torch.Generator) -> dict[str, float]:
+    def update_critic(self, b: Batch, generator: torch.Generator) -> tuple[dict[str, float], torch.Tensor]:
+        """One critic step; also returns the batch's encoder features, detached, for the actor."""
         y = self.critic_target(b, generator)
-        q = self.model.critic(self.model.encoder(b.images, b.state), b.planned, b.u)  # (Q, B)
+        feats = self.model.encoder(b.images, b.state)
+        q = self.model.critic(feats, b.planned, b.u)  # (Q, B)
         loss = F.mse_loss(q, y.expand_as(q))
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -98,11 +100,11 @@ class Learner:
                 tp.lerp_(p, self.cfg.tau)
             for p, tp in zip(self.model.critic.parameters(), self.target.critic.parameters()):
                 tp.lerp_(p, self.cfg.tau)
-        return {"critic_loss": float(loss.detach()), "q": float(q.detach().mean())}
+        return {"critic_loss": float(loss.detach()), "q": float(q.detach().mean())}, feats.detach()
 
-    def update_actor(self, b: Batch, generator: torch.Generator) -> dict[str, float]:
-        with torch.no_grad():
-            feats = self.model.encoder(b.images, b.state)
+    def update_actor(self, b: Batch, feats: torch.Tensor, generator: torch.Generator) -> dict[str, float]:
+        """One actor and temperature step on detached features of the batch (as DrQ-v2: the
+        encoder's state before this update's critic step)."""
         u, log_prob = self.model.actor.sample(feats, b.planned, generator)
         q = self.model.critic(feats, b.planned, u).mean(0)
         actor_loss = (self.alpha * log_prob - q).mean()
@@ -124,8 +126,8 @@ class Learner:
         """One RLPD step: a critic update per batch (utd_ratio of them), then one actor update."""
         self.model.train()
         for b in batches:
-            info = self.update_critic(b, generator)
-        info.update(self.update_actor(batches[-1], generator))
+            info, feats = self.update_critic(b, generator)
+        info.update(self.update_actor(batches[-1], feats, generator))
         return info
 
 

@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The refiner measurement of the Res-Refiner issue on one task: RL (RLPD), SFT and scratch runs with the
+# cpu preset on the planner of benchmarks/planner_validation.py (full variant, 30 demos per task), then
+# dsdyn-no-refiner vs dsdyn vs refiner-sft, 50 trials each at the training delay.
+#   benchmarks/refiner_eval.sh [WORK=data/bench_planner]   (TASK, STEPS, DELAY, EPISODES from the environment)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WORK=${1:-data/bench_planner}
+TASK=${TASK:-dynamic_drop}
+STEPS=${STEPS:-4000}
+DELAY=${DELAY:-2}
+EPISODES=${EPISODES:-50}
+OUT=data/refiner_bench/$TASK
+RES=benchmarks/results/refiner_$TASK
+D=.venv/bin/dsdyn
+COMMON=(--task "$TASK" --demos "$WORK/demos" --delay "$DELAY" --horizon 5 --eval-every 1000 --eval-episodes 10)
+$D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --env-steps "$STEPS" --out "$OUT/rl" --overwrite
+$D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --mode sft --sft-steps 2000 --out "$OUT/sft" --overwrite
+$D train-refiner "${COMMON[@]}" --mode scratch --env-steps "$STEPS" --out "$OUT/scratch" --overwrite
+EVAL=(--planner "$WORK/planner_full" --tasks "$TASK" --episodes "$EPISODES" --delay "$DELAY" --horizon 5 --workers 2)
+$D eval --method dsdyn-no-refiner "${EVAL[@]}" --out "$OUT/eval_no_refiner" --overwrite
+$D eval --method dsdyn --refiner "$OUT/rl" "${EVAL[@]}" --out "$OUT/eval_dsdyn" --overwrite
+$D eval --method refiner-sft --refiner "$OUT/sft" "${EVAL[@]}" --out "$OUT/eval_sft" --overwrite
+$D eval report "$OUT/eval_no_refiner" "$OUT/eval_dsdyn" "$OUT/eval_sft" --out "$RES"
+.venv/bin/python benchmarks/refiner_curves.py "$RES" "$OUT/rl" "$OUT/scratch" "$OUT/sft"
+for m in no_refiner dsdyn sft; do
+  .venv/bin/python -c "import json,sys; r=json.load(open('$OUT/eval_$m/results.json')); r.pop('episodes'); json.dump(r, sys.stdout, indent=1)" \
+    > "$RES/eval_$m.json"
+done
