@@ -6,7 +6,6 @@ import sys
 from typer.testing import CliRunner
 
 from dsdyn.cli import app
-from dsdyn.cli.pending import PENDING
 
 runner = CliRunner()
 
@@ -26,14 +25,9 @@ def test_help_lists_every_command_of_the_design():
     ]
     for name in design:
         assert name in result.output
-    assert set(PENDING) == {"profile", "deploy"}
-
-
-def test_commands_not_built_yet_say_so_and_exit_2():
-    for name in PENDING:
-        result = runner.invoke(app, [name, "--whatever"])
-        assert result.exit_code == 2, name
-        assert "not implemented yet" in result.output
+    assert "not implemented" not in result.output
+    deploy = runner.invoke(app, ["deploy", "--help"])
+    assert "serve-planner" in deploy.output and "run" in deploy.output
 
 
 def test_generate_demos_then_info(tmp_path):

@@ -7,7 +7,16 @@ import sys
 
 import typer
 
-from dsdyn.cli import evaluate, extract_flow, generate_demos, info, pending, train_planner, train_refiner
+from dsdyn.cli import (
+    deploy,
+    evaluate,
+    extract_flow,
+    generate_demos,
+    info,
+    profile,
+    train_planner,
+    train_refiner,
+)
 from dsdyn.errors import DsdynError
 
 app = typer.Typer(
@@ -21,7 +30,8 @@ extract_flow.register(app)
 train_planner.register(app)
 train_refiner.register(app)
 evaluate.register(app)
-pending.register(app)
+deploy.register(app)
+profile.register(app)
 info.register(app)
 
 

@@ -171,18 +171,29 @@ class FlowPlanner(nn.Module):
             nn.init.normal_(p, std=0.02)
 
     # --- prefix ------------------------------------------------------------------------------
-    def encode_images(self, rgb: torch.Tensor, motion: torch.Tensor | None) -> torch.Tensor:
-        """rgb (B, C, 3, H, W) in [0, 1], motion (B, C, M, H, W) or None -> image tokens (B, N, d)."""
+    def encode_rgb(self, rgb: torch.Tensor) -> torch.Tensor:
+        """rgb (B, C, 3, H, W) in [0, 1] -> RGB tokens (B, C * T, d)."""
         b, c = rgb.shape[:2]
         tokens = self.rgb_encoder(rgb.flatten(0, 1)).unflatten(0, (b, c))  # (B, C, T, d)
-        tokens = tokens + self.camera_embed[:, None] + self.stream_embed[0]
-        parts = [tokens.flatten(1, 2)]
-        if self.motion_encoder is not None:
-            if motion is None:
-                raise ValueError(f"the {self.cfg.variant} planner needs a motion input")
-            m = self.motion_encoder(motion.flatten(0, 1)).unflatten(0, (b, c))
-            parts.append((m + self.camera_embed[:, None] + self.stream_embed[1]).flatten(1, 2))
-        return torch.cat(parts, dim=1)
+        return (tokens + self.camera_embed[:, None] + self.stream_embed[0]).flatten(1, 2)
+
+    def encode_motion(self, motion: torch.Tensor | None) -> torch.Tensor | None:
+        """motion (B, C, M, H, W) -> motion tokens (B, C * T, d); None for variants without one."""
+        if self.motion_encoder is None:
+            return None
+        if motion is None:
+            raise ValueError(f"the {self.cfg.variant} planner needs a motion input")
+        b, c = motion.shape[:2]
+        m = self.motion_encoder(motion.flatten(0, 1)).unflatten(0, (b, c))
+        return (m + self.camera_embed[:, None] + self.stream_embed[1]).flatten(1, 2)
+
+    def encode_images(self, rgb: torch.Tensor, motion: torch.Tensor | None) -> torch.Tensor:
+        """rgb (B, C, 3, H, W) in [0, 1], motion (B, C, M, H, W) or None -> image tokens (B, N, d)."""
+        return self.join_tokens(self.encode_rgb(rgb), self.encode_motion(motion))
+
+    @staticmethod
+    def join_tokens(rgb_tokens: torch.Tensor, motion_tokens: torch.Tensor | None) -> torch.Tensor:
+        return rgb_tokens if motion_tokens is None else torch.cat([rgb_tokens, motion_tokens], dim=1)
 
     def encode_prefix(
         self, image_tokens: torch.Tensor, state: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor

@@ -68,6 +68,42 @@ class PlannerPolicy:
         )
         return obs
 
+    def check_obs(self, obs: dict) -> dict:
+        """`obs` with every input this planner reads present and of the right shape and type (for
+        observations from outside the process, e.g. the planner server); ValueError naming the first
+        problem otherwise."""
+        cfg, size = self.cfg, self.cfg.image_size
+
+        def array(value, shape: tuple[int, ...], name: str, dtype=None) -> np.ndarray:
+            arr = np.asarray(value)
+            if arr.shape != shape or (dtype is not None and arr.dtype != dtype):
+                raise ValueError(
+                    f"{name} must be {dtype or 'float'} of shape {shape}, got {arr.dtype} {arr.shape}"
+                )
+            if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} has non-finite values")
+            return arr
+
+        out = {c: array(obs.get(c), (size, size, 3), c, np.uint8) for c in cfg.cameras}
+        out["qtarget"] = array(obs.get("qtarget"), (7,), "qtarget").astype(np.float32)
+        out["gripper_cmd"] = array(obs.get("gripper_cmd"), (1,), "gripper_cmd").astype(np.float32)
+        if not isinstance(obs.get("instruction"), str):
+            raise ValueError("instruction must be a string")
+        out["instruction"] = obs["instruction"]
+        for key, shape, dtype, needed in (
+            ("flow", (size, size, 2), None, cfg.uses_flow),
+            ("past", (size, size, 3), np.uint8, cfg.uses_past_frame),
+        ):
+            if needed:
+                streams = obs.get(key)
+                if not isinstance(streams, dict):
+                    raise ValueError(f"this planner needs '{key}': a map camera -> array")
+                out[key] = {
+                    c: array(streams.get(c), shape, f"{key}.{c}", dtype).astype(dtype or np.float32)
+                    for c in cfg.cameras
+                }
+        return out
+
     def _guidance(self, previous: np.ndarray, delay: int, execute: int, beta: float) -> Guidance:
         h = self.cfg.horizon
         n = min(len(previous), h)
@@ -115,8 +151,10 @@ class PlannerPolicy:
                 past = torch.as_tensor(np.stack([obs["past"][c] for c in cfg.cameras])[None], device=dev)
         with self._clock(timing, "flow_image"):
             motion = motion_input(cfg.variant, cfg.flow_max_speed, flow=flow, past=past)
-        with self._clock(timing, "encoders"):
-            tokens = self.model.encode_images(rgb_input(images), motion)
+        with self._clock(timing, "rgb_encoder"):
+            rgb_tokens = self.model.encode_rgb(rgb_input(images))
+        with self._clock(timing, "flow_encoder"):
+            tokens = self.model.join_tokens(rgb_tokens, self.model.encode_motion(motion))
         with self._clock(timing, "prefix"):
             prefix, pad = self.model.encode_prefix(tokens, state, ids, mask)
         noise = torch.randn((1, cfg.horizon, cfg.action_dim), generator=self.generator, device=dev)

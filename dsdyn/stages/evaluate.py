@@ -20,6 +20,7 @@ from dsdyn.flow.perturb import parse_perturbation
 from dsdyn.io.artifacts import MANIFEST, begin_output, provenance, sha256_file, write_json_atomic
 from dsdyn.io.checkpoints import load_planner, load_refiner, planner_folder
 from dsdyn.io.reports import summarise, write_report
+from dsdyn.io.rerun_log import RerunRecorder
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.registry import lookup
 from dsdyn.runtime.agent import PlannerAgent, residual_shares
@@ -168,7 +169,7 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         agent.reset(trial.seed)
     residuals = []
     recorder = (
-        _Recorder(Path(out) / "rerun" / f"{trial.task}_d{trial.delay}_{trial.seed}.rrd")
+        RerunRecorder(Path(out) / "rerun" / f"{trial.task}_d{trial.delay}_{trial.seed}.rrd", "dsdyn-eval")
         if trial.record
         else None
     )
@@ -177,7 +178,7 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     while True:
         action = env.expert_action(expert) if agent is None else agent.act(env.steps, obs, env.gripper_cmd)
         if recorder is not None:
-            recorder.log(env.steps, obs, action, agent)
+            _log_step(recorder, env.steps, obs, action, agent)
         if agent is not None and agent.refiner is not None:
             residuals.append(agent.last_residual)
         obs, _, terminated, truncated, info = env.step(action)
@@ -200,36 +201,17 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     }
 
 
-class _Recorder:
-    """A Rerun recording of one episode: cameras, flow images, the executed action, success."""
-
-    def __init__(self, path: Path):
-        import rerun as rr
-
-        self.rr, self.path = rr, path
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.rec = rr.RecordingStream("dsdyn-eval")
-        self.rec.save(str(path))
-
-    def log(self, step: int, obs: dict, action: np.ndarray, agent: PlannerAgent | None) -> None:
-        rr, rec = self.rr, self.rec
-        rec.set_time("step", sequence=step)
-        for cam in ("front", "wrist"):
-            if cam in obs:
-                rec.log(f"camera/{cam}", rr.Image(obs[cam]))
-        if agent is not None:
-            for cam, image in agent.flow_images().items():
-                rec.log(f"flow/{cam}", rr.Image(image))
-            if agent.executor.last_chunk is not None:
-                rec.log("plan/joint_delta", rr.Scalars(agent.executor.last_chunk[:, :7].mean(1)))
-            if agent.refiner is not None:
-                rec.log("action/residual", rr.Scalars(np.asarray(agent.last_residual, float)))
-        rec.log("action/joint_delta", rr.Scalars(np.asarray(action[:7], float)))
-        rec.log("action/gripper", rr.Scalars([float(action[7])]))
-
-    def finish(self, success: bool) -> None:
-        self.rec.log("success", self.rr.Scalars([float(success)]))
-        self.rec.flush()
+def _log_step(recorder: RerunRecorder, step: int, obs: dict, action: np.ndarray, agent: PlannerAgent | None):
+    """Cameras, flow images, the latest chunk, the executed action and the residual."""
+    images = {f"camera/{c}": obs[c] for c in ("front", "wrist") if c in obs}
+    scalars = {"action/joint_delta": action[:7], "action/gripper": action[7:]}
+    if agent is not None:
+        images.update({f"flow/{c}": image for c, image in agent.flow_images().items()})
+        if agent.executor.last_chunk is not None:
+            scalars["plan/joint_delta"] = agent.executor.last_chunk[:, :7].mean(1)
+        if agent.refiner is not None:
+            scalars["action/residual"] = agent.last_residual
+    recorder.log(step, images, scalars)
 
 
 def run(cfg: EvalConfig) -> Path:

@@ -1,0 +1,48 @@
+"""Configuration of `dsdyn deploy run` and `dsdyn deploy serve-planner`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from dsdyn.dynbench.spec import CONTROL_HZ
+
+
+@dataclass(frozen=True)
+class DeployConfig:
+    """A real-time run of the dual-stream runtime against a robot."""
+
+    robot: str = "sim"
+    """Robot implementation: `sim` (DynBench in wall-clock time)."""
+    task: str = "conveyor_pick"
+    seed: int = 0
+    """Episode seed of the simulated robot (DynBench's: evaluation seeds are 1000000 and up)."""
+    planner: str = "artifacts/planner/full"
+    """A planner checkpoint (runs in-process on its own thread) or ws://host:port (a planner server)."""
+    refiner: Path | None = None
+    method: str = "dsdyn"
+    """Which eval method's planner handling to follow (roll-forward on or off); its refiner is optional."""
+    duration_s: float = 10.0
+    hz: float = CONTROL_HZ
+    horizon: int = 5
+    """Execution horizon K: planned actions used from each chunk."""
+    stop_on_done: bool = True
+    """End when the task succeeds or times out."""
+    record: Path | None = None
+    """Write the run as a dsdyn episode (MCAP; `dsdyn info` reads it)."""
+    record_rerun: Path | None = None
+    summary: Path | None = None
+    """Also write the summary as JSON here."""
+    device: str = "cpu"
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    """A planner served over websockets."""
+
+    planner: Path = Path("artifacts/planner/full")
+    host: str = "127.0.0.1"
+    """Loopback unless told otherwise: the server runs whatever the network sends it."""
+    port: int = 8000
+    device: str = "cpu"
+    max_message: int = 4 << 20

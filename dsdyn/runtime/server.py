@@ -1,0 +1,106 @@
+"""Serving a planner's `infer` over websockets, as openpi's policy server does.
+
+On connect the server sends its metadata (the planner's config: cameras, image size, chunk length,
+flow settings). Each request is a msgpack map {"obs": {...}, "previous": (n, 8) or absent, "delay",
+"execute"}; the reply is {"actions": (H, 8), "timing_ms": the planner's per-part timings,
+"server_timing": {"infer_ms", "total_ms"}} or, for anything wrong with the request, {"error": "..."}
+(the connection and the server stay up). `GET /healthz` answers 200. Messages above `max_message`
+bytes get an error reply; far larger ones (4x) close that connection, as websockets protects memory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import http
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.server import ServerConnection, serve
+
+from dsdyn.models.policy import PlannerPolicy
+from dsdyn.runtime.wire import WireError, pack, unpack
+
+log = logging.getLogger(__name__)
+KIND = "dsdyn.planner-server/1"
+
+
+class PlannerServer:
+    """A websocket server around one PlannerPolicy (requests are served one at a time)."""
+
+    def __init__(
+        self, policy: PlannerPolicy, host: str = "127.0.0.1", port: int = 8000, max_message: int = 4 << 20
+    ):
+        self.policy, self.max_message = policy, max_message
+        self._lock = threading.Lock()
+        self.metadata = {"kind": KIND, "planner": dataclasses.asdict(policy.cfg), "max_message": max_message}
+        self.requests = self.errors = 0
+        self._server = serve(
+            self._handle, host, port, process_request=self._health, max_size=4 * max_message, compression=None
+        )
+        self.host, self.port = self._server.socket.getsockname()[:2]
+
+    def _health(self, connection: ServerConnection, request) -> Any:
+        if request.path == "/healthz":
+            return connection.respond(http.HTTPStatus.OK, "OK\n")
+        return None
+
+    def _handle(self, ws: ServerConnection) -> None:
+        ws.send(pack(self.metadata))
+        try:
+            for message in ws:
+                ws.send(self.answer(message))
+        except ConnectionClosed:
+            pass
+
+    def answer(self, message: bytes | str) -> bytes:
+        """The reply to one request message (an error reply for anything malformed)."""
+        start = time.perf_counter()
+        self.requests += 1
+        try:
+            if len(message) > self.max_message:
+                raise WireError(f"message of {len(message)} bytes exceeds the limit of {self.max_message}")
+            request = unpack(message)
+            if not isinstance(request, dict) or not isinstance(request.get("obs"), dict):
+                raise WireError("a request is a map with an 'obs' map")
+            obs = self.policy.check_obs(request["obs"])
+            previous = request.get("previous")
+            with self._lock:
+                infer_start = time.perf_counter()
+                result = self.policy.infer(
+                    obs,
+                    previous=None if previous is None else np.asarray(previous, np.float32).reshape(-1, 8),
+                    delay=int(request.get("delay", 0)),
+                    execute=int(request.get("execute", 1)),
+                )
+                infer_ms = (time.perf_counter() - infer_start) * 1e3
+        except (WireError, ValueError, TypeError, KeyError, FloatingPointError) as exc:
+            self.errors += 1
+            return pack({"error": f"{type(exc).__name__}: {exc}"})
+        except Exception as exc:  # a server never dies of one request
+            self.errors += 1
+            log.exception("request failed")
+            return pack({"error": f"internal error: {type(exc).__name__}: {exc}"})
+        total_ms = (time.perf_counter() - start) * 1e3
+        return pack(
+            {
+                "actions": result["actions"],
+                "timing_ms": result["timing_ms"],
+                "server_timing": {"infer_ms": infer_ms, "total_ms": total_ms},
+            }
+        )
+
+    def serve_forever(self) -> None:
+        self._server.serve_forever()
+
+    def start(self) -> PlannerServer:
+        """Serve from a background thread (tests, in-process use); `shutdown` stops it."""
+        self._thread = threading.Thread(target=self._server.serve_forever, daemon=True)
+        self._thread.start()
+        return self
+
+    def shutdown(self) -> None:
+        self._server.shutdown()
