@@ -217,7 +217,9 @@ def test_policy_infer_returns_a_chunk_and_timings(debug_planner_cfg, tmp_path):
     policy = PlannerPolicy(*load_planner(out))
     result = policy.infer(policy.blank_obs())
     assert result["actions"].shape == (debug_planner_cfg.model.horizon, 8)
-    assert {"rgb_encoder", "flow_encoder", "prefix", "decode", "euler_step_mean", "total"} <= set(result["timing_ms"])
+    assert {"rgb_encoder", "flow_encoder", "prefix", "decode", "euler_step_mean", "total"} <= set(
+        result["timing_ms"]
+    )
     assert policy.cfg.flow_quality == "ultrafast" and policy.cfg.flow_stride == 4  # taken from the data
 
 

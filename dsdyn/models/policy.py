@@ -78,7 +78,8 @@ class PlannerPolicy:
             arr = np.asarray(value)
             if arr.shape != shape or (dtype is not None and arr.dtype != dtype):
                 raise ValueError(
-                    f"{name} must be {dtype or 'float'} of shape {shape}, got {arr.dtype} {arr.shape}"
+                    f"{name} must be {np.dtype(dtype).name if dtype else 'float'} of shape {shape}, "
+                    f"got {arr.dtype} {arr.shape}"
                 )
             if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
                 raise ValueError(f"{name} has non-finite values")

@@ -140,7 +140,10 @@ class RemotePlanner(AsyncPlanner):
         delay = 0.05
         for attempt in range(attempts):
             try:
-                ws = connect(self.url, open_timeout=self.timeout_s, max_size=None, compression=None)
+                # Entered as a context (what websockets asks of a long-lived connection), left in close.
+                ws = connect(
+                    self.url, open_timeout=self.timeout_s, max_size=None, compression=None
+                ).__enter__()
                 metadata = unpack(ws.recv(timeout=self.timeout_s))
                 if not isinstance(metadata, dict) or metadata.get("kind") != KIND:
                     ws.close()

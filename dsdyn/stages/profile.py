@@ -138,6 +138,7 @@ def _measure(cfg: ProfileConfig, task: str) -> dict[str, list[float]]:
     episode = 0
     obs, _ = env.reset(seed=EVAL_SEED_BASE + cfg.seed)
     chunk = np.zeros((1, 8), np.float32)
+    horizon = min(5, pcfg.horizon)
     for i in range(cfg.warmup + cfg.iters):
         rec = i >= cfg.warmup
         with _timer(samples, "camera_capture", rec):
@@ -157,9 +158,9 @@ def _measure(cfg: ProfileConfig, task: str) -> dict[str, list[float]]:
             for name, part in INFER_PARTS.items():
                 if part in result["timing_ms"]:
                     samples.setdefault(name, []).append(result["timing_ms"][part])
-        if i % 5 == 0:  # execute chunks as a K = 5 runtime would
+        if i % horizon == 0:  # execute chunks as a runtime with K = min(5, H) would
             chunk = result["actions"]
-        action = chunk[i % 5].copy()
+        action = chunk[i % horizon].copy()
         if refiner is not None:
             with _timer(samples, "refiner_total", rec):
                 action = action + refiner.residual(obs, action)
