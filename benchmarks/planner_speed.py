@@ -77,7 +77,8 @@ def main() -> None:
                 print(
                     f"{key:16s} train step {step_s * 1e3:6.1f} ms at batch {cfg.batch_size} "
                     f"({cfg.batch_size / step_s:6.0f} samples/s)   infer {latency['total']:5.1f} ms "
-                    f"(encoders {latency['rgb_encoder'] + latency['flow_encoder']:.1f}, flow image {latency['flow_image']:.1f}, "
+                    f"(encoders {latency['rgb_encoder'] + latency['flow_encoder']:.1f}, "
+                    f"flow image {latency['flow_image']:.1f}, "
                     f"prefix {latency['prefix']:.1f}, Euler step {latency['euler_step_mean']:.2f} x "
                     f"{cfg.model.flow_steps})",
                     flush=True,
