@@ -159,7 +159,6 @@ def _print(summary: dict[str, Any], cfg: DeployConfig) -> None:
 
 def serve(cfg: ServeConfig) -> None:
     """Serve a planner checkpoint until Ctrl-C."""
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     model, normalizer = load_planner(cfg.planner, cfg.device)
     server = PlannerServer(
         PlannerPolicy(model, normalizer, device=cfg.device), cfg.host, cfg.port, cfg.max_message

@@ -330,7 +330,6 @@ def run(cfg: TrainRefinerConfig) -> Path:
         "horizon": cfg.horizon,
         "tasks": list(cfg.tasks),
     }
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     run_ = RefinerRun(cfg, policy)
     if cfg.resume and (out / "resume" / "state.json").exists():
         run_.load(out / "resume")
