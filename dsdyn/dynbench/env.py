@@ -149,6 +149,20 @@ class DynBenchEnv(gym.Env):
     def expert_action(self, expert: Expert) -> np.ndarray:
         return S.clip_action(expert.act(self.qtarget)).astype(np.float32)
 
+    def episode_meta(self, seed: int) -> dict[str, Any]:
+        """What an episode recording says about the current episode (call after reset)."""
+        return {
+            "task": self.task.name,
+            "seed": seed,
+            "instruction": self.instruction,
+            "params": self.params,
+            "cameras": list(self.cameras),
+            "image_size": self.image_size,
+            "robot": self.robot.name,
+            "control_hz": S.CONTROL_HZ,
+            "time_limit": self.task.time_limit,
+        }
+
     def render_camera(self, camera: str) -> np.ndarray:
         if self._renderer is None:
             self._renderer = make_renderer(

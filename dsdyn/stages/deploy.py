@@ -21,7 +21,6 @@ from rich.table import Table
 
 import dsdyn
 from dsdyn.configs.deploy import DeployConfig, ServeConfig
-from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import write_json_atomic
@@ -124,21 +123,8 @@ def _ended_by(robot: SimRobot, summary: dict) -> str:
 
 def _episode_writer(cfg: DeployConfig, robot: SimRobot) -> EpisodeWriter:
     env = robot.env
-    meta = {
-        "task": env.task.name,
-        "index": 0,
-        "seed": cfg.seed,
-        "instruction": env.instruction,
-        "params": env.params,
-        "cameras": list(env.cameras),
-        "image_size": env.image_size,
-        "robot": env.robot.name,
-        "control_hz": S.CONTROL_HZ,
-        "time_limit": env.task.time_limit,
-        "dsdyn": dsdyn.__version__,
-        "source": "deploy",
-        "planner": cfg.planner,
-    }
+    meta = {**env.episode_meta(cfg.seed), "index": 0, "dsdyn": dsdyn.__version__}
+    meta.update(source="deploy", planner=cfg.planner)
     return EpisodeWriter(cfg.record, meta, env.cameras)
 
 

@@ -62,20 +62,8 @@ def record_episode(
     obs, info = env.reset(seed=job.seed)
     expert = env.expert()
     noise = np.random.default_rng([job.seed, 7919])
-    meta = {
-        "task": job.task,
-        "index": job.index,
-        "seed": job.seed,
-        "instruction": env.instruction,
-        "params": env.params,
-        "cameras": list(env.cameras),
-        "image_size": env.image_size,
-        "robot": env.robot.name,
-        "control_hz": S.CONTROL_HZ,
-        "time_limit": env.task.time_limit,
-        "dsdyn": dsdyn.__version__,
-        "action_noise": action_noise,
-    }
+    meta = {**env.episode_meta(job.seed), "index": job.index, "dsdyn": dsdyn.__version__}
+    meta["action_noise"] = action_noise
     with EpisodeWriter(path, meta, env.cameras, image_format) as writer:
         while True:
             action = env.expert_action(expert)
