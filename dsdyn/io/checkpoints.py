@@ -74,23 +74,31 @@ def planner_folder(path: Path) -> Path:
 
 def load_planner(path: Path, device: str = "cpu") -> tuple[FlowPlanner, Normalizer]:
     """Rebuild a planner from its folder; a missing file or wrong shapes is a CheckpointError."""
-    folder = planner_folder(path)
-    if not folder.is_dir():
-        raise CheckpointError(
-            f"{path}: no planner checkpoint there; train one with `dsdyn train-planner --out {path}`"
-        )
-    missing = [f for f in FILES if not (folder / f).is_file()]
-    if missing:
-        raise CheckpointError(
-            f"{folder}: incomplete planner checkpoint (missing {', '.join(missing)}); retrain or resume it"
-        )
-    raw = json.loads((folder / "config.json").read_text())
-    if raw.pop("kind", None) != KIND:
-        raise CheckpointError(f"{folder}: not a {KIND} checkpoint (a refiner? see --refiner)")
+    folder, raw = _open_checkpoint(path, "planner", FILES, KIND)
     model = FlowPlanner(_config(PlannerConfig, raw))
     _load_weights(model, folder)
     normalizer = Normalizer.from_dict(json.loads((folder / "normalizer.json").read_text()))
     return model.to(device), normalizer
+
+
+def _open_checkpoint(path: Path, what: str, files: tuple[str, ...], kind: str) -> tuple[Path, dict]:
+    """The checkpoint folder of `path` and its config.json without the kind tag, checked: a missing
+    folder or file, or another kind of checkpoint, is a CheckpointError saying what to do."""
+    folder = planner_folder(path)
+    if not folder.is_dir():
+        raise CheckpointError(
+            f"{path}: no {what} checkpoint there; train one with `dsdyn train-{what} --out {path}`"
+        )
+    missing = [f for f in files if not (folder / f).is_file()]
+    if missing:
+        raise CheckpointError(
+            f"{folder}: incomplete {what} checkpoint (missing {', '.join(missing)}); retrain or resume it"
+        )
+    raw = json.loads((folder / "config.json").read_text())
+    if raw.pop("kind", None) != kind:
+        other = "refiner? see --refiner" if what == "planner" else "planner? see --planner"
+        raise CheckpointError(f"{folder}: not a {kind} checkpoint (a {other})")
+    return folder, raw
 
 
 def _config(kind, raw: dict):
@@ -120,19 +128,7 @@ def save_refiner(folder: Path, model: Refiner, trained_with: dict) -> None:
 def load_refiner(path: Path, device: str = "cpu") -> tuple[Refiner, dict]:
     """Rebuild a refiner from its folder (or its training output folder): the model and its
     `trained_with` record. A missing file or wrong shapes is a CheckpointError."""
-    folder = planner_folder(path)
-    if not folder.is_dir():
-        raise CheckpointError(
-            f"{path}: no refiner checkpoint there; train one with `dsdyn train-refiner --out {path}`"
-        )
-    missing = [f for f in REFINER_FILES if not (folder / f).is_file()]
-    if missing:
-        raise CheckpointError(
-            f"{folder}: incomplete refiner checkpoint (missing {', '.join(missing)}); retrain or resume it"
-        )
-    raw = json.loads((folder / "config.json").read_text())
-    if raw.pop("kind", None) != REFINER_KIND:
-        raise CheckpointError(f"{folder}: not a {REFINER_KIND} checkpoint (a planner? see --planner)")
+    folder, raw = _open_checkpoint(path, "refiner", REFINER_FILES, REFINER_KIND)
     trained_with = raw.pop("trained_with", {})
     model = Refiner(_config(RefinerConfig, raw))
     _load_weights(model, folder)
