@@ -162,7 +162,8 @@ class RefinerRun:
         self.offline = offline_buffer(cfg, self.model, policy)
         self.env_steps = self.updates = self.episodes = 0
         self.envs: dict[str, DynBenchEnv] = {}
-        self.seconds = {"env": 0.0, "update": 0.0}
+        self.seconds = {"env": 0.0, "update": 0.0, "eval": 0.0}
+        """Wall time of acting in training episodes (planner, refiner, simulator), of updates, of evaluation."""
         self.bound = cfg.model.bound.numpy()
 
     def env(self, task: str) -> DynBenchEnv:
@@ -221,7 +222,7 @@ class RefinerRun:
                     tick = time.perf_counter()
             if truncated:
                 break
-        self.seconds["env"] += time.perf_counter() - tick
+        self.seconds["env" if train else "eval"] += time.perf_counter() - tick
         if train:
             self.episodes += 1
         return {
@@ -312,7 +313,7 @@ class RefinerRun:
         if self.online is not None:
             self.online.load(folder / "online.npz")
         self.env_steps, self.updates, self.episodes = state["env_steps"], state["updates"], state["episodes"]
-        self.seconds = state["seconds"]
+        self.seconds.update(state["seconds"])
         self.rng.bit_generator.state = state["rng"]
 
 
@@ -345,7 +346,8 @@ def run(cfg: TrainRefinerConfig) -> Path:
     timing = {
         "update_ms": 1e3 * run_.seconds["update"] / max(1, run_.updates),
         "env_step_ms": 1e3 * run_.seconds["env"] / max(1, run_.env_steps) if cfg.mode != "sft" else None,
-        "wall_s": run_.seconds["update"] + run_.seconds["env"],
+        "eval_s": run_.seconds["eval"],
+        "wall_s": sum(run_.seconds.values()),
     }
     write_json_atomic(
         out / MANIFEST,
