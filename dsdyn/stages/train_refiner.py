@@ -163,7 +163,7 @@ class RefinerRun:
         self.env_steps = self.updates = self.episodes = 0
         self.envs: dict[str, DynBenchEnv] = {}
         self.seconds = {"env": 0.0, "update": 0.0, "eval": 0.0}
-        """Wall time of acting in training episodes (planner, refiner, simulator), of updates, of evaluation."""
+        """Wall time of acting in training episodes, of updates, and of evaluation episodes."""
         self.bound = cfg.model.bound.numpy()
 
     def env(self, task: str) -> DynBenchEnv:
