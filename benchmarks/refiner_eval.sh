@@ -2,7 +2,8 @@
 # The refiner measurement of the Res-Refiner issue on one task: RL (RLPD), SFT and scratch runs with the
 # cpu preset on the planner of benchmarks/planner_validation.py (full variant, 30 demos per task), then
 # dsdyn-no-refiner vs dsdyn vs refiner-sft, 50 trials each at the training delay.
-#   benchmarks/refiner_eval.sh [WORK=data/bench_planner]   (TASK, STEPS, DELAY, EPISODES from the environment)
+#   benchmarks/refiner_eval.sh [WORK=data/bench_planner]
+#   (TASK, STEPS, SCRATCH_STEPS, DELAY, EPISODES from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-data/bench_planner}
@@ -14,13 +15,17 @@ OUT=data/refiner_bench/$TASK
 RES=benchmarks/results/refiner_$TASK
 D=.venv/bin/dsdyn
 COMMON=(--task "$TASK" --demos "$WORK/demos" --delay "$DELAY" --horizon 5 --eval-every 1000 --eval-episodes 10)
-$D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --env-steps "$STEPS" --out "$OUT/rl" --overwrite
-$D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --mode sft --sft-steps 2000 --out "$OUT/sft" --overwrite
-$D train-refiner "${COMMON[@]}" --mode scratch --env-steps "$STEPS" --out "$OUT/scratch" --overwrite
+# Each stage resumes (a finished one is kept), so the script can be rerun after a kill.
+done_() { [ -f "$1/manifest.json" ]; }
+done_ "$OUT/rl" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --env-steps "$STEPS" --out "$OUT/rl" --resume
+done_ "$OUT/sft" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --mode sft --sft-steps 2000 \
+  --out "$OUT/sft" --resume
 EVAL=(--planner "$WORK/planner_full" --tasks "$TASK" --episodes "$EPISODES" --delay "$DELAY" --horizon 5 --workers 2)
-$D eval --method dsdyn-no-refiner "${EVAL[@]}" --out "$OUT/eval_no_refiner" --overwrite
-$D eval --method dsdyn --refiner "$OUT/rl" "${EVAL[@]}" --out "$OUT/eval_dsdyn" --overwrite
-$D eval --method refiner-sft --refiner "$OUT/sft" "${EVAL[@]}" --out "$OUT/eval_sft" --overwrite
+$D eval --method dsdyn-no-refiner "${EVAL[@]}" --out "$OUT/eval_no_refiner" --resume
+$D eval --method dsdyn --refiner "$OUT/rl" "${EVAL[@]}" --out "$OUT/eval_dsdyn" --resume
+$D eval --method refiner-sft --refiner "$OUT/sft" "${EVAL[@]}" --out "$OUT/eval_sft" --resume
+done_ "$OUT/scratch" || $D train-refiner "${COMMON[@]}" --mode scratch --env-steps "${SCRATCH_STEPS:-$STEPS}" \
+  --out "$OUT/scratch" --resume
 $D eval report "$OUT/eval_no_refiner" "$OUT/eval_dsdyn" "$OUT/eval_sft" --out "$RES"
 .venv/bin/python benchmarks/refiner_curves.py "$RES" "$OUT/rl" "$OUT/scratch" "$OUT/sft"
 for m in no_refiner dsdyn sft; do
