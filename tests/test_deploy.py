@@ -212,3 +212,6 @@ def test_profile_times_every_module(debug_planner, tmp_path):
     assert (out / "manifest.json").exists()
     with pytest.raises(DsdynError, match="already exists"):
         profile.run(ProfileConfig(planner=debug_planner, out=out))
+    with pytest.raises(DsdynError, match="no planner checkpoint"):
+        profile.run(ProfileConfig(planner=tmp_path / "none", out=tmp_path / "q"))
+    assert not (tmp_path / "q").exists()

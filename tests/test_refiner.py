@@ -318,7 +318,7 @@ def test_bad_inputs_are_clear_errors(debug_refiner, tmp_path):
         train_refiner.run(replace(cfg, out=debug_refiner[0]))
     with pytest.raises(CheckpointError, match="not a dsdyn.refiner/1 checkpoint"):
         load_refiner(cfg.planner)
-    assert not (tmp_path / "a" / "manifest.json").exists()
+    assert not (tmp_path / "a").exists()  # refused before the output folder is made
 
 
 def test_eval_applies_the_refiner_and_checks_it(debug_refiner, debug_planner, tmp_path):

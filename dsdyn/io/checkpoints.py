@@ -89,15 +89,16 @@ def _open_checkpoint(path: Path, what: str, files: tuple[str, ...], kind: str) -
         raise CheckpointError(
             f"{path}: no {what} checkpoint there; train one with `dsdyn train-{what} --out {path}`"
         )
+    raw = json.loads((folder / "config.json").read_text()) if (folder / "config.json").is_file() else {}
+    if raw and raw.get("kind") != kind:  # another kind of checkpoint says so before any missing file
+        other = "refiner? see --refiner" if what == "planner" else "planner? see --planner"
+        raise CheckpointError(f"{folder}: not a {kind} checkpoint (a {other})")
     missing = [f for f in files if not (folder / f).is_file()]
     if missing:
         raise CheckpointError(
             f"{folder}: incomplete {what} checkpoint (missing {', '.join(missing)}); retrain or resume it"
         )
-    raw = json.loads((folder / "config.json").read_text())
-    if raw.pop("kind", None) != kind:
-        other = "refiner? see --refiner" if what == "planner" else "planner? see --planner"
-        raise CheckpointError(f"{folder}: not a {kind} checkpoint (a {other})")
+    raw.pop("kind")
     return folder, raw
 
 

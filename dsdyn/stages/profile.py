@@ -79,13 +79,17 @@ def run(cfg: ProfileConfig) -> Path:
         raise DsdynError("--iters and --threads must be positive")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise DsdynError("--device cuda asked for, but torch sees no GPU; use --device cpu")
+    model, normalizer = load_planner(cfg.planner, cfg.device)  # bad checkpoints fail before any output
+    refiner = RefinerPolicy(load_refiner(cfg.refiner, cfg.device)[0], cfg.device) if cfg.refiner else None
     out = Path(cfg.out)
     settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="profile")
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     cv2.setNumThreads(cfg.threads)
     try:
-        samples = _measure(cfg, task)
+        samples = _measure(
+            cfg, task, PlannerPolicy(model, normalizer, device=cfg.device, seed=cfg.seed), refiner
+        )
     finally:
         torch.set_num_threads(threads)
     samples["planner_path"] = [
@@ -124,11 +128,10 @@ def run(cfg: ProfileConfig) -> Path:
     return out
 
 
-def _measure(cfg: ProfileConfig, task: str) -> dict[str, list[float]]:
-    model, normalizer = load_planner(cfg.planner, cfg.device)
-    policy = PlannerPolicy(model, normalizer, device=cfg.device, seed=cfg.seed)
+def _measure(
+    cfg: ProfileConfig, task: str, policy: PlannerPolicy, refiner: RefinerPolicy | None
+) -> dict[str, list[float]]:
     pcfg = policy.cfg
-    refiner = RefinerPolicy(load_refiner(cfg.refiner, cfg.device)[0], cfg.device) if cfg.refiner else None
     env = DynBenchEnv(task, image_size=pcfg.image_size)
     flow = LiveFlow(
         FlowSpec(pcfg.flow_method, pcfg.flow_quality, pcfg.flow_stride, pcfg.flow_max_speed), pcfg.cameras

@@ -321,8 +321,8 @@ def run(cfg: TrainRefinerConfig) -> Path:
     """Train a refiner; returns the output folder (the checkpoint is `<out>/model`)."""
     cfg = _normalise(cfg)
     out = Path(cfg.out)
+    policy = _planner_policy(cfg)  # a wrong planner fails before the output folder is touched
     settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="refiner training")
-    policy = _planner_policy(cfg)
     trained_with = {
         "planner": str(cfg.planner) if policy else None,
         "planner_sha256": sha256_file(planner_folder(cfg.planner) / "model.safetensors") if policy else None,
