@@ -215,3 +215,26 @@ def test_profile_times_every_module(debug_planner, tmp_path):
     with pytest.raises(DsdynError, match="no planner checkpoint"):
         profile.run(ProfileConfig(planner=tmp_path / "none", out=tmp_path / "q"))
     assert not (tmp_path / "q").exists()
+
+
+def test_ctrl_c_ends_a_deploy_run_cleanly_with_a_whole_recording(debug_planner, tmp_path):
+    import os
+    import signal
+
+    cfg = DeployConfig(
+        task="rolling_ball",
+        planner=str(debug_planner),
+        method="dsdyn-no-refiner",
+        duration_s=30.0,
+        horizon=3,
+        stop_on_done=False,
+        record=tmp_path / "run.mcap",
+    )
+    timer = threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    summary = deploy.run(cfg)
+    timer.join()
+    assert summary["interrupted"] and summary["steps"] < 30 * 30
+    ep = read_episode(tmp_path / "run.mcap")
+    assert len(ep) == summary["steps"] and ep.summary["ended_by"] == "interrupted"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -81,16 +83,28 @@ def run(cfg: DeployConfig) -> dict[str, Any]:
             }
             rerun.log(controller.step, images, scalars)
 
+    interrupted = []
+
+    def on_sigint(signum, frame) -> None:  # end at a control-step boundary, so the recording stays whole
+        interrupted.append(True)
+
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, on_sigint) if main else None
     try:
         controller.warm_up()
         summary = controller.run(
-            cfg.duration_s, stop=lambda: cfg.stop_on_done and robot.done, on_step=on_step
+            cfg.duration_s,
+            stop=lambda: bool(interrupted) or (cfg.stop_on_done and robot.done),
+            on_step=on_step,
         )
+        summary["interrupted"] = summary["interrupted"] or bool(interrupted)
     except BaseException:
         if writer is not None:
             writer.abort()  # no half-written episode that looks complete
         raise
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
         planner.close()
         robot.close()
     summary.update(
