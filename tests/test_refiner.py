@@ -35,7 +35,7 @@ def test_shapes_of_encoder_actor_and_critics():
     u, log_prob = model.actor.sample(feats, planned)
     assert u.shape == (5, 8) and log_prob.shape == (5,) and torch.all(u.abs() < 1)
     assert model.critic(feats, planned, u).shape == (3, 5)
-    assert model.act(images, state, planned).shape == (5, 8)
+    assert model.act(images, state, planned)[0].shape == (5, 8)
 
 
 def test_cameras_have_separate_encoders():
@@ -63,7 +63,7 @@ def test_residual_stays_within_its_bound_for_any_input():
     with torch.no_grad():  # push the actor to saturation
         model.actor.mean.weight.mul_(1e4)
     images, state, planned = _inputs(64)
-    residual = model.act(images, state * 100, planned * 100)
+    residual, _ = model.act(images, state * 100, planned * 100)
     bound = DEBUG.bound
     assert torch.all(residual.abs() <= bound + 1e-7)
     assert (residual.abs() > 0.9 * bound).any()  # it did saturate: the bound, not luck, held it
@@ -74,7 +74,7 @@ def test_residual_stays_within_its_bound_for_any_input():
 def test_a_new_refiner_starts_near_a_zero_residual():
     model = Refiner(REFINER_PRESETS["cpu"].model)
     images, state, planned = _inputs(32, REFINER_PRESETS["cpu"].model)
-    residual = model.act(images, state, planned)
+    residual, _ = model.act(images, state, planned)
     assert torch.all(residual.abs() < 0.1 * model.cfg.bound)
 
 

@@ -217,29 +217,36 @@ def refiner_inputs(obs: dict, cfg: RefinerConfig) -> tuple[np.ndarray, np.ndarra
 
 
 class RefinerPolicy:
-    """A trained Res-Refiner as a per-step policy: `residual(obs, planned) -> (A,)` in env units
-    (deterministic: the tanh of the Gaussian's mean). The runtime adds it to the planned action."""
+    """A Res-Refiner as a per-step policy: `residual(obs, planned) -> (A,)` in env units, which the
+    runtime adds to the planned action. Deterministic (the tanh of the Gaussian's mean) unless given a
+    generator, as train-refiner does to explore; `last` keeps what it saw and chose (a replay row:
+    images, state, planned action, u)."""
 
-    def __init__(self, model: Refiner, device: str = "cpu"):
+    def __init__(self, model: Refiner, device: str = "cpu", generator: torch.Generator | None = None):
         self.model = model.to(device).eval()
         self.cfg = model.cfg
         self.device = torch.device(device)
+        self.generator = generator
+        self.last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @torch.no_grad()
     def residual(self, obs: dict, planned: np.ndarray) -> np.ndarray:
         images, state = refiner_inputs(obs, self.cfg)
+        planned = np.asarray(planned, np.float32)
         dev = self.device
         with small_batch_convolutions(dev):
-            out = self.model.act(
+            residual, u = self.model.act(
                 torch.as_tensor(images[None], device=dev),
                 torch.as_tensor(state[None], device=dev),
-                torch.as_tensor(np.asarray(planned, np.float32)[None], device=dev),
+                torch.as_tensor(planned[None], device=dev),
+                self.generator,
             )
-        residual = out[0].cpu().numpy()
+        residual = residual[0].cpu().numpy()
         if not np.all(np.isfinite(residual)):
             raise FloatingPointError(
                 "the refiner produced a non-finite residual; the checkpoint may be corrupted"
             )
+        self.last = (images, state, planned, u[0].cpu().numpy())
         return residual
 
     def __call__(self, obs: dict, planned: np.ndarray) -> np.ndarray:

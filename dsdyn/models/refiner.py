@@ -260,6 +260,19 @@ class Refiner(nn.Module):
         return ((residual - self.offset) / self.scale).clamp(-1 + margin, 1 - margin)
 
     @torch.no_grad()
-    def act(self, images: torch.Tensor, state: torch.Tensor, planned: torch.Tensor) -> torch.Tensor:
-        """Deterministic residual (B, A) in env units."""
-        return self.to_action(self.actor.mode(self.encoder(images, state), planned))
+    def act(
+        self,
+        images: torch.Tensor,
+        state: torch.Tensor,
+        planned: torch.Tensor,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Residual (B, A) in env units and its u in (-1, 1): the policy's mode, or a sample when a
+        generator is given (acting while training)."""
+        feats = self.encoder(images, state)
+        u = (
+            self.actor.mode(feats, planned)
+            if generator is None
+            else self.actor.sample(feats, planned, generator)[0]
+        )
+        return self.to_action(u), u

@@ -31,7 +31,7 @@ from dsdyn.io.artifacts import MANIFEST, begin_output, provenance, sha256_file, 
 from dsdyn.io.checkpoints import atomic_dir, load_planner, planner_folder, save_refiner
 from dsdyn.io.episodes import Episode, iter_episodes, load_dataset_manifest
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
-from dsdyn.models.policy import PlannerPolicy, refiner_inputs, small_batch_convolutions
+from dsdyn.models.policy import PlannerPolicy, RefinerPolicy, refiner_inputs
 from dsdyn.models.refiner import Refiner
 from dsdyn.models.rlpd import Batch, Learner, random_shift, sft_loss
 from dsdyn.registry import lookup
@@ -42,38 +42,10 @@ log = logging.getLogger(__name__)
 EVAL_SEEDS = REFINER_SEED_BASE + 90_000_000
 
 
-class RefinerActor:
-    """The refiner as the runtime calls it, `(obs, planned) -> residual`, remembering what it saw and
-    chose (the replay row). Samples from the policy while training, takes its mode when evaluating."""
-
-    def __init__(self, model: Refiner, generator: torch.Generator, sample: bool):
-        self.model, self.generator, self.sample = model, generator, sample
-        self.row: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-
-    @torch.no_grad()
-    def __call__(self, obs: dict, planned: np.ndarray) -> np.ndarray:
-        images, state = refiner_inputs(obs, self.model.cfg)
-        planned = np.asarray(planned, np.float32)
-        dev = next(self.model.parameters()).device
-        with small_batch_convolutions(dev):
-            feats = self.model.encoder(
-                torch.as_tensor(images[None], device=dev), torch.as_tensor(state[None], device=dev)
-            )
-            p = torch.as_tensor(planned[None], device=dev)
-            u = (
-                self.model.actor.sample(feats, p, self.generator)[0]
-                if self.sample
-                else self.model.actor.mode(feats, p)
-            )
-        u = u[0].cpu().numpy()
-        self.row = (images, state, planned, u)
-        return self.model.to_action(torch.as_tensor(u)).numpy()
-
-
 class ScratchAgent:
     """Scratch mode: no planner; the refiner's output is the whole action (planned action = 0)."""
 
-    def __init__(self, refiner: RefinerActor):
+    def __init__(self, refiner: RefinerPolicy):
         self.refiner = refiner
 
     def reset(self, seed: int) -> None:
@@ -139,7 +111,7 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
 
 
 # --- the run -------------------------------------------------------------------------------------
-def _agent(cfg: TrainRefinerConfig, policy: PlannerPolicy, refiner: RefinerActor | None) -> PlannerAgent:
+def _agent(cfg: TrainRefinerConfig, policy: PlannerPolicy, refiner: RefinerPolicy | None) -> PlannerAgent:
     return PlannerAgent(METHODS[cfg.method], policy, cfg.delay, cfg.horizon, refiner=refiner)
 
 
@@ -154,7 +126,7 @@ class RefinerRun:
         self.learner = Learner(self.model, cfg.rlpd, self.device)
         self.rng = np.random.default_rng([cfg.seed, 11])
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed + 13)
-        self.act_generator = torch.Generator().manual_seed(cfg.seed + 17)
+        self.act_generator = torch.Generator(device=self.device).manual_seed(cfg.seed + 17)
         shape = (len(cfg.model.cameras), cfg.model.image_size, cfg.model.image_size, 3)
         # Each episode adds one row beyond its steps, and the last may run past env_steps.
         rows = 2 * cfg.env_steps + max(make_task(t).time_limit for t in cfg.tasks) + 2
@@ -172,7 +144,7 @@ class RefinerRun:
             self.envs[task] = DynBenchEnv(task, image_size=size)
         return self.envs[task]
 
-    def agent(self, actor: RefinerActor) -> PlannerAgent | ScratchAgent:
+    def agent(self, actor: RefinerPolicy) -> PlannerAgent | ScratchAgent:
         return ScratchAgent(actor) if self.policy is None else _agent(self.cfg, self.policy, actor)
 
     # --- data -------------------------------------------------------------------------------
@@ -189,7 +161,8 @@ class RefinerRun:
     def episode(self, task: str, seed: int, train: bool) -> dict[str, Any]:
         """One episode; while training, every step goes to the online buffer and triggers updates."""
         env = self.env(task)
-        actor = RefinerActor(self.model, self.act_generator, sample=train)
+        # The same per-step policy as eval and deploy, sampling while training.
+        actor = RefinerPolicy(self.model, self.cfg.device, self.act_generator if train else None)
         agent = self.agent(actor)
         obs, _ = env.reset(seed=seed)
         agent.reset(seed)
@@ -199,9 +172,9 @@ class RefinerRun:
         tick = time.perf_counter()
         action = agent.act(env.steps, obs, env.gripper_cmd)
         if train:
-            self.online.start(*actor.row[:3])
+            self.online.start(*actor.last[:3])
         while True:
-            u = actor.row[3]
+            u = actor.last[3]
             if self.policy is not None:
                 residuals.append(agent.last_residual)
             obs, _, terminated, truncated, _ = env.step(action)
@@ -214,7 +187,7 @@ class RefinerRun:
                 break
             action = agent.act(env.steps, obs, env.gripper_cmd)  # also the next row's planned action
             if train:
-                self.online.step(u, 0.0, False, *actor.row[:3])
+                self.online.step(u, 0.0, False, *actor.last[:3])
                 if self.env_steps >= self.cfg.learning_starts:
                     self.seconds["env"] += time.perf_counter() - tick
                     info = self.update()
