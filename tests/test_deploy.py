@@ -191,6 +191,10 @@ def test_deploy_runs_in_real_time_and_records_an_episode(debug_planner, tmp_path
     assert (tmp_path / "run.rrd").stat().st_size > 10_000
     with pytest.raises(DsdynError, match="one task"):
         deploy.run(DeployConfig(task="all", planner=str(debug_planner)))
+    with pytest.raises(DsdynError, match="--hz and --duration must be positive"):
+        deploy.run(DeployConfig(planner=str(debug_planner), hz=0))
+    with pytest.raises(DsdynError, match="unknown robot 'real'"):
+        deploy.run(DeployConfig(robot="real", planner=str(debug_planner)))
 
 
 def test_profile_times_every_module(debug_planner, tmp_path):

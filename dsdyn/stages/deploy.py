@@ -52,6 +52,8 @@ def make_planner(cfg: DeployConfig) -> AsyncPlanner:
 def run(cfg: DeployConfig) -> dict[str, Any]:
     """One real-time run; returns its summary (also printed, and written to `cfg.summary`)."""
     lookup(ROBOTS, cfg.robot, "robot")
+    if cfg.hz <= 0 or cfg.duration_s <= 0 or cfg.horizon < 1:
+        raise DsdynError("--hz and --duration must be positive and --horizon at least 1")
     method = lookup(METHODS, cfg.method, "method")
     if method.scheme is None:
         raise DsdynError("deploy runs a planner method, not the expert")
