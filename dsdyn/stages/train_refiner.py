@@ -307,7 +307,8 @@ def run(cfg: TrainRefinerConfig) -> Path:
     run_ = RefinerRun(cfg, policy)
     if cfg.resume and (out / "resume" / "state.json").exists():
         run_.load(out / "resume")
-        _truncate_log(out / "metrics.jsonl", run_.env_steps if cfg.mode != "sft" else run_.updates)
+        key = "updates" if cfg.mode == "sft" else "env_steps"  # what the run's progress is counted in
+        _truncate_log(out / "metrics.jsonl", key, getattr(run_, key))
         log.info("resuming %s at %d env steps, %d updates", out, run_.env_steps, run_.updates)
     elif (out / "metrics.jsonl").exists():
         (out / "metrics.jsonl").unlink()
@@ -407,10 +408,9 @@ def _progress() -> Progress:
     )
 
 
-def _truncate_log(path: Path, upto: int) -> None:
-    """Drop log lines written after the checkpoint a resumed run starts from."""
+def _truncate_log(path: Path, key: str, upto: int) -> None:
+    """Drop log lines written after the checkpoint a resumed run starts from (`key` <= `upto` stay)."""
     if path.exists():
-        key = "updates" if '"sft_loss"' in path.read_text() else "env_steps"
         rows = [line for line in path.read_text().splitlines() if line and json.loads(line)[key] <= upto]
         path.write_text("".join(r + "\n" for r in rows))
 
