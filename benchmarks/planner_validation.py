@@ -3,8 +3,9 @@
     python benchmarks/planner_validation.py [--episodes 30] [--steps 3000] [--work data/bench_planner]
 
 Runs generate-demos -> extract-flow -> train-planner (preset cpu) into --work (kept, so it can be
-resumed or inspected), then saves benchmarks/results/planner_validation.json with the wall time of
-each stage and the final validation metrics.
+resumed or inspected; finished demos and flow are reused as they are), then saves
+benchmarks/results/planner_validation_VARIANT.json with the wall time of each stage and the final
+validation metrics.
 """
 
 from __future__ import annotations
@@ -32,20 +33,18 @@ def main() -> None:
     args = parser.parse_args()
     seconds = {}
     start = time.perf_counter()
-    demos = generate_demos.run(
-        GenerateDemosConfig(
-            out=args.work / "demos",
-            tasks=tuple(TASKS),
-            episodes=args.episodes,
-            workers=args.workers,
-            resume=True,
+    demos, flow = args.work / "demos", args.work / "flow"
+    # A finished stage is kept as it is (other planner variants were trained on it).
+    if not (demos / "manifest.json").is_file():
+        generate_demos.run(
+            GenerateDemosConfig(
+                out=demos, tasks=tuple(TASKS), episodes=args.episodes, workers=args.workers, resume=True
+            )
         )
-    )
     seconds["generate_demos"] = time.perf_counter() - start
     start = time.perf_counter()
-    flow = extract_flow.run(
-        ExtractFlowConfig(input=demos, out=args.work / "flow", workers=args.workers, resume=True)
-    )
+    if not (flow / "manifest.json").is_file():
+        extract_flow.run(ExtractFlowConfig(input=demos, out=flow, workers=args.workers, resume=True))
     seconds["extract_flow"] = time.perf_counter() - start
     start = time.perf_counter()
     out = args.work / f"planner_{args.variant}"

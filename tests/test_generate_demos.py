@@ -66,6 +66,20 @@ def test_resume_refuses_other_settings(tiny_dataset, tmp_path):
         generate_demos.run(replace(CFG, out=out, resume=True, image_size=32))
 
 
+def test_resume_of_a_folder_older_than_a_setting(tiny_dataset, tmp_path):
+    """A folder made before `action_noise` existed resumes at its default, and only at its default."""
+    out = tmp_path / "older"
+    shutil.copytree(tiny_dataset, out)
+    config = json.loads((out / "config.json").read_text())
+    del config["action_noise"]
+    (out / "config.json").write_text(json.dumps(config))
+    with pytest.raises(DsdynError, match="different settings.*action_noise"):
+        generate_demos.run(replace(CFG, out=out, resume=True, action_noise=0.3))
+    generate_demos.run(replace(CFG, out=out, resume=True))
+    assert _hashes(out) == _hashes(tiny_dataset)
+    assert json.loads((out / "config.json").read_text())["action_noise"] == 0.0
+
+
 def test_workers_give_identical_results(tiny_dataset, tmp_path):
     out = tmp_path / "two_workers"
     generate_demos.run(replace(CFG, out=out, workers=2))

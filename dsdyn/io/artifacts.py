@@ -85,7 +85,7 @@ def begin_output(out: Path, cfg: Any, *, run_options: tuple[str, ...], what: str
     Returns the settings written."""
     prepare_output(out, overwrite=cfg.overwrite, resume=cfg.resume, what=what)
     settings = config_dict(cfg)
-    check_resumable(out, settings, run_options)
+    check_resumable(out, settings, run_options, defaults=_defaults(cfg))
     write_json_atomic(Path(out) / CONFIG, settings)
     (Path(out) / MANIFEST).unlink(missing_ok=True)
     return settings
@@ -110,12 +110,23 @@ def config_dict(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(cfg), default=_jsonable))
 
 
-def check_resumable(out: Path, cfg: dict[str, Any], ignore: tuple[str, ...]) -> None:
-    """On --resume, the settings that shape the artifact must match those it was started with."""
+def _defaults(cfg: Any) -> dict[str, Any]:
+    """The JSON form of a config dataclass's default values (fields without one are left out)."""
+    found = {f.name: f.default for f in dataclasses.fields(cfg) if f.default is not dataclasses.MISSING}
+    return json.loads(json.dumps(found, default=_jsonable))
+
+
+def check_resumable(
+    out: Path, cfg: dict[str, Any], ignore: tuple[str, ...], defaults: dict[str, Any] | None = None
+) -> None:
+    """On --resume, the settings that shape the artifact must match those it was started with. A
+    setting the folder's config.json lacks (it was made before the setting existed) counts as its
+    default in `defaults`."""
     path = Path(out) / CONFIG
     if not path.exists():
         return
-    before = {k: v for k, v in json.loads(path.read_text()).items() if k not in ignore}
+    before = {**(defaults or {}), **json.loads(path.read_text())}
+    before = {k: v for k, v in before.items() if k not in ignore}
     now = {k: v for k, v in cfg.items() if k not in ignore}
     changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
     if changed:
