@@ -97,6 +97,30 @@ def test_malformed_and_oversized_messages_get_error_replies(server, policy):
     assert server.errors == 3
 
 
+def test_client_reconnects_after_the_server_restarts(policy):
+    """A lost connection fails one request (the fast loop holds meanwhile); the next one reconnects."""
+    first = PlannerServer(policy, port=0).start()
+    port = first.port
+    client = RemotePlanner(f"ws://127.0.0.1:{port}", timeout_s=5)
+    try:
+        client.submit(Request(0, 1, policy.blank_obs()))
+        assert client.wait(10).error is None
+        first.shutdown()
+        client.submit(Request(1, 1, policy.blank_obs()))
+        lost = client.wait(10)
+        assert lost.actions is None and "connection lost" in lost.error and client.disconnects == 1
+        second = PlannerServer(policy, port=port).start()
+        try:
+            client.submit(Request(2, 1, policy.blank_obs()))
+            back = client.wait(10)
+            assert back.error is None and back.actions.shape == (policy.cfg.horizon, 8)
+            assert client.disconnects == 1
+        finally:
+            second.shutdown()
+    finally:
+        client.close()
+
+
 def test_a_missing_server_is_a_clear_error():
     with pytest.raises(DsdynError, match="cannot reach the planner server.*serve-planner"):
         RemotePlanner("ws://127.0.0.1:9", connect_attempts=2)
