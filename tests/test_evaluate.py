@@ -1,5 +1,6 @@
 """eval: methods against checkpoints, results and reports, workers, resume, seed hygiene."""
 
+import copy
 import json
 from dataclasses import replace
 
@@ -9,7 +10,7 @@ from typer.testing import CliRunner
 from dsdyn.cli import app
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
-from dsdyn.io.reports import wilson
+from dsdyn.io.reports import wilson, write_report
 from dsdyn.stages import evaluate
 
 runner = CliRunner()
@@ -40,6 +41,25 @@ def test_expert_eval_writes_results_report_and_plots(tmp_path):
     assert (out / "success_vs_delay.png").stat().st_size > 1000 and (out / "manifest.json").exists()
 
 
+def test_the_expert_reaches_every_tasks_milestone_and_the_report_counts_it(tmp_path):
+    """Each task's first-stage term exists and is reached on the way to success; results written
+    before the milestone was recorded are left out of its table."""
+    out = evaluate.run(
+        EvalConfig(method="expert", tasks=("all",), episodes=1, delays=(0,), out=tmp_path / "m", workers=2)
+    )
+    results = json.loads((out / "results.json").read_text())
+    assert all(r["success"] and r["milestone"] for r in results["episodes"]) and len(results["episodes"]) == 9
+    assert all(c["0"]["milestone_rate"] == 1.0 for c in results["summary"].values())
+    report = (out / "report.md").read_text()
+    assert "## First stage reached" in report and "| expert | " + " | ".join(["100%"] * 10) + " |" in report
+    older = copy.deepcopy(results) | {"method": "older"}
+    for cells in older["summary"].values():
+        del cells["0"]["milestone_rate"]
+    write_report([older, results], tmp_path)
+    table = (tmp_path / "report.md").read_text().split("## First stage reached")[1]
+    assert "| expert |" in table and "| older |" not in table
+
+
 def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_path):
     cfg = EvalConfig(
         method="dsdyn-no-refiner",
@@ -54,7 +74,7 @@ def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_pa
 
     def rows(out):
         return [
-            (r["key"], r["success"], r["steps"], r["holds"])
+            (r["key"], r["success"], r["steps"], r["holds"], r["milestone"])
             for r in json.loads((out / "results.json").read_text())["episodes"]
         ]
 
@@ -143,7 +163,7 @@ def test_cli_lists_methods_and_combines_reports(tmp_path):
     )
     assert result.exit_code == 0, result.output
     report = (tmp_path / "combined/report.md").read_text()
-    assert report.count("| expert |") == 4 and "## Delay 1" in report
+    assert report.split("## First stage")[0].count("| expert |") == 4 and "## Delay 1" in report
 
 
 def test_bad_delays_and_perturbations_are_refused(tmp_path):

@@ -35,6 +35,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]
                 else None,
                 "seeds": [r["seed"] for r in cell],
             }
+            if all("milestone" in r for r in cell):  # rows written before it was recorded lack it
+                out[task][str(delay)]["milestone_rate"] = sum(r["milestone"] for r in cell) / len(cell)
             for key in ("residual_under_80", "residual_under_95"):  # methods with a refiner
                 shares = [r[key] for r in cell if key in r]
                 if shares:
@@ -69,10 +71,42 @@ def write_report(results: list[dict[str, Any]], out: Path) -> None:
             avg = f"{sum(known) / len(known):.0%}" if known else "-"
             lines.append(f"| {r['method']} | " + " | ".join(cells) + f" | {avg} |")
     lines += ["", "Success rate (successes/trials); 95% Wilson intervals and seeds are in results.json."]
+    lines += _milestone_table(results, tasks, delays)
     lines += _residual_table(results, tasks, delays)
     lines.append("")
     (out / "report.md").write_text("\n".join(lines))
     _plots(results, tasks, delays, out)
+
+
+def _milestone_table(results: list[dict[str, Any]], tasks: list[str], delays: list[int]) -> list[str]:
+    """How often each method got the task's first stage done (its `milestone`: the object in hand),
+    per task over all delays and per delay over all tasks."""
+    rows = []
+    for r in results:
+        cells = {(t, d): r["summary"].get(t, {}).get(str(d), {}) for t in tasks for d in delays}
+        if not any("milestone_rate" in c for c in cells.values()):
+            continue
+        per_task = [_mean_rate(cells, [(t, d) for d in delays]) for t in tasks]
+        per_delay = [_mean_rate(cells, [(t, d) for t in tasks]) for d in delays]
+        rows.append(f"| {r['method']} | " + " | ".join(per_task + per_delay) + " |")
+    if not rows:
+        return []
+    return [
+        "",
+        "## First stage reached",
+        "",
+        "Share of episodes in which the task's first stage was done (the right object grasped, or success),",
+        "per task over all delays, then per delay over all tasks.",
+        "",
+        "| method | " + " | ".join(tasks + [f"delay {d}" for d in delays]) + " |",
+        "|---" * (len(tasks) + len(delays) + 1) + "|",
+        *rows,
+    ]
+
+
+def _mean_rate(cells: dict[tuple[str, int], dict[str, Any]], keys: list[tuple[str, int]]) -> str:
+    rates = [cells[k]["milestone_rate"] for k in keys if "milestone_rate" in cells[k]]
+    return f"{sum(rates) / len(rates):.0%}" if rates else "-"
 
 
 def _residual_table(results: list[dict[str, Any]], tasks: list[str], delays: list[int]) -> list[str]:

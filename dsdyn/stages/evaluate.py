@@ -175,6 +175,8 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     )
     start = time.perf_counter()
     terminated = False
+    milestone = env.task.milestone
+    reached = info[milestone] >= 0.5
     while True:
         action = env.expert_action(expert) if agent is None else agent.act(env.steps, obs, env.gripper_cmd)
         if recorder is not None:
@@ -182,6 +184,7 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         if agent is not None and agent.refiner is not None:
             residuals.append(agent.last_residual)
         obs, _, terminated, truncated, info = env.step(action)
+        reached = reached or info[milestone] >= 0.5
         if terminated or truncated:
             break
     if recorder is not None:
@@ -192,6 +195,7 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         "delay": trial.delay,
         "seed": trial.seed,
         "success": bool(terminated),
+        "milestone": bool(reached),
         "steps": env.steps,
         "time_to_success_s": env.steps / 30 if terminated else None,
         "holds": agent.executor.holds if agent else 0,

@@ -95,6 +95,7 @@ class ConveyorSort(Task):
             "sorted": float(self.sorted_count(sim, params)),
             "in_wrong_bin": float(wrong),
             "tcp_to_nearest": float(min(np.linalg.norm(sim.tcp_pos - sim.body_pos(b)) for b in self.tracked)),
+            "grasped": float(any(sim.grasped(b) for b in self.tracked)),
         }
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> Expert:

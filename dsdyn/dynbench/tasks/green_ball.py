@@ -22,6 +22,7 @@ class GreenBall(Task):
     time_limit = 240
     tracked = ("green", "red")
     moving = "green"
+    milestone = "grasped_green"
 
     def objects_xml(self) -> str:
         return scene.free_ball("green", RADIUS, "0.1 0.85 0.15 1") + scene.free_ball(
