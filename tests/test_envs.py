@@ -44,6 +44,8 @@ def test_task_builds_steps_renders_without_nans(name):
     assert obs["instruction"] in env.task.instructions
     assert all(isinstance(v, (bool, int, float)) for v in info.values())
     assert not np.array_equal(frames[0], frames[-1]), "nothing moved in 12 steps"
+    _, start = env.reset(seed=5)
+    assert start[env.task.milestone] == 0, "the first stage is done before the robot has moved"
     env.close()
 
 

@@ -37,8 +37,9 @@ class Task:
     moving: ClassVar[str]
     """The body whose motion makes the task dynamic (the moving target)."""
     milestone: ClassVar[str] = "grasped"
-    """The diagnostic term that reaches 1 once the task's first stage is done (the right object in
-    hand); eval reports how often it was reached, which tells failing to catch from failing after."""
+    """The diagnostic term that reaches 1 once the task's first stage is done: the moving object
+    caught, or for tasks that start with the object in hand, carried over the moving target. Eval
+    reports how often it was reached, which tells failing to catch from failing after."""
     start_qpos: ClassVar[np.ndarray] = HOME_QPOS
     start_gripper: ClassVar[float] = 1.0
 

@@ -41,6 +41,7 @@ class DynamicDrop(Task):
     time_limit = 200
     tracked = ("cube", "container")
     moving = "container"
+    milestone = "over_target"
     start_gripper = 0.0
 
     def objects_xml(self) -> str:
@@ -72,6 +73,9 @@ class DynamicDrop(Task):
             "cube_height": float(cube[2]),
             "inside": float(self.inside(sim)),
             "grasped": float(sim.grasped("cube")),
+            "over_target": float(
+                sim.grasped("cube") and np.linalg.norm((cube - box)[:2]) < INNER - CUBE_HALF * 0.5
+            ),
         }
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:

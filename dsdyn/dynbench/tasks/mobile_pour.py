@@ -41,6 +41,7 @@ class MobilePour(Task):
     time_limit = 240
     tracked = ("cup", "target", *(f"ball{i}" for i in range(N_BALLS)))
     moving = "target"
+    milestone = "over_target"
     start_gripper = 0.0
 
     def objects_xml(self) -> str:
@@ -101,11 +102,13 @@ class MobilePour(Task):
 
     def diagnostics(self, sim: Sim, params: dict[str, Any]) -> dict[str, float]:
         cup_z = sim.data.xmat[sim.body_id("cup")].reshape(3, 3)[:, 2]
+        cup_to_target = float(np.linalg.norm((sim.body_pos("cup") - sim.body_pos("target"))[:2]))
         return {
             "balls_in_target": float(self.balls_in_target(sim)),
-            "cup_to_target_xy": float(np.linalg.norm((sim.body_pos("cup") - sim.body_pos("target"))[:2])),
+            "cup_to_target_xy": cup_to_target,
             "tilt": float(math.acos(np.clip(cup_z[2], -1, 1))),
             "grasped": float(sim.grasped("cup")),
+            "over_target": float(sim.grasped("cup") and cup_to_target < TARGET_INNER),
         }
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:

@@ -52,6 +52,7 @@ class MovingInsert(Task):
     time_limit = 240
     tracked = ("peg", "block")
     moving = "block"
+    milestone = "over_target"
     start_gripper = 0.0
 
     def objects_xml(self) -> str:
@@ -81,10 +82,12 @@ class MovingInsert(Task):
         return bool(offset < HOLE_HALF and self.tip_depth(sim) > DEPTH)
 
     def diagnostics(self, sim: Sim, params: dict[str, Any]) -> dict[str, float]:
+        offset = float(np.linalg.norm((sim.body_pos("peg") - sim.body_pos("block"))[:2]))
         return {
-            "peg_to_hole_xy": float(np.linalg.norm((sim.body_pos("peg") - sim.body_pos("block"))[:2])),
+            "peg_to_hole_xy": offset,
             "tip_depth": self.tip_depth(sim),
             "grasped": float(sim.grasped("peg")),
+            "over_target": float(sim.grasped("peg") and offset < HOLE_HALF),
         }
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
