@@ -51,3 +51,18 @@ for m in "${runs[@]}"; do
   .venv/bin/python -c "import json,sys; r=json.load(open('$OUT/$m/results.json')); r.pop('episodes'); json.dump(r, sys.stdout, indent=1)" \
     > "$RES/$m.json"
 done
+.venv/bin/python - "$OUT" "$RES" <<'PY'
+import json, sys
+from pathlib import Path
+out, res = Path(sys.argv[1]), Path(sys.argv[2])
+runs = {}
+for mode in ("rl", "sft"):
+    manifest = json.loads((out / f"refiner_{mode}/manifest.json").read_text())
+    runs[mode] = {
+        "command": manifest["command"],
+        "final": manifest["final"],
+        "timing": manifest["timing"],
+        "curve": [json.loads(line) for line in (out / f"refiner_{mode}/metrics.jsonl").read_text().splitlines()],
+    }
+(res / "refiners.json").write_text(json.dumps(runs, indent=1) + "\n")
+PY
