@@ -79,8 +79,8 @@ def write_report(results: list[dict[str, Any]], out: Path) -> None:
 
 
 def _milestone_table(results: list[dict[str, Any]], tasks: list[str], delays: list[int]) -> list[str]:
-    """How often each method got the task's first stage done (its `milestone`: the object in hand),
-    per task over all delays and per delay over all tasks."""
+    """How often each method got the task's first stage done (`Task.milestone`), per task over all
+    delays and per delay over all tasks; methods evaluated before it was recorded are left out."""
     rows = []
     for r in results:
         cells = {(t, d): r["summary"].get(t, {}).get(str(d), {}) for t in tasks for d in delays}
