@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The eval issue's table: every method of `dsdyn eval --list-methods`, every task, delays 0..4, horizon
 # K = 5, EPISODES trials per task and delay (10: 50 per task; the expert 5 x EPISODES at delay 0).
-# Planners: the cpu preset of benchmarks/planner_validation.py (30 demos per task, 3000 steps), one per
-# variant, trained here when missing. Refiners: one RL and one SFT refiner over all nine tasks on the
+# Planners: the cpu preset of benchmarks/planner_recipe.sh (100 noisy demos per task), one per variant,
+# trained here when missing. Refiners: one RL and one SFT refiner over all nine tasks on the
 # full planner (REFINER_STEPS environment steps, SFT_STEPS gradient steps, trained at delay 2).
 # Every stage resumes, so the script can be rerun after a kill; finished rows are kept.
 #   benchmarks/eval_table.sh [WORK=data/bench_planner]
@@ -21,7 +21,7 @@ ARGS=(--tasks all --episodes "$EPISODES" --delay 0,1,2,3,4 --horizon 5 --workers
 done_() { [ -f "$1/manifest.json" ]; }
 
 for variant in base no-flow full no-future direct-flow frame-stack; do
-  done_ "$WORK/planner_$variant" || .venv/bin/python benchmarks/planner_validation.py --variant "$variant" --work "$WORK"
+  EVAL=0 WORKERS="$WORKERS" benchmarks/planner_recipe.sh "$WORK" "$variant"
 done
 REFINE=(--planner "$WORK/planner_full" --task all --demos "$WORK/demos" --delay 2 --horizon 5 --eval-every 2000
         --eval-episodes 2)

@@ -4,7 +4,7 @@
 # combined report.
 #
 #   scripts/dynbench.sh [WORK_DIR]          (defaults: data/dynbench, artifacts/dynbench)
-#   EPISODES=50 DEMOS=30 STEPS=3000 REFINER_STEPS=4000 WORKERS=2 DELAYS=0,1,2,3,4 HORIZON=5 scripts/dynbench.sh
+#   EPISODES=50 DEMOS=100 STEPS=<preset> REFINER_STEPS=4000 WORKERS=2 DELAYS=0,1,2,3,4 HORIZON=5 scripts/dynbench.sh
 #
 # Stages resume where a killed run stopped (--resume). On a 2-core CPU machine, measured pieces:
 # demos (270 episodes) 1 min, flow 1 min, each planner variant about 9 min (6 variants), and eval
@@ -18,8 +18,8 @@ DSDYN=.venv/bin/dsdyn
 DATA=${1:-data/dynbench}
 ART=${ART:-artifacts/dynbench}
 EPISODES=${EPISODES:-50}
-DEMOS=${DEMOS:-30}
-STEPS=${STEPS:-3000}
+DEMOS=${DEMOS:-100}
+STEPS=${STEPS:-}
 WORKERS=${WORKERS:-2}
 DELAYS=${DELAYS:-0,1,2,3,4}
 HORIZON=${HORIZON:-5}
@@ -27,14 +27,13 @@ TASKS=${TASKS:-all}
 REFINER_STEPS=${REFINER_STEPS:-4000}
 REFINER_DELAY=${REFINER_DELAY:-2}
 
-$DSDYN generate-demos --task all --episodes "$DEMOS" --out "$DATA/demos" --workers "$WORKERS" --resume
-$DSDYN extract-flow --in "$DATA/demos" --out "$DATA/flow" --workers "$WORKERS" --resume
+# Demos, flow and every planner variant: the planner recipe (benchmarks/planner_recipe.sh), so the
+# benchmark's planners are the ones whose closed-loop success is measured there.
 for variant in full no-flow no-future direct-flow frame-stack base; do
-  $DSDYN train-planner --data "$DATA/flow" --out "$ART/planner/$variant" --preset cpu --variant "$variant" \
-    --steps "$STEPS" --cache-dir "$DATA/cache" --resume
+  EVAL=0 DEMOS="$DEMOS" WORKERS="$WORKERS" STEPS="$STEPS" benchmarks/planner_recipe.sh "$DATA" "$variant"
 done
 for mode in rl sft; do
-  $DSDYN train-refiner --planner "$ART/planner/full" --task "$TASKS" --demos "$DATA/demos" --mode "$mode" \
+  $DSDYN train-refiner --planner "$DATA/planner_full" --task "$TASKS" --demos "$DATA/demos" --mode "$mode" \
     --env-steps "$REFINER_STEPS" --delay "$REFINER_DELAY" --horizon "$HORIZON" --out "$ART/refiner/$mode" --resume
 done
 
@@ -54,7 +53,7 @@ for method in expert pi05 naive dynamicvla rtc vlash dsdyn refiner-sft dsdyn-no-
               dsdyn-no-refiner dsdyn-direct-flow dsdyn-frame-stack; do
   variant=$(planner_for "$method")
   planner_args=()
-  [ -n "$variant" ] && planner_args=(--planner "$ART/planner/$variant")
+  [ -n "$variant" ] && planner_args=(--planner "$DATA/planner_$variant")
   [ "$method" = dsdyn ] && planner_args+=(--refiner "$ART/refiner/rl")
   [ "$method" = refiner-sft ] && planner_args+=(--refiner "$ART/refiner/sft")
   $DSDYN eval --method "$method" "${planner_args[@]}" --tasks "$TASKS" --episodes "$EPISODES" \

@@ -103,6 +103,17 @@ def test_actions_are_clipped_to_the_documented_bounds():
     assert env.gripper_cmd == 1.0
 
 
+@pytest.mark.parametrize(("command", "executed"), [(0.0, 0.0), (0.3, 0.0), (0.49, 0.0), (0.5, 1.0), (0.9, 1.0)])
+def test_gripper_command_is_executed_binarised_and_observed_as_executed(command, executed):
+    env = DynBenchEnv("conveyor_pick", cameras=())
+    env.reset(seed=0)
+    action = np.zeros(S.ACTION_DIM, np.float32)
+    action[7] = command
+    obs, *_ = env.step(action)
+    assert env.gripper_cmd == executed and obs["gripper_cmd"][0] == executed
+    assert env.sim.data.ctrl[env.sim.gripper_act] == pytest.approx(executed * env.robot.gripper_ctrl_scale)
+
+
 def test_unknown_task_names_the_closest_one():
     with pytest.raises(UnknownName, match="Did you mean 'rolling_can'"):
         make_task("rolling_cam")

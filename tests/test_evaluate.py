@@ -193,3 +193,14 @@ def test_record_rerun_saves_the_first_episodes(debug_planner, tmp_path):
     )
     files = sorted((out / "rerun").glob("*.rrd"))
     assert [f.name for f in files] == ["rolling_ball_d0_1000000.rrd"] and files[0].stat().st_size > 10_000
+
+
+def test_a_delay_beyond_the_trained_time_shifts_is_reported(debug_planner, caplog):
+    """The debug planner trains shifts 0..2: a sweep to 3 says so in one line; one to 2 says nothing."""
+    cfg = EvalConfig(method="dsdyn-no-refiner", planner=debug_planner, delays=(0, 3), horizon=3)
+    with caplog.at_level("WARNING", logger="dsdyn.stages.evaluate"):
+        evaluate.check_method(cfg)
+        assert [r.getMessage() for r in caplog.records if "exceeds the time shifts" in r.getMessage()]
+        caplog.clear()
+        evaluate.check_method(replace(cfg, delays=(0, 2)))
+        assert not caplog.records

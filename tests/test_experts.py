@@ -43,3 +43,26 @@ def test_expert_succeeds_on_twenty_seeds(name):
     env = DynBenchEnv(name, cameras=())
     wins = sum(run_expert(env, 2000 + i)[0] for i in range(20))
     assert wins >= 19
+
+
+PICK_TASKS = ["conveyor_pick", "dynamic_stack", "conveyor_sort", "rolling_ball", "rolling_can", "green_ball"]
+
+
+@pytest.mark.parametrize("name", PICK_TASKS)
+def test_pick_expert_never_opens_for_a_single_step(name):
+    """Once the fingers close on an object they stay closed into the lift: the step that switches
+    from closing to lifting used to command *open* for one step, in every pick demonstration."""
+    env = DynBenchEnv(name, cameras=())
+    _, actions, _ = run_expert(env, 11)
+    gripper = actions[:, 7]
+    closed = np.flatnonzero(gripper < 0.5)
+    assert len(closed), f"{name}: the expert never closed the gripper"
+    after = gripper[closed[0] :]
+    runs, length = [], 0
+    for g in after:
+        if g >= 0.5:
+            length += 1
+        elif length:
+            runs.append(length)
+            length = 0
+    assert all(r > 1 for r in runs), f"{name}: open for one step between closes ({runs})"

@@ -14,13 +14,14 @@ import torch
 from dsdyn.io.checkpoints import CheckpointError, load_planner, save_planner
 from dsdyn.io.planner_data import PlannerData, build_cache, shift_indices
 from dsdyn.models.normalizer import Normalizer
-from dsdyn.models.planner import VARIANTS, FlowPlanner, PlannerConfig
+from dsdyn.models.augment import draw_shifts, shift_images
+from dsdyn.models.planner import ENCODERS, VARIANTS, FlowPlanner, KeypointTokens, PlannerConfig
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.stages import train_planner
 from dsdyn.stages.train_planner import Trainer
 
 SMALL = PlannerConfig(
-    conv_width=8, dim=32, tokens_side=2, prefix_layers=1, expert_layers=1, heads=2, horizon=5
+    conv_width=8, dim=32, tokens_side=2, keypoints=4, prefix_layers=1, expert_layers=1, heads=2, horizon=5
 )
 
 
@@ -47,6 +48,76 @@ def test_every_variant_has_the_right_shapes(variant):
     chunk = model.sample(prefix, pad, torch.randn(3, 5, 8))
     assert chunk.shape == (3, 5, 8) and torch.isfinite(chunk).all()
     assert model.loss(prefix, pad, torch.randn(3, 5, 8)).item() > 0
+
+
+@pytest.mark.parametrize("encoder", ENCODERS)
+def test_both_encoders_give_tokens_of_the_configured_count(encoder):
+    cfg = replace(SMALL, encoder=encoder, keypoints=6, tokens_side=3)
+    tokens = FlowPlanner(cfg).encode_images(*_inputs(cfg)[:2])
+    per_image = 6 if encoder == "keypoints" else 9
+    assert tokens.shape == (3, 2 * 2 * per_image, 32)
+
+
+def test_spatial_softmax_finds_where_a_map_peaks():
+    """A keypoint is the expected position of its map: a sharp peak at a known cell gives that
+    cell's centre and a peakedness near 1; a flat map gives the image centre and 0."""
+    enc = KeypointTokens(3, 8, 16, keypoints=2)
+    side = 16  # 64 px / 4
+    logits = torch.zeros(1, 2, side, side)
+    logits[0, 0, 12, 3] = 50.0  # row 12, column 3; map 1 stays flat
+
+    class Fixed(torch.nn.Module):
+        def forward(self, x):
+            return logits.expand(x.shape[0], -1, -1, -1)
+
+    enc.attend = Fixed()
+    points = enc.points(torch.zeros(1, 3, 64, 64))[0, :, :3]  # (K, 3): x, y, peakedness
+    centre = lambda i: -1 + (2 * i + 1) / side  # noqa: E731
+    assert points[0, 0].item() == pytest.approx(centre(3), abs=1e-4)
+    assert points[0, 1].item() == pytest.approx(centre(12), abs=1e-4)
+    assert points[0, 2].item() == pytest.approx(1.0, abs=1e-3)
+    assert points[1].abs().max().item() < 1e-5
+
+
+def test_a_pooled_checkpoint_from_before_the_encoder_setting_still_loads(tmp_path):
+    cfg = replace(SMALL, encoder="pool")
+    torch.manual_seed(0)
+    model = FlowPlanner(cfg)
+    norm = Normalizer.fit(np.random.rand(20, 8).astype(np.float32), np.random.rand(20, 8).astype(np.float32))
+    save_planner(tmp_path / "model", model, norm)
+    config = json.loads((tmp_path / "model" / "config.json").read_text())
+    del config["encoder"], config["keypoints"]
+    (tmp_path / "model" / "config.json").write_text(json.dumps(config))
+    loaded, _ = load_planner(tmp_path)
+    assert loaded.cfg.encoder == "pool"
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), loaded.state_dict().values()))
+
+
+def test_random_shift_moves_a_camera_and_its_motion_image_together():
+    images = torch.arange(2 * 2 * 3 * 8 * 8, dtype=torch.float32).reshape(2, 2, 3, 8, 8)
+    offsets = torch.tensor([[1, 0], [0, -2], [0, 0], [3, 3]])
+    shifted = shift_images(images, offsets, channels_last=False)
+    last = shift_images(images.permute(0, 1, 3, 4, 2), offsets).permute(0, 1, 4, 2, 3)
+    assert torch.equal(shifted, last)  # both layouts agree
+    assert torch.equal(shifted[0, 0, :, :-1], images[0, 0, :, 1:])  # one row down in the source
+    assert torch.equal(shifted[0, 0, :, -1], images[0, 0, :, -1])  # edge replicated
+    assert torch.equal(shifted[0, 1, :, :, 2:], images[0, 1, :, :, :-2])
+    assert torch.equal(shifted[1, 0], images[1, 0])
+
+
+def test_training_batches_shift_rgb_and_motion_by_the_same_offsets(debug_planner_cfg):
+    cfg = replace(debug_planner_cfg, image_shift=3)
+    data = PlannerData.open(
+        build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
+    )
+    trainer = Trainer(cfg, data, 0, 1)
+    rows = np.arange(6)
+    plain = trainer.batch(rows, np.zeros(6, int))
+    moved = trainer.batch(rows, np.zeros(6, int), augment=torch.Generator().manual_seed(0))
+    offsets = draw_shifts(6 * 2, 3, torch.Generator().manual_seed(0), "cpu")
+    assert torch.equal(moved.rgb, shift_images(plain.rgb, offsets, channels_last=False))
+    assert torch.equal(moved.motion, shift_images(plain.motion, offsets, channels_last=False))
+    assert not torch.equal(moved.rgb, plain.rgb)
 
 
 def test_motion_stream_is_required_where_the_variant_has_one():
@@ -143,6 +214,7 @@ def test_training_writes_a_complete_run_and_learns(debug_planner_cfg, tmp_path):
         eval_every=100,
         save_every=1000,
         val_fraction=0,
+        image_shift=0,  # measured on the training frames themselves: fitting them, not generalising
     )
     out = train_planner.run(cfg)
     for name in ("config.json", "manifest.json", "metrics.jsonl", "curves.png", "model/model.safetensors"):

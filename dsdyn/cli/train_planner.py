@@ -19,6 +19,11 @@ def train_planner(
     steps: int | None = typer.Option(None, help="Optimiser steps (default: the preset's)."),
     batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
+    rollout_every: int | None = typer.Option(
+        None, help="Closed-loop success check every N steps on fixed eval seeds, 0 for none (default: the preset's)."
+    ),
+    rollout_episodes: int | None = typer.Option(None, help="Episodes per task of each check (default: the preset's)."),
+    image_shift: int | None = typer.Option(None, help="Random-shift augmentation in pixels (default: the preset's)."),
     seed: int = typer.Option(0),
     cache_dir: Path = typer.Option(Path("data/cache"), help="Where decoded training arrays are kept."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
@@ -35,6 +40,9 @@ def train_planner(
         steps=steps,
         batch_size=batch_size,
         device=device,
+        rollout_every=rollout_every,
+        rollout_episodes=rollout_episodes,
+        image_shift=image_shift,
         seed=seed,
         cache_dir=cache_dir,
         overwrite=overwrite,

@@ -24,9 +24,10 @@ class GenerateDemosConfig:
     """Robot model: 'panda' (ours, built in) or 'menagerie' (needs the mujoco-menagerie package)."""
     image_format: str = "png"
     """png keeps exact pixels (optical flow needs them); jpeg is about 4x smaller."""
-    action_noise: float = 0.0
+    action_noise: float = 0.3
     """Noise injection (DART): the executed joint deltas get Gaussian noise of this fraction of their
-    bound, while the expert's clean action is what is recorded, so demos show recoveries."""
+    bound, while the expert's clean action is what is recorded, so demos show recoveries (0: none).
+    An MLP on object state went from 40% to 75% success on conveyor_pick with 0.3."""
     workers: int = 1
     """Processes; results are identical for any number."""
     overwrite: bool = False
@@ -38,7 +39,7 @@ RUN_OPTIONS = ("workers", "overwrite", "resume", "out")
 
 DEMO_PRESETS: dict[str, GenerateDemosConfig] = {
     "debug": GenerateDemosConfig(episodes=2),
-    "cpu": GenerateDemosConfig(episodes=50),
+    "cpu": GenerateDemosConfig(episodes=100),
     "paper": GenerateDemosConfig(episodes=100, image_size=224),
 }
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
 from dsdyn.models.planner import NO_TIME_SHIFT, VARIANTS, PlannerConfig
 from dsdyn.registry import lookup
@@ -24,12 +25,22 @@ class TrainPlannerConfig:
     lr: float = 3e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 100
+    image_shift: int = 4
+    """Random-shift augmentation: each camera image (and its motion image, by the same amount) moves
+    by up to this many pixels each way, edges replicated (DrQ; 0 for none)."""
     val_fraction: float = 0.1
     """Share of each task's episodes held out for validation (at least one where a task has two)."""
     eval_every: int = 250
     save_every: int = 500
     val_samples: int = 128
     """Held-out frames whose chunks are sampled to measure the action error."""
+    rollout_every: int = 0
+    """Every this many steps (and at the end), run the planner alone in closed loop at delay 0 on
+    `rollout_episodes` fixed evaluation seeds per task; success and first-stage rate go to
+    metrics.jsonl and curves.png (0: never)."""
+    rollout_episodes: int = 2
+    rollout_horizon: int = EvalConfig.horizon
+    """Execution horizon K of those rollouts (eval's default)."""
     seed: int = 0
     device: str = "cpu"
     cache_dir: Path = Path("data/cache")
@@ -39,13 +50,14 @@ class TrainPlannerConfig:
     resume: bool = False
 
 
-RUN_OPTIONS = ("overwrite", "resume", "out", "device", "cache_dir")
+RUN_OPTIONS = ("overwrite", "resume", "out", "device", "cache_dir", "rollout_every", "rollout_episodes")
 """Fields that may differ on --resume (how the run goes, not what it makes)."""
 
 _DEBUG_MODEL = PlannerConfig(
     conv_width=8,
     dim=32,
     tokens_side=2,
+    keypoints=4,
     prefix_layers=1,
     expert_layers=1,
     heads=2,
@@ -64,12 +76,13 @@ PLANNER_PRESETS: dict[str, TrainPlannerConfig] = {
         val_samples=8,
         lr=1e-3,
     ),
-    "cpu": TrainPlannerConfig(),
+    "cpu": TrainPlannerConfig(steps=3500, rollout_every=1000),
     "paper": TrainPlannerConfig(
         model=PlannerConfig(
             conv_width=64,
             dim=512,
             tokens_side=8,
+            keypoints=32,
             prefix_layers=6,
             expert_layers=6,
             heads=8,
@@ -82,6 +95,8 @@ PLANNER_PRESETS: dict[str, TrainPlannerConfig] = {
         warmup_steps=1000,
         eval_every=1000,
         save_every=2000,
+        rollout_every=2000,
+        rollout_episodes=5,
         device="cuda",
     ),
 }
@@ -99,4 +114,6 @@ def planner_config(preset: str, variant: str = "full", **overrides) -> TrainPlan
     cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
     if cfg.steps < 1 or cfg.batch_size < 1:
         raise DsdynError("--steps and --batch-size must be positive")
+    if cfg.rollout_every < 0 or cfg.rollout_episodes < 1 or cfg.image_shift < 0:
+        raise DsdynError("--rollout-every and --image-shift must be 0 or more, --rollout-episodes 1 or more")
     return cfg

@@ -273,7 +273,8 @@ class PickPlace(Expert):
         if self.phase == "close" and self.phase_steps >= self.close_steps:
             self.lift_from = tcp.copy()
             self.goto("lift")
-        gripper = 0.0 if self.phase == "close" else 1.0
+        # Open only while descending: the step that switches from close to lift keeps the grip.
+        gripper = 1.0 if self.phase == "descend" else 0.0
         return self.move(qtarget, goal, rot, gripper, velocity=vel, speed=0.35)
 
     def _place(self, qtarget: np.ndarray, tcp: np.ndarray) -> np.ndarray:

@@ -122,7 +122,7 @@ class DynBenchEnv(gym.Env):
             raise NonFiniteAction(f"action has non-finite entries at step {self.steps}: {action.tolist()}")
         action = S.clip_action(action)
         self.qtarget = np.clip(self.qtarget + action[:7], S.JOINT_LOWER, S.JOINT_UPPER)
-        self.gripper_cmd = float(action[7])
+        self.gripper_cmd = S.binarize_gripper(action[7])
         self.sim.command(self.qtarget, self.gripper_cmd)
         self.task.before_step(self.sim, self.params)
         self.sim.step()

@@ -8,6 +8,8 @@ Action (8 floats), one per control step:
   [0:7]  joint-position-target deltas in radians, added to the commanded joint targets;
          each bounded by half the Panda's joint velocity limit times the control period.
   [7]    gripper command in [0, 1]: 0 closed, 1 fully open (0.04 m per finger). Absolute, not a delta.
+         Executed binarised (open at 0.5 or more, closed below): a real gripper is opened or closed,
+         and a sampled 0.4 should not leave the fingers half open.
 
 Commanded state (what a latency-aware policy rolls forward): the 7 commanded joint targets plus the
 last gripper command. The next commanded targets are clip(targets + delta, joint limits).
@@ -43,3 +45,12 @@ FINGER_MAX_OPENING = 0.04
 def clip_action(action: np.ndarray) -> np.ndarray:
     """Clip an action to DynBench's bounds."""
     return np.clip(action, ACTION_LOW, ACTION_HIGH)
+
+
+GRIPPER_OPEN_AT = 0.5
+"""A gripper command at or above this opens the gripper; below it closes."""
+
+
+def binarize_gripper(command: float) -> float:
+    """The gripper command as executed: 1.0 (open) or 0.0 (closed)."""
+    return 1.0 if float(command) >= GRIPPER_OPEN_AT else 0.0

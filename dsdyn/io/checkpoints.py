@@ -75,6 +75,7 @@ def planner_folder(path: Path) -> Path:
 def load_planner(path: Path, device: str = "cpu") -> tuple[FlowPlanner, Normalizer]:
     """Rebuild a planner from its folder; a missing file or wrong shapes is a CheckpointError."""
     folder, raw = _open_checkpoint(path, "planner", FILES, KIND)
+    raw.setdefault("encoder", "pool")  # checkpoints from before the encoder was a setting pooled
     model = FlowPlanner(_config(PlannerConfig, raw))
     _load_weights(model, folder)
     normalizer = Normalizer.from_dict(json.loads((folder / "normalizer.json").read_text()))

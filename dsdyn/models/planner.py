@@ -44,8 +44,13 @@ class PlannerConfig:
     conv_width: int = 16
     """Channels of the first conv stage of each image encoder (doubling in the second)."""
     dim: int = 64
+    encoder: str = "keypoints"
+    """Image tokeniser, one of ENCODERS: "keypoints" (spatial-softmax keypoints, one token each) or
+    "pool" (the first design: a feature map average-pooled to a grid; old checkpoints)."""
     tokens_side: int = 3
-    """Each image becomes tokens_side x tokens_side tokens."""
+    """pool: each image becomes tokens_side x tokens_side tokens."""
+    keypoints: int = 16
+    """keypoints: tokens per image, each the expected image position of one learned feature map."""
     prefix_layers: int = 1
     expert_layers: int = 2
     heads: int = 4
@@ -58,7 +63,7 @@ class PlannerConfig:
     max_text: int = 12
     flow_steps: int = 10
     """Euler steps from noise to actions at inference."""
-    max_shift: int = 3
+    max_shift: int = 4
     """Largest time shift D of the future-state augmentation (0: none)."""
     flow_method: str = "dis"
     flow_quality: str = "ultrafast"
@@ -78,6 +83,62 @@ class PlannerConfig:
     def uses_past_frame(self) -> bool:
         """Whether the motion stream is the frame `flow_stride` steps back."""
         return self.variant == "frame-stack"
+
+
+class KeypointTokens(nn.Module):
+    """Image -> keypoint tokens: a 4x4 patchifying conv and a 3x3 conv at quarter resolution (with
+    coordinate channels, so filters can tell where they are), then *spatial softmax*: each of K
+    attention maps becomes the expected (x, y) of its activation, how peaked it is, and the features
+    it averages there; one token each (an MLP of those, plus a learned embedding of the keypoint).
+
+    Average pooling a map to a coarse grid loses where a 2-5 px target is; a keypoint keeps its
+    position to a fraction of a pixel (Diffusion Policy and robomimic pool this way for that reason).
+    """
+
+    def __init__(self, in_channels: int, width: int, dim: int, keypoints: int):
+        super().__init__()
+        w = width
+        self.trunk = nn.Sequential(
+            nn.Conv2d(in_channels + 2, w, 4, 4),
+            nn.GroupNorm(max(1, w // 8), w),
+            nn.GELU(),
+            nn.Conv2d(w, 2 * w, 3, 1, 1),
+            nn.GroupNorm(max(1, w // 4), 2 * w),
+            nn.GELU(),
+        )
+        self.attend = nn.Conv2d(2 * w, keypoints, 1)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+        self.point = nn.Sequential(nn.Linear(3 + 2 * w, dim), nn.GELU(), nn.Linear(dim, dim))
+        self.embed = nn.Parameter(torch.zeros(keypoints, dim))
+        nn.init.normal_(self.embed, std=0.02)
+
+    @staticmethod
+    def grid(h: int, w: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pixel-centre coordinates in [-1, 1], (h, w) each."""
+        ys = torch.linspace(-1 + 1 / h, 1 - 1 / h, h, device=like.device, dtype=like.dtype)
+        xs = torch.linspace(-1 + 1 / w, 1 - 1 / w, w, device=like.device, dtype=like.dtype)
+        return torch.meshgrid(ys, xs, indexing="ij")
+
+    def points(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> (B, K, 3 + F): expected x, y in [-1, 1], the peak's log-probability above
+        uniform as a share of its maximum (0 for a flat map, 1 for one cell), and the F trunk
+        features averaged under the map."""
+        b, _, h, w = x.shape
+        gy, gx = self.grid(h, w, x)
+        x = torch.cat([x, gx.expand(b, 1, h, w), gy.expand(b, 1, h, w)], dim=1)
+        feats = self.trunk(x)  # (B, F, h', w')
+        hh, ww = feats.shape[-2:]
+        prob = (self.attend(feats).flatten(2) / self.log_temperature.exp()).softmax(-1)  # (B, K, h' w')
+        py, px = self.grid(hh, ww, x)
+        ex = (prob * px.flatten()).sum(-1)
+        ey = (prob * py.flatten()).sum(-1)
+        n = math.log(hh * ww)
+        peak = (prob.amax(-1).clamp_min(1e-8).log() + n) / n
+        pooled = torch.einsum("bkn,bfn->bkf", prob, feats.flatten(2))
+        return torch.cat([torch.stack([ex, ey, peak], dim=-1), pooled], dim=-1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, H, W) -> (B, K, dim)
+        return self.point(self.points(x)) + self.embed
 
 
 class ConvTokens(nn.Module):
@@ -125,6 +186,18 @@ class Block(nn.Module):
         return x + self.mlp(self.norm_mlp(x))
 
 
+ENCODERS = ("keypoints", "pool")
+
+
+def image_encoder(cfg: PlannerConfig, in_channels: int) -> nn.Module:
+    """The image tokeniser the config names (E_rgb and E_motion share the architecture)."""
+    if cfg.encoder == "keypoints":
+        return KeypointTokens(in_channels, cfg.conv_width, cfg.dim, cfg.keypoints)
+    if cfg.encoder == "pool":
+        return ConvTokens(in_channels, cfg.conv_width, cfg.dim, cfg.tokens_side)
+    raise ValueError(f"unknown planner encoder {cfg.encoder!r}; one of {', '.join(ENCODERS)}")
+
+
 def time_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
     """Sinusoidal embedding of flow time t in [0, 1]: (B,) -> (B, dim)."""
     half = dim // 2
@@ -146,12 +219,8 @@ class FlowPlanner(nn.Module):
         super().__init__()
         self.cfg = cfg
         d, n_cam = cfg.dim, len(cfg.cameras)
-        self.rgb_encoder = ConvTokens(3, cfg.conv_width, d, cfg.tokens_side)
-        self.motion_encoder = (
-            ConvTokens(cfg.motion_channels, cfg.conv_width, d, cfg.tokens_side)
-            if cfg.motion_channels
-            else None
-        )
+        self.rgb_encoder = image_encoder(cfg, 3)
+        self.motion_encoder = image_encoder(cfg, cfg.motion_channels) if cfg.motion_channels else None
         self.camera_embed = nn.Parameter(torch.zeros(n_cam, d))
         self.stream_embed = nn.Parameter(torch.zeros(2, d))  # rgb, motion
         self.text_embed = nn.Embedding(cfg.vocab_size, d)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.refiner import Refiner
 
 
@@ -138,18 +139,9 @@ def sft_loss(model: Refiner, b: Batch) -> torch.Tensor:
 
 
 def random_shift(images: torch.Tensor, pad: int, generator: torch.Generator) -> torch.Tensor:
-    """DrQ augmentation: shift each image by up to `pad` pixels each way, edges replicated.
-
-    images (B, n, S, S, 3) uint8 -> the same shape; each sample and camera draws its own shift.
-    Replicate-padding then cropping equals reading clamped indices, which is what this does.
-    """
+    """DrQ augmentation: shift each image (B, n, S, S, 3) by up to `pad` pixels each way, edges
+    replicated; each sample and camera draws its own shift."""
     if pad == 0:
         return images
-    b, n, s = images.shape[:3]
-    flat = images.reshape(b * n, s, s, 3)
-    shift = torch.randint(-pad, pad + 1, (b * n, 2), generator=generator, device=images.device)
-    grid = torch.arange(s, device=images.device)
-    rows = (grid[None] + shift[:, :1]).clamp(0, s - 1)  # (B n, S)
-    cols = (grid[None] + shift[:, 1:]).clamp(0, s - 1)
-    which = torch.arange(b * n, device=images.device)[:, None, None]
-    return flat[which, rows[:, :, None], cols[:, None, :]].reshape(images.shape)
+    b, n = images.shape[:2]
+    return shift_images(images, draw_shifts(b * n, pad, generator, images.device))

@@ -24,7 +24,7 @@ def roll_forward(qtarget: np.ndarray, gripper_cmd: float, actions: np.ndarray) -
     for action in np.asarray(actions, np.float64).reshape(-1, S.ACTION_DIM):
         a = S.clip_action(action)
         q = np.clip(q + a[:7], S.JOINT_LOWER, S.JOINT_UPPER)
-        gripper = float(a[7])
+        gripper = S.binarize_gripper(a[7])
     return q, gripper
 
 

@@ -24,6 +24,7 @@ from dsdyn.io.rerun_log import RerunRecorder
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.registry import lookup
 from dsdyn.runtime.agent import PlannerAgent, residual_shares
+from dsdyn.runtime.closed_loop import play_episode
 from dsdyn.runtime.methods import METHODS, Method
 from dsdyn.stages.common import parallel_map, track
 
@@ -77,6 +78,11 @@ def check_method(cfg: EvalConfig) -> Method:
     if cfg.horizon > model.cfg.horizon:
         raise DsdynError(
             f"--horizon {cfg.horizon} exceeds the planner's chunk of {model.cfg.horizon} actions"
+        )
+    if method.rollout and max(cfg.delays) > model.cfg.max_shift:
+        log.warning(
+            "delay %d exceeds the time shifts %s was trained with (0..%d): its rolled-forward state is "
+            "further ahead than any it saw", max(cfg.delays), cfg.planner, model.cfg.max_shift,
         )
     check_refiner(cfg, method)
     return method
@@ -174,19 +180,17 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         else None
     )
     start = time.perf_counter()
-    terminated = False
-    milestone = env.task.milestone
-    reached = info[milestone] >= 0.5
-    while True:
-        action = env.expert_action(expert) if agent is None else agent.act(env.steps, obs, env.gripper_cmd)
+
+    def act(o: dict) -> np.ndarray:
+        return env.expert_action(expert) if agent is None else agent.act(env.steps, o, env.gripper_cmd)
+
+    def on_step(o: dict, action: np.ndarray) -> None:
         if recorder is not None:
-            _log_step(recorder, env.steps, obs, action, agent)
+            _log_step(recorder, env.steps, o, action, agent)
         if agent is not None and agent.refiner is not None:
             residuals.append(agent.last_residual)
-        obs, _, terminated, truncated, info = env.step(action)
-        reached = reached or info[milestone] >= 0.5
-        if terminated or truncated:
-            break
+
+    terminated, reached = play_episode(env, obs, info, act, on_step)
     if recorder is not None:
         recorder.finish(terminated)
     return {

@@ -24,6 +24,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from dsdyn.configs.evaluate import EVAL_SEED_BASE
 from dsdyn.configs.train_planner import RUN_OPTIONS, TrainPlannerConfig
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
@@ -38,9 +39,12 @@ from dsdyn.io.checkpoints import load_planner, load_resume, save_planner, save_r
 from dsdyn.io.episodes import load_dataset_manifest
 from dsdyn.io.flow_episodes import load_flow_manifest
 from dsdyn.io.planner_data import PlannerData, build_cache, shift_indices
+from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.inputs import motion_input, rgb_input
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import FlowPlanner, PlannerConfig
+from dsdyn.models.policy import PlannerPolicy
+from dsdyn.runtime.closed_loop import closed_loop
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +62,22 @@ class Batch:
     raw_actions: np.ndarray  # (B, H, 8) env units
     valid: np.ndarray  # (B, H)
     tasks: list[str]
+
+
+def motion_rows(data: PlannerData, m: PlannerConfig, rows: np.ndarray, device) -> torch.Tensor | None:
+    """The motion input (B, C, M, H, W) of the frames at `rows` for the planner's variant (None for
+    variants without one), from the cache: the polar image, the direct flow or the past frame."""
+    if m.variant in ("full", "no-future"):  # the cached polar image (see build_cache)
+        return torch.from_numpy(np.array(data.polar[rows], np.float32)).to(device)
+    if m.variant == "direct-flow":
+        flow = torch.from_numpy(np.array(data.flow[rows], np.float32)).to(device)
+        return motion_input(m.variant, m.flow_max_speed, flow=flow)
+    if m.uses_past_frame:
+        ep, step = data.episode[rows], data.step[rows]
+        starts = np.array([data.episodes[e]["start"] for e in ep])
+        past = torch.from_numpy(np.array(data.rgb[starts + np.maximum(step - m.flow_stride, 0)])).to(device)
+        return motion_input(m.variant, m.flow_max_speed, past=past)
+    return None
 
 
 class Trainer:
@@ -86,8 +106,9 @@ class Trainer:
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
     # --- data --------------------------------------------------------------------------------
-    def batch(self, rows: np.ndarray, shift: np.ndarray) -> Batch:
-        """Gather samples: images and motion at t, state at t + d, actions t + d .. t + d + H - 1."""
+    def batch(self, rows: np.ndarray, shift: np.ndarray, augment: torch.Generator | None = None) -> Batch:
+        """Gather samples: images and motion at t, state at t + d, actions t + d .. t + d + H - 1.
+        With `augment`, each sample's cameras are randomly shifted (the motion image with its camera)."""
         d, m = self.data, self.mcfg
         order = np.argsort(rows)  # sorted reads from the memory map are much faster
         rows, shift = rows[order], shift[order]
@@ -97,19 +118,15 @@ class Trainer:
         raw = np.array(d.action[(start[:, None] + chunk).ravel()]).reshape(len(rows), m.horizon, -1)
         raw[..., :7] *= valid[..., None]  # past the end the robot holds still; gripper stays as last
         dev = self.device
-        if m.variant in ("full", "no-future"):  # the cached polar image (see build_cache)
-            motion = torch.from_numpy(np.array(d.polar[rows], np.float32)).to(dev)
-        elif m.variant == "direct-flow":
-            flow = torch.from_numpy(np.array(d.flow[rows], np.float32)).to(dev)
-            motion = motion_input(m.variant, m.flow_max_speed, flow=flow)
-        elif m.uses_past_frame:
-            past = torch.from_numpy(np.array(d.rgb[start + np.maximum(step - m.flow_stride, 0)])).to(dev)
-            motion = motion_input(m.variant, m.flow_max_speed, past=past)
-        else:
-            motion = None
+        motion = motion_rows(d, m, rows, dev)
         state = torch.from_numpy(np.array(d.state[start + state_step])).to(dev)
+        rgb = rgb_input(torch.from_numpy(np.array(d.rgb[rows])).to(dev))
+        if augment is not None and self.cfg.image_shift > 0:
+            offsets = draw_shifts(rgb.shape[0] * rgb.shape[1], self.cfg.image_shift, augment, dev)
+            rgb = shift_images(rgb, offsets, channels_last=False)
+            motion = None if motion is None else shift_images(motion, offsets, channels_last=False)
         return Batch(
-            rgb=rgb_input(torch.from_numpy(np.array(d.rgb[rows])).to(dev)),
+            rgb=rgb,
             motion=motion,
             state=self.normalizer.state(state),
             text=torch.from_numpy(self.text_ids[ep]).to(dev),
@@ -141,7 +158,7 @@ class Trainer:
     def update_step(self, step: int) -> float:
         """One optimiser step of the flow-matching loss; returns the loss."""
         rows, shift, gen = self.draw(step)
-        batch = self.batch(rows, shift)
+        batch = self.batch(rows, shift, augment=gen)
         for group in self.optimizer.param_groups:
             group["lr"] = self.lr_at(step)
         self.model.train()
@@ -171,6 +188,7 @@ class Trainer:
         pred = self.normalizer.unaction(self.model.sample(prefix, pad, noise)).cpu().numpy()
         err = np.abs(pred - b.raw_actions)  # (B, H, 8)
         joint = (err[..., :7].mean(-1) * b.valid).sum(1) / b.valid.sum(1)  # rad per joint per step
+        zero, previous = self.trivial_errors(rows, shift, b)
         grip = (err[..., 7] * b.valid).sum(1) / b.valid.sum(1)
         tasks = np.array(b.tasks)
         per_task = {
@@ -183,9 +201,40 @@ class Trainer:
         return {
             "val_loss": val_loss,
             "val_joint_mae_rad": float(joint.mean()),
+            "val_joint_mae_zero_rad": zero,
+            "val_joint_mae_previous_rad": previous,
             "val_gripper_mae": float(grip.mean()),
             "val_per_task": per_task,
         }
+
+
+    def trivial_errors(self, rows: np.ndarray, shift: np.ndarray, b: Batch) -> tuple[float, float]:
+        """Joint error of two trivial predictors on the same samples: zero deltas, and the previous
+        action (the one executed just before the chunk) repeated over the chunk."""
+        d = self.data
+        order = np.argsort(rows)  # as `batch` orders them
+        rows, shift = rows[order], shift[order]
+        ep = d.episode[rows]
+        state_step, _, _ = shift_indices(d.step[rows], self.lengths[ep], shift, self.mcfg.horizon)
+        before = np.array(d.action[self.starts[ep] + np.maximum(state_step - 1, 0)])[:, :7]
+        before[state_step == 0] = 0.0
+        target, valid = b.raw_actions[..., :7], b.valid
+
+        def mae(pred: np.ndarray) -> float:
+            return float(((np.abs(pred - target).mean(-1) * valid).sum(1) / valid.sum(1)).mean())
+
+        return mae(np.zeros_like(target)), mae(np.broadcast_to(before[:, None], target.shape))
+
+    def rollouts(self) -> dict[str, Any]:
+        """Closed-loop success and first-stage rate of the current weights on fixed evaluation seeds."""
+        cfg = self.cfg
+        policy = PlannerPolicy(self.model, self.normalizer, device=str(self.device), warmup=False)
+        try:
+            return closed_loop(
+                policy, tuple(self.data.tasks), cfg.rollout_episodes, EVAL_SEED_BASE + cfg.seed, cfg.rollout_horizon
+            )
+        finally:
+            self.model.train()
 
 
 class PlannerLoss(torch.nn.Module):
@@ -309,7 +358,8 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict
         for step in range(start_step, cfg.steps):
             losses.append(trainer.update_step(step))
             done = step + 1
-            if done % max(1, cfg.eval_every // 5) == 0 or done == cfg.steps:
+            rollout_now = cfg.rollout_every > 0 and (done % cfg.rollout_every == 0 or done == cfg.steps)
+            if done % max(1, cfg.eval_every // 5) == 0 or done == cfg.steps or rollout_now:
                 rate = len(losses) * cfg.batch_size / (time.perf_counter() - tick)
                 row = {
                     "step": done,
@@ -322,6 +372,11 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict
                     if done % cfg.eval_every == 0 or done == cfg.steps:
                         metrics = trainer.evaluate()
                         row.update(metrics)
+                    if rollout_now:
+                        row.update(trainer.rollouts())
+                        metrics = {**metrics, **{k: v for k, v in row.items() if k.startswith("rollout_")}}
+                        log.info("step %d: closed-loop success %.2f, first stage %.2f", done,
+                                 row["rollout_success"], row["rollout_first_stage"])
                     _append(out / "metrics.jsonl", row)
                 tick, losses = time.perf_counter(), []
             if rank == 0 and done % cfg.save_every == 0 and done < cfg.steps:
@@ -356,15 +411,28 @@ def plot_curves(log_path: Path, png: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = [json.loads(line) for line in log_path.read_text().splitlines() if line]
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.2))
+    rollouts = [r for r in rows if "rollout_success" in r]
+    fig, axes = plt.subplots(1, 3 if rollouts else 2, figsize=(13.5 if rollouts else 9, 3.2))
+    ax1, ax2 = axes[:2]
     ax1.plot([r["step"] for r in rows], [r["train_loss"] for r in rows], label="train")
     val = [r for r in rows if "val_loss" in r]
     if val:
-        ax1.plot([r["step"] for r in val], [r["val_loss"] for r in val], "o-", label="validation")
-        ax2.plot([r["step"] for r in val], [r["val_joint_mae_rad"] for r in val], "o-", color="C2")
+        steps = [r["step"] for r in val]
+        ax1.plot(steps, [r["val_loss"] for r in val], "o-", label="validation")
+        ax2.plot(steps, [r["val_joint_mae_rad"] for r in val], "o-", color="C2", label="planner")
+        for key, label, style in (("zero", "zero deltas", "--"), ("previous", "previous action", ":")):
+            if f"val_joint_mae_{key}_rad" in val[-1]:
+                ax2.plot(steps, [r.get(f"val_joint_mae_{key}_rad") for r in val], style, color="gray", label=label)
+        ax2.legend(fontsize=8)
     ax1.set(xlabel="step", ylabel="flow-matching loss", yscale="log")
     ax1.legend()
     ax2.set(xlabel="step", ylabel="validation joint error (rad / step)")
+    if rollouts:
+        steps = [r["step"] for r in rollouts]
+        axes[2].plot(steps, [r["rollout_success"] for r in rollouts], "o-", label="success")
+        axes[2].plot(steps, [r["rollout_first_stage"] for r in rollouts], "s--", label="first stage")
+        axes[2].set(xlabel="step", ylabel="closed loop, delay 0", ylim=(-0.02, 1.02))
+        axes[2].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)

@@ -1,0 +1,128 @@
+"""Linear probe: how well the target's position relative to the TCP can be read from what the
+planner sees (its image tokens), per task, in cm, on held-out episodes.
+
+    python benchmarks/planner_probe.py WORK/planner_full [--episodes 40] [--out benchmarks/results/planner_probe.json]
+
+The planner run's own data (its flow datasets, through the cache it trained from) and validation
+split are used: a ridge regression per task is fitted on frames of training episodes (its penalty
+chosen on a fifth of them) and scored on the planner's held-out episodes. Next to it, the error of
+predicting the training mean (what a probe of features that say nothing would reach).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import dsdyn
+from dsdyn.dynbench.tasks import TASKS
+from dsdyn.io.checkpoints import load_planner
+from dsdyn.io.episodes import read_episode
+from dsdyn.io.planner_data import PlannerData, build_cache
+from dsdyn.models.inputs import rgb_input
+from dsdyn.stages.train_planner import motion_rows
+
+PENALTIES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
+
+
+def target_offsets(path: str, task: str) -> np.ndarray:
+    """(T, 3) position of the task's moving body minus the TCP's, from the recorded state (m)."""
+    ep = read_episode(Path(path), images=False)
+    k = TASKS[task].tracked.index(TASKS[task].moving)
+    return ep.privileged[:, 10 * k : 10 * k + 3] - ep.state["ee_pos"]
+
+
+@torch.no_grad()
+def features(model, data: PlannerData, rows: np.ndarray) -> np.ndarray:
+    """The planner's image tokens of each frame, flattened: (N, tokens * dim)."""
+    out = []
+    for i in range(0, len(rows), 256):
+        r = np.sort(rows[i : i + 256])
+        rgb = rgb_input(torch.from_numpy(np.array(data.rgb[r])))
+        out.append(model.encode_images(rgb, motion_rows(data, model.cfg, r, "cpu")).flatten(1).numpy())
+    return np.concatenate(out)
+
+
+def ridge(x: np.ndarray, y: np.ndarray, penalty: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    mean, scale = x.mean(0), x.std(0) + 1e-6
+    z = (x - mean) / scale
+    w = np.linalg.solve(z.T @ z + penalty * len(z) * np.eye(z.shape[1]), z.T @ (y - y.mean(0)))
+    return w, mean, scale
+
+
+def predict(x, fit, y_mean):
+    w, mean, scale = fit
+    return ((x - mean) / scale) @ w + y_mean
+
+
+def error_cm(pred: np.ndarray, truth: np.ndarray) -> float:
+    return float(np.linalg.norm(pred - truth, axis=1).mean() * 100)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("planner", type=Path)
+    parser.add_argument("--episodes", type=int, default=40, help="training episodes per task for the probe")
+    parser.add_argument("--stride", type=int, default=2, help="use every n-th frame")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "planner_probe.json")
+    args = parser.parse_args()
+    torch.manual_seed(0)
+    model, _ = load_planner(args.planner)
+    model.eval()
+    run = json.loads((args.planner / "config.json").read_text())
+    folder = build_cache(
+        tuple(Path(d) for d in run["data"]), model.cfg.cameras, Path(run["cache_dir"]),
+        run["include_failed"], model.cfg.flow_max_speed,
+    )
+    data = PlannerData.open(folder)
+    train_eps, val_eps = data.split(run["val_fraction"], run["seed"])
+    rng = np.random.default_rng(0)
+    per_task = {}
+    for task in data.tasks:
+        mine = lambda ids: [i for i in ids if data.episodes[i]["task"] == task]  # noqa: E731
+        fit_eps = rng.permutation(mine(train_eps))[: args.episodes]
+        test_eps = mine(val_eps)
+        if len(fit_eps) < 5 or not test_eps:
+            continue
+
+        def frames(ids):
+            rows = np.concatenate([data.frames_of(np.array([i]))[:: args.stride] for i in ids])
+            y = np.concatenate([target_offsets(data.episodes[i]["file"], task)[:: args.stride] for i in ids])
+            return features(model, data, rows), y
+
+        cut = max(1, len(fit_eps) // 5)
+        x_sel, y_sel = frames(fit_eps[:cut])
+        x_fit, y_fit = frames(fit_eps[cut:])
+        scores = {p: error_cm(predict(x_sel, ridge(x_fit, y_fit, p), y_fit.mean(0)), y_sel) for p in PENALTIES}
+        best = min(scores, key=scores.get)
+        x_all, y_all = np.concatenate([x_sel, x_fit]), np.concatenate([y_sel, y_fit])
+        x_test, y_test = frames(test_eps)
+        probe = error_cm(predict(x_test, ridge(x_all, y_all, best), y_all.mean(0)), y_test)
+        per_task[task] = {
+            "probe_cm": probe,
+            "mean_predictor_cm": error_cm(np.broadcast_to(y_all.mean(0), y_test.shape), y_test),
+            "penalty": best,
+            "fit_frames": len(x_all),
+            "test_frames": len(x_test),
+        }
+        print(f"{task:15s} probe {probe:5.2f} cm   mean predictor {per_task[task]['mean_predictor_cm']:5.2f} cm")
+    result = {
+        "dsdyn": dsdyn.__version__,
+        "planner": str(args.planner),
+        "encoder": model.cfg.encoder,
+        "variant": model.cfg.variant,
+        "features": "image tokens, flattened",
+        "mean_probe_cm": float(np.mean([r["probe_cm"] for r in per_task.values()])),
+        "per_task": per_task,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"mean {result['mean_probe_cm']:.2f} cm; saved {args.out}")
+
+
+if __name__ == "__main__":
+    main()

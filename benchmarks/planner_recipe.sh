@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# The Flow-Planner recipe, resumable: demonstrations (DEMOS per task, DART noise on by default) ->
+# optical flow -> the cpu-preset planner of VARIANT (default full) at WORK/planner_VARIANT -> the
+# planner alone in closed loop (the method eval names for it: dsdyn-no-refiner for full, pi05 for
+# base), delay 0, TRIALS per task on evaluation seeds. Results and stage times are copied to
+# benchmarks/results/planner_recipe/VARIANT/ (results.json, report.md, metrics.jsonl, curves.png,
+# timing.json). A finished stage is kept, so a killed run picks up where it stopped.
+#   benchmarks/planner_recipe.sh WORK [VARIANT]
+#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> EVAL=1 from the environment; EVAL=0 stops after training)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WORK=${1:?usage: benchmarks/planner_recipe.sh WORK [VARIANT]}
+VARIANT=${2:-full}
+DEMOS=${DEMOS:-100}
+TRIALS=${TRIALS:-50}
+WORKERS=${WORKERS:-2}
+EVAL=${EVAL:-1}
+D=.venv/bin/dsdyn
+PY=.venv/bin/python
+RES=benchmarks/results/planner_recipe/$VARIANT
+done_() { [ -f "$1/manifest.json" ]; }
+declare -A seconds
+timed() {  # timed NAME command...: run it, keep its wall time
+  local name=$1 start
+  shift
+  start=$(date +%s)
+  "$@"
+  seconds[$name]=$(($(date +%s) - start))
+}
+
+done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "$DEMOS" --out "$WORK/demos" \
+  --workers "$WORKERS" --resume
+done_ "$WORK/flow" || timed flow $D extract-flow --in "$WORK/demos" --out "$WORK/flow" --workers "$WORKERS" --resume
+steps=()
+[ -n "${STEPS:-}" ] && steps=(--steps "$STEPS")
+done_ "$WORK/planner_$VARIANT" || timed planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
+  --preset cpu --variant "$VARIANT" "${steps[@]}" --cache-dir "$WORK/cache" --resume
+[ "$EVAL" = 1 ] || exit 0
+
+method=$($PY -c "from dsdyn.runtime.closed_loop import planner_alone; print(planner_alone('$VARIANT'))")
+timed eval $D eval --method "$method" --planner "$WORK/planner_$VARIANT" --tasks all --episodes "$TRIALS" \
+  --delay 0 --workers "$WORKERS" --out "$WORK/eval_$VARIANT" --resume
+
+mkdir -p "$RES"
+cp "$WORK/eval_$VARIANT/results.json" "$WORK/eval_$VARIANT/report.md" "$WORK/planner_$VARIANT/metrics.jsonl" \
+  "$WORK/planner_$VARIANT/curves.png" "$RES/"
+times=$(for k in "${!seconds[@]}"; do printf '"%s": %s,' "$k" "${seconds[$k]}"; done)
+$PY - "$RES" "{${times%,}}" "$WORK" "$VARIANT" <<'PY'
+import json, sys
+from pathlib import Path
+res, times, work, variant = Path(sys.argv[1]), json.loads(sys.argv[2]), Path(sys.argv[3]), sys.argv[4]
+path = res / "timing.json"
+old = json.loads(path.read_text()) if path.exists() else {}
+old.update(times)  # a resumed run keeps the times of the stages it did not redo
+manifest = json.loads((work / f"planner_{variant}" / "manifest.json").read_text())
+json.dump({"seconds": old, "planner_final": manifest["final"]}, open(path, "w"), indent=1)
+print(json.dumps(old))
+PY
