@@ -1,7 +1,7 @@
 """Linear probe: how well the target's position relative to the TCP can be read from what the
 planner sees (its image tokens), per task, in cm, on held-out episodes.
 
-    python benchmarks/planner_probe.py WORK/planner_full [--episodes 40] [--out benchmarks/results/planner_probe.json]
+    python benchmarks/planner_probe.py WORK/planner_full [--episodes 40] [--out FILE.json]
 
 The planner run's own data (its flow datasets, through the cache it trained from) and validation
 split are used: a ridge regression per task is fitted on frames of training episodes (its penalty
@@ -19,10 +19,9 @@ import numpy as np
 import torch
 
 import dsdyn
-from dsdyn.dynbench.tasks import TASKS
 from dsdyn.io.checkpoints import load_planner
 from dsdyn.io.episodes import read_episode
-from dsdyn.io.planner_data import PlannerData, build_cache
+from dsdyn.io.planner_data import PlannerData, build_cache, target_state
 from dsdyn.models.inputs import rgb_input
 from dsdyn.stages.train_planner import motion_rows
 
@@ -32,8 +31,7 @@ PENALTIES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 def target_offsets(path: str, task: str) -> np.ndarray:
     """(T, 3) position of the task's moving body minus the TCP's, from the recorded state (m)."""
     ep = read_episode(Path(path), images=False)
-    k = TASKS[task].tracked.index(TASKS[task].moving)
-    return ep.privileged[:, 10 * k : 10 * k + 3] - ep.state["ee_pos"]
+    return target_state(ep.privileged, ep.state["ee_pos"], task)[:, :3]
 
 
 @torch.no_grad()
@@ -82,25 +80,26 @@ def main() -> None:
     train_eps, val_eps = data.split(run["val_fraction"], run["seed"])
     rng = np.random.default_rng(0)
     per_task = {}
+    def frames(ids, task):
+        rows = np.concatenate([data.frames_of(np.array([i]))[:: args.stride] for i in ids])
+        y = np.concatenate([target_offsets(data.episodes[i]["file"], task)[:: args.stride] for i in ids])
+        return features(model, data, rows), y
+
     for task in data.tasks:
-        mine = lambda ids: [i for i in ids if data.episodes[i]["task"] == task]  # noqa: E731
-        fit_eps = rng.permutation(mine(train_eps))[: args.episodes]
-        test_eps = mine(val_eps)
+        fit_eps = rng.permutation([i for i in train_eps if data.episodes[i]["task"] == task])[: args.episodes]
+        test_eps = [i for i in val_eps if data.episodes[i]["task"] == task]
         if len(fit_eps) < 5 or not test_eps:
             continue
 
-        def frames(ids):
-            rows = np.concatenate([data.frames_of(np.array([i]))[:: args.stride] for i in ids])
-            y = np.concatenate([target_offsets(data.episodes[i]["file"], task)[:: args.stride] for i in ids])
-            return features(model, data, rows), y
-
         cut = max(1, len(fit_eps) // 5)
-        x_sel, y_sel = frames(fit_eps[:cut])
-        x_fit, y_fit = frames(fit_eps[cut:])
-        scores = {p: error_cm(predict(x_sel, ridge(x_fit, y_fit, p), y_fit.mean(0)), y_sel) for p in PENALTIES}
+        x_sel, y_sel = frames(fit_eps[:cut], task)
+        x_fit, y_fit = frames(fit_eps[cut:], task)
+        scores = {
+            p: error_cm(predict(x_sel, ridge(x_fit, y_fit, p), y_fit.mean(0)), y_sel) for p in PENALTIES
+        }
         best = min(scores, key=scores.get)
         x_all, y_all = np.concatenate([x_sel, x_fit]), np.concatenate([y_sel, y_fit])
-        x_test, y_test = frames(test_eps)
+        x_test, y_test = frames(test_eps, task)
         probe = error_cm(predict(x_test, ridge(x_all, y_all, best), y_all.mean(0)), y_test)
         per_task[task] = {
             "probe_cm": probe,
@@ -109,7 +108,8 @@ def main() -> None:
             "fit_frames": len(x_all),
             "test_frames": len(x_test),
         }
-        print(f"{task:15s} probe {probe:5.2f} cm   mean predictor {per_task[task]['mean_predictor_cm']:5.2f} cm")
+        mean = per_task[task]["mean_predictor_cm"]
+        print(f"{task:15s} probe {probe:5.2f} cm   mean predictor {mean:5.2f} cm")
     result = {
         "dsdyn": dsdyn.__version__,
         "planner": str(args.planner),

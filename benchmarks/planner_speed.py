@@ -51,7 +51,8 @@ def main() -> None:
                     preset, variant, data=(flow,), cache_dir=tmp / "cache", out=tmp / "unused"
                 )
                 data = PlannerData.open(
-                    build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
+                    build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed),
+                    aux=True,
                 )
                 trainer = Trainer(replace(cfg, val_fraction=0), data, 0, 1)
                 for s in range(3):

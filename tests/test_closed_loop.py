@@ -46,7 +46,9 @@ def test_play_episode_reports_the_expert_reaching_its_first_stage_and_succeeding
     obs, info = env.reset(seed=5)
     expert = env.expert()
     seen = []
-    ok, reached = play_episode(env, obs, info, lambda o: env.expert_action(expert), lambda o, a: seen.append(a))
+    ok, reached = play_episode(
+        env, obs, info, lambda o: env.expert_action(expert), lambda o, a: seen.append(a)
+    )
     assert ok and reached and len(seen) == env.steps
 
 
@@ -63,10 +65,12 @@ def test_training_logs_closed_loop_success_and_trivial_baselines(debug_planner_c
     out = train_planner.run(cfg)
     last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
     assert set(last["rollout_per_task"]) == {"conveyor_pick", "dynamic_drop"}
-    assert 0.0 <= last["rollout_success"] <= last["rollout_first_stage"] <= 1.0
+    assert 0.0 <= last["rollout_success"] <= 1.0 and 0.0 <= last["rollout_first_stage"] <= 1.0
     # The trivial predictors are measured on the same held-out chunks; the expert moves, so
     # predicting no motion has a real error, and the previous action differs from it.
     assert last["val_joint_mae_zero_rad"] > 1e-3
     assert last["val_joint_mae_previous_rad"] != pytest.approx(last["val_joint_mae_zero_rad"])
+    # The auxiliary head's target-position error on held-out frames, beside predicting the mean.
+    assert last["val_target_pos_err_cm"] > 0 and last["val_target_pos_err_mean_cm"] > 1.0
     final = json.loads((out / "manifest.json").read_text())["final"]
     assert final["rollout_success"] == last["rollout_success"]

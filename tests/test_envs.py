@@ -103,7 +103,9 @@ def test_actions_are_clipped_to_the_documented_bounds():
     assert env.gripper_cmd == 1.0
 
 
-@pytest.mark.parametrize(("command", "executed"), [(0.0, 0.0), (0.3, 0.0), (0.49, 0.0), (0.5, 1.0), (0.9, 1.0)])
+@pytest.mark.parametrize(
+    ("command", "executed"), [(0.0, 0.0), (0.3, 0.0), (0.49, 0.0), (0.5, 1.0), (0.9, 1.0)]
+)
 def test_gripper_command_is_executed_binarised_and_observed_as_executed(command, executed):
     env = DynBenchEnv("conveyor_pick", cameras=())
     env.reset(seed=0)

@@ -67,15 +67,17 @@ def test_resume_refuses_other_settings(tiny_dataset, tmp_path):
 
 
 def test_resume_of_a_folder_older_than_a_setting(tiny_dataset, tmp_path):
-    """A folder made before `action_noise` existed resumes at its default, and only at its default."""
+    """A folder made before `action_noise` existed was recorded without noise: it resumes at 0, and
+    only at 0, though the default is now 0.3."""
     out = tmp_path / "older"
     shutil.copytree(tiny_dataset, out)
     config = json.loads((out / "config.json").read_text())
     del config["action_noise"]
     (out / "config.json").write_text(json.dumps(config))
+    assert CFG.action_noise == 0.3
     with pytest.raises(DsdynError, match="different settings.*action_noise"):
-        generate_demos.run(replace(CFG, out=out, resume=True, action_noise=0.3))
-    generate_demos.run(replace(CFG, out=out, resume=True))
+        generate_demos.run(replace(CFG, out=out, resume=True))
+    generate_demos.run(replace(CFG, out=out, resume=True, action_noise=0.0))
     assert _hashes(out) == _hashes(tiny_dataset)
     assert json.loads((out / "config.json").read_text())["action_noise"] == 0.0
 

@@ -6,15 +6,18 @@ import shutil
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from dsdyn.dynbench.tasks import TASKS
 from dsdyn.io.checkpoints import CheckpointError, load_planner, save_planner
+from dsdyn.io.episodes import read_episode
 from dsdyn.io.planner_data import PlannerData, build_cache, shift_indices
-from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.augment import draw_shifts, shift_images
+from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import ENCODERS, VARIANTS, FlowPlanner, KeypointTokens, PlannerConfig
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.stages import train_planner
@@ -43,8 +46,10 @@ def test_every_variant_has_the_right_shapes(variant):
     streams = 1 if variant in ("no-flow", "base") else 2
     assert tokens.shape == (3, streams * 2 * 4, 32)
     prefix, pad = model.encode_prefix(tokens, state, text, mask)
-    assert prefix.shape == (3, tokens.shape[1] + cfg.max_text + 1, 32) and pad.shape == prefix.shape[:2]
-    assert pad[:, tokens.shape[1] + 5 : -1].all() and not pad[:, :5].any()
+    # image tokens, words, the state token and the auxiliary head's token
+    assert prefix.shape == (3, tokens.shape[1] + cfg.max_text + 2, 32) and pad.shape == prefix.shape[:2]
+    assert pad[:, tokens.shape[1] + 5 : -2].all() and not pad[:, :5].any() and not pad[:, -2:].any()
+    assert model.aux(prefix).shape == (3, cfg.aux_dim)
     chunk = model.sample(prefix, pad, torch.randn(3, 5, 8))
     assert chunk.shape == (3, 5, 8) and torch.isfinite(chunk).all()
     assert model.loss(prefix, pad, torch.randn(3, 5, 8)).item() > 0
@@ -61,7 +66,7 @@ def test_both_encoders_give_tokens_of_the_configured_count(encoder):
 def test_spatial_softmax_finds_where_a_map_peaks():
     """A keypoint is the expected position of its map: a sharp peak at a known cell gives that
     cell's centre and a peakedness near 1; a flat map gives the image centre and 0."""
-    enc = KeypointTokens(3, 8, 16, keypoints=2)
+    enc = KeypointTokens(3, 8, 16, keypoints=2, stride=4)
     side = 16  # 64 px / 4
     logits = torch.zeros(1, 2, side, side)
     logits[0, 0, 12, 3] = 50.0  # row 12, column 3; map 1 stays flat
@@ -77,6 +82,28 @@ def test_spatial_softmax_finds_where_a_map_peaks():
     assert points[0, 1].item() == pytest.approx(centre(12), abs=1e-4)
     assert points[0, 2].item() == pytest.approx(1.0, abs=1e-3)
     assert points[1].abs().max().item() < 1e-5
+
+
+def test_fine_keypoint_maps_are_at_half_resolution_and_add_the_trunks_logits():
+    enc = KeypointTokens(3, 8, 16, keypoints=2, stride=2)
+
+    class Fixed(torch.nn.Module):
+        def __init__(self, value):
+            super().__init__()
+            self.value = value
+
+        def forward(self, x):
+            return self.value.expand(x.shape[0], -1, -1, -1)
+
+    coarse = torch.zeros(1, 2, 16, 16)
+    coarse[0, 0, 6, 6] = 40.0  # the trunk picks a quarter-resolution cell ...
+    fine = torch.zeros(1, 2, 32, 32)
+    fine[0, 0, 13, 12] = 20.0  # ... the fine branch the half-resolution cell within it
+    enc.attend, enc.fine = Fixed(coarse), Fixed(fine)
+    points = enc.points(torch.zeros(1, 3, 64, 64))[0, :, :3]
+    centre = lambda i: -1 + (2 * i + 1) / 32  # noqa: E731
+    assert points[0, 0].item() == pytest.approx(centre(12), abs=1e-4)
+    assert points[0, 1].item() == pytest.approx(centre(13), abs=1e-4)
 
 
 def test_a_pooled_checkpoint_from_before_the_encoder_setting_still_loads(tmp_path):
@@ -108,7 +135,7 @@ def test_random_shift_moves_a_camera_and_its_motion_image_together():
 def test_training_batches_shift_rgb_and_motion_by_the_same_offsets(debug_planner_cfg):
     cfg = replace(debug_planner_cfg, image_shift=3)
     data = PlannerData.open(
-        build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
+        build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed), aux=True
     )
     trainer = Trainer(cfg, data, 0, 1)
     rows = np.arange(6)
@@ -118,6 +145,20 @@ def test_training_batches_shift_rgb_and_motion_by_the_same_offsets(debug_planner
     assert torch.equal(moved.rgb, shift_images(plain.rgb, offsets, channels_last=False))
     assert torch.equal(moved.motion, shift_images(plain.motion, offsets, channels_last=False))
     assert not torch.equal(moved.rgb, plain.rgb)
+
+
+def test_auxiliary_targets_are_the_moving_bodys_offset_from_the_tcp_and_its_velocity(debug_planner_cfg):
+    cfg = debug_planner_cfg
+    folder = build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
+    data = PlannerData.open(folder, aux=True)
+    for e in data.episodes:
+        ep = read_episode(Path(e["file"]), images=False)
+        k = TASKS[e["task"]].tracked.index(TASKS[e["task"]].moving)
+        rows = slice(e["start"], e["start"] + e["length"])
+        want_pos = ep.privileged[:, 10 * k : 10 * k + 3] - ep.state["ee_pos"]
+        assert np.allclose(data.aux[rows, :3], want_pos, atol=1e-6)
+        assert np.allclose(data.aux[rows, 3:], ep.privileged[:, 10 * k + 7 : 10 * k + 10], atol=1e-6)
+    assert np.abs(data.aux[:, :3]).max() > 0.05  # the target is somewhere else than the hand
 
 
 def test_motion_stream_is_required_where_the_variant_has_one():
@@ -148,7 +189,7 @@ def test_time_shift_indices_on_a_known_episode():
 def test_training_batches_take_state_and_chunk_from_the_shifted_step(debug_planner_cfg):
     cfg = debug_planner_cfg
     folder = build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
-    data = PlannerData.open(folder)
+    data = PlannerData.open(folder, aux=True)
     trainer = Trainer(cfg, data, 0, 1)
     ep = data.episodes[0]
     rows = np.array([ep["start"] + 3, ep["start"] + ep["length"] - 2])
@@ -224,7 +265,7 @@ def test_training_writes_a_complete_run_and_learns(debug_planner_cfg, tmp_path):
 
     model, norm = load_planner(out)
     data = PlannerData.open(
-        build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
+        build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed), aux=True
     )
     trainer = Trainer(replace(cfg, val_fraction=0), data, 0, 1)
     rows = np.random.default_rng(0).choice(len(data.step), 64, replace=False)

@@ -16,14 +16,21 @@ def train_planner(
     out: Path = typer.Option(Path("artifacts/planner/full"), help="Output folder (checkpoint in OUT/model)."),
     preset: str = typer.Option("cpu", help="debug, cpu or paper."),
     variant: str = typer.Option("full", help="full, no-flow, no-future, direct-flow, frame-stack or base."),
+    encoder: str | None = typer.Option(
+        None, help="Image tokeniser: keypoints (spatial softmax) or pool (default: the preset's)."
+    ),
     steps: int | None = typer.Option(None, help="Optimiser steps (default: the preset's)."),
     batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
     rollout_every: int | None = typer.Option(
-        None, help="Closed-loop success check every N steps on fixed eval seeds, 0 for none (default: the preset's)."
+        None, help="Closed-loop success check every N steps on eval seeds, 0: none (default: the preset's)."
     ),
-    rollout_episodes: int | None = typer.Option(None, help="Episodes per task of each check (default: the preset's)."),
-    image_shift: int | None = typer.Option(None, help="Random-shift augmentation in pixels (default: the preset's)."),
+    rollout_episodes: int | None = typer.Option(
+        None, help="Episodes per task of each check (default: the preset's)."
+    ),
+    image_shift: int | None = typer.Option(
+        None, help="Random-shift augmentation in pixels (default: the preset's)."
+    ),
     seed: int = typer.Option(0),
     cache_dir: Path = typer.Option(Path("data/cache"), help="Where decoded training arrays are kept."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
@@ -35,6 +42,7 @@ def train_planner(
     cfg = planner_config(
         preset,
         variant,
+        encoder,
         data=tuple(data),
         out=out,
         steps=steps,

@@ -36,6 +36,8 @@ class GenerateDemosConfig:
 
 RUN_OPTIONS = ("workers", "overwrite", "resume", "out")
 """Fields that change how a run goes, not what it makes (they may differ on --resume)."""
+LEGACY = {"action_noise": 0.0}
+"""What settings were before they existed (folders made then lack them): no noise injection."""
 
 DEMO_PRESETS: dict[str, GenerateDemosConfig] = {
     "debug": GenerateDemosConfig(episodes=2),

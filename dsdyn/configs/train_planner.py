@@ -7,7 +7,7 @@ from pathlib import Path
 
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
-from dsdyn.models.planner import NO_TIME_SHIFT, VARIANTS, PlannerConfig
+from dsdyn.models.planner import ENCODERS, NO_TIME_SHIFT, VARIANTS, PlannerConfig
 from dsdyn.registry import lookup
 
 
@@ -28,6 +28,9 @@ class TrainPlannerConfig:
     image_shift: int = 4
     """Random-shift augmentation: each camera image (and its motion image, by the same amount) moves
     by up to this many pixels each way, edges replicated (DrQ; 0 for none)."""
+    aux_weight: float = 1.0
+    """Weight of the auxiliary loss (the target's relative position and velocity regressed from the
+    prefix, in normalised units) beside the flow-matching loss; used when the model has an aux head."""
     val_fraction: float = 0.1
     """Share of each task's episodes held out for validation (at least one where a task has two)."""
     eval_every: int = 250
@@ -52,6 +55,8 @@ class TrainPlannerConfig:
 
 RUN_OPTIONS = ("overwrite", "resume", "out", "device", "cache_dir", "rollout_every", "rollout_episodes")
 """Fields that may differ on --resume (how the run goes, not what it makes)."""
+LEGACY = {"image_shift": 0, "aux_weight": 0.0}
+"""What settings were before they existed (runs made then lack them): no shift, no auxiliary loss."""
 
 _DEBUG_MODEL = PlannerConfig(
     conv_width=8,
@@ -76,7 +81,7 @@ PLANNER_PRESETS: dict[str, TrainPlannerConfig] = {
         val_samples=8,
         lr=1e-3,
     ),
-    "cpu": TrainPlannerConfig(steps=3500, rollout_every=1000),
+    "cpu": TrainPlannerConfig(steps=3500, lr=1e-3, rollout_every=1000),
     "paper": TrainPlannerConfig(
         model=PlannerConfig(
             conv_width=64,
@@ -102,14 +107,21 @@ PLANNER_PRESETS: dict[str, TrainPlannerConfig] = {
 }
 
 
-def planner_config(preset: str, variant: str = "full", **overrides) -> TrainPlannerConfig:
-    """A preset with a variant applied (no-future and base turn the time shift off) and overrides
-    (None ignored)."""
+def planner_config(
+    preset: str, variant: str = "full", encoder: str | None = None, **overrides
+) -> TrainPlannerConfig:
+    """A preset with a variant applied (no-future and base turn the time shift off), an image encoder
+    and overrides (None ignored)."""
     if variant not in VARIANTS:
         lookup(dict.fromkeys(VARIANTS), variant, "planner variant")
+    if encoder is not None and encoder not in ENCODERS:
+        lookup(dict.fromkeys(ENCODERS), encoder, "planner encoder")
     base = lookup(PLANNER_PRESETS, preset, "preset")
     model = replace(
-        base.model, variant=variant, max_shift=0 if variant in NO_TIME_SHIFT else base.model.max_shift
+        base.model,
+        variant=variant,
+        max_shift=0 if variant in NO_TIME_SHIFT else base.model.max_shift,
+        encoder=encoder or base.model.encoder,
     )
     cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
     if cfg.steps < 1 or cfg.batch_size < 1:

@@ -79,13 +79,16 @@ def prepare_output(out: Path, *, overwrite: bool, resume: bool, what: str) -> No
     out.mkdir(parents=True, exist_ok=True)
 
 
-def begin_output(out: Path, cfg: Any, *, run_options: tuple[str, ...], what: str) -> dict[str, Any]:
+def begin_output(
+    out: Path, cfg: Any, *, run_options: tuple[str, ...], what: str, legacy: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Open a stage's output folder: refuse or clear it as told, check a resume matches, write
     config.json, and remove any old manifest (the folder is incomplete until the new one lands).
-    Returns the settings written."""
+    `legacy` holds what a setting was in effect before it existed, where that is not its default
+    now (a folder made then did not record it). Returns the settings written."""
     prepare_output(out, overwrite=cfg.overwrite, resume=cfg.resume, what=what)
     settings = config_dict(cfg)
-    check_resumable(out, settings, run_options, defaults=_defaults(cfg))
+    check_resumable(out, settings, run_options, defaults={**_defaults(cfg), **(legacy or {})})
     write_json_atomic(Path(out) / CONFIG, settings)
     (Path(out) / MANIFEST).unlink(missing_ok=True)
     return settings
@@ -121,7 +124,7 @@ def check_resumable(
 ) -> None:
     """On --resume, the settings that shape the artifact must match those it was started with. A
     setting the folder's config.json lacks (it was made before the setting existed) counts as its
-    default in `defaults`."""
+    value in `defaults`."""
     path = Path(out) / CONFIG
     if not path.exists():
         return

@@ -75,7 +75,9 @@ def planner_folder(path: Path) -> Path:
 def load_planner(path: Path, device: str = "cpu") -> tuple[FlowPlanner, Normalizer]:
     """Rebuild a planner from its folder; a missing file or wrong shapes is a CheckpointError."""
     folder, raw = _open_checkpoint(path, "planner", FILES, KIND)
-    raw.setdefault("encoder", "pool")  # checkpoints from before the encoder was a setting pooled
+    # Checkpoints from before these settings pooled their images and had no auxiliary head.
+    raw.setdefault("encoder", "pool")
+    raw.setdefault("aux_dim", 0)
     model = FlowPlanner(_config(PlannerConfig, raw))
     _load_weights(model, folder)
     normalizer = Normalizer.from_dict(json.loads((folder / "normalizer.json").read_text()))

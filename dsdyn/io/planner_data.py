@@ -18,8 +18,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dsdyn.dynbench.tasks import TASKS
 from dsdyn.flow.encode import polar_rgb
 from dsdyn.io.artifacts import sha256_file
+from dsdyn.io.episodes import read_episode
 from dsdyn.io.flow_episodes import iter_flow_episodes, load_flow_manifest
 from dsdyn.models.tokenizer import tokenize
 
@@ -135,6 +137,37 @@ def build_cache(
     return folder
 
 
+AUX = "aux.npy"
+
+
+def target_state(privileged: np.ndarray, ee_pos: np.ndarray, task: str) -> np.ndarray:
+    """(T, 6): the task's moving body's position relative to the TCP (m) and its velocity (m/s),
+    from an episode's privileged object state (10 numbers per tracked body: pos, quat, vel)."""
+    spec = TASKS[task]
+    k = spec.tracked.index(spec.moving)
+    body = privileged[:, 10 * k : 10 * k + 10]
+    return np.concatenate([body[:, :3] - ee_pos, body[:, 7:10]], axis=1).astype(np.float32)
+
+
+def ensure_aux(folder: Path) -> Path:
+    """Add the auxiliary targets (`target_state` of every frame) to a cache folder that lacks them,
+    reading only the episodes' state (no images); the file appears whole or not at all."""
+    path = Path(folder) / AUX
+    if path.is_file():
+        return path
+    meta = json.loads((Path(folder) / "meta.json").read_text())
+    out = np.zeros((meta["frames"], 6), np.float32)
+    for e in meta["episodes"]:
+        ep = read_episode(Path(e["file"]), images=False)
+        rows = slice(e["start"], e["start"] + e["length"])
+        out[rows] = target_state(ep.privileged, ep.state["ee_pos"], e["task"])
+    tmp = path.with_name(f".{AUX}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        np.save(f, out)
+    os.replace(tmp, path)
+    return path
+
+
 @dataclass
 class PlannerData:
     """Memory-mapped training arrays and the episode table."""
@@ -152,11 +185,15 @@ class PlannerData:
     episodes: list[dict]
     tasks: list[str]
     cameras: tuple[str, ...]
+    aux: np.ndarray | None = None
+    """(N, 6) float32 auxiliary targets (see `target_state`), when asked for."""
 
     @classmethod
-    def open(cls, folder: Path) -> PlannerData:
+    def open(cls, folder: Path, aux: bool = False) -> PlannerData:
         meta = json.loads((Path(folder) / "meta.json").read_text())
         arrays = {k: np.load(Path(folder) / f"{k}.npy", mmap_mode="r") for k in ARRAYS}
+        if aux:
+            arrays["aux"] = np.load(ensure_aux(folder))
         return cls(**arrays, episodes=meta["episodes"], tasks=meta["tasks"], cameras=tuple(meta["cameras"]))
 
     def split(self, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -51,6 +51,10 @@ class PlannerConfig:
     """pool: each image becomes tokens_side x tokens_side tokens."""
     keypoints: int = 16
     """keypoints: tokens per image, each the expected image position of one learned feature map."""
+    keypoint_stride: int = 4
+    """keypoints: pixels per attention-map cell (4: the trunk's quarter-resolution maps; 2: half
+    resolution, a fine branch over the image added to the trunk's logits, which measured 1.9x slower
+    per training step with no better target error after 500 steps)."""
     prefix_layers: int = 1
     expert_layers: int = 2
     heads: int = 4
@@ -65,6 +69,10 @@ class PlannerConfig:
     """Euler steps from noise to actions at inference."""
     max_shift: int = 4
     """Largest time shift D of the future-state augmentation (0: none)."""
+    aux_dim: int = 6
+    """Outputs of the auxiliary head (0: none). While training, a learned prefix token is regressed
+    onto the moving target's position relative to the TCP and its velocity (privileged state, known
+    in demonstrations), so the image encoders learn where the target is; nothing acts on it."""
     flow_method: str = "dis"
     flow_quality: str = "ultrafast"
     flow_stride: int = 4
@@ -95,9 +103,23 @@ class KeypointTokens(nn.Module):
     position to a fraction of a pixel (Diffusion Policy and robomimic pool this way for that reason).
     """
 
-    def __init__(self, in_channels: int, width: int, dim: int, keypoints: int):
+    def __init__(self, in_channels: int, width: int, dim: int, keypoints: int, stride: int = 4):
         super().__init__()
         w = width
+        if stride not in (2, 4):
+            raise ValueError(f"keypoint_stride must be 2 or 4, not {stride}")
+        # A cheap branch over the image itself (receptive field 4 px) sharpens the maps to half
+        # resolution: a 3 px target is then half a cell, not a quarter of one.
+        self.fine = (
+            nn.Sequential(
+                nn.Conv2d(in_channels + 2, w // 2, 4, 2, 1),
+                nn.GroupNorm(1, w // 2),
+                nn.GELU(),
+                nn.Conv2d(w // 2, keypoints, 1),
+            )
+            if stride == 2
+            else None
+        )
         self.trunk = nn.Sequential(
             nn.Conv2d(in_channels + 2, w, 4, 4),
             nn.GroupNorm(max(1, w // 8), w),
@@ -126,15 +148,20 @@ class KeypointTokens(nn.Module):
         b, _, h, w = x.shape
         gy, gx = self.grid(h, w, x)
         x = torch.cat([x, gx.expand(b, 1, h, w), gy.expand(b, 1, h, w)], dim=1)
-        feats = self.trunk(x)  # (B, F, h', w')
-        hh, ww = feats.shape[-2:]
-        prob = (self.attend(feats).flatten(2) / self.log_temperature.exp()).softmax(-1)  # (B, K, h' w')
+        feats = self.trunk(x)  # (B, F, h/4, w/4)
+        logits = self.attend(feats)  # (B, K, h/4, w/4)
+        if self.fine is not None:  # context from the trunk, position from the fine branch
+            logits = self.fine(x) + F.interpolate(logits, scale_factor=2, mode="nearest")
+        b, k, hh, ww = logits.shape
+        prob = (logits.flatten(2) / self.log_temperature.exp()).softmax(-1)  # (B, K, hh ww)
         py, px = self.grid(hh, ww, x)
         ex = (prob * px.flatten()).sum(-1)
         ey = (prob * py.flatten()).sum(-1)
         n = math.log(hh * ww)
         peak = (prob.amax(-1).clamp_min(1e-8).log() + n) / n
-        pooled = torch.einsum("bkn,bfn->bkf", prob, feats.flatten(2))
+        f = feats.shape[-2:]
+        coarse = prob.view(b, k, f[0], hh // f[0], f[1], ww // f[1]).sum((3, 5)).flatten(2)
+        pooled = torch.einsum("bkn,bfn->bkf", coarse, feats.flatten(2))
         return torch.cat([torch.stack([ex, ey, peak], dim=-1), pooled], dim=-1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, H, W) -> (B, K, dim)
@@ -192,7 +219,7 @@ ENCODERS = ("keypoints", "pool")
 def image_encoder(cfg: PlannerConfig, in_channels: int) -> nn.Module:
     """The image tokeniser the config names (E_rgb and E_motion share the architecture)."""
     if cfg.encoder == "keypoints":
-        return KeypointTokens(in_channels, cfg.conv_width, cfg.dim, cfg.keypoints)
+        return KeypointTokens(in_channels, cfg.conv_width, cfg.dim, cfg.keypoints, cfg.keypoint_stride)
     if cfg.encoder == "pool":
         return ConvTokens(in_channels, cfg.conv_width, cfg.dim, cfg.tokens_side)
     raise ValueError(f"unknown planner encoder {cfg.encoder!r}; one of {', '.join(ENCODERS)}")
@@ -230,6 +257,10 @@ class FlowPlanner(nn.Module):
             Block(d, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.prefix_layers)
         )
         self.prefix_norm = nn.LayerNorm(d)
+        if cfg.aux_dim:
+            self.aux_token = nn.Parameter(torch.zeros(1, d))
+            self.aux_head = nn.Linear(d, cfg.aux_dim)
+            nn.init.normal_(self.aux_token, std=0.02)
         self.action_in = nn.Sequential(nn.Linear(cfg.action_dim + d, d), nn.GELU(), nn.Linear(d, d))
         self.action_pos = nn.Parameter(torch.zeros(cfg.horizon, d))
         self.expert_blocks = nn.ModuleList(
@@ -267,21 +298,29 @@ class FlowPlanner(nn.Module):
     def encode_prefix(
         self, image_tokens: torch.Tensor, state: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Prefix tokens (B, P, d) and their padding mask (B, P), True where padded."""
+        """Prefix tokens (B, P, d) and their padding mask (B, P), True where padded: image tokens,
+        words, the state token and, with an auxiliary head, its token (last)."""
         b = state.shape[0]
         words = self.text_embed(text) + self.text_pos[: text.shape[1]]
-        prefix = torch.cat([image_tokens, words, self.state_proj(state)[:, None]], dim=1)
+        parts = [image_tokens, words, self.state_proj(state)[:, None]]
+        if self.cfg.aux_dim:
+            parts.append(self.aux_token.expand(b, 1, -1))
+        prefix = torch.cat(parts, dim=1)
         pad = torch.cat(
             [
                 torch.zeros(b, image_tokens.shape[1], dtype=torch.bool, device=state.device),
                 ~text_mask,
-                torch.zeros(b, 1, dtype=torch.bool, device=state.device),
+                torch.zeros(b, len(parts) - 2, dtype=torch.bool, device=state.device),
             ],
             dim=1,
         )
         for block in self.prefix_blocks:
             prefix = block(prefix, pad=pad)
         return self.prefix_norm(prefix), pad
+
+    def aux(self, prefix: torch.Tensor) -> torch.Tensor:
+        """The auxiliary head's estimate (B, aux_dim) from an encoded prefix (normalised units)."""
+        return self.aux_head(prefix[:, -1])
 
     # --- action expert -----------------------------------------------------------------------
     def velocity(

@@ -4,6 +4,7 @@ train-planner runs on fixed seeds while it trains (offline action error says lit
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -18,7 +19,11 @@ Act = Callable[[dict], np.ndarray]
 
 
 def play_episode(
-    env: DynBenchEnv, obs: dict, info: dict, act: Act, on_step: Callable[[dict, np.ndarray], None] | None = None
+    env: DynBenchEnv,
+    obs: dict,
+    info: dict,
+    act: Act,
+    on_step: Callable[[dict, np.ndarray], None] | None = None,
 ) -> tuple[bool, bool]:
     """Run a reset episode from (obs, info) to its end; returns (success, first stage reached).
     `on_step(obs, action)` sees each observation and the action chosen for it."""
@@ -32,6 +37,10 @@ def play_episode(
         reached = reached or info[milestone] >= 0.5
         if terminated or truncated:
             return bool(terminated), bool(reached)
+
+
+def _agent_act(agent: PlannerAgent, env: DynBenchEnv, obs: dict) -> np.ndarray:
+    return agent.act(env.steps, obs, env.gripper_cmd)
 
 
 def planner_alone(variant: str) -> str:
@@ -56,7 +65,7 @@ def closed_loop(
         for i in range(episodes):
             obs, info = env.reset(seed=seeds + i)
             agent.reset(seeds + i)
-            ok, got = play_episode(env, obs, info, lambda o: agent.act(env.steps, o, env.gripper_cmd))
+            ok, got = play_episode(env, obs, info, partial(_agent_act, agent, env))
             wins, reached = wins + ok, reached + got
         env.close()
         per_task[task] = {"success": wins / episodes, "first_stage": reached / episodes}

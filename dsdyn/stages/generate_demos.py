@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 import dsdyn
-from dsdyn.configs.generate_demos import RUN_OPTIONS, GenerateDemosConfig
+from dsdyn.configs.generate_demos import LEGACY, RUN_OPTIONS, GenerateDemosConfig
 from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.tasks import resolve_tasks
@@ -143,7 +143,7 @@ def run(cfg: GenerateDemosConfig) -> Path:
     if cfg.image_format not in ("png", "jpeg"):
         raise DsdynError(f"--image-format must be png or jpeg, not {cfg.image_format!r}")
     out = Path(cfg.out)
-    settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="demo generation")
+    settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="demo generation", legacy=LEGACY)
 
     entries: dict[str, dict[str, Any]] = {}
     todo = []

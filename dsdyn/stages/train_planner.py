@@ -20,12 +20,13 @@ from typing import Any
 import numpy as np
 import torch
 import torch.distributed as dist
+import torch.nn.functional as F
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from dsdyn.configs.evaluate import EVAL_SEED_BASE
-from dsdyn.configs.train_planner import RUN_OPTIONS, TrainPlannerConfig
+from dsdyn.configs.train_planner import LEGACY, RUN_OPTIONS, TrainPlannerConfig
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
     MANIFEST,
@@ -38,7 +39,7 @@ from dsdyn.io.artifacts import (
 from dsdyn.io.checkpoints import load_planner, load_resume, save_planner, save_resume
 from dsdyn.io.episodes import load_dataset_manifest
 from dsdyn.io.flow_episodes import load_flow_manifest
-from dsdyn.io.planner_data import PlannerData, build_cache, shift_indices
+from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, shift_indices
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.inputs import motion_input, rgb_input
 from dsdyn.models.normalizer import Normalizer
@@ -62,6 +63,7 @@ class Batch:
     raw_actions: np.ndarray  # (B, H, 8) env units
     valid: np.ndarray  # (B, H)
     tasks: list[str]
+    aux: torch.Tensor | None = None  # (B, aux_dim) normalised auxiliary targets at the image's step
 
 
 def motion_rows(data: PlannerData, m: PlannerConfig, rows: np.ndarray, device) -> torch.Tensor | None:
@@ -98,9 +100,14 @@ class Trainer:
         self.normalizer = Normalizer.fit(
             data.state[np.sort(self.train_rows)], data.action[np.sort(self.train_rows)]
         )
+        if self.mcfg.aux_dim:
+            if data.aux is None or data.aux.shape[1] != self.mcfg.aux_dim:
+                raise DsdynError(f"the planner's auxiliary head needs {self.mcfg.aux_dim} targets per frame")
+            train_aux = data.aux[np.sort(self.train_rows)]
+            self.aux_mean, self.aux_std = train_aux.mean(0), train_aux.std(0) + 1e-6
         torch.manual_seed(cfg.seed)  # the same initial weights on every process
         self.model = FlowPlanner(self.mcfg).to(self.device)
-        loss = PlannerLoss(self.model)
+        loss = PlannerLoss(self.model, cfg.aux_weight)
         # Under torchrun the whole loss is one DistributedDataParallel forward, so gradients sync.
         self.loss = torch.nn.parallel.DistributedDataParallel(loss) if world > 1 else loss
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -135,6 +142,11 @@ class Trainer:
             raw_actions=raw,
             valid=valid,
             tasks=[d.episodes[e]["task"] for e in ep],
+            aux=(
+                torch.from_numpy((d.aux[rows] - self.aux_mean) / self.aux_std).to(dev)
+                if self.mcfg.aux_dim
+                else None
+            ),
         )
 
     def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
@@ -184,6 +196,16 @@ class Trainer:
         tokens = self.model.encode_images(b.rgb, b.motion)
         prefix, pad = self.model.encode_prefix(tokens, b.state, b.text, b.text_mask)
         val_loss = float(self.model.loss(prefix, pad, b.actions, gen))
+        aux = {}
+        if b.aux is not None:  # the head's error on held-out frames, as positions and speeds
+            est = self.model.aux(prefix).cpu().numpy() * self.aux_std + self.aux_mean
+            true = b.aux.cpu().numpy() * self.aux_std + self.aux_mean
+            aux = {
+                "val_target_pos_err_cm": float(np.linalg.norm(est[:, :3] - true[:, :3], axis=1).mean() * 100),
+                "val_target_pos_err_mean_cm": float(
+                    np.linalg.norm(self.aux_mean[:3] - true[:, :3], axis=1).mean() * 100
+                ),
+            }
         noise = torch.randn(b.actions.shape, generator=gen, device=self.device)
         pred = self.normalizer.unaction(self.model.sample(prefix, pad, noise)).cpu().numpy()
         err = np.abs(pred - b.raw_actions)  # (B, H, 8)
@@ -205,6 +227,7 @@ class Trainer:
             "val_joint_mae_previous_rad": previous,
             "val_gripper_mae": float(grip.mean()),
             "val_per_task": per_task,
+            **aux,
         }
 
 
@@ -230,8 +253,9 @@ class Trainer:
         cfg = self.cfg
         policy = PlannerPolicy(self.model, self.normalizer, device=str(self.device), warmup=False)
         try:
+            horizon = min(cfg.rollout_horizon, self.mcfg.horizon)  # a short chunk runs whole
             return closed_loop(
-                policy, tuple(self.data.tasks), cfg.rollout_episodes, EVAL_SEED_BASE + cfg.seed, cfg.rollout_horizon
+                policy, tuple(self.data.tasks), cfg.rollout_episodes, EVAL_SEED_BASE + cfg.seed, horizon
             )
         finally:
             self.model.train()
@@ -240,14 +264,17 @@ class Trainer:
 class PlannerLoss(torch.nn.Module):
     """The flow-matching loss of a batch as one module (what DistributedDataParallel wraps)."""
 
-    def __init__(self, model: FlowPlanner):
+    def __init__(self, model: FlowPlanner, aux_weight: float = 0.0):
         super().__init__()
-        self.model = model
+        self.model, self.aux_weight = model, aux_weight
 
     def forward(self, b: Batch, generator: torch.Generator) -> torch.Tensor:
         tokens = self.model.encode_images(b.rgb, b.motion)
         prefix, pad = self.model.encode_prefix(tokens, b.state, b.text, b.text_mask)
-        return self.model.loss(prefix, pad, b.actions, generator)
+        loss = self.model.loss(prefix, pad, b.actions, generator)
+        if b.aux is not None and self.aux_weight > 0:
+            loss = loss + self.aux_weight * F.mse_loss(self.model.aux(prefix), b.aux)
+        return loss
 
 
 def _with_flow_spec(model: PlannerConfig, data: tuple[Path, ...]) -> PlannerConfig:
@@ -292,12 +319,15 @@ def run(cfg: TrainPlannerConfig) -> Path:
         raise DsdynError("--device cuda asked for, but torch sees no GPU; use --device cpu")
     settings = config_dict(cfg)
     if rank == 0:
-        begin_output(out, cfg, run_options=RUN_OPTIONS, what="training")  # writes these settings
+        begin_output(out, cfg, run_options=RUN_OPTIONS, what="training", legacy=LEGACY)  # writes settings
     cache = (tuple(cfg.data), cfg.model.cameras, cfg.cache_dir, cfg.include_failed, cfg.model.flow_max_speed)
     if rank == 0:
         build_cache(*cache)
     _barrier(world)
-    data = PlannerData.open(build_cache(*cache))
+    if rank == 0 and cfg.model.aux_dim:
+        ensure_aux(build_cache(*cache))
+    _barrier(world)
+    data = PlannerData.open(build_cache(*cache), aux=cfg.model.aux_dim > 0)
     trainer = Trainer(cfg, data, rank, world)
     start_step = 0
     if cfg.resume and (out / "resume" / "state.json").exists():
@@ -422,7 +452,8 @@ def plot_curves(log_path: Path, png: Path) -> None:
         ax2.plot(steps, [r["val_joint_mae_rad"] for r in val], "o-", color="C2", label="planner")
         for key, label, style in (("zero", "zero deltas", "--"), ("previous", "previous action", ":")):
             if f"val_joint_mae_{key}_rad" in val[-1]:
-                ax2.plot(steps, [r.get(f"val_joint_mae_{key}_rad") for r in val], style, color="gray", label=label)
+                errors = [r.get(f"val_joint_mae_{key}_rad") for r in val]
+                ax2.plot(steps, errors, style, color="gray", label=label)
         ax2.legend(fontsize=8)
     ax1.set(xlabel="step", ylabel="flow-matching loss", yscale="log")
     ax1.legend()
