@@ -448,14 +448,14 @@ def plot_curves(log_path: Path, png: Path) -> None:
     val = [r for r in rows if "val_loss" in r]
     if val:
         steps = [r["step"] for r in val]
-        ax1.plot(steps, [r["val_loss"] for r in val], "o-", label="validation")
+        ax1.plot(steps, [r["val_loss"] for r in val], "o-", label="validation (flow matching)")
         ax2.plot(steps, [r["val_joint_mae_rad"] for r in val], "o-", color="C2", label="planner")
         for key, label, style in (("zero", "zero deltas", "--"), ("previous", "previous action", ":")):
             if f"val_joint_mae_{key}_rad" in val[-1]:
                 errors = [r.get(f"val_joint_mae_{key}_rad") for r in val]
                 ax2.plot(steps, errors, style, color="gray", label=label)
         ax2.legend(fontsize=8)
-    ax1.set(xlabel="step", ylabel="flow-matching loss", yscale="log")
+    ax1.set(xlabel="step", ylabel="loss (training: + auxiliary term)", yscale="log")
     ax1.legend()
     ax2.set(xlabel="step", ylabel="validation joint error (rad / step)")
     if rollouts:
