@@ -1,8 +1,9 @@
 """Scripted-expert success rate per DynBench task over many seeds (no rendering).
 
-    python benchmarks/expert_success.py [--episodes 100] [--tasks all] [--seed 0]
+    python benchmarks/expert_success.py [--episodes 100] [--tasks all] [--seed 0] [--speed-scale 1]
 
-Prints a table and saves benchmarks/results/expert_success.json.
+Prints a table and saves benchmarks/results/expert_success.json (expert_success_speed<S>.json
+with a speed scale other than 1: every object speed times S, the latency study's difficulty axis).
 """
 
 from __future__ import annotations
@@ -32,12 +33,15 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--tasks", default="all")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "expert_success.json")
+    parser.add_argument("--speed-scale", type=float, default=1.0)
+    parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
+    suffix = "" if args.speed_scale == 1.0 else f"_speed{args.speed_scale:g}"
+    args.out = args.out or Path(__file__).parent / "results" / f"expert_success{suffix}.json"
 
     rows = {}
     for task in resolve_tasks(args.tasks):
-        env = DynBenchEnv(task, cameras=())
+        env = DynBenchEnv(task, cameras=(), speed_scale=args.speed_scale)
         start = time.perf_counter()
         results = [run_expert(env, args.seed + i) for i in range(args.episodes)]
         seconds = time.perf_counter() - start
@@ -57,7 +61,11 @@ def main() -> None:
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(
-        json.dumps({"dsdyn": dsdyn.__version__, "seed": args.seed, "tasks": rows}, indent=2) + "\n"
+        json.dumps(
+            {"dsdyn": dsdyn.__version__, "seed": args.seed, "speed_scale": args.speed_scale, "tasks": rows},
+            indent=2,
+        )
+        + "\n"
     )
     print(f"saved {args.out}")
 

@@ -18,6 +18,9 @@ def generate_demos(
     seed: int = typer.Option(0, help="Episode i uses seed + i."),
     workers: int = typer.Option(1, help="Worker processes (results do not depend on it)."),
     image_size: int | None = typer.Option(None, help="Camera resolution in pixels (square)."),
+    cameras: str = typer.Option(
+        "front,wrist", help="Cameras to record, comma-separated, or 'none' (state only: for --inputs state)."
+    ),
     robot: str = typer.Option("panda", help="'panda' (built in) or 'menagerie'."),
     image_format: str = typer.Option("png", help="png (exact pixels) or jpeg (smaller)."),
     preset: str = typer.Option("cpu", help="Named preset: debug, cpu, paper."),
@@ -40,6 +43,7 @@ def generate_demos(
         seed=seed,
         workers=workers,
         image_size=image_size,
+        cameras=_cameras(cameras),
         robot=robot,
         image_format=image_format,
         overwrite=overwrite,
@@ -48,6 +52,19 @@ def generate_demos(
     )
     path = stage.run(cfg)
     typer.echo(f"wrote {path}  (inspect: dsdyn info {path}; view: open any .mcap in Foxglove)")
+
+
+def _cameras(text: str) -> tuple[str, ...]:
+    from dsdyn.dynbench.env import CAMERAS
+    from dsdyn.errors import DsdynError
+
+    if text.strip() == "none":
+        return ()
+    names = tuple(c.strip() for c in text.split(",") if c.strip())
+    unknown = [c for c in names if c not in CAMERAS]
+    if unknown or not names:
+        raise DsdynError(f"--cameras takes some of {', '.join(CAMERAS)} or 'none', not {text!r}")
+    return names
 
 
 def register(app: typer.Typer) -> None:

@@ -11,11 +11,15 @@ from dsdyn.configs.train_planner import planner_config
 
 def train_planner(
     data: list[Path] = typer.Option(
-        [Path("data/flow")], help="Flow dataset(s) from extract-flow; repeatable."
+        [Path("data/flow")],
+        help="Flow dataset(s) from extract-flow (--inputs state: demos from generate-demos); repeatable.",
     ),
     out: Path = typer.Option(Path("artifacts/planner/full"), help="Output folder (checkpoint in OUT/model)."),
     preset: str = typer.Option("cpu", help="debug, cpu or paper."),
     variant: str = typer.Option("full", help="full, no-flow, no-future, direct-flow, frame-stack or base."),
+    inputs: str = typer.Option(
+        "images", help="images (the Flow-Planner) or state (robot and object state, the MLP planner)."
+    ),
     encoder: str | None = typer.Option(
         None, help="Image tokeniser: keypoints (spatial softmax) or pool (default: the preset's)."
     ),
@@ -43,6 +47,7 @@ def train_planner(
         preset,
         variant,
         encoder,
+        inputs,
         data=tuple(data),
         out=out,
         steps=steps,

@@ -16,6 +16,9 @@ def train_refiner(
     out: Path = typer.Option(Path("artifacts/refiner/run"), help="Output folder (checkpoint in OUT/model)."),
     preset: str = typer.Option("cpu", help="debug, cpu or paper."),
     mode: str = typer.Option("rl", help="rl (RLPD residual), sft (residual labels) or scratch (no planner)."),
+    inputs: str = typer.Option(
+        "images", help="images (cameras) or state (object state; a planner on state)."
+    ),
     env_steps: int | None = typer.Option(None, help="Online environment steps (default: the preset's)."),
     sft_steps: int | None = typer.Option(None, help="Gradient steps in sft mode (default: the preset's)."),
     delay: int | None = typer.Option(None, help="Simulated planner latency in control steps (default 2)."),
@@ -38,6 +41,7 @@ def train_refiner(
     cfg = refiner_config(
         preset,
         mode,
+        inputs,
         planner=planner,
         tasks=tuple(task.split(",")),
         demos=demos,

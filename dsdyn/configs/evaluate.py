@@ -24,7 +24,10 @@ class EvalConfig:
     delays: tuple[int, ...] = (0, 1, 2, 3, 4)
     """Inference latency in control steps."""
     horizon: int = 5
-    """Execution horizon K: actions used from each chunk."""
+    """Execution horizon K: actions used from each chunk (0: max(delay, 1) at each delay, the
+    smallest that hides the delay: the latency study's K)."""
+    speed_scale: float = 1.0
+    """Every object speed times this (the difficulty axis; 1: the benchmark's speeds)."""
     seed: int = 0
     perturb: str | None = None
     """Camera perturbation, e.g. occlusion=0.2, low-light, high-light, noise, blink."""
@@ -35,6 +38,10 @@ class EvalConfig:
     device: str = "cpu"
     overwrite: bool = False
     resume: bool = False
+
+    def execution(self, delay: int) -> int:
+        """The execution horizon K used at `delay`."""
+        return self.horizon or max(delay, 1)
 
 
 RUN_OPTIONS = ("workers", "overwrite", "resume", "out", "device", "record_rerun")

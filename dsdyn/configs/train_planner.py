@@ -7,7 +7,8 @@ from pathlib import Path
 
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
-from dsdyn.models.planner import ENCODERS, NO_TIME_SHIFT, VARIANTS, PlannerConfig
+from dsdyn.models.inputs import OBJECT_DIM
+from dsdyn.models.planner import ENCODERS, INPUTS, NO_TIME_SHIFT, STATE_VARIANTS, VARIANTS, PlannerConfig
 from dsdyn.registry import lookup
 
 
@@ -16,7 +17,8 @@ class TrainPlannerConfig:
     """How to train a Flow-Planner."""
 
     data: tuple[Path, ...] = (Path("data/flow"),)
-    """Flow datasets from extract-flow (their source demos are read through them)."""
+    """Flow datasets from extract-flow (their source demos are read through them); for a planner on
+    state, demonstration datasets from generate-demos."""
     out: Path = Path("artifacts/planner/full")
     model: PlannerConfig = field(default_factory=PlannerConfig)
     steps: int = 3000
@@ -107,16 +109,61 @@ PLANNER_PRESETS: dict[str, TrainPlannerConfig] = {
 }
 
 
+def _state_model(**fields) -> PlannerConfig:
+    """The planner on state: the paper's Kinetix protocol (an MLP, chunks of H = 8, shifts up to 4)."""
+    fields = {"flow_steps": 5, **fields}  # half the Euler steps of the image planner: half its cost
+    return PlannerConfig(
+        inputs="state", cameras=(), object_dim=OBJECT_DIM, horizon=8, max_shift=4, aux_dim=0, **fields
+    )
+
+
+STATE_PRESETS: dict[str, TrainPlannerConfig] = {
+    "debug": replace(
+        PLANNER_PRESETS["debug"],
+        model=_state_model(dim=16, hidden=32, mlp_layers=1, flow_steps=4),
+        image_shift=0,
+    ),
+    "cpu": TrainPlannerConfig(
+        model=_state_model(),
+        steps=12000,
+        batch_size=256,
+        lr=1e-3,
+        image_shift=0,
+        eval_every=1000,
+        save_every=2000,
+    ),
+    "paper": TrainPlannerConfig(
+        model=_state_model(hidden=512, mlp_layers=4),
+        steps=50000,
+        batch_size=512,
+        image_shift=0,
+        eval_every=5000,
+        save_every=5000,
+        device="cuda",
+    ),
+}
+"""Presets of `--inputs state` (no images: no shift augmentation, no auxiliary head, no cache)."""
+
+
 def planner_config(
-    preset: str, variant: str = "full", encoder: str | None = None, **overrides
+    preset: str, variant: str = "full", encoder: str | None = None, inputs: str = "images", **overrides
 ) -> TrainPlannerConfig:
     """A preset with a variant applied (no-future and base turn the time shift off), an image encoder
-    and overrides (None ignored)."""
+    and overrides (None ignored); `inputs="state"` takes the state track's presets."""
     if variant not in VARIANTS:
         lookup(dict.fromkeys(VARIANTS), variant, "planner variant")
     if encoder is not None and encoder not in ENCODERS:
         lookup(dict.fromkeys(ENCODERS), encoder, "planner encoder")
-    base = lookup(PLANNER_PRESETS, preset, "preset")
+    if inputs not in INPUTS:
+        lookup(dict.fromkeys(INPUTS), inputs, "planner inputs")
+    if inputs == "state" and variant not in STATE_VARIANTS:
+        raise DsdynError(
+            f"a planner on state has no motion stream: --variant full (time shift) or base (none), "
+            f"not {variant}"
+        )
+    if inputs == "state" and encoder is not None:
+        raise DsdynError("--encoder is for image planners; a planner on state has none")
+    base = lookup(STATE_PRESETS if inputs == "state" else PLANNER_PRESETS, preset, "preset")
     model = replace(
         base.model,
         variant=variant,
@@ -124,6 +171,8 @@ def planner_config(
         encoder=encoder or base.model.encoder,
     )
     cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
+    if inputs == "state" and cfg.image_shift:
+        raise DsdynError("--image-shift is for image planners; a planner on state sees no images")
     if cfg.steps < 1 or cfg.batch_size < 1:
         raise DsdynError("--steps and --batch-size must be positive")
     if cfg.rollout_every < 0 or cfg.rollout_episodes < 1 or cfg.image_shift < 0:

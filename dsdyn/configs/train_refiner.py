@@ -7,6 +7,7 @@ from pathlib import Path
 
 from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
+from dsdyn.models.inputs import OBJECT_DIM
 from dsdyn.models.refiner import MODES, RefinerConfig
 from dsdyn.models.rlpd import RLPDConfig
 from dsdyn.registry import lookup
@@ -100,12 +101,23 @@ REFINER_PRESETS: dict[str, TrainRefinerConfig] = {
 }
 
 
-def refiner_config(preset: str, mode: str = "rl", **overrides) -> TrainRefinerConfig:
-    """A preset with the mode applied and overrides (None ignored)."""
+def refiner_config(preset: str, mode: str = "rl", inputs: str = "images", **overrides) -> TrainRefinerConfig:
+    """A preset with the mode and inputs applied (on state: no cameras, the object features after
+    the proprioception, a wider state encoder) and overrides (None ignored)."""
     if mode not in MODES:
         lookup(dict.fromkeys(MODES), mode, "refiner mode")
+    if inputs not in ("images", "state"):
+        lookup(dict.fromkeys(("images", "state")), inputs, "refiner inputs")
     base = lookup(REFINER_PRESETS, preset, "preset")
-    cfg = replace(base, mode=mode, model=replace(base.model, mode=mode))
+    model = replace(base.model, mode=mode)
+    batch = base.batch_size
+    if inputs == "state":  # half the width and batch of the pixel refiner: an update is ~60 ms at 256
+        hidden = min(base.model.hidden, 128)
+        model = replace(
+            model, inputs="state", cameras=(), state_dim=16 + OBJECT_DIM, proprio_dim=hidden, hidden=hidden
+        )
+        batch = min(batch, 128)
+    cfg = replace(base, mode=mode, model=model, batch_size=batch)
     cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     if cfg.env_steps < 1 or cfg.sft_steps < 1 or cfg.batch_size < 2:
         raise DsdynError("--env-steps and --sft-steps must be positive, --batch-size at least 2")

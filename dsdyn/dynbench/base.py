@@ -75,6 +75,32 @@ class Task:
         parts = [np.concatenate([sim.body_pos(b), sim.body_quat(b), sim.body_vel(b)]) for b in self.tracked]
         return np.concatenate(parts).astype(np.float32)
 
+    context_dim: ClassVar[int] = 0
+    """Length of `context`."""
+
+    def context(self, params: dict[str, Any]) -> np.ndarray:
+        """What the episode fixes about its objects beyond their poses (for a policy on state, which
+        cannot see colours): conveyor_sort's cube colours; empty for the other tasks."""
+        return np.zeros(0, np.float32)
+
+
+SPEED_KEYS = ("speed", "velocity")
+"""The episode parameters that set how fast objects move (every task names them so)."""
+
+
+def scale_speeds(params: Any, scale: float) -> Any:
+    """`params` with every value under a SPEED_KEYS key (numbers or lists of them, at any depth)
+    multiplied by `scale`: the difficulty axis of the latency study."""
+    if isinstance(params, dict):
+        return {
+            k: (_scaled(v, scale) if k in SPEED_KEYS else scale_speeds(v, scale)) for k, v in params.items()
+        }
+    return params
+
+
+def _scaled(value: Any, scale: float) -> Any:
+    return [_scaled(v, scale) for v in value] if isinstance(value, list) else float(value) * scale
+
 
 def top_down(yaw: float) -> np.ndarray:
     """Rotation matrix of a TCP pointing straight down, fingers closing along (sin yaw, -cos yaw, 0)."""

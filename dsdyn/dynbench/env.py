@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from dsdyn.dynbench import spec as S
-from dsdyn.dynbench.base import Expert, Task
+from dsdyn.dynbench.base import Expert, Task, scale_speeds
 from dsdyn.dynbench.render import full_quality, make_renderer
 from dsdyn.dynbench.sim import Sim, build_model, robot_model
 from dsdyn.errors import DsdynError
@@ -45,6 +45,7 @@ class DynBenchEnv(gym.Env):
         cameras: tuple[str, ...] = CAMERAS,
         render_mode: str | None = None,
         quality: str = "fast",
+        speed_scale: float = 1.0,
     ):
         from dsdyn.dynbench.tasks import make_task
 
@@ -58,6 +59,10 @@ class DynBenchEnv(gym.Env):
         if quality not in ("fast", "full"):
             raise DsdynError(f"render quality must be 'fast' or 'full', not {quality!r}")
         self.quality = quality
+        if not 0.0 < speed_scale <= 5.0:
+            raise DsdynError(f"speed scale must be in (0, 5], not {speed_scale}")
+        self.speed_scale = float(speed_scale)
+        """Every object speed of the task times this (the difficulty axis; 1: the benchmark's)."""
         if quality == "full":
             full_quality(self.model)
         self._renderer: mujoco.Renderer | None = None
@@ -88,6 +93,7 @@ class DynBenchEnv(gym.Env):
             ee_pos=box(3, -5.0, 5.0),
             ee_quat=box(4, -1.0, 1.0),
             privileged=box(n_priv, -50.0, 50.0),
+            context=box(self.task.context_dim, -1.0, 1.0),
             instruction=gym.spaces.Text(max_length=256, charset=_CHARSET),
         )
         self.observation_space = gym.spaces.Dict(spaces)
@@ -104,6 +110,8 @@ class DynBenchEnv(gym.Env):
         super().reset(seed=seed)
         rng = self.np_random  # seeded by `seed`; a reset without a seed continues its stream
         self.params = self.task.sample(rng)
+        if self.speed_scale != 1.0:
+            self.params = scale_speeds(self.params, self.speed_scale)
         self.instruction = self.task.instructions[int(rng.integers(len(self.task.instructions)))]
         mujoco.mj_resetData(self.model, self.sim.data)
         self.qtarget = self.task.start_qpos.copy()
@@ -161,6 +169,7 @@ class DynBenchEnv(gym.Env):
             "robot": self.robot.name,
             "control_hz": S.CONTROL_HZ,
             "time_limit": self.task.time_limit,
+            "speed_scale": self.speed_scale,
         }
 
     def render_camera(self, camera: str) -> np.ndarray:
@@ -183,6 +192,7 @@ class DynBenchEnv(gym.Env):
             ee_quat=sim.tcp_quat.astype(np.float32),
             instruction=self.instruction,
             privileged=self.task.object_state(sim),
+            context=self.task.context(self.params),
         )
         return obs
 

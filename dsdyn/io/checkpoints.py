@@ -3,7 +3,8 @@
     <folder>/model.safetensors   weights
     <folder>/config.json         the PlannerConfig or RefinerConfig (constructor arguments), a kind tag
                                  and, for a refiner, what it was trained with (`trained_with`)
-    <folder>/normalizer.json     planner only: state and action statistics from the training data
+    <folder>/normalizer.json     planner only: state and action statistics from the training data (and,
+                                 for a planner on state, object-feature statistics)
 
 Training writes this as `<out>/model/` with the resume state (optimiser, step) beside it in
 `<out>/resume/`. Folders are written under a temporary name and renamed, so a kill never leaves a
@@ -25,7 +26,7 @@ from safetensors.torch import load_file, save_file
 
 from dsdyn.errors import DsdynError
 from dsdyn.models.normalizer import Normalizer
-from dsdyn.models.planner import FlowPlanner, PlannerConfig
+from dsdyn.models.planner import FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.refiner import Refiner, RefinerConfig
 
 KIND = "dsdyn.planner/1"
@@ -58,7 +59,7 @@ def atomic_dir(folder: Path) -> Iterator[Path]:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def save_planner(folder: Path, model: FlowPlanner, normalizer: Normalizer) -> None:
+def save_planner(folder: Path, model: FlowMatching, normalizer: Normalizer) -> None:
     with atomic_dir(folder) as tmp:
         state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
         save_file(state, str(tmp / "model.safetensors"))
@@ -72,13 +73,13 @@ def planner_folder(path: Path) -> Path:
     return path / "model" if (path / "model" / "config.json").exists() else path
 
 
-def load_planner(path: Path, device: str = "cpu") -> tuple[FlowPlanner, Normalizer]:
+def load_planner(path: Path, device: str = "cpu") -> tuple[FlowMatching, Normalizer]:
     """Rebuild a planner from its folder; a missing file or wrong shapes is a CheckpointError."""
     folder, raw = _open_checkpoint(path, "planner", FILES, KIND)
     # Checkpoints from before these settings pooled their images and had no auxiliary head.
     raw.setdefault("encoder", "pool")
     raw.setdefault("aux_dim", 0)
-    model = FlowPlanner(_config(PlannerConfig, raw))
+    model = build_planner(_config(PlannerConfig, raw))
     _load_weights(model, folder)
     normalizer = Normalizer.from_dict(json.loads((folder / "normalizer.json").read_text()))
     return model.to(device), normalizer

@@ -18,11 +18,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dsdyn.dynbench.tasks import TASKS
+from dsdyn.dynbench.tasks import TASKS, make_task
 from dsdyn.flow.encode import polar_rgb
 from dsdyn.io.artifacts import sha256_file
-from dsdyn.io.episodes import read_episode
+from dsdyn.io.episodes import iter_episodes, read_episode
 from dsdyn.io.flow_episodes import iter_flow_episodes, load_flow_manifest
+from dsdyn.models.inputs import object_features
 from dsdyn.models.tokenizer import tokenize
 
 CACHE_VERSION = 2
@@ -170,13 +171,14 @@ def ensure_aux(folder: Path) -> Path:
 
 @dataclass
 class PlannerData:
-    """Memory-mapped training arrays and the episode table."""
+    """Training arrays and the episode table: memory-mapped images and flow for the image planner
+    (`open`), or object features in memory for a planner on state (`from_demos`)."""
 
-    rgb: np.ndarray
+    rgb: np.ndarray | None
     """(N, C, H, W, 3) uint8."""
-    flow: np.ndarray
+    flow: np.ndarray | None
     """(N, C, H, W, 2) float16, pixels per stride."""
-    polar: np.ndarray
+    polar: np.ndarray | None
     """(N, C, 3, H, W) float16, the polar flow image."""
     state: np.ndarray
     action: np.ndarray
@@ -187,6 +189,47 @@ class PlannerData:
     cameras: tuple[str, ...]
     aux: np.ndarray | None = None
     """(N, 6) float32 auxiliary targets (see `target_state`), when asked for."""
+    objects: np.ndarray | None = None
+    """(N, OBJECT_DIM) float32 object features (see `object_features`), planners on state only."""
+
+    @classmethod
+    def from_demos(cls, data: tuple[Path, ...], include_failed: bool = False) -> PlannerData:
+        """The state track's arrays from demonstration datasets, read without images (a few
+        seconds for 900 episodes; nothing is cached on disk)."""
+        columns: dict[str, list[np.ndarray]] = {
+            k: [] for k in ("state", "action", "objects", "episode", "step")
+        }
+        episodes: list[dict] = []
+        tasks: list[str] = []
+        row = 0
+        for d in data:
+            for ep in iter_episodes(d, include_failed=include_failed, images=False):
+                t, st = len(ep), ep.state
+                context = make_task(ep.task).context(ep.meta["params"])
+                columns["state"].append(state_vector(st["qtarget"], st["gripper_cmd"]))
+                columns["action"].append(ep.actions.astype(np.float32))
+                columns["objects"].append(
+                    object_features(st["qpos"], st["gripper"], st["ee_pos"], ep.privileged, context)
+                )
+                columns["episode"].append(np.full(t, len(episodes), np.int32))
+                columns["step"].append(np.arange(t, dtype=np.int32))
+                if ep.task not in tasks:
+                    tasks.append(ep.task)
+                episodes.append(
+                    {
+                        "start": row,
+                        "length": t,
+                        "task": ep.task,
+                        "instruction": ep.instruction,
+                        "seed": ep.meta["seed"],
+                        "file": str(ep.path),
+                    }
+                )
+                row += t
+        if not episodes:
+            raise ValueError("no successful episodes in " + ", ".join(map(str, data)))
+        arrays = {k: np.concatenate(v) for k, v in columns.items()}
+        return cls(rgb=None, flow=None, polar=None, **arrays, episodes=episodes, tasks=tasks, cameras=())
 
     @classmethod
     def open(cls, folder: Path, aux: bool = False) -> PlannerData:

@@ -16,31 +16,36 @@ class Normalizer:
     state_std: np.ndarray
     action_mean: np.ndarray
     action_std: np.ndarray
+    objects_mean: np.ndarray | None = None
+    objects_std: np.ndarray | None = None
+    """Object features (planners on state only)."""
 
     @classmethod
-    def fit(cls, states: np.ndarray, actions: np.ndarray, floor: float = 1e-3) -> Normalizer:
-        """Statistics of (N, S) states and (N, A) actions; std is floored so constant dims stay finite."""
-        s, a = np.asarray(states, np.float64), np.asarray(actions, np.float64)
+    def fit(
+        cls, states: np.ndarray, actions: np.ndarray, objects: np.ndarray | None = None, floor: float = 1e-3
+    ) -> Normalizer:
+        """Statistics of (N, S) states, (N, A) actions and, if given, (N, F) object features; std is
+        floored so constant dims (padding included) stay finite."""
+
+        def stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            x = np.asarray(x, np.float64)
+            return x.mean(0).astype(np.float32), np.maximum(x.std(0), floor).astype(np.float32)
+
         return cls(
-            s.mean(0).astype(np.float32),
-            np.maximum(s.std(0), floor).astype(np.float32),
-            a.mean(0).astype(np.float32),
-            np.maximum(a.std(0), floor).astype(np.float32),
+            *stats(states), *stats(actions), *(stats(objects) if objects is not None else (None, None))
         )
 
     def to_dict(self) -> dict[str, list[float]]:
-        return {
-            k: getattr(self, k).tolist() for k in ("state_mean", "state_std", "action_mean", "action_std")
-        }
+        return {k: getattr(self, k).tolist() for k in _FIELDS if getattr(self, k) is not None}
 
     @classmethod
     def from_dict(cls, d: dict) -> Normalizer:
-        return cls(
-            **{
-                k: np.asarray(d[k], np.float32)
-                for k in ("state_mean", "state_std", "action_mean", "action_std")
-            }
-        )
+        return cls(**{k: np.asarray(d[k], np.float32) for k in _FIELDS if k in d})
+
+    def objects(self, x: torch.Tensor) -> torch.Tensor:
+        if self.objects_mean is None:
+            raise ValueError("this normaliser has no object-feature statistics (not a planner on state)")
+        return (x - _t(self.objects_mean, x)) / _t(self.objects_std, x)
 
     def state(self, x: torch.Tensor) -> torch.Tensor:
         return (x - _t(self.state_mean, x)) / _t(self.state_std, x)
@@ -50,6 +55,9 @@ class Normalizer:
 
     def unaction(self, x: torch.Tensor) -> torch.Tensor:
         return x * _t(self.action_std, x) + _t(self.action_mean, x)
+
+
+_FIELDS = ("state_mean", "state_std", "action_mean", "action_std", "objects_mean", "objects_std")
 
 
 def _t(v: np.ndarray, like: torch.Tensor) -> torch.Tensor:

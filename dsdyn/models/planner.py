@@ -30,6 +30,9 @@ direct-flow, frame-stack: the motion-input ablations; base: RGB only, no time sh
 that the execution-scheme baselines run)."""
 MOTION_CHANNELS = {"full": 3, "no-future": 3, "direct-flow": 2, "frame-stack": 3, "no-flow": 0, "base": 0}
 NO_TIME_SHIFT = ("no-future", "base")
+INPUTS = ("images", "state")
+STATE_VARIANTS = ("full", "base")
+"""On state there is no motion stream: a planner is trained with time shift (full) or without (base)."""
 
 
 @dataclass(frozen=True)
@@ -37,7 +40,10 @@ class PlannerConfig:
     """Everything needed to rebuild a Flow-Planner (saved as the checkpoint's config.json)."""
 
     variant: str = "full"
-    """One of VARIANTS."""
+    """One of VARIANTS (on state: full or base, with or without time shift)."""
+    inputs: str = "images"
+    """One of INPUTS: "images" (RGB, motion, text, state: the Flow-Planner) or "state" (the robot
+    state, the objects' state and the instruction: the paper's MLP planner of its Kinetix study)."""
     cameras: tuple[str, ...] = ("front", "wrist")
     image_size: int = 64
     """Camera resolution the planner was trained on (set from the data)."""
@@ -73,6 +79,12 @@ class PlannerConfig:
     """Outputs of the auxiliary head (0: none). While training, a learned prefix token is regressed
     onto the moving target's position relative to the TCP and its velocity (privileged state, known
     in demonstrations), so the image encoders learn where the target is; nothing acts on it."""
+    object_dim: int = 0
+    """state: length of the object features (see `dsdyn.models.inputs.object_features`)."""
+    hidden: int = 256
+    """state: width of the MLPs."""
+    mlp_layers: int = 3
+    """state: hidden layers of the velocity MLP."""
     flow_method: str = "dis"
     flow_quality: str = "ultrafast"
     flow_stride: int = 4
@@ -80,17 +92,24 @@ class PlannerConfig:
 
     @property
     def motion_channels(self) -> int:
-        return MOTION_CHANNELS[self.variant]
+        return 0 if self.inputs == "state" else MOTION_CHANNELS[self.variant]
+
+    def serves(self, variant: str) -> bool:
+        """Whether this planner is what a method needing `variant` runs: that variant itself or, on
+        state (no motion stream), any variant trained the same way (with or without time shift)."""
+        if self.inputs == "state":
+            return (variant in NO_TIME_SHIFT) == (self.variant in NO_TIME_SHIFT)
+        return variant == self.variant
 
     @property
     def uses_flow(self) -> bool:
         """Whether the motion stream is optical flow (so the runtime must compute it)."""
-        return self.variant in ("full", "no-future", "direct-flow")
+        return self.inputs == "images" and self.variant in ("full", "no-future", "direct-flow")
 
     @property
     def uses_past_frame(self) -> bool:
         """Whether the motion stream is the frame `flow_stride` steps back."""
-        return self.variant == "frame-stack"
+        return self.inputs == "images" and self.variant == "frame-stack"
 
 
 class KeypointTokens(nn.Module):
@@ -239,7 +258,60 @@ def sample_time(n: int, generator: torch.Generator | None, device) -> torch.Tens
     return u ** (1.0 / 1.5) * 0.999 + 0.001
 
 
-class FlowPlanner(nn.Module):
+class FlowMatching(nn.Module):
+    """Conditional flow matching over action chunks, whatever conditions it: subclasses encode their
+    inputs into a prefix (B, P, d) with a padding mask and predict the velocity of a noisy chunk."""
+
+    cfg: PlannerConfig
+
+    def velocity(
+        self, x_t: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
+    ) -> torch.Tensor:
+        raise NotImplementedError
+
+    def loss(
+        self,
+        prefix: torch.Tensor,
+        pad: torch.Tensor,
+        actions: torch.Tensor,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Conditional flow-matching loss for normalised target chunks (B, H, A)."""
+        b = actions.shape[0]
+        noise = torch.randn(actions.shape, generator=generator, device=actions.device, dtype=actions.dtype)
+        t = sample_time(b, generator, actions.device)
+        x_t = t[:, None, None] * noise + (1 - t[:, None, None]) * actions
+        return F.mse_loss(self.velocity(x_t, t, prefix, pad), noise - actions)
+
+    def sample(
+        self,
+        prefix: torch.Tensor,
+        pad: torch.Tensor,
+        noise: torch.Tensor,
+        steps: int | None = None,
+        step_hook=None,
+        guide: Guidance | None = None,
+    ) -> torch.Tensor:
+        """Integrate from noise (t = 1) to a chunk (t = 0) with Euler steps; returns (B, H, A).
+
+        With `guide`, each step is pulled toward a previous chunk (Real-Time Chunking inpainting).
+        """
+        steps = steps or self.cfg.flow_steps
+        x, dt = noise, -1.0 / steps
+        for i in range(steps):
+            t = torch.full((x.shape[0],), 1.0 + i * dt, device=x.device, dtype=x.dtype)
+            if guide is None:
+                with torch.no_grad():
+                    v = self.velocity(x, t, prefix, pad)
+            else:
+                v = guide.velocity(self, x, t, prefix, pad)
+            x = (x + dt * v).detach()
+            if step_hook is not None:
+                step_hook(i)
+        return x
+
+
+class FlowPlanner(FlowMatching):
     """Flow-matching action-chunk policy (see the module docstring)."""
 
     def __init__(self, cfg: PlannerConfig):
@@ -336,46 +408,75 @@ class FlowPlanner(nn.Module):
             x = block(x, context=torch.cat([prefix, x], dim=1), pad=key_pad)
         return self.action_out(x)
 
-    def loss(
-        self,
-        prefix: torch.Tensor,
-        pad: torch.Tensor,
-        actions: torch.Tensor,
-        generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        """Conditional flow-matching loss for normalised target chunks (B, H, A)."""
-        b = actions.shape[0]
-        noise = torch.randn(actions.shape, generator=generator, device=actions.device, dtype=actions.dtype)
-        t = sample_time(b, generator, actions.device)
-        x_t = t[:, None, None] * noise + (1 - t[:, None, None]) * actions
-        return F.mse_loss(self.velocity(x_t, t, prefix, pad), noise - actions)
+    def condition(self, b) -> tuple[torch.Tensor, torch.Tensor]:
+        """The encoded prefix of a batch with rgb, motion, state, text and text_mask."""
+        tokens = self.encode_images(b.rgb, b.motion)
+        return self.encode_prefix(tokens, b.state, b.text, b.text_mask)
 
-    def sample(
-        self,
-        prefix: torch.Tensor,
-        pad: torch.Tensor,
-        noise: torch.Tensor,
-        steps: int | None = None,
-        step_hook=None,
-        guide: Guidance | None = None,
-    ) -> torch.Tensor:
-        """Integrate from noise (t = 1) to a chunk (t = 0) with Euler steps; returns (B, H, A).
 
-        With `guide`, each step is pulled toward a previous chunk (Real-Time Chunking inpainting).
-        """
-        steps = steps or self.cfg.flow_steps
-        x, dt = noise, -1.0 / steps
-        for i in range(steps):
-            t = torch.full((x.shape[0],), 1.0 + i * dt, device=x.device, dtype=x.dtype)
-            if guide is None:
-                with torch.no_grad():
-                    v = self.velocity(x, t, prefix, pad)
-            else:
-                v = guide.velocity(self, x, t, prefix, pad)
-            x = (x + dt * v).detach()
-            if step_hook is not None:
-                step_hook(i)
-        return x
+def mlp(sizes: list[int]) -> nn.Sequential:
+    """Linear layers of the given sizes, LayerNorm and GELU between (none after the last)."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            layers += [nn.LayerNorm(b), nn.GELU()]
+    return nn.Sequential(*layers)
+
+
+class StatePlanner(FlowMatching):
+    """The planner on state (the paper's Kinetix MLP): an MLP encodes the robot state, the object
+    features and the instruction (mean of its word embeddings) into one conditioning vector; the
+    velocity MLP reads it with the flattened noisy chunk and the flow time. Same flow matching,
+    sampling, normalisation and RTC guidance as the Flow-Planner.
+
+    The velocity MLP's first layer is split by input (chunk, time, condition: the sum is one linear
+    layer of their concatenation), so the condition's share is computed once per chunk, in
+    `encode_prefix`, not at every Euler step: at batch 1 on a CPU the steps are what inference costs.
+    """
+
+    def __init__(self, cfg: PlannerConfig):
+        super().__init__()
+        if cfg.object_dim < 1:
+            raise ValueError("a planner on state needs object_dim > 0")
+        self.cfg = cfg
+        d, h, chunk = cfg.dim, cfg.hidden, cfg.horizon * cfg.action_dim
+        self.text_embed = nn.Embedding(cfg.vocab_size, d)
+        self.encoder = mlp([cfg.state_dim + cfg.object_dim + d, h, h])
+        self.condition_in = nn.Linear(h, h)
+        self.chunk_in = nn.Linear(chunk, h, bias=False)
+        self.time_in = nn.Linear(d, h, bias=False)
+        self.net = nn.Sequential(nn.LayerNorm(h), nn.GELU(), mlp([h] * cfg.mlp_layers + [chunk]))
+
+    def encode_prefix(
+        self, objects: torch.Tensor, state: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The conditioning vector's share of the velocity MLP's first layer as a one-token prefix
+        (B, 1, hidden), and its (empty) padding mask."""
+        mask = text_mask.to(state.dtype)[..., None]
+        words = (self.text_embed(text) * mask).sum(1) / mask.sum(1).clamp_min(1.0)
+        cond = self.condition_in(self.encoder(torch.cat([state, objects, words], dim=-1)))
+        return cond[:, None], torch.zeros(state.shape[0], 1, dtype=torch.bool, device=state.device)
+
+    def condition(self, b) -> tuple[torch.Tensor, torch.Tensor]:
+        """The encoded prefix of a batch with objects, state, text and text_mask."""
+        return self.encode_prefix(b.objects, b.state, b.text, b.text_mask)
+
+    def velocity(
+        self, x_t: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
+    ) -> torch.Tensor:
+        b, h, a = x_t.shape
+        first = self.chunk_in(x_t.flatten(1)) + self.time_in(time_embedding(t, self.cfg.dim)) + prefix[:, 0]
+        return self.net(first).view(b, h, a)
+
+
+def build_planner(cfg: PlannerConfig) -> FlowMatching:
+    """The planner a config describes (its `inputs` pick the model)."""
+    if cfg.inputs == "state":
+        return StatePlanner(cfg)
+    if cfg.inputs == "images":
+        return FlowPlanner(cfg)
+    raise ValueError(f"unknown planner inputs {cfg.inputs!r}; one of {', '.join(INPUTS)}")
 
 
 def rtc_weights(horizon: int, delay: int, execute: int) -> torch.Tensor:
@@ -402,7 +503,7 @@ class Guidance:
     beta: float = 5.0
 
     def velocity(
-        self, model: FlowPlanner, x: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
+        self, model: FlowMatching, x: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
     ) -> torch.Tensor:
         with torch.enable_grad():
             x = x.detach().requires_grad_(True)

@@ -11,25 +11,27 @@ import cv2
 import numpy as np
 import torch
 
-from dsdyn.models.inputs import motion_input, rgb_input
+from dsdyn.models.inputs import motion_input, observed_objects, rgb_input
 from dsdyn.models.normalizer import Normalizer
-from dsdyn.models.planner import FlowPlanner, Guidance, rtc_weights
+from dsdyn.models.planner import FlowMatching, Guidance, rtc_weights
 from dsdyn.models.refiner import Refiner, RefinerConfig
 from dsdyn.models.tokenizer import tokenize
 
 
 class PlannerPolicy:
-    """Wraps a trained FlowPlanner and its normaliser.
+    """Wraps a trained planner (on images or on state) and its normaliser.
 
     `obs` holds, per camera name, the (H, W, 3) uint8 image; `qtarget` (7) and `gripper_cmd` (1), the
     commanded state (rolled forward by the caller when it wants future-state awareness);
     `instruction`; and, for the motion stream, `flow` {camera: (H, W, 2) pixels per stride} or, for
-    the frame-stack variant, `past` {camera: (H, W, 3) image `stride` steps back}.
+    the frame-stack variant, `past` {camera: (H, W, 3) image `stride` steps back}. A planner on state
+    reads no images but `qpos`, `gripper`, `ee_pos`, `privileged` and `context` (the environment's
+    observation keys; see `dsdyn.models.inputs.object_features`).
     """
 
     def __init__(
         self,
-        model: FlowPlanner,
+        model: FlowMatching,
         normalizer: Normalizer,
         device: str = "cpu",
         seed: int = 0,
@@ -65,6 +67,11 @@ class PlannerPolicy:
             instruction="",
             flow={c: np.zeros((size, size, 2), np.float32) for c in cams},
             past={c: np.zeros((size, size, 3), np.uint8) for c in cams},
+            qpos=np.zeros(7, np.float32),
+            gripper=np.ones(1, np.float32),
+            ee_pos=np.zeros(3, np.float32),
+            privileged=np.zeros(10, np.float32),
+            context=np.zeros(0, np.float32),
         )
         return obs
 
@@ -85,12 +92,27 @@ class PlannerPolicy:
                 raise ValueError(f"{name} has non-finite values")
             return arr
 
+        absent = [c for c in cfg.cameras if c not in obs]
+        if absent:
+            raise ValueError(
+                f"this planner takes camera images ({', '.join(cfg.cameras)}; trained with --inputs images), "
+                f"but the observation has no {', '.join(absent)}"
+            )
         out = {c: array(obs.get(c), (size, size, 3), c, np.uint8) for c in cfg.cameras}
         out["qtarget"] = array(obs.get("qtarget"), (7,), "qtarget").astype(np.float32)
         out["gripper_cmd"] = array(obs.get("gripper_cmd"), (1,), "gripper_cmd").astype(np.float32)
         if not isinstance(obs.get("instruction"), str):
             raise ValueError("instruction must be a string")
         out["instruction"] = obs["instruction"]
+        if cfg.inputs == "state":
+            observed_objects(obs)  # says which keys a planner on state needs, when any is missing
+            for key, shape in (("qpos", (7,)), ("gripper", (1,)), ("ee_pos", (3,))):
+                out[key] = array(obs[key], shape, key).astype(np.float32)
+            for key in ("privileged", "context"):
+                out[key] = np.asarray(obs[key], np.float32).reshape(-1)
+                array(out[key], out[key].shape, key)
+            if len(out["privileged"]) % 10:
+                raise ValueError("privileged must hold 10 numbers per tracked body")
         for key, shape, dtype, needed in (
             ("flow", (size, size, 2), None, cfg.uses_flow),
             ("past", (size, size, 3), np.uint8, cfg.uses_past_frame),
@@ -123,6 +145,27 @@ class PlannerPolicy:
             torch.cuda.synchronize(self.device)
         timing[name] = timing.get(name, 0.0) + (time.perf_counter() - start) * 1e3
 
+    def _image_prefix(
+        self, obs: dict, state: torch.Tensor, ids: torch.Tensor, mask: torch.Tensor, timing: dict
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The Flow-Planner's encoded prefix: images, motion stream, words and state."""
+        cfg, dev = self.cfg, self.device
+        with self._clock(timing, "preprocess"):
+            images = torch.as_tensor(np.stack([obs[c] for c in cfg.cameras])[None], device=dev)
+            flow = past = None
+            if cfg.uses_flow:
+                flow = torch.as_tensor(np.stack([obs["flow"][c] for c in cfg.cameras])[None], device=dev)
+            if cfg.uses_past_frame:
+                past = torch.as_tensor(np.stack([obs["past"][c] for c in cfg.cameras])[None], device=dev)
+        with self._clock(timing, "flow_image"):
+            motion = motion_input(cfg.variant, cfg.flow_max_speed, flow=flow, past=past)
+        with self._clock(timing, "rgb_encoder"):
+            rgb_tokens = self.model.encode_rgb(rgb_input(images))
+        with self._clock(timing, "flow_encoder"):
+            tokens = self.model.join_tokens(rgb_tokens, self.model.encode_motion(motion))
+        with self._clock(timing, "prefix"):
+            return self.model.encode_prefix(tokens, state, ids, mask)
+
     @torch.no_grad()
     def infer(
         self,
@@ -141,23 +184,15 @@ class PlannerPolicy:
         cfg, dev, timing = self.cfg, self.device, {}
         total = time.perf_counter()
         with self._clock(timing, "preprocess"):
-            images = torch.as_tensor(np.stack([obs[c] for c in cfg.cameras])[None], device=dev)
             state = np.concatenate([obs["qtarget"], obs["gripper_cmd"]]).astype(np.float32)
             state = self.normalizer.state(torch.as_tensor(state, device=dev)[None])
             ids, mask = self._tokens(obs["instruction"])
-            flow = past = None
-            if cfg.uses_flow:
-                flow = torch.as_tensor(np.stack([obs["flow"][c] for c in cfg.cameras])[None], device=dev)
-            if cfg.uses_past_frame:
-                past = torch.as_tensor(np.stack([obs["past"][c] for c in cfg.cameras])[None], device=dev)
-        with self._clock(timing, "flow_image"):
-            motion = motion_input(cfg.variant, cfg.flow_max_speed, flow=flow, past=past)
-        with self._clock(timing, "rgb_encoder"):
-            rgb_tokens = self.model.encode_rgb(rgb_input(images))
-        with self._clock(timing, "flow_encoder"):
-            tokens = self.model.join_tokens(rgb_tokens, self.model.encode_motion(motion))
-        with self._clock(timing, "prefix"):
-            prefix, pad = self.model.encode_prefix(tokens, state, ids, mask)
+        if cfg.inputs == "state":
+            with self._clock(timing, "prefix"):
+                objects = torch.as_tensor(observed_objects(obs), device=dev)[None]
+                prefix, pad = self.model.encode_prefix(self.normalizer.objects(objects), state, ids, mask)
+        else:
+            prefix, pad = self._image_prefix(obs, state, ids, mask, timing)
         noise = torch.randn((1, cfg.horizon, cfg.action_dim), generator=self.generator, device=dev)
         steps: list[float] = []
         last = [time.perf_counter()]
@@ -200,20 +235,25 @@ def small_batch_convolutions(device: torch.device):
 
 def refiner_inputs(obs: dict, cfg: RefinerConfig) -> tuple[np.ndarray, np.ndarray]:
     """What the refiner sees of an observation: camera images area-resized to its input size
-    (n, S, S, 3) uint8, and proprioception [qpos, qtarget, gripper, gripper_cmd] (16) float32."""
+    (n, S, S, 3) uint8, and proprioception [qpos, qtarget, gripper, gripper_cmd] (16) float32; on
+    state no images (0, S, S, 3) and the object features after the proprioception."""
     size = cfg.image_size
-    images = np.stack(
-        [
-            obs[c]
-            if obs[c].shape[0] == size
-            else cv2.resize(obs[c], (size, size), interpolation=cv2.INTER_AREA)
-            for c in cfg.cameras
-        ]
+    images = (
+        np.stack(
+            [
+                obs[c]
+                if obs[c].shape[0] == size
+                else cv2.resize(obs[c], (size, size), interpolation=cv2.INTER_AREA)
+                for c in cfg.cameras
+            ]
+        )
+        if cfg.cameras
+        else np.zeros((0, size, size, 3), np.uint8)
     )
-    state = np.concatenate([obs["qpos"], obs["qtarget"], obs["gripper"], obs["gripper_cmd"]]).astype(
-        np.float32
-    )
-    return images, state
+    parts = [obs["qpos"], obs["qtarget"], obs["gripper"], obs["gripper_cmd"]]
+    if cfg.inputs == "state":
+        parts.append(observed_objects(obs))
+    return images, np.concatenate(parts).astype(np.float32)
 
 
 class RefinerPolicy:

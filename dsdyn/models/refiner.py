@@ -12,6 +12,10 @@ refiner leaves the planner's behaviour unchanged.
 
 Critics: an ensemble of MLPs with LayerNorm over [features, proprio, planner action, u], evaluated in
 one batched pass (weights stacked along a leading ensemble axis).
+
+On state (`inputs="state"`, the latency study's refiner) there are no cameras: the encoder is an MLP
+over proprioception and the object features (`dsdyn.models.inputs.object_features`); actor, critics,
+bound and modes are the same.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ class RefinerConfig:
 
     mode: str = "rl"
     """One of MODES."""
+    inputs: str = "images"
+    """images (cameras and proprioception) or state (proprioception and object features, no cameras)."""
     cameras: tuple[str, ...] = ("front", "wrist")
     image_size: int = 32
     """Side of the images the encoder reads; camera frames are area-resized to it once, when observed
@@ -49,7 +55,8 @@ class RefinerConfig:
     """Per-camera image feature after Dense + LayerNorm + tanh."""
     proprio_dim: int = 64
     state_dim: int = 16
-    """Proprioception: measured and commanded joints (7 + 7), measured and commanded gripper (1 + 1)."""
+    """Proprioception: measured and commanded joints (7 + 7), measured and commanded gripper (1 + 1);
+    on state followed by the object features."""
     action_dim: int = 8
     hidden: int = 256
     """Width of the actor's and each critic's two hidden layers."""
@@ -171,6 +178,27 @@ class Encoder(nn.Module):
         return torch.cat([*x, torch.tanh(self.proprio(state))], dim=-1)
 
 
+class StateEncoder(nn.Module):
+    """The refiner's encoder on state: two Dense + LayerNorm + tanh layers over [proprio, objects]."""
+
+    def __init__(self, cfg: RefinerConfig):
+        super().__init__()
+        w = cfg.proprio_dim
+        self.net = nn.Sequential(
+            nn.Linear(cfg.state_dim, w),
+            nn.LayerNorm(w),
+            nn.Tanh(),
+            nn.Linear(w, w),
+            nn.LayerNorm(w),
+            nn.Tanh(),
+        )
+        self.out_dim = w
+
+    def forward(self, images: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """images (B, 0, ...) are ignored (there are no cameras); state (B, state_dim) -> (B, out_dim)."""
+        return self.net(state)
+
+
 class Actor(nn.Module):
     """Tanh-squashed Gaussian over u given [features, planner action]."""
 
@@ -243,8 +271,12 @@ class Refiner(nn.Module):
         super().__init__()
         if cfg.mode not in MODES:
             raise ValueError(f"unknown refiner mode {cfg.mode!r}; valid: {', '.join(MODES)}")
+        if cfg.inputs not in ("images", "state") or (cfg.inputs == "state") != (not cfg.cameras):
+            raise ValueError(
+                f"refiner inputs {cfg.inputs!r} with cameras {cfg.cameras}: state has none, images some"
+            )
         self.cfg = cfg
-        self.encoder = Encoder(cfg)
+        self.encoder = StateEncoder(cfg) if cfg.inputs == "state" else Encoder(cfg)
         self.actor = Actor(cfg, self.encoder.out_dim)
         self.critic = CriticEnsemble(cfg, self.encoder.out_dim)
         scale, offset = cfg.scale_offset

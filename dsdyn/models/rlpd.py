@@ -141,7 +141,7 @@ def sft_loss(model: Refiner, b: Batch) -> torch.Tensor:
 def random_shift(images: torch.Tensor, pad: int, generator: torch.Generator) -> torch.Tensor:
     """DrQ augmentation: shift each image (B, n, S, S, 3) by up to `pad` pixels each way, edges
     replicated; each sample and camera draws its own shift."""
-    if pad == 0:
+    if pad == 0 or images.shape[1] == 0:  # no shift, or no cameras (a refiner on state)
         return images
     b, n = images.shape[:2]
     return shift_images(images, draw_shifts(b * n, pad, generator, images.device))

@@ -60,7 +60,7 @@ def closed_loop(
     agent = PlannerAgent(method, policy, delay, horizon)
     per_task: dict[str, dict[str, float]] = {}
     for task in tasks:
-        env = DynBenchEnv(task, image_size=policy.cfg.image_size)
+        env = DynBenchEnv(task, image_size=policy.cfg.image_size, cameras=policy.cfg.cameras)
         wins = reached = 0
         for i in range(episodes):
             obs, info = env.reset(seed=seeds + i)

@@ -2,7 +2,9 @@
 Res-Refiner (rows of the paper).
 
 The planner ablations (no-flow, no-future, direct-flow, frame-stack) run without a refiner: each would
-need its own RL run on its own planner, and they isolate the planner's inputs.
+need its own RL run on its own planner, and they isolate the planner's inputs. The one exception,
+dsdyn-no-future-rl, is the paper's "DSDyn w/o Future" of its latency study (a refiner on the planner
+without future-state awareness), which the state track's study trains (benchmarks/latency_study.sh).
 """
 
 from __future__ import annotations
@@ -50,6 +52,12 @@ METHODS: dict[str, Method] = {
     ),
     "dsdyn-no-flow": Method("dsdyn without optical flow", "future", "no-flow", True),
     "dsdyn-no-future": Method("dsdyn without time shift or roll-forward", "naive", "no-future"),
+    "dsdyn-no-future-rl": Method(
+        "dsdyn without time shift or roll-forward, with an RL refiner trained on that planner",
+        "naive",
+        "no-future",
+        refiner="rl",
+    ),
     "dsdyn-no-refiner": Method("dsdyn's planner alone", "future", "full", True),
     "dsdyn-direct-flow": Method(
         "dsdyn with 2-channel flow instead of the polar image", "future", "direct-flow", True

@@ -64,7 +64,7 @@ def run(cfg: DeployConfig) -> dict[str, Any]:
     torch.set_num_threads(1)  # batch-1 work on both streams; more threads stall each other on 2 cores
     refiner = RefinerPolicy(load_refiner(cfg.refiner, cfg.device)[0], cfg.device) if cfg.refiner else None
     planner = make_planner(cfg)
-    if planner.cfg.variant != method.variant:
+    if not planner.cfg.serves(method.variant):
         planner.close()
         raise DsdynError(f"method {cfg.method} runs a {method.variant} planner, not {planner.cfg.variant}")
     robot = SimRobot(task, seed=cfg.seed, image_size=planner.cfg.image_size, hz=cfg.hz)

@@ -68,21 +68,23 @@ def check_method(cfg: EvalConfig) -> Method:
             f"method {cfg.method} needs --planner (a {method.variant} planner; make one with `{make}`)"
         )
     model, _ = load_planner(cfg.planner)
-    if model.cfg.variant != method.variant:
+    if not model.cfg.serves(method.variant):
         raise DsdynError(
             f"method {cfg.method} needs a {method.variant} planner, but {cfg.planner} is "
             f"{model.cfg.variant}; make one with `{make}`"
         )
-    if method.scheme in ("naive", "future", "rtc") and max(cfg.delays) > cfg.horizon:
+    if method.scheme in ("naive", "future", "rtc") and cfg.horizon and max(cfg.delays) > cfg.horizon:
         raise DsdynError(f"--horizon {cfg.horizon} is below the largest delay {max(cfg.delays)}")
-    if cfg.horizon > model.cfg.horizon:
-        raise DsdynError(
-            f"--horizon {cfg.horizon} exceeds the planner's chunk of {model.cfg.horizon} actions"
-        )
+    largest = max(cfg.execution(d) for d in cfg.delays)
+    if largest > model.cfg.horizon:
+        raise DsdynError(f"--horizon {largest} exceeds the planner's chunk of {model.cfg.horizon} actions")
     if method.rollout and max(cfg.delays) > model.cfg.max_shift:
         log.warning(
             "delay %d exceeds the time shifts %s was trained with (0..%d): its rolled-forward state is "
-            "further ahead than any it saw", max(cfg.delays), cfg.planner, model.cfg.max_shift,
+            "further ahead than any it saw",
+            max(cfg.delays),
+            cfg.planner,
+            model.cfg.max_shift,
         )
     check_refiner(cfg, method)
     return method
@@ -151,10 +153,11 @@ def _refiner(cfg: EvalConfig) -> RefinerPolicy:
     return _worker[key]
 
 
-def _env(task: str, size: int) -> DynBenchEnv:
-    key = ("env", task, size)
+def _env(task: str, size: int, cameras: tuple[str, ...], speed_scale: float) -> DynBenchEnv:
+    """The worker's environment of a task (rendering only the cameras the policy reads)."""
+    key = ("env", task, size, cameras, speed_scale)
     if key not in _worker:
-        _worker[key] = DynBenchEnv(task, image_size=size)
+        _worker[key] = DynBenchEnv(task, image_size=size, cameras=cameras, speed_scale=speed_scale)
     return _worker[key]
 
 
@@ -162,8 +165,12 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     """One episode of the method; returns its result row."""
     trial, cfg, out = args
     method = METHODS[cfg.method]
-    size = 64 if method.scheme is None else _policy(cfg).cfg.image_size
-    env = _env(trial.task, size)
+    planner = None if method.scheme is None else _policy(cfg).cfg
+    env = (
+        _env(trial.task, 64, (), cfg.speed_scale)
+        if planner is None
+        else _env(trial.task, planner.image_size, planner.cameras, cfg.speed_scale)
+    )
     obs, info = env.reset(seed=trial.seed)
     perturbation = parse_perturbation(cfg.perturb, trial.seed) if cfg.perturb else None
     agent = None
@@ -171,7 +178,9 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         expert = env.expert()
     else:
         refiner = _refiner(cfg) if method.refiner else None
-        agent = PlannerAgent(method, _policy(cfg), trial.delay, cfg.horizon, perturbation, refiner)
+        agent = PlannerAgent(
+            method, _policy(cfg), trial.delay, cfg.execution(trial.delay), perturbation, refiner
+        )
         agent.reset(trial.seed)
     residuals = []
     recorder = (
@@ -254,6 +263,7 @@ def run(cfg: EvalConfig) -> Path:
         "planner": str(cfg.planner) if cfg.planner else None,
         "refiner": str(cfg.refiner) if cfg.refiner else None,
         "horizon": cfg.horizon,
+        "speed_scale": cfg.speed_scale,
         "perturb": cfg.perturb,
         "summary": summarise(ordered),
         "episodes": ordered,
@@ -281,6 +291,8 @@ def run(cfg: EvalConfig) -> Path:
 def _normalise(cfg: EvalConfig) -> EvalConfig:
     if cfg.episodes < 1:
         raise DsdynError("--episodes must be at least 1")
+    if cfg.horizon < 0 or not 0.0 < cfg.speed_scale <= 5.0:
+        raise DsdynError("--horizon must be 0 (max(delay, 1)) or more, --speed-scale in (0, 5]")
     if not cfg.delays or any(d < 0 for d in cfg.delays):
         raise DsdynError("--delay needs one or more non-negative integers")
     if cfg.perturb:

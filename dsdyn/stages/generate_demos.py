@@ -120,14 +120,16 @@ def existing_entry(out: Path, job: Job, cfg: GenerateDemosConfig) -> dict[str, A
     return _entry(job, path, summary["steps"], summary["success"], meta["instruction"])
 
 
-_worker_envs: dict[str, DynBenchEnv] = {}
+_worker_envs: dict[tuple, DynBenchEnv] = {}
+"""A process's environments, by everything they are built from (one process may record several runs)."""
 
 
 def _work(args: tuple[Job, str, GenerateDemosConfig]) -> dict[str, Any]:
     job, out, cfg = args
-    env = _worker_envs.get(job.task)
+    key = (job.task, cfg.robot, cfg.image_size, tuple(cfg.cameras))
+    env = _worker_envs.get(key)
     if env is None:
-        env = _worker_envs[job.task] = DynBenchEnv(job.task, cfg.robot, cfg.image_size, cfg.cameras)
+        env = _worker_envs[key] = DynBenchEnv(job.task, cfg.robot, cfg.image_size, cfg.cameras)
     return record_episode(env, job, Path(out) / job.file, cfg.image_format, cfg.action_noise)
 
 

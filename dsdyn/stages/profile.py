@@ -132,7 +132,7 @@ def _measure(
     cfg: ProfileConfig, task: str, policy: PlannerPolicy, refiner: RefinerPolicy | None
 ) -> dict[str, list[float]]:
     pcfg = policy.cfg
-    env = DynBenchEnv(task, image_size=pcfg.image_size)
+    env = DynBenchEnv(task, image_size=pcfg.image_size, cameras=pcfg.cameras)  # none on state
     flow = LiveFlow(
         FlowSpec(pcfg.flow_method, pcfg.flow_quality, pcfg.flow_stride, pcfg.flow_max_speed), pcfg.cameras
     )

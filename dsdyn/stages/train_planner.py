@@ -43,7 +43,7 @@ from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, shift_in
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.inputs import motion_input, rgb_input
 from dsdyn.models.normalizer import Normalizer
-from dsdyn.models.planner import FlowPlanner, PlannerConfig
+from dsdyn.models.planner import FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.runtime.closed_loop import closed_loop
 
@@ -54,7 +54,7 @@ log = logging.getLogger(__name__)
 class Batch:
     """One training batch, normalised, on the training device."""
 
-    rgb: torch.Tensor  # (B, C, 3, H, W)
+    rgb: torch.Tensor | None  # (B, C, 3, H, W); None on state
     motion: torch.Tensor | None  # (B, C, M, H, W)
     state: torch.Tensor  # (B, 8)
     text: torch.Tensor  # (B, L)
@@ -64,11 +64,14 @@ class Batch:
     valid: np.ndarray  # (B, H)
     tasks: list[str]
     aux: torch.Tensor | None = None  # (B, aux_dim) normalised auxiliary targets at the image's step
+    objects: torch.Tensor | None = None  # (B, OBJECT_DIM) normalised object features (state track)
 
 
 def motion_rows(data: PlannerData, m: PlannerConfig, rows: np.ndarray, device) -> torch.Tensor | None:
     """The motion input (B, C, M, H, W) of the frames at `rows` for the planner's variant (None for
     variants without one), from the cache: the polar image, the direct flow or the past frame."""
+    if m.inputs == "state":
+        return None
     if m.variant in ("full", "no-future"):  # the cached polar image (see build_cache)
         return torch.from_numpy(np.array(data.polar[rows], np.float32)).to(device)
     if m.variant == "direct-flow":
@@ -97,16 +100,16 @@ class Trainer:
         self.starts = np.array([e["start"] for e in data.episodes])
         self.lengths = np.array([e["length"] for e in data.episodes])
         self.text_ids, self.text_mask = data.text(self.mcfg.vocab_size, self.mcfg.max_text)
-        self.normalizer = Normalizer.fit(
-            data.state[np.sort(self.train_rows)], data.action[np.sort(self.train_rows)]
-        )
+        train = np.sort(self.train_rows)
+        objects = data.objects[train] if self.mcfg.inputs == "state" else None
+        self.normalizer = Normalizer.fit(data.state[train], data.action[train], objects)
         if self.mcfg.aux_dim:
             if data.aux is None or data.aux.shape[1] != self.mcfg.aux_dim:
                 raise DsdynError(f"the planner's auxiliary head needs {self.mcfg.aux_dim} targets per frame")
             train_aux = data.aux[np.sort(self.train_rows)]
             self.aux_mean, self.aux_std = train_aux.mean(0), train_aux.std(0) + 1e-6
         torch.manual_seed(cfg.seed)  # the same initial weights on every process
-        self.model = FlowPlanner(self.mcfg).to(self.device)
+        self.model = build_planner(self.mcfg).to(self.device)
         loss = PlannerLoss(self.model, cfg.aux_weight)
         # Under torchrun the whole loss is one DistributedDataParallel forward, so gradients sync.
         self.loss = torch.nn.parallel.DistributedDataParallel(loss) if world > 1 else loss
@@ -114,8 +117,9 @@ class Trainer:
 
     # --- data --------------------------------------------------------------------------------
     def batch(self, rows: np.ndarray, shift: np.ndarray, augment: torch.Generator | None = None) -> Batch:
-        """Gather samples: images and motion at t, state at t + d, actions t + d .. t + d + H - 1.
-        With `augment`, each sample's cameras are randomly shifted (the motion image with its camera)."""
+        """Gather samples: images and motion (or object features) at t, state at t + d, actions
+        t + d .. t + d + H - 1. With `augment`, each sample's cameras are randomly shifted (the motion
+        image with its camera)."""
         d, m = self.data, self.mcfg
         order = np.argsort(rows)  # sorted reads from the memory map are much faster
         rows, shift = rows[order], shift[order]
@@ -127,8 +131,11 @@ class Trainer:
         dev = self.device
         motion = motion_rows(d, m, rows, dev)
         state = torch.from_numpy(np.array(d.state[start + state_step])).to(dev)
-        rgb = rgb_input(torch.from_numpy(np.array(d.rgb[rows])).to(dev))
-        if augment is not None and self.cfg.image_shift > 0:
+        rgb = rgb_input(torch.from_numpy(np.array(d.rgb[rows])).to(dev)) if d.rgb is not None else None
+        objects = None
+        if d.objects is not None:
+            objects = self.normalizer.objects(torch.from_numpy(d.objects[rows]).to(dev))
+        if augment is not None and self.cfg.image_shift > 0 and rgb is not None:
             offsets = draw_shifts(rgb.shape[0] * rgb.shape[1], self.cfg.image_shift, augment, dev)
             rgb = shift_images(rgb, offsets, channels_last=False)
             motion = None if motion is None else shift_images(motion, offsets, channels_last=False)
@@ -147,6 +154,7 @@ class Trainer:
                 if self.mcfg.aux_dim
                 else None
             ),
+            objects=objects,
         )
 
     def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
@@ -193,8 +201,7 @@ class Trainer:
         shift = rng.integers(0, self.mcfg.max_shift + 1, n)
         gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed + 7)
         b = self.batch(rows, shift)
-        tokens = self.model.encode_images(b.rgb, b.motion)
-        prefix, pad = self.model.encode_prefix(tokens, b.state, b.text, b.text_mask)
+        prefix, pad = self.model.condition(b)
         val_loss = float(self.model.loss(prefix, pad, b.actions, gen))
         aux = {}
         if b.aux is not None:  # the head's error on held-out frames, as positions and speeds
@@ -230,7 +237,6 @@ class Trainer:
             **aux,
         }
 
-
     def trivial_errors(self, rows: np.ndarray, shift: np.ndarray, b: Batch) -> tuple[float, float]:
         """Joint error of two trivial predictors on the same samples: zero deltas, and the previous
         action (the one executed just before the chunk) repeated over the chunk."""
@@ -264,13 +270,12 @@ class Trainer:
 class PlannerLoss(torch.nn.Module):
     """The flow-matching loss of a batch as one module (what DistributedDataParallel wraps)."""
 
-    def __init__(self, model: FlowPlanner, aux_weight: float = 0.0):
+    def __init__(self, model: FlowMatching, aux_weight: float = 0.0):
         super().__init__()
         self.model, self.aux_weight = model, aux_weight
 
     def forward(self, b: Batch, generator: torch.Generator) -> torch.Tensor:
-        tokens = self.model.encode_images(b.rgb, b.motion)
-        prefix, pad = self.model.encode_prefix(tokens, b.state, b.text, b.text_mask)
+        prefix, pad = self.model.condition(b)
         loss = self.model.loss(prefix, pad, b.actions, generator)
         if b.aux is not None and self.aux_weight > 0:
             loss = loss + self.aux_weight * F.mse_loss(self.model.aux(prefix), b.aux)
@@ -296,6 +301,33 @@ def _with_flow_spec(model: PlannerConfig, data: tuple[Path, ...]) -> PlannerConf
     )
 
 
+def _check_demos(data: tuple[Path, ...]) -> None:
+    """A planner on state reads demonstrations directly: a flow dataset (or anything else) is refused."""
+    for d in data:
+        path = Path(d) / MANIFEST
+        if path.is_file() and json.loads(path.read_text()).get("schema", "").startswith("dsdyn.flowset/"):
+            raise DsdynError(
+                f"{d} is a flow dataset; a planner on state trains on the demonstrations themselves: "
+                "pass the generate-demos folder to --data"
+            )
+        load_dataset_manifest(d)
+
+
+def _open_data(cfg: TrainPlannerConfig, rank: int, world: int) -> PlannerData:
+    """The training arrays: object features read from the demos (state), or the decoded image cache,
+    built by process 0 while the others wait (images)."""
+    if cfg.model.inputs == "state":
+        return PlannerData.from_demos(tuple(cfg.data), cfg.include_failed)
+    cache = (tuple(cfg.data), cfg.model.cameras, cfg.cache_dir, cfg.include_failed, cfg.model.flow_max_speed)
+    if rank == 0:
+        build_cache(*cache)
+    _barrier(world)
+    if rank == 0 and cfg.model.aux_dim:
+        ensure_aux(build_cache(*cache))
+    _barrier(world)
+    return PlannerData.open(build_cache(*cache), aux=cfg.model.aux_dim > 0)
+
+
 def _distributed() -> tuple[int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not dist.is_initialized():
@@ -314,20 +346,18 @@ def run(cfg: TrainPlannerConfig) -> Path:
     """Train a planner; returns the output folder (the checkpoint is `<out>/model`)."""
     rank, world = _distributed()
     out = Path(cfg.out)
-    cfg = replace(cfg, model=_with_flow_spec(cfg.model, cfg.data))  # also: a clear error for a wrong --data
+    if cfg.model.inputs == "state":
+        _check_demos(cfg.data)
+    else:
+        cfg = replace(
+            cfg, model=_with_flow_spec(cfg.model, cfg.data)
+        )  # also: a clear error for a wrong --data
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise DsdynError("--device cuda asked for, but torch sees no GPU; use --device cpu")
     settings = config_dict(cfg)
     if rank == 0:
         begin_output(out, cfg, run_options=RUN_OPTIONS, what="training", legacy=LEGACY)  # writes settings
-    cache = (tuple(cfg.data), cfg.model.cameras, cfg.cache_dir, cfg.include_failed, cfg.model.flow_max_speed)
-    if rank == 0:
-        build_cache(*cache)
-    _barrier(world)
-    if rank == 0 and cfg.model.aux_dim:
-        ensure_aux(build_cache(*cache))
-    _barrier(world)
-    data = PlannerData.open(build_cache(*cache), aux=cfg.model.aux_dim > 0)
+    data = _open_data(cfg, rank, world)
     trainer = Trainer(cfg, data, rank, world)
     start_step = 0
     if cfg.resume and (out / "resume" / "state.json").exists():
@@ -405,8 +435,12 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict
                     if rollout_now:
                         row.update(trainer.rollouts())
                         metrics = {**metrics, **{k: v for k, v in row.items() if k.startswith("rollout_")}}
-                        log.info("step %d: closed-loop success %.2f, first stage %.2f", done,
-                                 row["rollout_success"], row["rollout_first_stage"])
+                        log.info(
+                            "step %d: closed-loop success %.2f, first stage %.2f",
+                            done,
+                            row["rollout_success"],
+                            row["rollout_first_stage"],
+                        )
                     _append(out / "metrics.jsonl", row)
                 tick, losses = time.perf_counter(), []
             if rank == 0 and done % cfg.save_every == 0 and done < cfg.steps:

@@ -60,6 +60,7 @@ def demo_observation(ep: Episode, t: int) -> dict:
     """Step t of a recorded episode as the runtime's observation."""
     obs = {c: ep.images[c][t] for c in ep.images}
     obs.update({k: v[t] for k, v in ep.state.items()}, instruction=ep.instruction)
+    obs.update(privileged=ep.privileged[t], context=make_task(ep.task).context(ep.meta["params"]))
     return obs
 
 
@@ -76,16 +77,16 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
     """
     episodes = []
     for task in cfg.tasks:
-        found = list(iter_episodes(cfg.demos, tasks=(task,), cameras=model.cfg.cameras))[: cfg.max_demos]
+        found = list(
+            iter_episodes(cfg.demos, tasks=(task,), cameras=model.cfg.cameras, images=bool(model.cfg.cameras))
+        )[: cfg.max_demos]
         if not found:
             raise DsdynError(
                 f"{cfg.demos} has no successful {task} demonstrations; record some with generate-demos"
             )
         episodes += found
     rows = sum(len(e) + 1 for e in episodes)
-    buffer = ReplayBuffer(
-        rows, (len(model.cfg.cameras), model.cfg.image_size, model.cfg.image_size, 3), 16, 8
-    )
+    buffer = ReplayBuffer(rows, image_shape(model.cfg), model.cfg.state_dim, 8)
     agent = _agent(cfg, policy, None) if policy is not None else None
     for ep in episodes:
         if agent is not None:
@@ -110,6 +111,11 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
     return buffer
 
 
+def image_shape(cfg) -> tuple[int, int, int, int]:
+    """The replay buffer's images per row: (cameras, S, S, 3); no cameras for a refiner on state."""
+    return (len(cfg.cameras), cfg.image_size, cfg.image_size, 3)
+
+
 # --- the run -------------------------------------------------------------------------------------
 def _agent(cfg: TrainRefinerConfig, policy: PlannerPolicy, refiner: RefinerPolicy | None) -> PlannerAgent:
     return PlannerAgent(METHODS[cfg.method], policy, cfg.delay, cfg.horizon, refiner=refiner)
@@ -127,10 +133,11 @@ class RefinerRun:
         self.rng = np.random.default_rng([cfg.seed, 11])
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed + 13)
         self.act_generator = torch.Generator(device=self.device).manual_seed(cfg.seed + 17)
-        shape = (len(cfg.model.cameras), cfg.model.image_size, cfg.model.image_size, 3)
         # Each episode adds one row beyond its steps, and the last may run past env_steps.
         rows = 2 * cfg.env_steps + max(make_task(t).time_limit for t in cfg.tasks) + 2
-        self.online = ReplayBuffer(rows, shape, 16, 8) if cfg.mode != "sft" else None
+        self.online = (
+            ReplayBuffer(rows, image_shape(cfg.model), cfg.model.state_dim, 8) if cfg.mode != "sft" else None
+        )
         self.offline = offline_buffer(cfg, self.model, policy)
         self.env_steps = self.updates = self.episodes = 0
         self.envs: dict[str, DynBenchEnv] = {}
@@ -141,7 +148,10 @@ class RefinerRun:
     def env(self, task: str) -> DynBenchEnv:
         if task not in self.envs:
             size = self.policy.cfg.image_size if self.policy is not None else 64
-            self.envs[task] = DynBenchEnv(task, image_size=size)
+            cameras = tuple(
+                dict.fromkeys(self.cfg.model.cameras + (self.policy.cfg.cameras if self.policy else ()))
+            )
+            self.envs[task] = DynBenchEnv(task, image_size=size, cameras=cameras)
         return self.envs[task]
 
     def agent(self, actor: RefinerPolicy) -> PlannerAgent | ScratchAgent:
@@ -422,12 +432,17 @@ def _planner_policy(cfg: TrainRefinerConfig) -> PlannerPolicy | None:
     if cfg.planner is None:
         raise DsdynError(f"--mode {cfg.mode} needs --planner (a {method.variant} planner from train-planner)")
     model, normalizer = load_planner(cfg.planner, cfg.device)
-    if model.cfg.variant != method.variant:
+    if not model.cfg.serves(method.variant):
         raise DsdynError(
             f"method {cfg.method} runs a {method.variant} planner, but {cfg.planner} is {model.cfg.variant}"
         )
+    if model.cfg.inputs != cfg.model.inputs:
+        raise DsdynError(
+            f"{cfg.planner} is a planner on {model.cfg.inputs}; "
+            f"train its refiner with --inputs {model.cfg.inputs}"
+        )
     size = load_dataset_manifest(cfg.demos)["config"]["image_size"]
-    if size != model.cfg.image_size:
+    if model.cfg.inputs == "images" and size != model.cfg.image_size:
         raise DsdynError(
             f"{cfg.demos} has {size}px images but the planner was trained on {model.cfg.image_size}px"
         )

@@ -34,6 +34,11 @@ class ConveyorSort(Task):
     time_limit = 420
     tracked = tuple(f"obj{i}" for i in range(N_OBJECTS))
     moving = "obj0"
+    context_dim = N_OBJECTS
+
+    def context(self, params: dict[str, Any]) -> np.ndarray:
+        """Each cube's colour: +1 red, -1 blue."""
+        return np.array([1.0 if c == "red" else -1.0 for c in params["colours"]], np.float32)
 
     def objects_xml(self) -> str:
         # Each cube's colour is set per episode on geom_rgba; the XML colour is a placeholder.

@@ -1,0 +1,343 @@
+"""The latency study's evaluations and report (run by benchmarks/latency_study.sh, after training).
+
+Every cell is a `dsdyn eval` run (resumable) under WORK/eval/, on the same evaluation seeds for every
+method (paired), TRIALS per task over the nine tasks:
+
+- the d-sweep: success against delay d = 0..4 at K = max(d, 1) for every method of the study;
+- the K x d table: DSDyn and its two ablations at K = 2, 4 and 8 (d <= K), next to K = max(d, 1);
+- the difficulty axis: naive, VLASH and DSDyn at d = 4 with every object speed x 0.5 .. 2;
+- the refiners' learning curves (residual RL against RL from scratch) from their metrics.jsonl.
+
+Writes benchmarks/results/latency_study/: results.json (every number of the report), report.md,
+success_vs_delay.png, refiner_vs_scratch.png, success_vs_speed.png, timing.json.
+
+    python benchmarks/latency_study.py WORK [--trials 12] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from dsdyn.configs.evaluate import EvalConfig
+from dsdyn.dynbench.tasks import TASKS
+from dsdyn.io.reports import wilson
+from dsdyn.stages import evaluate
+
+RESULTS = Path(__file__).parent / "results" / "latency_study"
+DELAYS = (0, 1, 2, 3, 4)
+ROWS = {  # row of the paper's table: (eval method, planner, refiner)
+    "Sync (pi0.5)": ("pi05", "base", None),
+    "Naive async": ("naive", "base", None),
+    "RTC": ("rtc", "base", None),
+    "VLASH": ("vlash", "full", None),
+    "DSDyn w/o Future": ("dsdyn-no-future-rl", "base", "rl_base"),
+    "DSDyn w/o Refiner": ("dsdyn-no-refiner", "full", None),
+    "DSDyn, SFT refiner": ("refiner-sft", "full", "sft"),
+    "DSDyn": ("dsdyn", "full", "rl"),
+}
+KXD_ROWS = ("DSDyn", "DSDyn w/o Future", "DSDyn w/o Refiner")
+KXD_HORIZONS = (2, 4, 8)
+SPEED_ROWS = ("Naive async", "VLASH", "DSDyn")
+SPEEDS = (0.5, 1.0, 1.5, 2.0)
+PAPER = {  # the paper's Kinetix figures quoted in the issue (success at d = 0 and d = 4, points)
+    "DSDyn": "about 97 from d = 0 to d = 4",
+    "DSDyn w/o Future": "-11.5 at d = 4",
+    "DSDyn w/o Refiner": "-10.1 at d = 4",
+    "refiner vs scratch": "4.9x faster to converge, +18 points peak",
+}
+
+
+def cell(
+    work: Path, row: str, delays: tuple[int, ...], horizon: int, speed: float, trials: int, workers: int
+):
+    """Run (or resume) one eval run; returns its per-episode rows."""
+    method, planner, refiner = ROWS[row]
+    name = f"{method}_K{horizon or 'auto'}_x{speed:g}"
+    out = work / "eval" / name
+    if not (out / "results.json").exists():
+        cfg = EvalConfig(
+            method=method,
+            planner=work / f"planner_{planner}",
+            refiner=work / f"refiner_{refiner}" if refiner else None,
+            tasks=tuple(TASKS),
+            episodes=trials,
+            delays=delays,
+            horizon=horizon,
+            speed_scale=speed,
+            out=out,
+            workers=workers,
+            resume=out.exists(),
+        )
+        start = time.perf_counter()
+        evaluate.run(cfg)
+        print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
+    return json.loads((out / "results.json").read_text())["episodes"]
+
+
+def rate(rows: list[dict], **where) -> dict:
+    """Success over the rows matching `where`, with its Wilson interval and first-stage rate."""
+    sel = [r for r in rows if all(r[k] == v for k, v in where.items())]
+    wins = sum(r["success"] for r in sel)
+    low, high = wilson(wins, len(sel))
+    return {
+        "success": wins / max(1, len(sel)),
+        "trials": len(sel),
+        "wilson_95": [low, high],
+        "first_stage": sum(r["milestone"] for r in sel) / max(1, len(sel)),
+    }
+
+
+def paired_difference(a: list[dict], b: list[dict], delay: int) -> dict:
+    """Mean of success(a) - success(b) over the same (task, seed) at `delay`, with a normal 95% interval."""
+    key = {(r["task"], r["seed"]): r["success"] for r in b if r["delay"] == delay}
+    diffs = [float(r["success"]) - float(key[(r["task"], r["seed"])]) for r in a if r["delay"] == delay]
+    n = len(diffs)
+    mean = sum(diffs) / n
+    sd = (sum((d - mean) ** 2 for d in diffs) / max(1, n - 1)) ** 0.5
+    return {"mean": mean, "ci95": [mean - 1.96 * sd / n**0.5, mean + 1.96 * sd / n**0.5], "pairs": n}
+
+
+def learning_curve(folder: Path) -> dict:
+    """A refiner run's success against environment steps, its peak and the steps to 90% of it."""
+    rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines() if line]
+    rows = [r for r in rows if "success_rate" in r]
+    steps, success = [r["env_steps"] for r in rows], [r["success_rate"] for r in rows]
+    peak = max(success)
+    reach = next((s for s, v in zip(steps, success) if v >= 0.9 * peak), None) if peak > 0 else None
+    return {
+        "env_steps": steps,
+        "success": success,
+        "peak": peak,
+        "steps_to_90pct_of_peak": reach,
+        "episodes_per_point": rows[0].get("eval_episodes"),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("work", type=Path)
+    parser.add_argument("--trials", type=int, default=12, help="Trials per task and cell (x 9 tasks).")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    work, n, w = args.work, args.trials, args.workers
+    start = time.perf_counter()
+
+    sweep = {row: cell(work, row, DELAYS, 0, 1.0, n, w) for row in ROWS}
+    kxd = {
+        row: {k: cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, n, w) for k in KXD_HORIZONS}
+        for row in KXD_ROWS
+    }
+    speed = {
+        row: {s: sweep[row] if s == 1.0 else cell(work, row, (4,), 0, s, n, w) for s in SPEEDS}
+        for row in SPEED_ROWS
+    }
+    eval_seconds = time.perf_counter() - start
+
+    results = {
+        "protocol": {
+            "trials_per_task": n,
+            "tasks": list(TASKS),
+            "delays": list(DELAYS),
+            "planner_horizon": 8,
+            "execution_horizon": "K = max(d, 1) unless stated",
+            "seeds": "the same evaluation seeds for every method",
+        },
+        "sweep": {row: {str(d): rate(rows, delay=d) for d in DELAYS} for row, rows in sweep.items()},
+        "per_task": {
+            row: {str(d): {t: rate(rows, delay=d, task=t) for t in TASKS} for d in (0, 2, 4)}
+            for row, rows in sweep.items()
+        },
+        "kxd": {
+            row: {
+                "auto": {str(d): rate(sweep[row], delay=d) for d in DELAYS},
+                **{
+                    str(k): {str(d): rate(rows, delay=d) for d in DELAYS if d <= k}
+                    for k, rows in by_k.items()
+                },
+            }
+            for row, by_k in kxd.items()
+        },
+        "speed": {
+            row: {f"{s:g}": rate(rows, delay=4) for s, rows in by_s.items()} for row, by_s in speed.items()
+        },
+        "paired": {
+            f"{a} - {b}": {str(d): paired_difference(sweep[a], sweep[b], d) for d in DELAYS}
+            for a, b in (
+                ("DSDyn", "DSDyn w/o Refiner"),
+                ("DSDyn, SFT refiner", "DSDyn w/o Refiner"),
+                ("DSDyn", "DSDyn w/o Future"),
+                ("VLASH", "Naive async"),
+            )
+        },
+        "refiners": {
+            name: learning_curve(work / f"refiner_{name}")
+            for name in ("rl", "scratch", "rl_base", "sft")
+            if (work / f"refiner_{name}" / "metrics.jsonl").exists()
+        },
+        "paper": PAPER,
+    }
+    timing = (
+        [json.loads(line) for line in (work / "timing.jsonl").read_text().splitlines()]
+        if (work / "timing.jsonl").exists()
+        else []
+    )
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    (RESULTS / "timing.json").write_text(
+        json.dumps({"stages": timing, "evaluation_s_this_run": round(eval_seconds)}, indent=1) + "\n"
+    )
+    (RESULTS / "report.md").write_text(report(results))
+    plots(results)
+    print((RESULTS / "report.md").read_text())
+
+
+def _pct(c: dict) -> str:
+    lo, hi = c["wilson_95"]
+    return f"{100 * c['success']:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def report(r: dict) -> str:
+    n = r["protocol"]["trials_per_task"]
+    lines = [
+        "# Latency study on state (the paper's Kinetix protocol, on DynBench)",
+        "",
+        f"Planners and refiners on object state; {n} trials per task x 9 tasks per cell, the same seeds "
+        "for every method; success in % with 95% Wilson intervals. Chunks of H = 8; K = max(d, 1).",
+        "Written by benchmarks/latency_study.py from the eval runs; nothing here is edited by hand.",
+        "",
+        "## Success against inference delay d",
+        "",
+        "| method | " + " | ".join(f"d = {d}" for d in DELAYS) + " |",
+        "|---" * (len(DELAYS) + 1) + "|",
+    ]
+    for row, cells in r["sweep"].items():
+        lines.append(f"| {row} | " + " | ".join(_pct(cells[str(d)]) for d in DELAYS) + " |")
+    lines += [
+        "",
+        "First stage reached (%):",
+        "",
+        "| method | " + " | ".join(f"d = {d}" for d in DELAYS) + " |",
+        "|---" * (len(DELAYS) + 1) + "|",
+    ]
+    for row, cells in r["sweep"].items():
+        lines.append(
+            f"| {row} | " + " | ".join(f"{100 * cells[str(d)]['first_stage']:.0f}" for d in DELAYS) + " |"
+        )
+    lines += [
+        "",
+        "## Paired differences (same task and seed), points, 95% interval",
+        "",
+        "| difference | " + " | ".join(f"d = {d}" for d in DELAYS) + " |",
+        "|---" * (len(DELAYS) + 1) + "|",
+    ]
+    for name, cells in r["paired"].items():
+        lines.append(
+            f"| {name} | "
+            + " | ".join(
+                f"{100 * c['mean']:+.1f} [{100 * c['ci95'][0]:+.0f}, {100 * c['ci95'][1]:+.0f}]"
+                for c in (cells[str(d)] for d in DELAYS)
+            )
+            + " |"
+        )
+    lines += ["", "## Execution horizon K against delay d", ""]
+    for row, by_k in r["kxd"].items():
+        lines += [
+            f"**{row}**",
+            "",
+            "| K | " + " | ".join(f"d = {d}" for d in DELAYS) + " |",
+            "|---" * (len(DELAYS) + 1) + "|",
+        ]
+        for k, cells in by_k.items():
+            label = "max(d, 1)" if k == "auto" else k
+            lines.append(
+                f"| {label} | "
+                + " | ".join(_pct(cells[str(d)]) if str(d) in cells else "-" for d in DELAYS)
+                + " |"
+            )
+        lines.append("")
+    lines += ["## Per task (success %)", ""]
+    tasks = r["protocol"]["tasks"]
+    for d in ("0", "2", "4"):
+        lines += [f"d = {d}", "", "| method | " + " | ".join(tasks) + " |", "|---" * (len(tasks) + 1) + "|"]
+        for row, by_d in r["per_task"].items():
+            lines.append(
+                f"| {row} | " + " | ".join(f"{100 * by_d[d][t]['success']:.0f}" for t in tasks) + " |"
+            )
+        lines.append("")
+    speeds = list(next(iter(r["speed"].values())))
+    lines += [
+        "## Object speed (d = 4, K = 4)",
+        "",
+        "| method | " + " | ".join(f"x{s}" for s in speeds) + " |",
+        "|---" * (len(speeds) + 1) + "|",
+    ]
+    for row, cells in r["speed"].items():
+        lines.append(f"| {row} | " + " | ".join(_pct(cells[s]) for s in speeds) + " |")
+    lines += [
+        "",
+        "## Residual refiner against RL from scratch",
+        "",
+        "| refiner | peak success | env steps to 90% of peak | episodes per point |",
+        "|---|---|---|---|",
+    ]
+    for name, c in r["refiners"].items():
+        lines.append(
+            f"| {name} | {100 * c['peak']:.0f}% | {c['steps_to_90pct_of_peak']} | {c['episodes_per_point']} |"
+        )
+    lines += ["", "The paper (Kinetix): " + "; ".join(f"{k}: {v}" for k, v in r["paper"].items()) + ".", ""]
+    return "\n".join(lines)
+
+
+def plots(r: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for row, cells in r["sweep"].items():
+        ys = [cells[str(d)]["success"] for d in DELAYS]
+        err = [
+            [y - cells[str(d)]["wilson_95"][0] for d, y in zip(DELAYS, ys)],
+            [cells[str(d)]["wilson_95"][1] - y for d, y in zip(DELAYS, ys)],
+        ]
+        ax.errorbar(DELAYS, ys, yerr=err, marker="o", capsize=2, label=row)
+    ax.set(xlabel="inference delay d (control steps), K = max(d, 1)", ylabel="success", ylim=(-0.02, 1.02))
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "success_vs_delay.png", dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    for name, c in r["refiners"].items():
+        if name in ("rl", "scratch", "rl_base"):
+            label = {
+                "rl": "residual RL (on the full planner)",
+                "scratch": "RL from scratch",
+                "rl_base": "residual RL (on the base planner)",
+            }[name]
+            ax.plot(c["env_steps"], c["success"], "o-", label=label)
+    ax.set(xlabel="environment steps", ylabel="success (refiner's eval seeds)", ylim=(-0.02, 1.02))
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "refiner_vs_scratch.png", dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    for row, cells in r["speed"].items():
+        xs = [float(s) for s in cells]
+        ax.plot(xs, [c["success"] for c in cells.values()], "o-", label=row)
+    ax.set(xlabel="object speed (x the benchmark's)", ylabel="success at d = 4", ylim=(-0.02, 1.02))
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "success_vs_speed.png", dpi=100)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# The latency study on state: the paper's Kinetix protocol, run on DynBench (resumable).
+#
+# Demonstrations without cameras (DEMOS per task) -> two MLP planners on state, with time shift
+# (full) and without (base) -> four refiners on state: RL on each planner, SFT on the full one, RL
+# from scratch -> every cell of the study evaluated by benchmarks/latency_study.py, which writes
+# benchmarks/results/latency_study/ (results.json, report.md, PNG plots, timing.json).
+# A finished stage is kept, so a killed run picks up where it stopped.
+#   benchmarks/latency_study.sh WORK
+#   (DEMOS=100 TRIALS=12 WORKERS=2 REFINER_STEPS=8000 REFINER_DELAY=4 PLANNER_STEPS=<preset> from the environment)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WORK=${1:?usage: benchmarks/latency_study.sh WORK}
+DEMOS=${DEMOS:-100}
+WORKERS=${WORKERS:-2}
+REFINER_STEPS=${REFINER_STEPS:-8000}
+REFINER_DELAY=${REFINER_DELAY:-4}
+D=.venv/bin/dsdyn
+PY=.venv/bin/python
+mkdir -p "$WORK"
+TIMES=$WORK/timing.jsonl
+done_() { [ -f "$1/manifest.json" ]; }
+timed() {  # timed NAME command...: run it, append its wall time to WORK/timing.jsonl
+  local name=$1 start
+  shift
+  start=$(date +%s)
+  "$@" > "$WORK/$name.log" 2>&1 || { echo "$name failed; see $WORK/$name.log" >&2; tail -5 "$WORK/$name.log" >&2; return 1; }
+  echo "{\"stage\": \"$name\", \"seconds\": $(($(date +%s) - start))}" >> "$TIMES"
+}
+export OMP_NUM_THREADS=1  # two single-threaded jobs at a time use the two cores best
+
+done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "$DEMOS" --cameras none \
+  --out "$WORK/demos" --workers "$WORKERS" --resume
+
+steps=()
+[ -n "${PLANNER_STEPS:-}" ] && steps=(--steps "$PLANNER_STEPS")
+for variant in full base; do  # the two planners train side by side, one core each
+  done_ "$WORK/planner_$variant" || timed "planner_$variant" $D train-planner --inputs state --variant "$variant" \
+    --data "$WORK/demos" --out "$WORK/planner_$variant" "${steps[@]}" --resume &
+done
+wait
+
+refiner() {  # refiner NAME MODE PLANNER METHOD
+  local planner=()
+  [ "$3" = none ] || planner=(--planner "$WORK/planner_$3" --method "$4")
+  done_ "$WORK/refiner_$1" || timed "refiner_$1" $D train-refiner --inputs state --mode "$2" "${planner[@]}" \
+    --task all --demos "$WORK/demos" --out "$WORK/refiner_$1" --env-steps "$REFINER_STEPS" \
+    --delay "$REFINER_DELAY" --horizon "$REFINER_DELAY" --eval-every 1000 --eval-episodes 3 --max-demos 30 --resume
+}
+refiner rl rl full dsdyn-no-refiner &
+refiner scratch scratch none - &
+wait
+refiner rl_base rl base dsdyn-no-future &
+refiner sft sft full dsdyn-no-refiner &
+wait
+
+$PY benchmarks/latency_study.py "$WORK" --trials "${TRIALS:-12}" --workers "$WORKERS"

@@ -1,0 +1,217 @@
+"""The state track (the latency study's planner and refiner on object state) and the speed axis."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from dsdyn.configs.evaluate import EvalConfig
+from dsdyn.configs.generate_demos import GenerateDemosConfig
+from dsdyn.configs.train_planner import planner_config
+from dsdyn.configs.train_refiner import refiner_config
+from dsdyn.dynbench.base import scale_speeds
+from dsdyn.dynbench.env import DynBenchEnv
+from dsdyn.dynbench.tasks import TASKS
+from dsdyn.errors import DsdynError
+from dsdyn.io.checkpoints import load_planner
+from dsdyn.models.inputs import MAX_TRACKED, OBJECT_DIM, object_features, observed_objects
+from dsdyn.models.planner import PlannerConfig
+from dsdyn.models.policy import PlannerPolicy
+from dsdyn.stages import evaluate, generate_demos, train_planner, train_refiner
+
+TASKS_USED = ("conveyor_pick", "conveyor_sort")
+
+
+@pytest.fixture(scope="module")
+def state_demos(tmp_path_factory):
+    """Two tasks x two episodes recorded without cameras."""
+    out = tmp_path_factory.mktemp("state") / "demos"
+    generate_demos.run(GenerateDemosConfig(out=out, tasks=TASKS_USED, episodes=2, seed=5, cameras=()))
+    return out
+
+
+@pytest.fixture(scope="module")
+def state_planner(state_demos, tmp_path_factory):
+    out = tmp_path_factory.mktemp("state") / "planner"
+    cfg = planner_config("debug", "full", inputs="state", data=(state_demos,), out=out, steps=6, eval_every=6)
+    return train_planner.run(cfg)
+
+
+def test_object_features_are_relative_to_the_tcp_and_padded():
+    ee = np.array([0.5, 0.1, 0.3], np.float32)
+    body = np.array([0.6, 0.0, 0.05, 1, 0, 0, 0, 0.0, 0.2, 0.0], np.float32)
+    f = object_features(
+        np.zeros(7, np.float32), np.ones(1, np.float32), ee, body, np.array([-1.0], np.float32)
+    )
+    assert f.shape == (OBJECT_DIM,)
+    np.testing.assert_allclose(f[11:14], body[:3] - ee, atol=1e-6)  # position relative to the TCP
+    np.testing.assert_allclose(f[14:21], body[3:])  # quaternion and velocity as they are
+    np.testing.assert_array_equal(f[21 : 11 + 10 * MAX_TRACKED], 0.0)  # absent bodies
+    assert f[11 + 10 * MAX_TRACKED] == -1.0  # the context after the bodies
+
+
+def test_conveyor_sort_tells_a_policy_on_state_each_cubes_colour():
+    env = DynBenchEnv("conveyor_sort", cameras=())
+    obs, _ = env.reset(seed=4)
+    expected = [1.0 if c == "red" else -1.0 for c in env.params["colours"]]
+    np.testing.assert_array_equal(obs["context"], expected)
+    assert DynBenchEnv("conveyor_pick", cameras=()).reset(seed=0)[0]["context"].shape == (0,)
+
+
+def test_speed_scale_scales_every_speed_and_the_objects_motion():
+    params = {"speed": 0.1, "heading": 1.0, "red": {"speed": 0.2}, "velocity": [0.01, -0.1], "start": [1, 2]}
+    assert scale_speeds(params, 2.0) == {
+        "speed": 0.2,
+        "heading": 1.0,
+        "red": {"speed": 0.4},
+        "velocity": [0.02, -0.2],
+        "start": [1, 2],
+    }
+    for task in ("conveyor_pick", "dynamic_drop", "green_ball"):
+        vel = []
+        for scale in (1.0, 1.5):
+            env = DynBenchEnv(task, cameras=(), speed_scale=scale)
+            env.reset(seed=3)
+            for _ in range(3):
+                obs = env.step(np.r_[np.zeros(7), 1.0])[0]
+            k = 10 * TASKS[task].tracked.index(TASKS[task].moving)
+            vel.append(obs["privileged"][k + 7 : k + 10])
+        np.testing.assert_allclose(vel[1], 1.5 * vel[0], rtol=0.05, atol=2e-3, err_msg=task)
+    with pytest.raises(DsdynError, match="speed scale"):
+        DynBenchEnv("conveyor_pick", cameras=(), speed_scale=0.0)
+
+
+def test_experts_stay_successful_at_one_and_a_half_times_the_speed():
+    wins = {}
+    for task in TASKS:
+        env = DynBenchEnv(task, cameras=(), speed_scale=1.5)
+        wins[task] = 0
+        for seed in range(10):
+            env.reset(seed=seed)
+            expert = env.expert()
+            while True:
+                _, _, terminated, truncated, _ = env.step(env.expert_action(expert))
+                if terminated or truncated:
+                    wins[task] += terminated
+                    break
+    assert sum(wins.values()) >= 0.95 * 10 * len(TASKS), wins
+    assert min(wins.values()) >= 9, wins
+
+
+def test_state_planner_checkpoint_says_what_it_reads(state_planner):
+    model, normalizer = load_planner(state_planner)
+    assert model.cfg.inputs == "state" and model.cfg.cameras == () and model.cfg.object_dim == OBJECT_DIM
+    assert model.cfg.horizon == 8 and model.cfg.max_shift > 0
+    assert normalizer.objects_mean.shape == (OBJECT_DIM,)
+    assert model.cfg.serves("no-flow") and model.cfg.serves("full") and not model.cfg.serves("base")
+    base = replace(model.cfg, variant="base", max_shift=0)
+    assert base.serves("no-future") and base.serves("base") and not base.serves("full")
+    assert not PlannerConfig(variant="full").serves("no-flow")  # on images each variant is its own
+
+
+def test_state_planner_acts_on_an_env_observation_and_follows_rtc(state_planner):
+    policy = PlannerPolicy(*load_planner(state_planner))
+    env = DynBenchEnv("conveyor_sort", cameras=())
+    obs, _ = env.reset(seed=0)
+    chunk = policy.infer(obs)["actions"]
+    assert chunk.shape == (8, 8) and np.all(np.isfinite(chunk))
+    previous = np.full((8, 8), 0.01, np.float32)
+    guided = policy.infer(obs, previous=previous, delay=2, execute=2)["actions"]
+    np.testing.assert_array_equal(guided[:2], previous[:2])  # frozen prefix
+    other = dict(obs, context=-obs["context"])  # the colours matter to it
+    policy.generator.manual_seed(0)
+    a = policy.infer(obs)["actions"]
+    policy.generator.manual_seed(0)
+    assert not np.allclose(a, policy.infer(other)["actions"])
+
+
+def test_a_state_planner_refuses_image_only_observations_and_the_reverse(state_planner, debug_planner):
+    state_policy = PlannerPolicy(*load_planner(state_planner))
+    images_only = {k: v for k, v in state_policy.blank_obs().items() if k not in ("privileged", "context")}
+    with pytest.raises(ValueError, match="--inputs state"):
+        state_policy.check_obs(images_only)
+    with pytest.raises(ValueError, match="--inputs state"):
+        observed_objects(images_only)
+    image_policy = PlannerPolicy(*load_planner(debug_planner))
+    state_only = {k: v for k, v in image_policy.blank_obs().items() if k not in ("front", "wrist")}
+    with pytest.raises(ValueError, match="camera images"):
+        image_policy.check_obs(state_only)
+
+
+def test_wrong_data_or_variant_for_a_state_planner_is_refused(tiny_flow, tmp_path):
+    with pytest.raises(DsdynError, match="flow dataset"):
+        train_planner.run(planner_config("debug", inputs="state", data=(tiny_flow,), out=tmp_path / "p"))
+    assert not (tmp_path / "p").exists()
+    with pytest.raises(DsdynError, match="no motion stream"):
+        planner_config("debug", "no-flow", inputs="state")
+
+
+def test_state_track_end_to_end_eval_and_refiner(state_demos, state_planner, debug_planner, tmp_path):
+    cfg = EvalConfig(
+        method="vlash",
+        planner=state_planner,
+        tasks=("conveyor_pick",),
+        episodes=1,
+        delays=(0, 3),
+        horizon=0,
+        out=tmp_path / "eval",
+    )
+    results = json.loads((evaluate.run(cfg) / "results.json").read_text())
+    rows = {r["delay"]: r for r in results["episodes"]}
+    # K = max(d, 1): at delay 0 a chunk per step; at delay 3, one every 3 steps (after the first).
+    assert rows[0]["chunks"] == rows[0]["steps"]
+    assert abs(rows[3]["chunks"] - rows[3]["steps"] / 3) <= 2
+    assert results["horizon"] == 0
+
+    out = tmp_path / "refiner"
+    rcfg = refiner_config(
+        "debug",
+        "rl",
+        "state",
+        planner=state_planner,
+        demos=state_demos,
+        tasks=("conveyor_pick",),
+        out=out,
+        method="dsdyn-no-refiner",
+        delay=1,
+        horizon=1,
+    )
+    train_refiner.run(rcfg)
+    saved = json.loads((out / "model" / "config.json").read_text())
+    assert saved["inputs"] == "state" and saved["cameras"] == [] and saved["state_dim"] == 16 + OBJECT_DIM
+    eval_cfg = replace(cfg, method="dsdyn", refiner=out, delays=(1,), out=tmp_path / "eval_dsdyn")
+    row = json.loads((evaluate.run(eval_cfg) / "results.json").read_text())["episodes"][0]
+    assert "residual_under_80" in row  # the refiner acted on every step
+
+    with pytest.raises(DsdynError, match="--inputs state"):
+        train_refiner.run(replace(rcfg, model=refiner_config("debug").model, out=tmp_path / "r2"))
+    with pytest.raises(DsdynError, match="--inputs images"):
+        train_refiner.run(replace(rcfg, planner=debug_planner, out=tmp_path / "r3"))
+    for folder in ("r2", "r3"):
+        assert not (tmp_path / folder).exists()
+
+
+def test_state_refiner_encoder_reads_objects():
+    from dsdyn.models.refiner import Refiner
+
+    model = Refiner(refiner_config("debug", "rl", "state").model)
+    images = torch.zeros(2, 0, 32, 32, 3, dtype=torch.uint8)
+    state = torch.randn(2, 16 + OBJECT_DIM)
+    feats = model.encoder(images, state)
+    moved = state.clone()
+    moved[:, 16 + 11] += 1.0  # the first body's relative x
+    assert not torch.allclose(feats, model.encoder(images, moved))
+
+
+def test_profile_of_a_state_planner_times_no_image_parts(state_planner, tmp_path):
+    from dsdyn.configs.profile import ProfileConfig
+    from dsdyn.stages import profile
+
+    out = profile.run(ProfileConfig(planner=state_planner, iters=6, warmup=2, out=tmp_path / "prof"))
+    modules = json.loads((out / "profile.json").read_text())["modules"]
+    assert "planner_total" in modules and "action_decoding" in modules
+    assert "rgb_encoder" not in modules and "flow_encoder" not in modules
