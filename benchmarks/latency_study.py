@@ -4,14 +4,17 @@ Every cell is a `dsdyn eval` run (resumable) under WORK/eval/, on the same evalu
 method (paired), TRIALS per task over the nine tasks:
 
 - the d-sweep: success against delay d = 0..4 at K = max(d, 1) for every method of the study;
-- the K x d table: DSDyn and its two ablations at K = 2, 4 and 8 (d <= K), next to K = max(d, 1);
-- the difficulty axis: naive, VLASH and DSDyn at d = 4 with every object speed x 0.5 .. 2;
+- the K x d table: DSDyn and its two ablations at K = 8 (the whole chunk) next to K = max(d, 1);
+- the difficulty axis: naive, VLASH and DSDyn at d = 4 with every object speed x 0.5, 1 and 2;
 - the refiners' learning curves (residual RL against RL from scratch) from their metrics.jsonl.
 
 Writes benchmarks/results/latency_study/: results.json (every number of the report), report.md,
 success_vs_delay.png, refiner_vs_scratch.png, success_vs_speed.png, timing.json.
 
-    python benchmarks/latency_study.py WORK [--trials 12] [--workers 2]
+    python benchmarks/latency_study.py WORK [--trials 12] [--extra-trials 4] [--workers 2] [--rows R,...]
+
+The K x d and speed cells run `--extra-trials` per task (fewer: 2 cores, a 60-minute budget);
+`--rows` evaluates only those rows' sweep (to start them while refiners still train) and writes nothing.
 """
 
 from __future__ import annotations
@@ -35,13 +38,13 @@ ROWS = {  # row of the paper's table: (eval method, planner, refiner)
     "VLASH": ("vlash", "full", None),
     "DSDyn w/o Future": ("dsdyn-no-future-rl", "base", "rl_base"),
     "DSDyn w/o Refiner": ("dsdyn-no-refiner", "full", None),
-    "DSDyn, SFT refiner": ("refiner-sft", "full", "sft"),
+    "DSDyn (SFT refiner)": ("refiner-sft", "full", "sft"),
     "DSDyn": ("dsdyn", "full", "rl"),
 }
 KXD_ROWS = ("DSDyn", "DSDyn w/o Future", "DSDyn w/o Refiner")
-KXD_HORIZONS = (2, 4, 8)
+KXD_HORIZONS = (8,)
 SPEED_ROWS = ("Naive async", "VLASH", "DSDyn")
-SPEEDS = (0.5, 1.0, 1.5, 2.0)
+SPEEDS = (0.5, 1.0, 2.0)
 PAPER = {  # the paper's Kinetix figures quoted in the issue (success at d = 0 and d = 4, points)
     "DSDyn": "about 97 from d = 0 to d = 4",
     "DSDyn w/o Future": "-11.5 at d = 4",
@@ -122,18 +125,24 @@ def main() -> None:
     )
     parser.add_argument("work", type=Path)
     parser.add_argument("--trials", type=int, default=12, help="Trials per task and cell (x 9 tasks).")
+    parser.add_argument("--extra-trials", type=int, default=4, help="Per task, K x d and speed cells.")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--rows", default=None, help="Only these rows' d-sweep (comma-separated), no report.")
     args = parser.parse_args()
-    work, n, w = args.work, args.trials, args.workers
+    work, n, m, w = args.work, args.trials, args.extra_trials, args.workers
     start = time.perf_counter()
+    if args.rows:
+        for row in args.rows.split(","):
+            cell(work, row, DELAYS, 0, 1.0, n, w)
+        return
 
     sweep = {row: cell(work, row, DELAYS, 0, 1.0, n, w) for row in ROWS}
     kxd = {
-        row: {k: cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, n, w) for k in KXD_HORIZONS}
+        row: {k: cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, m, w) for k in KXD_HORIZONS}
         for row in KXD_ROWS
     }
     speed = {
-        row: {s: sweep[row] if s == 1.0 else cell(work, row, (4,), 0, s, n, w) for s in SPEEDS}
+        row: {s: sweep[row] if s == 1.0 else cell(work, row, (4,), 0, s, m, w) for s in SPEEDS}
         for row in SPEED_ROWS
     }
     eval_seconds = time.perf_counter() - start
@@ -141,6 +150,7 @@ def main() -> None:
     results = {
         "protocol": {
             "trials_per_task": n,
+            "trials_per_task_kxd_and_speed": m,
             "tasks": list(TASKS),
             "delays": list(DELAYS),
             "planner_horizon": 8,
@@ -169,7 +179,7 @@ def main() -> None:
             f"{a} - {b}": {str(d): paired_difference(sweep[a], sweep[b], d) for d in DELAYS}
             for a, b in (
                 ("DSDyn", "DSDyn w/o Refiner"),
-                ("DSDyn, SFT refiner", "DSDyn w/o Refiner"),
+                ("DSDyn (SFT refiner)", "DSDyn w/o Refiner"),
                 ("DSDyn", "DSDyn w/o Future"),
                 ("VLASH", "Naive async"),
             )
@@ -206,8 +216,10 @@ def report(r: dict) -> str:
     lines = [
         "# Latency study on state (the paper's Kinetix protocol, on DynBench)",
         "",
-        f"Planners and refiners on object state; {n} trials per task x 9 tasks per cell, the same seeds "
-        "for every method; success in % with 95% Wilson intervals. Chunks of H = 8; K = max(d, 1).",
+        f"Planners and refiners on object state; {n} trials per task x 9 tasks per cell of the d-sweep "
+        f"({r['protocol']['trials_per_task_kxd_and_speed']} per task for K = 8 and speeds other than x1), "
+        "the same seeds for every method; success in % with 95% Wilson intervals. Chunks of H = 8; "
+        "K = max(d, 1) unless stated. Refiners trained at d = 4, K = 4.",
         "Written by benchmarks/latency_study.py from the eval runs; nothing here is edited by hand.",
         "",
         "## Success against inference delay d",

@@ -7,13 +7,15 @@
 # benchmarks/results/latency_study/ (results.json, report.md, PNG plots, timing.json).
 # A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/latency_study.sh WORK
-#   (DEMOS=100 TRIALS=12 WORKERS=2 REFINER_STEPS=8000 REFINER_DELAY=4 PLANNER_STEPS=<preset> from the environment)
+#   (DEMOS=100 TRIALS=12 EXTRA_TRIALS=4 WORKERS=2 REFINER_STEPS=5000 REFINER_DELAY=4 PLANNER_STEPS=<preset>
+#    from the environment; TRIALS per task for the d-sweep, EXTRA_TRIALS for the K x d and speed cells)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+[ -x .venv/bin/dsdyn ] || make setup
 WORK=${1:?usage: benchmarks/latency_study.sh WORK}
 DEMOS=${DEMOS:-100}
 WORKERS=${WORKERS:-2}
-REFINER_STEPS=${REFINER_STEPS:-8000}
+REFINER_STEPS=${REFINER_STEPS:-5000}
 REFINER_DELAY=${REFINER_DELAY:-4}
 D=.venv/bin/dsdyn
 PY=.venv/bin/python
@@ -54,4 +56,5 @@ refiner rl_base rl base dsdyn-no-future &
 refiner sft sft full dsdyn-no-refiner &
 wait
 
-$PY benchmarks/latency_study.py "$WORK" --trials "${TRIALS:-12}" --workers "$WORKERS"
+$PY benchmarks/latency_study.py "$WORK" --trials "${TRIALS:-12}" --extra-trials "${EXTRA_TRIALS:-4}" \
+  --workers "$WORKERS"

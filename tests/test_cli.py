@@ -96,3 +96,21 @@ def test_train_planner_bad_options_are_clear(tmp_path):
         app, ["train-planner", "--data", str(tmp_path), "--preset", "debug", "--out", str(tmp_path / "o")]
     )
     assert "no manifest.json" in str(result.exception) and not (tmp_path / "o").exists()
+
+
+def test_state_track_options_reach_their_stages(tmp_path):
+    result = runner.invoke(app, ["train-planner", "--data", str(tmp_path), "--inputs", "stat"])
+    assert "Did you mean 'state'" in str(result.exception)
+    result = runner.invoke(
+        app, ["train-planner", "--data", str(tmp_path), "--inputs", "state", "--variant", "no-flow"]
+    )
+    assert "no motion stream" in str(result.exception)
+    result = runner.invoke(app, ["train-refiner", "--demos", str(tmp_path), "--method", "dsdyn"])
+    assert "--method must be a planner method without a refiner" in str(result.exception)
+    result = runner.invoke(app, ["generate-demos", "--cameras", "top", "--out", str(tmp_path / "d")])
+    assert "--cameras takes some of front, wrist or 'none'" in str(result.exception)
+    assert not (tmp_path / "d").exists()
+    result = runner.invoke(
+        app, ["eval", "--method", "expert", "--speed-scale", "9", "--out", str(tmp_path / "e")]
+    )
+    assert "--speed-scale" in str(result.exception) and not (tmp_path / "e").exists()

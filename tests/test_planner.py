@@ -306,6 +306,8 @@ def test_resume_after_a_kill_matches_an_uninterrupted_run(debug_planner_cfg, tmp
         train_planner.run(replace(cfg, out=tmp_path / "killed"))
     assert not (tmp_path / "killed/manifest.json").exists()
     monkeypatch.setattr(Trainer, "update_step", real)
+    with open(tmp_path / "killed/metrics.jsonl", "a") as f:
+        f.write('{"step": 16, "train_lo')  # a line torn by the kill
     train_planner.run(replace(cfg, out=tmp_path / "killed", resume=True))
     a, b = _weights(whole), _weights(tmp_path / "killed")
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -313,6 +315,11 @@ def test_resume_after_a_kill_matches_an_uninterrupted_run(debug_planner_cfg, tmp
         json.loads(line)["step"] for line in (tmp_path / "killed/metrics.jsonl").read_text().splitlines()
     ]
     assert steps == sorted(set(steps))
+    # Resuming the finished run changes nothing and keeps its results.
+    final = json.loads((tmp_path / "whole/manifest.json").read_text())["final"]
+    train_planner.run(replace(cfg, out=tmp_path / "whole", resume=True))
+    again = json.loads((tmp_path / "whole/manifest.json").read_text())["final"]
+    assert again["val_loss"] == final["val_loss"] and again["val_joint_mae_rad"] == final["val_joint_mae_rad"]
 
 
 def test_existing_output_is_refused(debug_planner_cfg, tmp_path):

@@ -19,6 +19,9 @@ def train_refiner(
     inputs: str = typer.Option(
         "images", help="images (cameras) or state (object state; a planner on state)."
     ),
+    method: str | None = typer.Option(
+        None, help="Eval method the planner runs as while the refiner acts (default dsdyn-no-refiner)."
+    ),
     env_steps: int | None = typer.Option(None, help="Online environment steps (default: the preset's)."),
     sft_steps: int | None = typer.Option(None, help="Gradient steps in sft mode (default: the preset's)."),
     delay: int | None = typer.Option(None, help="Simulated planner latency in control steps (default 2)."),
@@ -46,6 +49,7 @@ def train_refiner(
         tasks=tuple(task.split(",")),
         demos=demos,
         out=out,
+        method=method,
         env_steps=env_steps,
         sft_steps=sft_steps,
         delay=delay,

@@ -1,10 +1,12 @@
-"""What the stages share: a process pool that keeps results identical to one worker, progress bars."""
+"""What the stages share: a process pool that keeps results identical to one worker, progress bars,\nthe metrics log of a resumed run."""
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import TypeVar
 
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -48,3 +50,19 @@ def track(items: Iterable[R], total: int, done: int, description: str) -> Iterat
         for item in items:
             yield item
             bar.advance(task)
+
+
+def truncate_log(path: Path, key: str, upto: int) -> None:
+    """Keep the lines of a JSON-lines log whose `key` is at most `upto` (what a resumed run starts
+    from); a line torn by a kill (not valid JSON) is dropped, not an error."""
+    if not Path(path).exists():
+        return
+    rows = []
+    for line in Path(path).read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if row[key] <= upto:
+            rows.append(line)
+    Path(path).write_text("".join(r + "\n" for r in rows))

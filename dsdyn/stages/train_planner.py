@@ -46,6 +46,7 @@ from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.runtime.closed_loop import closed_loop
+from dsdyn.stages.common import truncate_log
 
 log = logging.getLogger(__name__)
 
@@ -364,11 +365,13 @@ def run(cfg: TrainPlannerConfig) -> Path:
         model, _ = load_planner(out / "model", trainer.device)
         trainer.model.load_state_dict(model.state_dict())
         start_step = load_resume(out / "resume", trainer.optimizer)
-        _truncate_log(out / "metrics.jsonl", start_step)
+        truncate_log(out / "metrics.jsonl", "step", start_step)
         if rank == 0:
             log.info("resuming %s at step %d", out, start_step)
 
     metrics = _train_loop(trainer, out, start_step, rank)
+    if rank == 0 and not metrics:  # resumed at its last step (killed after the final checkpoint)
+        metrics = trainer.evaluate()
     _barrier(world)
     if rank == 0:
         save_checkpoint(trainer, out, cfg.steps)
@@ -458,13 +461,6 @@ def save_checkpoint(trainer: Trainer, out: Path, step: int) -> None:
 def _append(path: Path, row: dict) -> None:
     with open(path, "a") as f:
         f.write(json.dumps(row) + "\n")
-
-
-def _truncate_log(path: Path, step: int) -> None:
-    """Drop log lines written after the checkpoint a resumed run starts from."""
-    if path.exists():
-        rows = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= step]
-        path.write_text("".join(r + "\n" for r in rows))
 
 
 def plot_curves(log_path: Path, png: Path) -> None:

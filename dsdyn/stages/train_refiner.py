@@ -37,6 +37,7 @@ from dsdyn.models.rlpd import Batch, Learner, random_shift, sft_loss
 from dsdyn.registry import lookup
 from dsdyn.runtime.agent import PlannerAgent, residual_shares
 from dsdyn.runtime.methods import METHODS
+from dsdyn.stages.common import truncate_log
 
 log = logging.getLogger(__name__)
 EVAL_SEEDS = REFINER_SEED_BASE + 90_000_000
@@ -318,7 +319,7 @@ def run(cfg: TrainRefinerConfig) -> Path:
     if cfg.resume and (out / "resume" / "state.json").exists():
         run_.load(out / "resume")
         key = "updates" if cfg.mode == "sft" else "env_steps"  # what the run's progress is counted in
-        _truncate_log(out / "metrics.jsonl", key, getattr(run_, key))
+        truncate_log(out / "metrics.jsonl", key, getattr(run_, key))
         log.info("resuming %s at %d env steps, %d updates", out, run_.env_steps, run_.updates)
     elif (out / "metrics.jsonl").exists():
         (out / "metrics.jsonl").unlink()
@@ -416,13 +417,6 @@ def _progress() -> Progress:
     return Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn()
     )
-
-
-def _truncate_log(path: Path, key: str, upto: int) -> None:
-    """Drop log lines written after the checkpoint a resumed run starts from (`key` <= `upto` stay)."""
-    if path.exists():
-        rows = [line for line in path.read_text().splitlines() if line and json.loads(line)[key] <= upto]
-        path.write_text("".join(r + "\n" for r in rows))
 
 
 def _planner_policy(cfg: TrainRefinerConfig) -> PlannerPolicy | None:
