@@ -1,4 +1,5 @@
-"""What the stages share: a process pool that keeps results identical to one worker, progress bars,\nthe metrics log of a resumed run."""
+"""What the stages share: a process pool that keeps results identical to one worker, progress bars,
+the metrics log of a resumed run."""
 
 from __future__ import annotations
 
