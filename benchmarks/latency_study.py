@@ -11,7 +11,7 @@ method (paired), TRIALS per task over the nine tasks:
 Writes benchmarks/results/latency_study/: results.json (every number of the report), report.md,
 success_vs_delay.png, refiner_vs_scratch.png, success_vs_speed.png, timing.json.
 
-    python benchmarks/latency_study.py WORK [--trials 12] [--extra-trials 4] [--workers 2] [--rows R,...]
+    python benchmarks/latency_study.py WORK [--trials 8] [--extra-trials 4] [--workers 2] [--rows R,...]
 
 The K x d and speed cells run `--extra-trials` per task (fewer: 2 cores, a 60-minute budget);
 `--rows` evaluates only those rows' sweep (to start them while refiners still train) and writes nothing.
@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
 
-from dsdyn.configs.evaluate import EvalConfig
+from dsdyn.configs.evaluate import EVAL_SEED_BASE, EvalConfig
 from dsdyn.dynbench.tasks import TASKS
 from dsdyn.io.reports import wilson
 from dsdyn.stages import evaluate
@@ -61,12 +62,16 @@ def cell(
     name = f"{method}_K{horizon or 'auto'}_x{speed:g}"
     out = work / "eval" / name
     if not (out / "results.json").exists():
+        # A cell started with more trials finishes with them (eval resumes only its own settings).
+        started = (
+            json.loads((out / "config.json").read_text())["episodes"] if (out / "config.json").exists() else 0
+        )
         cfg = EvalConfig(
             method=method,
             planner=work / f"planner_{planner}",
             refiner=work / f"refiner_{refiner}" if refiner else None,
             tasks=tuple(TASKS),
-            episodes=trials,
+            episodes=max(trials, started),
             delays=delays,
             horizon=horizon,
             speed_scale=speed,
@@ -77,7 +82,8 @@ def cell(
         start = time.perf_counter()
         evaluate.run(cfg)
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
-    return json.loads((out / "results.json").read_text())["episodes"]
+    rows = json.loads((out / "results.json").read_text())["episodes"]
+    return [r for r in rows if r["seed"] - EVAL_SEED_BASE < trials]  # the first `trials` seeds of each task
 
 
 def rate(rows: list[dict], **where) -> dict:
@@ -119,21 +125,36 @@ def learning_curve(folder: Path) -> dict:
     }
 
 
+def extras(work: Path, m: int, w: int) -> None:
+    """The K x d and speed cells (what `main` runs after the sweep), without the report."""
+    for row in KXD_ROWS:
+        for k in KXD_HORIZONS:
+            cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, m, w)
+    for row in SPEED_ROWS:
+        for s in SPEEDS:
+            if s != 1.0:
+                cell(work, row, (4,), 0, s, m, w)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("work", type=Path)
-    parser.add_argument("--trials", type=int, default=12, help="Trials per task and cell (x 9 tasks).")
+    parser.add_argument("--trials", type=int, default=8, help="Trials per task and cell (x 9 tasks).")
     parser.add_argument("--extra-trials", type=int, default=4, help="Per task, K x d and speed cells.")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--rows", default=None, help="Only these rows' d-sweep (comma-separated), no report.")
+    parser.add_argument("--extras", action="store_true", help="Only the K x d and speed cells, no report.")
     args = parser.parse_args()
     work, n, m, w = args.work, args.trials, args.extra_trials, args.workers
     start = time.perf_counter()
     if args.rows:
         for row in args.rows.split(","):
             cell(work, row, DELAYS, 0, 1.0, n, w)
+        return
+    if args.extras:
+        extras(work, m, w)
         return
 
     sweep = {row: cell(work, row, DELAYS, 0, 1.0, n, w) for row in ROWS}
@@ -186,7 +207,7 @@ def main() -> None:
         },
         "refiners": {
             name: learning_curve(work / f"refiner_{name}")
-            for name in ("rl", "scratch", "rl_base", "sft")
+            for name in ("rl", "scratch", "rl_base")  # (sft counts gradient steps, not env steps)
             if (work / f"refiner_{name}" / "metrics.jsonl").exists()
         },
         "paper": PAPER,
@@ -198,9 +219,34 @@ def main() -> None:
     )
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    cells = [rows for rows in sweep.values()]
+    cells += [rows for by_k in kxd.values() for rows in by_k.values()]
+    cells += [rows for row, by_s in speed.items() for s, rows in by_s.items() if s != 1.0]
+    episode_seconds = sum(r["seconds"] for rows in cells for r in rows)
     (RESULTS / "timing.json").write_text(
-        json.dumps({"stages": timing, "evaluation_s_this_run": round(eval_seconds)}, indent=1) + "\n"
+        json.dumps(
+            {
+                "stages": timing,
+                "evaluation_s_this_run": round(eval_seconds),
+                "episodes": sum(len(rows) for rows in cells),
+                "episode_core_seconds": round(episode_seconds),
+            },
+            indent=1,
+        )
+        + "\n"
     )
+    for run in (
+        "planner_full",
+        "planner_base",
+        "refiner_rl",
+        "refiner_rl_base",
+        "refiner_sft",
+        "refiner_scratch",
+    ):
+        for f in ("metrics.jsonl", "curves.png", "curve.png", "manifest.json"):  # what made the numbers
+            if (work / run / f).exists():
+                (RESULTS / "runs" / run).mkdir(parents=True, exist_ok=True)
+                shutil.copy(work / run / f, RESULTS / "runs" / run / f)
     (RESULTS / "report.md").write_text(report(results))
     plots(results)
     print((RESULTS / "report.md").read_text())

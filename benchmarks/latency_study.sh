@@ -7,7 +7,7 @@
 # benchmarks/results/latency_study/ (results.json, report.md, PNG plots, timing.json).
 # A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/latency_study.sh WORK
-#   (DEMOS=100 TRIALS=12 EXTRA_TRIALS=4 WORKERS=2 REFINER_STEPS=5000 REFINER_DELAY=4 PLANNER_STEPS=<preset>
+#   (DEMOS=100 TRIALS=8 EXTRA_TRIALS=4 WORKERS=2 REFINER_STEPS=5000 REFINER_DELAY=4 PLANNER_STEPS=<preset>
 #    from the environment; TRIALS per task for the d-sweep, EXTRA_TRIALS for the K x d and speed cells)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -56,5 +56,5 @@ refiner rl_base rl base dsdyn-no-future &
 refiner sft sft full dsdyn-no-refiner &
 wait
 
-$PY benchmarks/latency_study.py "$WORK" --trials "${TRIALS:-12}" --extra-trials "${EXTRA_TRIALS:-4}" \
+$PY benchmarks/latency_study.py "$WORK" --trials "${TRIALS:-8}" --extra-trials "${EXTRA_TRIALS:-4}" \
   --workers "$WORKERS"
