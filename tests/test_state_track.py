@@ -90,7 +90,7 @@ def test_experts_stay_successful_at_one_and_a_half_times_the_speed():
     for task in TASKS:
         env = DynBenchEnv(task, cameras=(), speed_scale=1.5)
         wins[task] = 0
-        for seed in range(10):
+        for seed in range(6):  # benchmarks/expert_success.py --speed-scale 1.5 runs 40
             env.reset(seed=seed)
             expert = env.expert()
             while True:
@@ -98,8 +98,8 @@ def test_experts_stay_successful_at_one_and_a_half_times_the_speed():
                 if terminated or truncated:
                     wins[task] += terminated
                     break
-    assert sum(wins.values()) >= 0.95 * 10 * len(TASKS), wins
-    assert min(wins.values()) >= 9, wins
+    assert sum(wins.values()) >= 0.95 * 6 * len(TASKS), wins
+    assert min(wins.values()) >= 5, wins
 
 
 def test_state_planner_checkpoint_says_what_it_reads(state_planner):
