@@ -114,3 +114,11 @@ def test_state_track_options_reach_their_stages(tmp_path):
         app, ["eval", "--method", "expert", "--speed-scale", "9", "--out", str(tmp_path / "e")]
     )
     assert "--speed-scale" in str(result.exception) and not (tmp_path / "e").exists()
+
+
+def test_a_delay_list_with_an_empty_item_is_refused(tmp_path):
+    result = runner.invoke(
+        app, ["eval", "--method", "expert", "--delay", "0,,2", "--out", str(tmp_path / "e")]
+    )
+    assert "--delay takes comma-separated integers, not '0,,2'" in str(result.exception)
+    assert not (tmp_path / "e").exists()

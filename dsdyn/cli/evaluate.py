@@ -16,7 +16,7 @@ app = typer.Typer(
 
 def _ints(text: str) -> tuple[int, ...]:
     try:
-        return tuple(int(x) for x in text.split(",") if x.strip())
+        return tuple(int(x) for x in text.split(","))  # an empty item ("0,,2") is an error too
     except ValueError as exc:
         raise DsdynError(f"--delay takes comma-separated integers, not {text!r}") from exc
 
