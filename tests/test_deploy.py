@@ -97,6 +97,24 @@ def test_malformed_and_oversized_messages_get_error_replies(server, policy):
     assert server.errors == 3
 
 
+def test_server_refuses_bad_delays_and_non_finite_plans(server, policy):
+    obs = policy.blank_obs()
+    for request, message in (
+        ({"obs": obs, "delay": -3}, "delay must be an integer in 0.."),
+        ({"obs": obs, "delay": 10**9}, "delay must be an integer in 0.."),
+        ({"obs": obs, "execute": 0}, "execute must be an integer in 1.."),
+        (
+            {"obs": obs, "previous": np.full((2, 8), np.nan, np.float32)},
+            "the client's plan, not the checkpoint",
+        ),
+        ({"obs": obs, "previous": np.zeros((2, 3), np.float32)}, "(n, 8) chunk"),
+    ):
+        assert message in unpack(server.answer(pack(request)))["error"]
+    assert server.errors == 5
+    ok = unpack(server.answer(pack({"obs": obs, "delay": 1, "previous": np.zeros((3, 8), np.float32)})))
+    assert ok["actions"].shape == (policy.cfg.horizon, 8)
+
+
 def test_client_reconnects_after_the_server_restarts(policy):
     """A lost connection fails one request (the fast loop holds meanwhile); the next one reconnects."""
     first = PlannerServer(policy, port=0).start()

@@ -67,15 +67,10 @@ class PlannerServer:
             if not isinstance(request, dict) or not isinstance(request.get("obs"), dict):
                 raise WireError("a request is a map with an 'obs' map")
             obs = self.policy.check_obs(request["obs"])
-            previous = request.get("previous")
+            delay, execute, previous = self._schedule(request)
             with self._lock:
                 infer_start = time.perf_counter()
-                result = self.policy.infer(
-                    obs,
-                    previous=None if previous is None else np.asarray(previous, np.float32).reshape(-1, 8),
-                    delay=int(request.get("delay", 0)),
-                    execute=int(request.get("execute", 1)),
-                )
+                result = self.policy.infer(obs, previous=previous, delay=delay, execute=execute)
                 infer_ms = (time.perf_counter() - infer_start) * 1e3
         except (WireError, ValueError, TypeError, KeyError, FloatingPointError) as exc:
             self.errors += 1
@@ -92,6 +87,25 @@ class PlannerServer:
                 "server_timing": {"infer_ms": infer_ms, "total_ms": total_ms},
             }
         )
+
+    def _schedule(self, request: dict) -> tuple[int, int, np.ndarray | None]:
+        """The request's delay and execution horizon (integers within the planner's chunk) and its
+        `previous` chunk (finite, (n, 8)); WireError naming the first problem otherwise."""
+        h = self.policy.cfg.horizon
+        delay, execute = request.get("delay", 0), request.get("execute", 1)
+        for name, value, low in (("delay", delay, 0), ("execute", execute, 1)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= h:
+                raise WireError(
+                    f"{name} must be an integer in {low}..{h} (the planner's chunk), not {value!r}"
+                )
+        previous = request.get("previous")
+        if previous is not None:
+            previous = np.asarray(previous, np.float32)
+            if previous.ndim != 2 or previous.shape[1] != 8:
+                raise WireError(f"previous must be an (n, 8) chunk, not of shape {previous.shape}")
+            if not np.all(np.isfinite(previous)):
+                raise WireError("previous has non-finite actions (the client's plan, not the checkpoint)")
+        return int(delay), int(execute), previous
 
     def serve_forever(self) -> None:
         self._server.serve_forever()
