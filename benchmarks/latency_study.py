@@ -252,6 +252,11 @@ def main() -> None:
     print((RESULTS / "report.md").read_text())
 
 
+def _head(first: str, columns: list[str]) -> list[str]:
+    """A Markdown table's header and rule."""
+    return [f"| {first} | " + " | ".join(columns) + " |", "|---" * (len(columns) + 1) + "|"]
+
+
 def _pct(c: dict) -> str:
     lo, hi = c["wilson_95"]
     return f"{100 * c['success']:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]"
@@ -270,8 +275,7 @@ def report(r: dict) -> str:
         "",
         "## Success against inference delay d",
         "",
-        "| method | " + " | ".join(f"d = {d}" for d in DELAYS) + " |",
-        "|---" * (len(DELAYS) + 1) + "|",
+        *_head("method", [f"d = {d}" for d in DELAYS]),
     ]
     for row, cells in r["sweep"].items():
         lines.append(f"| {row} | " + " | ".join(_pct(cells[str(d)]) for d in DELAYS) + " |")
@@ -279,8 +283,7 @@ def report(r: dict) -> str:
         "",
         "First stage reached (%):",
         "",
-        "| method | " + " | ".join(f"d = {d}" for d in DELAYS) + " |",
-        "|---" * (len(DELAYS) + 1) + "|",
+        *_head("method", [f"d = {d}" for d in DELAYS]),
     ]
     for row, cells in r["sweep"].items():
         lines.append(
@@ -290,8 +293,7 @@ def report(r: dict) -> str:
         "",
         "## Paired differences (same task and seed), points, 95% interval",
         "",
-        "| difference | " + " | ".join(f"d = {d}" for d in DELAYS) + " |",
-        "|---" * (len(DELAYS) + 1) + "|",
+        *_head("difference", [f"d = {d}" for d in DELAYS]),
     ]
     for name, cells in r["paired"].items():
         lines.append(
@@ -307,8 +309,7 @@ def report(r: dict) -> str:
         lines += [
             f"**{row}**",
             "",
-            "| K | " + " | ".join(f"d = {d}" for d in DELAYS) + " |",
-            "|---" * (len(DELAYS) + 1) + "|",
+            *_head("K", [f"d = {d}" for d in DELAYS]),
         ]
         for k, cells in by_k.items():
             label = "max(d, 1)" if k == "auto" else k
@@ -321,7 +322,7 @@ def report(r: dict) -> str:
     lines += ["## Per task (success %)", ""]
     tasks = r["protocol"]["tasks"]
     for d in ("0", "2", "4"):
-        lines += [f"d = {d}", "", "| method | " + " | ".join(tasks) + " |", "|---" * (len(tasks) + 1) + "|"]
+        lines += [f"d = {d}", "", *_head("method", tasks)]
         for row, by_d in r["per_task"].items():
             lines.append(
                 f"| {row} | " + " | ".join(f"{100 * by_d[d][t]['success']:.0f}" for t in tasks) + " |"
@@ -331,8 +332,7 @@ def report(r: dict) -> str:
     lines += [
         "## Object speed (d = 4, K = 4)",
         "",
-        "| method | " + " | ".join(f"x{s}" for s in speeds) + " |",
-        "|---" * (len(speeds) + 1) + "|",
+        *_head("method", [f"x{s}" for s in speeds]),
     ]
     for row, cells in r["speed"].items():
         lines.append(f"| {row} | " + " | ".join(_pct(cells[s]) for s in speeds) + " |")

@@ -35,6 +35,18 @@ def state_vector(qtarget: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
     return np.concatenate([qtarget, gripper_cmd], axis=-1).astype(np.float32)
 
 
+def episode_entry(ep, start: int) -> dict:
+    """The episode table's row of an episode whose frames begin at row `start`."""
+    return {
+        "start": start,
+        "length": len(ep),
+        "task": ep.task,
+        "instruction": ep.instruction,
+        "seed": ep.meta["seed"],
+        "file": str(ep.path),
+    }
+
+
 def cache_key(
     data: tuple[Path, ...], cameras: tuple[str, ...], include_failed: bool, max_speed: float
 ) -> str:
@@ -105,16 +117,7 @@ def build_cache(
             arrays["step"][row : row + t] = np.arange(t)
             if ep.task not in tasks:
                 tasks.append(ep.task)
-            episodes.append(
-                {
-                    "start": row,
-                    "length": t,
-                    "task": ep.task,
-                    "instruction": ep.instruction,
-                    "seed": ep.meta["seed"],
-                    "file": str(ep.path),
-                }
-            )
+            episodes.append(episode_entry(ep, row))
             row += t
     for a in arrays.values():
         a.flush()
@@ -215,16 +218,7 @@ class PlannerData:
                 columns["step"].append(np.arange(t, dtype=np.int32))
                 if ep.task not in tasks:
                     tasks.append(ep.task)
-                episodes.append(
-                    {
-                        "start": row,
-                        "length": t,
-                        "task": ep.task,
-                        "instruction": ep.instruction,
-                        "seed": ep.meta["seed"],
-                        "file": str(ep.path),
-                    }
-                )
+                episodes.append(episode_entry(ep, row))
                 row += t
         if not episodes:
             raise ValueError("no successful episodes in " + ", ".join(map(str, data)))

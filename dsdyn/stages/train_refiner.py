@@ -57,11 +57,14 @@ class ScratchAgent:
 
 
 # --- the offline half ----------------------------------------------------------------------------
-def demo_observation(ep: Episode, t: int) -> dict:
-    """Step t of a recorded episode as the runtime's observation."""
+def demo_observation(ep: Episode, t: int, context: np.ndarray | None = None) -> dict:
+    """Step t of a recorded episode as the runtime's observation; `context` is the episode's
+    `Task.context` (computed here when not given: pass it when stepping through a whole episode)."""
+    if context is None:
+        context = make_task(ep.task).context(ep.meta["params"])
     obs = {c: ep.images[c][t] for c in ep.images}
     obs.update({k: v[t] for k, v in ep.state.items()}, instruction=ep.instruction)
-    obs.update(privileged=ep.privileged[t], context=make_task(ep.task).context(ep.meta["params"]))
+    obs.update(privileged=ep.privileged[t], context=context)
     return obs
 
 
@@ -93,8 +96,9 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
         if agent is not None:
             agent.reset(ep.meta["seed"])
         prev_u = np.zeros(8, np.float32)
+        context = make_task(ep.task).context(ep.meta["params"])
         for t in range(len(ep)):
-            obs = demo_observation(ep, t)
+            obs = demo_observation(ep, t, context)
             images, state = refiner_inputs(obs, model.cfg)
             if agent is None:
                 planned = np.zeros(8, np.float32)
