@@ -16,6 +16,7 @@ from dsdyn.io.checkpoints import load_planner
 from dsdyn.io.episodes import read_episode
 from dsdyn.models.planner import PlannerConfig
 from dsdyn.models.policy import PlannerPolicy
+from dsdyn.runtime.methods import METHODS
 from dsdyn.runtime.planners import AsyncPlanner, RemotePlanner, Request
 from dsdyn.runtime.realtime import DualStreamController
 from dsdyn.runtime.robot import dynbench_limits, safe_action
@@ -185,7 +186,7 @@ def test_a_stalled_planner_makes_the_arm_hold(policy):
     cfg = policy.cfg
     planner = StallingPlanner(cfg)
     robot = FakeRobot(cfg.image_size)
-    controller = DualStreamController(robot, planner, horizon=3)
+    controller = DualStreamController(robot, planner, METHODS["dsdyn-no-refiner"], horizon=3)
     controller.recent_latency.append(1.0)  # a fast planner: d = 1
     try:
         controller.tick()  # step 0: nothing planned yet; the request goes out
@@ -225,6 +226,7 @@ def test_deploy_runs_in_real_time_and_records_an_episode(debug_planner, tmp_path
     # (The loop's rate is a benchmark figure, benchmarks/deploy_loop.py, not something to time here.)
     assert summary["steps"] >= 10 and summary["chunks"] >= 2 and summary["planner_errors"] == 0
     assert summary["steps"] == summary["sim_steps"] - summary["late_sim_steps"]
+    assert summary["method"] == "dsdyn-no-refiner" and summary["scheme"] == "future"  # what ran, named
     assert json.loads((tmp_path / "summary.json").read_text())["steps"] == summary["steps"]
     ep = read_episode(tmp_path / "run.mcap")
     assert (
@@ -276,6 +278,7 @@ def test_ctrl_c_ends_a_deploy_run_cleanly_with_a_whole_recording(debug_planner, 
         stop_on_done=False,
         record=tmp_path / "run.mcap",
     )
+    before = signal.getsignal(signal.SIGINT)  # default_int_handler, or SIG_IGN under nohup
     timer = threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT))
     timer.start()
     summary = deploy.run(cfg)
@@ -283,4 +286,4 @@ def test_ctrl_c_ends_a_deploy_run_cleanly_with_a_whole_recording(debug_planner, 
     assert summary["interrupted"] and summary["steps"] < 30 * 30
     ep = read_episode(tmp_path / "run.mcap")
     assert len(ep) == summary["steps"] and ep.summary["ended_by"] == "interrupted"
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back
+    assert signal.getsignal(signal.SIGINT) is before  # the caller's handler is put back

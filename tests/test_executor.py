@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
 from dsdyn.flow import FlowSpec, make_flow
 from dsdyn.io import read_episode
@@ -10,6 +11,7 @@ from dsdyn.runtime.executor import ChunkExecutor, Schedule
 from dsdyn.runtime.live_flow import LiveFlow
 
 H = 8
+MID = (S.JOINT_LOWER + S.JOINT_UPPER) / 2
 HOLD = np.full(8, -1.0, np.float32)
 
 
@@ -131,3 +133,111 @@ def test_rtc_runs_every_action_at_its_planned_step_and_hands_over_the_plan():
     ]
     # At step 4 the rest of chunk 0 (its actions 4..7) is the plan the new chunk inpaints toward.
     assert pending[1] == (4, [0.0, 0.0, 0.0, 0.0])
+
+
+# --- eval and deploy run one scheduling core -------------------------------------------------------
+class _MarkerPolicy:
+    """A deterministic stand-in for `PlannerPolicy`: each action records the observation's step, its
+    index in the chunk, how much it was handed to inpaint toward and the (rolled-forward) state."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.generator = __import__("torch").Generator()
+
+    def infer(self, obs, previous=None, delay=0, execute=1):
+        h = self.cfg.horizon
+        chunk = np.zeros((h, 8), np.float32)
+        chunk[:, 0] = 1e-3 * obs["step"]
+        chunk[:, 1] = 1e-3 * np.arange(h)
+        chunk[:, 2] = 1e-3 * (0 if previous is None else len(previous))
+        chunk[:, 3] = 0.1 * (obs["qtarget"][0] - MID[0])  # what roll-forward made of the state
+        chunk[:, 7] = obs["step"] % 2
+        if previous is not None and len(previous):
+            chunk[: min(delay, len(previous))] = previous[:delay]
+        return {"actions": chunk}
+
+
+class _IntegratingRobot:
+    """Integrates the commanded state as DynBenchEnv does; the observation carries the step."""
+
+    def __init__(self):
+        self.qtarget, self.gripper, self.step = MID.astype(np.float32), 1.0, 0
+
+    def start(self):
+        pass
+
+    def observe(self):
+        return {
+            "step": self.step,
+            "front": np.zeros((8, 8, 3), np.uint8),
+            "qtarget": self.qtarget.copy(),
+            "gripper_cmd": np.array([self.gripper], np.float32),
+            "instruction": "x",
+        }
+
+    def act(self, action):
+        self.qtarget = self.qtarget + action[:7]
+        self.gripper = float(action[7] > 0.5)
+        self.step += 1
+
+    def limits(self):
+        from dsdyn.runtime.robot import dynbench_limits
+
+        return dynbench_limits()
+
+
+class _ClockedPlanner:
+    """The slow stream on a simulated clock: the reply to a request made at step t is there at step
+    t + d, and says it took the latency that makes the controller measure d."""
+
+    def __init__(self, policy, controller_step, latency_ms):
+        self.policy, self.cfg, self.now, self.latency_ms = policy, policy.cfg, controller_step, latency_ms
+        self.busy, self.request = False, None
+
+    def submit(self, request):
+        self.busy, self.request = True, request
+        return True
+
+    def poll(self):
+        from dsdyn.runtime.planners import Reply
+
+        r = self.request
+        if r is None or self.now() < r.step + r.delay:
+            return None
+        self.busy, self.request = False, None
+        actions = self.policy.infer(r.obs, previous=r.previous, delay=r.delay, execute=r.execute)["actions"]
+        return Reply(r, actions, latency_ms=self.latency_ms)
+
+
+@pytest.mark.parametrize("method", ["pi05", "naive", "dynamicvla", "rtc", "vlash"])
+@pytest.mark.parametrize("delay", [1, 3])
+def test_eval_and_deploy_send_the_same_actions(method, delay):
+    from dsdyn.models.planner import PlannerConfig
+    from dsdyn.runtime.agent import PlannerAgent
+    from dsdyn.runtime.methods import METHODS
+    from dsdyn.runtime.realtime import DualStreamController
+
+    cfg = PlannerConfig(variant="base", cameras=("front",), image_size=8, horizon=8)
+    horizon, steps = 3, 20
+
+    agent = PlannerAgent(METHODS[method], _MarkerPolicy(cfg), delay, horizon)
+    agent.reset(0)
+    robot, evaluated = _IntegratingRobot(), []
+    for t in range(steps):
+        obs = robot.observe()
+        evaluated.append(agent.act(t, obs, float(obs["gripper_cmd"][0])))
+        robot.act(evaluated[-1])
+
+    robot = _IntegratingRobot()
+    period_ms = 1e3 / S.CONTROL_HZ
+    latency = (delay - 0.5) * period_ms / 1.2  # p90 x (1 + margin 0.2), rounded up: d steps
+    controller = None
+    planner = _ClockedPlanner(_MarkerPolicy(cfg), lambda: controller.step, latency)
+    controller = DualStreamController(robot, planner, METHODS[method], horizon=horizon)
+    controller.recent_latency.append(latency)
+    deployed = [controller.tick()[1] for _ in range(steps)]
+
+    assert controller.delay == delay
+    np.testing.assert_allclose(np.array(deployed), np.array(evaluated), atol=1e-6)
+    marks = [round(float(a[0]) * 1e3) for a in evaluated]
+    assert len(set(marks)) > 2  # several chunks ran, not one repeated hold

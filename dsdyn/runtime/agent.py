@@ -3,20 +3,17 @@ the refiner's residual on every step."""
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 
 from dsdyn.dynbench.spec import clip_action
-from dsdyn.flow.backends import FlowSpec
 from dsdyn.flow.encode import polar_rgb_uint8
 from dsdyn.flow.perturb import Perturbation
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.runtime.executor import ChunkExecutor, Schedule
-from dsdyn.runtime.live_flow import LiveFlow
+from dsdyn.runtime.live_flow import PlannerInputs
 from dsdyn.runtime.methods import Method
-from dsdyn.runtime.rollout import roll_forward
 
 Refiner = Callable[[dict, np.ndarray], np.ndarray]
 """refiner(observation, planned action (8,)) -> residual (8,) in env units."""
@@ -34,43 +31,28 @@ class PlannerAgent:
         perturbation: Perturbation | None = None,
         refiner: Refiner | None = None,
     ):
-        cfg = policy.cfg
         self.method, self.policy, self.delay, self.horizon = method, policy, delay, horizon
         self.perturbation, self.refiner = perturbation, refiner
-        self.spec = FlowSpec(cfg.flow_method, cfg.flow_quality, cfg.flow_stride, cfg.flow_max_speed)
-        self.flow = LiveFlow(self.spec, cfg.cameras)
+        self.inputs = PlannerInputs(policy.cfg)
         self.executor = ChunkExecutor(self._plan, Schedule(method.scheme, delay, horizon))
-        self.frames = {c: deque(maxlen=cfg.flow_stride + 1) for c in cfg.cameras}
         self.last_obs: dict = {}
         self.last_planned = np.zeros(8, np.float32)
         self.last_residual = np.zeros(8, np.float32)
 
     def reset(self, seed: int) -> None:
         self.policy.generator.manual_seed(seed)  # the same noise whichever worker runs the episode
-        self.flow.reset()
+        self.inputs.reset()
         self.executor.reset()
-        for frames in self.frames.values():
-            frames.clear()
 
     def _plan(self, obs: dict, pending: np.ndarray) -> np.ndarray:
-        if self.method.rollout:
-            q, gripper = roll_forward(obs["qtarget"], float(obs["gripper_cmd"][0]), pending)
-            obs = dict(obs, qtarget=q.astype(np.float32), gripper_cmd=np.array([gripper], np.float32))
-        if self.method.scheme == "rtc":
-            return self.policy.infer(obs, previous=pending, delay=self.delay, execute=self.horizon)["actions"]
-        return self.policy.infer(obs)["actions"]
+        call = planner_call(self.method, obs, pending, self.delay, self.horizon)
+        return self.policy.infer(**call)["actions"]
 
     def act(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:
-        cams = self.policy.cfg.cameras
         if self.perturbation is not None:
+            cams = self.policy.cfg.cameras
             obs = dict(obs, **{c: self.perturbation.apply(obs[c], step) for c in cams})
-        # Only what this planner's motion stream reads: flow costs ~0.4 ms per camera and step.
-        if self.policy.cfg.uses_flow:
-            obs = dict(obs, flow=self.flow.update(obs))
-        if self.policy.cfg.uses_past_frame:
-            for c in cams:
-                self.frames[c].append(obs[c])
-            obs = dict(obs, past={c: self.frames[c][0] for c in cams})
+        obs = self.inputs.observe(obs)
         self.last_obs = obs
         hold = np.r_[np.zeros(7), gripper_cmd].astype(np.float32)
         planned = self.executor.act(step, obs, hold)
@@ -82,7 +64,21 @@ class PlannerAgent:
 
     def flow_images(self) -> dict[str, np.ndarray]:
         """Polar images of the latest flow (for recordings)."""
-        return {c: polar_rgb_uint8(f, self.spec.max_speed) for c, f in self.last_obs.get("flow", {}).items()}
+        speed = self.policy.cfg.flow_max_speed
+        return {c: polar_rgb_uint8(f, speed) for c, f in self.last_obs.get("flow", {}).items()}
+
+
+def planner_call(method: Method, obs: dict, pending: np.ndarray, delay: int, execute: int) -> dict:
+    """A method's arguments to `PlannerPolicy.infer` (obs, previous, delay, execute), given what its
+    scheme hands it (`ChunkQueue.pending`): the state rolled forward through the pending actions
+    (future-state awareness), or the current plan to inpaint toward (RTC). Eval's agent calls the
+    policy with them; deploy sends the same request to its planner thread or server."""
+    return {
+        "obs": PlannerInputs.for_planner(obs, pending if method.rollout else None),
+        "previous": pending if method.scheme == "rtc" else None,
+        "delay": delay,
+        "execute": execute,
+    }
 
 
 def residual_shares(residuals: list[np.ndarray], bound: np.ndarray) -> dict[str, float]:

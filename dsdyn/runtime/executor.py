@@ -21,7 +21,6 @@ Nothing here knows which model is behind `policy(obs, pending) -> (H, 8) chunk`.
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -60,6 +59,95 @@ class Schedule:
             raise DsdynError(f"a delay of {self.delay} steps needs a horizon of at least that many actions")
 
 
+class ChunkQueue:
+    """The scheduling core that eval and deploy share: planned actions keyed by the control step they
+    are meant for, and a scheme's three rules - when inference starts (`due`), what the policy is
+    handed (`pending`) and how an arriving chunk enters the buffer (`arrive`). It has no clock: the
+    caller says which step it is and what the delay is (fixed and simulated in eval, measured in
+    deploy), so the same arrival times give the same actions wherever it runs.
+
+    A chunk computed from the observation at step t, for a delay of d steps, is laid out from step
+    t + d (sync, naive, future: its first action is the first to run) or from step t (streaming, rtc:
+    the actions planned for the steps that passed while it computed are dropped, or for rtc were
+    frozen to the old plan). It replaces what was buffered from where it starts writing; actions
+    meant for steps already past when it arrives (a late reply) are dropped and counted.
+    """
+
+    def __init__(self, scheme: str, horizon: int):
+        lookup(SCHEMES, scheme, "execution scheme")
+        self.scheme, self.horizon = scheme, horizon
+        self.reset()
+
+    def reset(self) -> None:
+        self.actions: dict[int, np.ndarray] = {}
+        """What runs, by control step."""
+        self.plan: dict[int, np.ndarray] = {}
+        """Every action of the latest chunk by the step it was planned for (what RTC inpaints toward)."""
+
+    def remaining(self, step: int) -> int:
+        return sum(1 for s in self.actions if s >= step)
+
+    def due(self, step: int, delay: int) -> bool:
+        """Whether inference should start at `step` (the caller has none in flight)."""
+        if self.scheme == "streaming":
+            return True
+        left = self.remaining(step)
+        return left == 0 if self.scheme == "sync" else left <= delay
+
+    def pending(self, step: int, delay: int) -> np.ndarray:
+        """What the policy is handed with an observation at `step` (see `Policy`)."""
+        if self.scheme == "future":
+            return self._run(self.actions, step, stop=step + delay)
+        if self.scheme == "rtc":
+            return self._run(self.plan, step)
+        return np.zeros((0, 8), np.float32)
+
+    @staticmethod
+    def _run(actions: dict[int, np.ndarray], step: int, stop: int | None = None) -> np.ndarray:
+        """The consecutive actions from `step` (up to `stop`), (n, 8)."""
+        out = []
+        while step in actions and (stop is None or step < stop):
+            out.append(actions[step])
+            step += 1
+        return np.array(out, np.float32).reshape(-1, 8)
+
+    def arrive(self, chunk: np.ndarray, obs_step: int, delay: int, step: int) -> int:
+        """Enter `chunk`, computed from the observation at `obs_step` for a delay of `delay` steps, at
+        control step `step`; returns how many of its actions came too late to run."""
+        first = obs_step + (delay if self.scheme in ("sync", "naive", "future") else 0)
+        if self.scheme == "streaming":
+            lo, hi = 0, len(chunk)
+        elif self.scheme == "rtc":
+            lo, hi = delay, delay + self.horizon
+        else:  # at least `delay` actions, so the queue lasts until the next chunk can arrive
+            lo, hi = 0, max(self.horizon, delay)
+        self.plan = {first + i: a for i, a in enumerate(chunk)}
+        self.actions = {s: a for s, a in self.actions.items() if step <= s < first + lo}
+        late = 0
+        for i in range(lo, min(hi, len(chunk))):
+            if first + i < step:
+                late += 1
+            else:
+                self.actions[first + i] = chunk[i]
+        return late
+
+    def take(self, step: int) -> np.ndarray | None:
+        """The action planned for `step`, if any (anything meant for an earlier step is dropped)."""
+        for s in [s for s in self.actions if s < step]:
+            del self.actions[s]
+        return self.actions.pop(step, None)
+
+
+def check_chunk(chunk: np.ndarray, horizon: int, step: int) -> np.ndarray:
+    """`chunk` as float32 (H, 8), or DsdynError saying what is wrong with what the policy returned."""
+    chunk = np.asarray(chunk, np.float32)
+    if chunk.ndim != 2 or chunk.shape[1] != 8 or len(chunk) < horizon:
+        raise DsdynError(f"policy returned a chunk of shape {chunk.shape}; need (>= {horizon}, 8)")
+    if not np.all(np.isfinite(chunk)):
+        raise DsdynError(f"policy returned non-finite actions at step {step}")
+    return chunk
+
+
 @dataclass
 class _InFlight:
     obs_step: int
@@ -68,16 +156,16 @@ class _InFlight:
 
 
 class ChunkExecutor:
-    """Feeds one action per control step from chunks a policy computes under simulated latency."""
+    """Feeds one action per control step from chunks a policy computes under simulated latency: the
+    `ChunkQueue` with a chunk arriving exactly `delay` steps after its observation."""
 
     def __init__(self, policy: Policy, schedule: Schedule):
         self.policy, self.schedule = policy, schedule
+        self.queue = ChunkQueue(schedule.scheme, schedule.horizon)
         self.reset()
 
     def reset(self) -> None:
-        self.queue: deque[np.ndarray] = deque()
-        self.tail = np.zeros((0, 8), np.float32)
-        """The current chunk's actions after those queued (with the queue, what RTC inpaints toward)."""
+        self.queue.reset()
         self.in_flight: _InFlight | None = None
         self.holds = 0
         """Steps on which no planned action was available and the arm held its targets."""
@@ -85,55 +173,28 @@ class ChunkExecutor:
         self.last_chunk: np.ndarray | None = None
 
     def _start(self, step: int, obs: dict) -> None:
-        d, scheme = self.schedule.delay, self.schedule.scheme
-        queued = np.array(list(self.queue), np.float32).reshape(-1, 8)
-        if scheme == "future":
-            pending = queued[:d]
-        elif scheme == "rtc":
-            pending = np.concatenate([queued, self.tail])
-        else:
-            pending = np.zeros((0, 8), np.float32)
-        chunk = np.asarray(self.policy(obs, pending), np.float32)
-        if chunk.ndim != 2 or chunk.shape[1] != 8 or len(chunk) < self.schedule.horizon:
-            raise DsdynError(
-                f"policy returned a chunk of shape {chunk.shape}; need (>= {self.schedule.horizon}, 8)"
-            )
-        if not np.all(np.isfinite(chunk)):
-            raise DsdynError(f"policy returned non-finite actions at step {step}")
+        d = self.schedule.delay
+        chunk = check_chunk(self.policy(obs, self.queue.pending(step, d)), self.schedule.horizon, step)
         self.in_flight = _InFlight(step, step + d, chunk)
         self.chunks += 1
 
-    def _arrive(self) -> None:
-        s, chunk = self.schedule, self.in_flight.chunk
-        if s.scheme == "streaming":
-            self.queue, self.tail = deque(chunk[s.delay :]), chunk[len(chunk) :]
-        elif s.scheme == "rtc":  # its first `delay` actions ran from the old plan while it was computed
-            self.queue, self.tail = deque(chunk[s.delay : s.delay + s.horizon]), chunk[s.delay + s.horizon :]
-        else:
-            self.queue, self.tail = deque(chunk[: s.horizon]), chunk[s.horizon :]
-        self.last_chunk = chunk
+    def _arrive(self, step: int) -> None:
+        flight = self.in_flight
+        self.queue.arrive(flight.chunk, flight.obs_step, self.schedule.delay, step)
+        self.last_chunk = flight.chunk
         self.in_flight = None
 
     def act(self, step: int, obs: dict, hold: np.ndarray) -> np.ndarray:
         """The action for control step `step`, given the observation at that step; `hold` (8) is what
         the arm does when no planned action is available (zero deltas, the last gripper command)."""
-        s = self.schedule
         if self.in_flight is not None and step >= self.in_flight.ready_step:
-            self._arrive()
-        if self.in_flight is None:
-            idle = not self.queue
-            if (
-                s.scheme == "streaming"
-                or (s.scheme == "sync" and idle)
-                or (s.scheme in ("naive", "future", "rtc") and len(self.queue) <= s.delay)
-            ):
-                self._start(step, obs)
-                if self.in_flight.ready_step <= step:  # no latency: usable at once
-                    self._arrive()
-        if s.scheme == "sync" and self.in_flight is not None:
+            self._arrive(step)
+        if self.in_flight is None and self.queue.due(step, self.schedule.delay):
+            self._start(step, obs)
+            if self.in_flight.ready_step <= step:  # no latency: usable at once
+                self._arrive(step)
+        action = self.queue.take(step)
+        if action is None:
             self.holds += 1
             return hold
-        if not self.queue:
-            self.holds += 1
-            return hold
-        return self.queue.popleft()
+        return action

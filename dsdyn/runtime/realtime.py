@@ -1,13 +1,13 @@
 """The dual-stream runtime in wall-clock time: a fast loop at the control rate, a planner on its own.
 
-Every period the fast loop takes the newest observation, updates the live optical flow, takes the
-planned action buffered for this control step (holding the arm if there is none), adds the refiner's
-residual, clips the result to the robot's limits and sends it. Planned actions are keyed by the
-absolute control step they are meant for. Inference is triggered when no more than d planned steps
-remain, where d is the measured planner latency in control periods (rounded up, with a margin); the
-planner gets the commanded state rolled forward through those d actions, and its chunk is written
-for steps t + d, t + d + 1, ... A chunk that arrives later than planned loses its stale first
-actions; one that never arrives leaves the arm holding when the buffer runs out (an underrun).
+Every period the fast loop takes the newest observation, updates the planner's motion input, takes
+the planned action buffered for this control step (holding the arm if there is none), adds the
+refiner's residual, clips the result to the robot's limits and sends it. The buffer and the method's
+execution scheme are eval's (`dsdyn.runtime.executor.ChunkQueue`: when inference starts, what the
+planner is handed, how its chunk enters the buffer), with the delay d measured instead of simulated:
+the planner latency in control periods (p90 of the recent replies, rounded up, with a margin). A
+chunk that arrives later than planned loses its stale first actions; one that never arrives leaves
+the arm holding when the buffer runs out (an underrun; for the sync scheme, its thinking time).
 """
 
 from __future__ import annotations
@@ -22,11 +22,12 @@ from typing import Any
 import numpy as np
 
 from dsdyn.dynbench.spec import CONTROL_HZ
-from dsdyn.flow.backends import FlowSpec
-from dsdyn.runtime.live_flow import LiveFlow
+from dsdyn.runtime.agent import planner_call
+from dsdyn.runtime.executor import ChunkQueue
+from dsdyn.runtime.live_flow import PlannerInputs
+from dsdyn.runtime.methods import Method
 from dsdyn.runtime.planners import AsyncPlanner, Reply, Request
 from dsdyn.runtime.robot import Robot, safe_action
-from dsdyn.runtime.rollout import roll_forward
 
 Refiner = Callable[[dict, np.ndarray], np.ndarray]
 
@@ -80,23 +81,20 @@ class DualStreamController:
         self,
         robot: Robot,
         planner: AsyncPlanner,
+        method: Method,
         refiner: Refiner | None = None,
         hz: float = CONTROL_HZ,
         horizon: int = 5,
-        rollout: bool = True,
         margin: float = 0.2,
     ):
         cfg = planner.cfg
-        self.robot, self.planner, self.refiner = robot, planner, refiner
-        self.hz, self.period, self.rollout, self.margin = hz, 1.0 / hz, rollout, margin
+        self.robot, self.planner, self.method, self.refiner = robot, planner, method, refiner
+        self.hz, self.period, self.margin = hz, 1.0 / hz, margin
         self.horizon = min(horizon, cfg.horizon)
-        self.flow = LiveFlow(
-            FlowSpec(cfg.flow_method, cfg.flow_quality, cfg.flow_stride, cfg.flow_max_speed), cfg.cameras
-        )
-        self.frames = {c: deque(maxlen=cfg.flow_stride + 1) for c in cfg.cameras}
+        self.inputs = PlannerInputs(cfg)
+        self.queue = ChunkQueue(method.scheme, self.horizon)
         self.cfg = cfg
         self.limits = robot.limits()
-        self.buffer: dict[int, np.ndarray] = {}
         self.stats = LoopStats()
         self.recent_latency: deque[float] = deque(maxlen=10)
         self.step = 0
@@ -112,21 +110,12 @@ class DualStreamController:
         latency = float(np.percentile(self.recent_latency, 90)) * (1 + self.margin)
         return int(min(self.cfg.horizon - 1, max(1, math.ceil(latency / (self.period * 1e3)))))
 
-    def _planner_obs(self, obs: dict, delay: int) -> dict:
-        cfg = self.cfg
-        out = {c: obs[c] for c in cfg.cameras}
-        q, gripper = obs["qtarget"], float(obs["gripper_cmd"][0])
-        if self.rollout:
-            pending = [self.buffer[s] for s in range(self.step, self.step + delay) if s in self.buffer]
-            if pending:
-                q, gripper = roll_forward(q, gripper, np.array(pending))
-        out.update(qtarget=np.asarray(q, np.float32), gripper_cmd=np.array([gripper], np.float32))
-        out["instruction"] = obs["instruction"]
-        if cfg.uses_flow:
-            out["flow"] = obs["flow"]
-        if cfg.uses_past_frame:
-            out["past"] = obs["past"]
-        return out
+    def _request(self, obs: dict, delay: int) -> Request:
+        """The scheme's request for a chunk from `obs` at this step (eval's `planner_call`). RTC's
+        execution horizon is kept within the chunk beyond the frozen delay."""
+        execute = max(1, min(self.horizon, self.cfg.horizon - delay))
+        call = planner_call(self.method, obs, self.queue.pending(self.step, delay), delay, execute)
+        return Request(self.step, **call)
 
     def _receive(self, reply: Reply) -> None:
         self.stats.latencies_ms.append(reply.latency_ms)
@@ -136,42 +125,25 @@ class DualStreamController:
         if reply.actions is None:
             self.stats.planner_errors += 1
             return
-        start = reply.request.step + reply.request.delay
-        for i, action in enumerate(reply.actions[: max(self.horizon, reply.request.delay)]):
-            if start + i < self.step:
-                self.stats.stale_dropped += 1
-            else:
-                self.buffer[start + i] = action
+        request = reply.request
+        self.stats.stale_dropped += self.queue.arrive(reply.actions, request.step, request.delay, self.step)
         self.stats.chunks += 1
 
     def _maybe_request(self, obs: dict) -> None:
         if self.planner.busy:
             return
         delay = self.delay
-        remaining = sum(1 for s in self.buffer if s >= self.step)
-        if remaining <= delay:
-            self.planner.submit(Request(self.step, delay, self._planner_obs(obs, delay)))
+        if self.queue.due(self.step, delay):
+            self.planner.submit(self._request(obs, delay))
 
     # --- the fast loop ----------------------------------------------------------------------
-    def _observe(self) -> dict:
-        obs = self.robot.observe()
-        if self.cfg.uses_flow:
-            obs = dict(obs, flow=self.flow.update(obs))
-        if self.cfg.uses_past_frame:
-            for c in self.cfg.cameras:
-                self.frames[c].append(obs[c])
-            obs = dict(obs, past={c: self.frames[c][0] for c in self.cfg.cameras})
-        return obs
-
     def tick(self) -> tuple[dict, np.ndarray]:
         """One control period's work: observe, plan bookkeeping, act. Returns (obs, action sent)."""
-        obs = self._observe()
+        obs = self.inputs.observe(self.robot.observe())
         while (reply := self.planner.poll()) is not None:
             self._receive(reply)
         self._maybe_request(obs)
-        for s in [s for s in self.buffer if s < self.step]:  # never send an action past its step
-            del self.buffer[s]
-        planned = self.buffer.pop(self.step, None)
+        planned = self.queue.take(self.step)  # never an action past its step
         hold = np.r_[np.zeros(7), obs["gripper_cmd"]].astype(np.float32)
         if planned is None:
             planned = hold
@@ -195,12 +167,11 @@ class DualStreamController:
     def warm_up(self, timeout_s: float = 30.0) -> None:
         """One request answered before the clock starts: first-call costs out of the loop, and a first
         latency measurement for the trigger."""
-        obs = self._observe()
-        self.planner.submit(Request(0, 1, self._planner_obs(obs, 1)))
+        self.planner.submit(self._request(self.inputs.observe(self.robot.observe()), 1))
         reply = self.planner.wait(timeout_s)
         if reply is not None and reply.actions is not None:
             self.recent_latency.append(reply.latency_ms)
-        self.flow.reset()
+        self.inputs.reset()
 
     def run(
         self,
@@ -232,4 +203,9 @@ class DualStreamController:
                 last = now
         except KeyboardInterrupt:
             interrupted = True
-        return {**self.stats.summary(self.hz), "interrupted": interrupted, "delay_steps_final": self.delay}
+        return {
+            **self.stats.summary(self.hz),
+            "scheme": self.method.scheme,
+            "interrupted": interrupted,
+            "delay_steps_final": self.delay,
+        }

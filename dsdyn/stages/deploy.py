@@ -68,7 +68,7 @@ def run(cfg: DeployConfig) -> dict[str, Any]:
         planner.close()
         raise DsdynError(f"method {cfg.method} runs a {method.variant} planner, not {planner.cfg.variant}")
     robot = SimRobot(task, seed=cfg.seed, image_size=planner.cfg.image_size, hz=cfg.hz)
-    controller = DualStreamController(robot, planner, refiner, cfg.hz, cfg.horizon, rollout=method.rollout)
+    controller = DualStreamController(robot, planner, method, refiner, cfg.hz, cfg.horizon)
     writer = _episode_writer(cfg, robot) if cfg.record else None
     rerun = RerunRecorder(cfg.record_rerun, "dsdyn-deploy") if cfg.record_rerun else None
 
@@ -111,6 +111,7 @@ def run(cfg: DeployConfig) -> dict[str, Any]:
         robot.close()
     summary.update(
         task=task,
+        method=cfg.method,
         seed=cfg.seed,
         planner=cfg.planner,
         refiner=str(cfg.refiner) if cfg.refiner else None,

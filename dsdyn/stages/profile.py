@@ -1,8 +1,8 @@
 """profile: the latency of every module of the runtime, as the paper's module table reports it.
 
 A DynBench episode runs for `iters` control steps; on each step the loop does what deploy's fast and
-slow streams do, through the same code (`DynBenchEnv`, `LiveFlow`, `PlannerPolicy.infer`,
-`roll_forward` + `PandaKinematics`, `RefinerPolicy.residual`), timing each part. The planner runs on
+slow streams do, through the same code (`DynBenchEnv`, `PlannerInputs` for the live flow and the roll-forward,
+`PandaKinematics`, `PlannerPolicy.infer`, `RefinerPolicy.residual`), timing each part. The planner runs on
 every step so each module gets `iters` samples; the arm executes the planned chunks so the scene is
 the one a policy sees. Writes profile.json, profile.md and profile.png.
 """
@@ -26,12 +26,11 @@ from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.spec import CONTROL_HZ
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.errors import DsdynError
-from dsdyn.flow.backends import FlowSpec
 from dsdyn.io.artifacts import MANIFEST, begin_output, provenance, sha256_file, write_json_atomic
 from dsdyn.io.checkpoints import load_planner, load_refiner, planner_folder
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
-from dsdyn.runtime.live_flow import LiveFlow
-from dsdyn.runtime.rollout import PandaKinematics, roll_forward
+from dsdyn.runtime.live_flow import PlannerInputs
+from dsdyn.runtime.rollout import PandaKinematics
 
 MODULES = {
     "camera_capture": "render both 64x64 cameras (DynBench's fast profile)",
@@ -133,9 +132,7 @@ def _measure(
 ) -> dict[str, list[float]]:
     pcfg = policy.cfg
     env = DynBenchEnv(task, image_size=pcfg.image_size, cameras=pcfg.cameras)  # none on state
-    flow = LiveFlow(
-        FlowSpec(pcfg.flow_method, pcfg.flow_quality, pcfg.flow_stride, pcfg.flow_max_speed), pcfg.cameras
-    )
+    inputs = PlannerInputs(pcfg)  # the motion stream and roll-forward as eval and deploy prepare them
     kinematics = PandaKinematics()
     samples: dict[str, list[float]] = {}
     episode = 0
@@ -148,14 +145,10 @@ def _measure(
             for cam in env.cameras:
                 env.render_camera(cam)
         with _timer(samples, "optical_flow", rec):
-            flows = flow.update(obs)
+            observed = inputs.observe(obs)
         with _timer(samples, "kinematics_rollout", rec):
-            q, gripper = roll_forward(obs["qtarget"], float(obs["gripper_cmd"][0]), chunk[: cfg.delay])
-            kinematics.tcp(q)
-        planner_obs = dict(
-            obs, qtarget=q.astype(np.float32), gripper_cmd=np.array([gripper], np.float32), flow=flows
-        )
-        planner_obs["past"] = {c: obs[c] for c in pcfg.cameras}
+            planner_obs = PlannerInputs.for_planner(observed, chunk[: cfg.delay])
+            kinematics.tcp(planner_obs["qtarget"])
         result = policy.infer(planner_obs)
         if rec:
             for name, part in INFER_PARTS.items():
@@ -174,7 +167,7 @@ def _measure(
         if terminated or truncated:
             episode += 1
             obs, _ = env.reset(seed=EVAL_SEED_BASE + cfg.seed + episode)
-            flow.reset()
+            inputs.reset()
     env.close()
     return samples
 
