@@ -6,6 +6,10 @@ from pathlib import Path
 
 import typer
 
+from dsdyn.configs.deploy import DeployConfig, ServeConfig
+
+D, S = DeployConfig(), ServeConfig()  # every default comes from the configs
+
 app = typer.Typer(
     help="Run the dual-stream runtime in wall-clock time; serve a planner over websockets.",
     no_args_is_help=True,
@@ -15,23 +19,22 @@ app = typer.Typer(
 
 @app.command("run")
 def run(
-    robot: str = typer.Option("sim", help="Robot implementation (sim: DynBench in wall-clock time)."),
-    task: str = typer.Option("conveyor_pick", help="DynBench task of the simulated robot."),
+    robot: str = typer.Option(D.robot, help="Robot implementation (sim: DynBench in wall-clock time)."),
+    task: str = typer.Option(D.task, help="DynBench task of the simulated robot."),
     planner: str = typer.Option(..., help="Planner checkpoint (in-process) or ws://host:port (a server)."),
     refiner: Path | None = typer.Option(None, help="Refiner checkpoint (from train-refiner)."),
-    method: str = typer.Option("dsdyn", help="Planner handling to follow (dsdyn, dsdyn-no-future, ...)."),
-    duration: float = typer.Option(10.0, help="Seconds to run (ends earlier when the task is done)."),
-    hz: float = typer.Option(30.0, help="Rate of the fast loop."),
-    horizon: int = typer.Option(5, help="Execution horizon K: planned actions used per chunk."),
-    seed: int = typer.Option(1_000_000, help="Episode seed of the simulated robot."),
+    method: str = typer.Option(D.method, help="Planner handling to follow (dsdyn, dsdyn-no-future, ...)."),
+    duration: float = typer.Option(D.duration_s, help="Seconds to run (ends earlier when the task is done)."),
+    hz: float = typer.Option(D.hz, help="Rate of the fast loop."),
+    horizon: int = typer.Option(D.horizon, help="Execution horizon K: planned actions used per chunk."),
+    seed: int = typer.Option(D.seed, help="Episode seed of the simulated robot."),
     record: Path | None = typer.Option(None, help="Record the run as an MCAP episode."),
     record_rerun: Path | None = typer.Option(None, help="Record the run as a Rerun .rrd file."),
     summary: Path | None = typer.Option(None, help="Write the summary as JSON here."),
     keep_going: bool = typer.Option(False, "--keep-going", help="Run the whole duration even after success."),
-    device: str = typer.Option("cpu", help="Device of in-process models."),
+    device: str = typer.Option(D.device, help="Device of in-process models."),
 ) -> None:
     """Drive a robot with the fast loop, the planner asynchronous (local thread or remote server)."""
-    from dsdyn.configs.deploy import DeployConfig
     from dsdyn.stages import deploy as stage
 
     stage.run(
@@ -57,12 +60,11 @@ def run(
 @app.command("serve-planner")
 def serve_planner(
     planner: Path = typer.Option(..., help="Planner checkpoint (train-planner output)."),
-    host: str = typer.Option("127.0.0.1", help="Address to listen on (loopback unless told otherwise)."),
-    port: int = typer.Option(8000, help="Port (0 picks a free one)."),
-    device: str = typer.Option("cpu", help="cpu or cuda."),
+    host: str = typer.Option(S.host, help="Address to listen on (loopback unless told otherwise)."),
+    port: int = typer.Option(S.port, help="Port (0 picks a free one)."),
+    device: str = typer.Option(S.device, help="cpu or cuda."),
 ) -> None:
     """Serve the planner's infer over websockets (msgpack numpy arrays; GET /healthz)."""
-    from dsdyn.configs.deploy import ServeConfig
     from dsdyn.stages import deploy as stage
 
     stage.serve(ServeConfig(planner=planner, host=host, port=port, device=device))

@@ -7,7 +7,10 @@ from pathlib import Path
 
 import typer
 
+from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
+
+D = EvalConfig()  # every default comes from the config
 
 app = typer.Typer(
     help="Evaluate methods on DynBench under simulated latency.", no_args_is_help=True, add_completion=False
@@ -24,22 +27,26 @@ def _ints(text: str) -> tuple[int, ...]:
 @app.callback(invoke_without_command=True)
 def evaluate(
     ctx: typer.Context,
-    method: str = typer.Option("dsdyn", help="Method name (see --list-methods)."),
+    method: str = typer.Option(D.method, help="Method name (see --list-methods)."),
     planner: Path | None = typer.Option(None, help="Planner run folder (from train-planner)."),
     refiner: Path | None = typer.Option(
         None, help="Refiner run folder (from train-refiner), for dsdyn / refiner-sft."
     ),
-    tasks: str = typer.Option("all", help="'all' or comma-separated task names."),
-    episodes: int = typer.Option(50, help="Trials per task and delay."),
-    delay: str = typer.Option("0,1,2,3,4", help="Comma-separated inference delays (control steps)."),
-    horizon: int = typer.Option(5, help="Execution horizon K: actions used per chunk (0: max(delay, 1))."),
-    speed_scale: float = typer.Option(1.0, help="Every object speed times this (difficulty axis)."),
-    seed: int = typer.Option(0, help="Episode i uses seed 1000000 + seed + i."),
-    workers: int = typer.Option(1, help="Worker processes (results do not depend on it)."),
-    out: Path = typer.Option(Path("artifacts/eval/run"), help="Output folder."),
+    tasks: str = typer.Option(",".join(D.tasks), help="'all' or comma-separated task names."),
+    episodes: int = typer.Option(D.episodes, help="Trials per task and delay."),
+    delay: str = typer.Option(
+        ",".join(map(str, D.delays)), help="Comma-separated inference delays (control steps)."
+    ),
+    horizon: int = typer.Option(
+        D.horizon, help="Execution horizon K: actions used per chunk (0: max(delay, 1))."
+    ),
+    speed_scale: float = typer.Option(D.speed_scale, help="Every object speed times this (difficulty axis)."),
+    seed: int = typer.Option(D.seed, help="Episode i uses seed 1000000 + seed + i."),
+    workers: int = typer.Option(D.workers, help="Worker processes (results do not depend on it)."),
+    out: Path = typer.Option(D.out, help="Output folder."),
     perturb: str | None = typer.Option(None, help="occlusion=0.2, low-light, high-light, noise or blink."),
-    record_rerun: int = typer.Option(0, help="Save this many episodes as Rerun .rrd files."),
-    device: str = typer.Option("cpu", help="Planner device."),
+    record_rerun: int = typer.Option(D.record_rerun, help="Save this many episodes as Rerun .rrd files."),
+    device: str = typer.Option(D.device, help="Planner device."),
     list_methods: bool = typer.Option(False, "--list-methods", help="Print the methods and exit."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Continue a killed run."),
@@ -56,7 +63,6 @@ def evaluate(
                 planner_note += f", {m.refiner} refiner"
             typer.echo(f"{name:18s} {m.description} [{planner_note}]")
         return
-    from dsdyn.configs.evaluate import EvalConfig
     from dsdyn.stages import evaluate as stage
 
     cfg = EvalConfig(

@@ -9,18 +9,20 @@ import typer
 from dsdyn.configs.extract_flow import ExtractFlowConfig
 from dsdyn.flow.backends import FlowSpec
 
+D = ExtractFlowConfig()  # every default comes from the config
+
 
 def extract_flow(
-    input: Path = typer.Option(Path("data/demos"), "--in", help="Dataset from generate-demos."),
-    out: Path = typer.Option(Path("data/flow"), help="Flow dataset to write."),
+    input: Path = typer.Option(D.input, "--in", help="Dataset from generate-demos."),
+    out: Path = typer.Option(D.out, help="Flow dataset to write."),
     method: str = typer.Option(FlowSpec.method, help="dis or farneback."),
     quality: str = typer.Option(FlowSpec.quality, help="DIS preset: ultrafast (default), fast, medium."),
-    cameras: str = typer.Option("front,wrist", help="Comma-separated cameras."),
+    cameras: str = typer.Option(",".join(D.cameras), help="Comma-separated cameras."),
     stride: int = typer.Option(FlowSpec.stride, help="Flow between frames t - stride and t."),
     max_speed: float = typer.Option(
         FlowSpec.max_speed, help="Flow (px per stride) at full polar brightness."
     ),
-    workers: int = typer.Option(1, help="Worker processes (results do not depend on it)."),
+    workers: int = typer.Option(D.workers, help="Worker processes (results do not depend on it)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Keep complete flow episodes, redo the rest."),
 ) -> None:

@@ -6,23 +6,26 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.configs.generate_demos import DEMO_PRESETS, with_overrides
+from dsdyn.configs.generate_demos import DEMO_PRESETS, GenerateDemosConfig, with_overrides
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.registry import lookup
 
+D = GenerateDemosConfig()  # every default comes from the config (the preset fills the None ones)
+
 
 def generate_demos(
-    task: str = typer.Option("conveyor_pick", help="Task name, comma-separated names, or 'all'."),
+    task: str = typer.Option(",".join(D.tasks), help="Task name, comma-separated names, or 'all'."),
     episodes: int | None = typer.Option(None, help="Episodes per task (default: the preset's)."),
-    out: Path = typer.Option(Path("data/demos"), help="Dataset folder to write."),
-    seed: int = typer.Option(0, help="Episode i uses seed + i."),
-    workers: int = typer.Option(1, help="Worker processes (results do not depend on it)."),
+    out: Path = typer.Option(D.out, help="Dataset folder to write."),
+    seed: int = typer.Option(D.seed, help="Episode i uses seed + i."),
+    workers: int = typer.Option(D.workers, help="Worker processes (results do not depend on it)."),
     image_size: int | None = typer.Option(None, help="Camera resolution in pixels (square)."),
     cameras: str = typer.Option(
-        "front,wrist", help="Cameras to record, comma-separated, or 'none' (state only: for --inputs state)."
+        ",".join(D.cameras),
+        help="Cameras to record, comma-separated, or 'none' (state only: for --inputs state).",
     ),
-    robot: str = typer.Option("panda", help="'panda' (built in) or 'menagerie'."),
-    image_format: str = typer.Option("png", help="png (exact pixels) or jpeg (smaller)."),
+    robot: str = typer.Option(D.robot, help="'panda' (built in) or 'menagerie'."),
+    image_format: str = typer.Option(D.image_format, help="png (exact pixels) or jpeg (smaller)."),
     preset: str = typer.Option("cpu", help="Named preset: debug, cpu, paper."),
     action_noise: float | None = typer.Option(
         None, help="DART noise on executed joint deltas (fraction of bound)."

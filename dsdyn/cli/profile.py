@@ -6,19 +6,22 @@ from pathlib import Path
 
 import typer
 
+from dsdyn.configs.profile import ProfileConfig
+
+D = ProfileConfig()  # every default comes from the config
+
 
 def profile(
     planner: Path = typer.Option(..., help="Planner checkpoint (train-planner output)."),
     refiner: Path | None = typer.Option(None, help="Refiner checkpoint (train-refiner output)."),
-    task: str = typer.Option("conveyor_pick", help="DynBench task whose episode the loop runs."),
-    device: str = typer.Option("cpu", help="cpu or cuda."),
-    iters: int = typer.Option(200, help="Timed control steps."),
-    threads: int = typer.Option(1, help="torch and OpenCV threads."),
-    out: Path = typer.Option(Path("artifacts/profile/run"), help="Output folder."),
+    task: str = typer.Option(D.task, help="DynBench task whose episode the loop runs."),
+    device: str = typer.Option(D.device, help="cpu or cuda."),
+    iters: int = typer.Option(D.iters, help="Timed control steps."),
+    threads: int = typer.Option(D.threads, help="torch and OpenCV threads."),
+    out: Path = typer.Option(D.out, help="Output folder."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
 ) -> None:
     """Time every module of the runtime (median, p90, p99) and derive the latency d and refiner headroom."""
-    from dsdyn.configs.profile import ProfileConfig
     from dsdyn.stages import profile as stage
 
     path = stage.run(

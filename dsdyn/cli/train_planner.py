@@ -6,15 +6,17 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.configs.train_planner import planner_config
+from dsdyn.configs.train_planner import TrainPlannerConfig, planner_config
+
+D = TrainPlannerConfig()  # every default comes from the config (the preset fills the None ones)
 
 
 def train_planner(
     data: list[Path] = typer.Option(
-        [Path("data/flow")],
+        list(D.data),
         help="Flow dataset(s) from extract-flow (--inputs state: demos from generate-demos); repeatable.",
     ),
-    out: Path = typer.Option(Path("artifacts/planner/full"), help="Output folder (checkpoint in OUT/model)."),
+    out: Path = typer.Option(D.out, help="Output folder (checkpoint in OUT/model)."),
     preset: str = typer.Option("cpu", help="debug, cpu or paper."),
     variant: str = typer.Option("full", help="full, no-flow, no-future, direct-flow, frame-stack or base."),
     inputs: str = typer.Option(
@@ -35,8 +37,8 @@ def train_planner(
     image_shift: int | None = typer.Option(
         None, help="Random-shift augmentation in pixels (default: the preset's)."
     ),
-    seed: int = typer.Option(0),
-    cache_dir: Path = typer.Option(Path("data/cache"), help="Where decoded training arrays are kept."),
+    seed: int = typer.Option(D.seed),
+    cache_dir: Path = typer.Option(D.cache_dir, help="Where decoded training arrays are kept."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT."),
 ) -> None:

@@ -6,16 +6,20 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.configs.train_refiner import refiner_config
+from dsdyn.configs.train_refiner import TrainRefinerConfig, refiner_config
+
+D = TrainRefinerConfig()  # every default comes from the config (the preset fills the None ones)
 
 
 def train_refiner(
     planner: Path | None = typer.Option(None, help="Frozen planner (train-planner output); not for scratch."),
-    task: str = typer.Option("conveyor_pick", help="'all' or comma-separated task names."),
-    demos: Path = typer.Option(Path("data/demos"), help="Demonstrations (generate-demos output)."),
-    out: Path = typer.Option(Path("artifacts/refiner/run"), help="Output folder (checkpoint in OUT/model)."),
+    task: str = typer.Option(",".join(D.tasks), help="'all' or comma-separated task names."),
+    demos: Path = typer.Option(D.demos, help="Demonstrations (generate-demos output)."),
+    out: Path = typer.Option(D.out, help="Output folder (checkpoint in OUT/model)."),
     preset: str = typer.Option("cpu", help="debug, cpu or paper."),
-    mode: str = typer.Option("rl", help="rl (RLPD residual), sft (residual labels) or scratch (no planner)."),
+    mode: str = typer.Option(
+        D.mode, help="rl (RLPD residual), sft (residual labels) or scratch (no planner)."
+    ),
     inputs: str = typer.Option(
         "images", help="images (cameras) or state (object state; a planner on state)."
     ),
@@ -34,7 +38,7 @@ def train_refiner(
     ),
     eval_episodes: int | None = typer.Option(None, help="Evaluation episodes per task."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
-    seed: int = typer.Option(0),
+    seed: int = typer.Option(D.seed),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT."),
 ) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from dsdyn.configs.evaluate import EVAL_SEED_BASE
 from dsdyn.dynbench.spec import CONTROL_HZ
 
 
@@ -15,7 +16,7 @@ class DeployConfig:
     robot: str = "sim"
     """Robot implementation: `sim` (DynBench in wall-clock time)."""
     task: str = "conveyor_pick"
-    seed: int = 0
+    seed: int = EVAL_SEED_BASE
     """Episode seed of the simulated robot (DynBench's: evaluation seeds are 1000000 and up)."""
     planner: str = "artifacts/planner/full"
     """A planner checkpoint (runs in-process on its own thread) or ws://host:port (a planner server)."""

@@ -18,7 +18,7 @@ class EvalConfig:
     """Planner checkpoint (a train-planner output folder); not needed for `expert`."""
     refiner: Path | None = None
     """Res-Refiner checkpoint (a train-refiner output folder), for methods with a refiner."""
-    tasks: tuple[str, ...] = ("conveyor_pick",)
+    tasks: tuple[str, ...] = ("all",)
     episodes: int = 50
     """Trials per task and delay."""
     delays: tuple[int, ...] = (0, 1, 2, 3, 4)
