@@ -322,6 +322,46 @@ def test_resume_after_a_kill_matches_an_uninterrupted_run(debug_planner_cfg, tmp
     assert again["val_loss"] == final["val_loss"] and again["val_joint_mae_rad"] == final["val_joint_mae_rad"]
 
 
+def test_a_kill_between_the_model_and_resume_writes_resumes_as_one_unit(
+    debug_planner_cfg, tmp_path, monkeypatch
+):
+    """Killed after model/ of step 10 is written but before resume/ is: resume/ still says step 5,
+    and continuing from it must not mix step-10 weights with step-5 optimiser state."""
+    cfg = replace(debug_planner_cfg, steps=15, save_every=5, eval_every=15)
+    whole = train_planner.run(replace(cfg, out=tmp_path / "whole"))
+    real = train_planner.save_resume
+
+    def killed(folder, model, optimizer, step):
+        if step == 10:
+            raise KeyboardInterrupt
+        return real(folder, model, optimizer, step)
+
+    monkeypatch.setattr(train_planner, "save_resume", killed)
+    with pytest.raises(KeyboardInterrupt):
+        train_planner.run(replace(cfg, out=tmp_path / "killed"))
+    monkeypatch.setattr(train_planner, "save_resume", real)
+    assert json.loads((tmp_path / "killed/resume/state.json").read_text())["step"] == 5
+    train_planner.run(replace(cfg, out=tmp_path / "killed", resume=True))
+    a, b = _weights(whole), _weights(tmp_path / "killed")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_kill_during_the_model_swap_is_named_and_resume_restores_it(debug_planner_cfg, tmp_path):
+    cfg = replace(debug_planner_cfg, steps=10, save_every=5, eval_every=10, out=tmp_path / "p")
+    out = train_planner.run(cfg)
+    before = _weights(out)
+    # Killed between "model/ -> .model.old" and ".model.PID.tmp -> model/", with a torn temp file.
+    (out / "model").rename(out / ".model.old")
+    (out / ".model.4242.tmp").mkdir()
+    (out / ".metrics.jsonl.4242.tmp").write_text("{")
+    with pytest.raises(CheckpointError, match="being replaced when the run was killed.*--resume"):
+        load_planner(out)
+    train_planner.run(replace(cfg, resume=True))
+    after = _weights(out)
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert not [p.name for p in out.iterdir() if p.name.endswith((".old", ".tmp"))]
+
+
 def test_existing_output_is_refused(debug_planner_cfg, tmp_path):
     out = tmp_path / "exists"
     out.mkdir()

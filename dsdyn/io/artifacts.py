@@ -10,6 +10,7 @@ import contextlib
 import dataclasses
 import hashlib
 import json
+import logging
 import os
 import platform
 import shutil
@@ -26,6 +27,9 @@ from dsdyn.errors import DsdynError
 MANIFEST = "manifest.json"
 CONFIG = "config.json"
 _PACKAGES = ("dsdyn", "mujoco", "numpy", "torch", "mcap", "opencv-python-headless", "gymnasium")
+
+
+log = logging.getLogger(__name__)
 
 
 class OutputExists(DsdynError):
@@ -63,6 +67,26 @@ def write_json_atomic(path: Path, obj: Any) -> None:
         tmp.write_text(json.dumps(obj, indent=2, default=_jsonable) + "\n")
 
 
+def recover_interrupted(out: Path) -> list[str]:
+    """Undo what a killed writer left in `out` (at any depth): a folder swap stopped halfway (its
+    previous version `.NAME.old` is put back where NAME is missing, dropped where NAME is there) and
+    temporary files or folders (`.NAME.PID.tmp`). Returns what it did, one line each."""
+    done = []
+    for old in sorted(Path(out).rglob(".*.old")):
+        target = old.with_name(old.name[1 : -len(".old")])
+        if target.exists():
+            shutil.rmtree(old) if old.is_dir() else old.unlink()
+            done.append(f"removed {old}")
+        else:
+            os.replace(old, target)
+            done.append(f"restored {target} from an interrupted swap")
+    for tmp in sorted(Path(out).rglob(".*.tmp"), reverse=True):
+        if tmp.exists():
+            shutil.rmtree(tmp) if tmp.is_dir() else tmp.unlink()
+            done.append(f"removed {tmp}")
+    return done
+
+
 def prepare_output(out: Path, *, overwrite: bool, resume: bool, what: str) -> None:
     """Make `out` ready for a stage: refuse to clobber it unless told how to treat what is there."""
     out = Path(out)
@@ -76,6 +100,9 @@ def prepare_output(out: Path, *, overwrite: bool, resume: bool, what: str) -> No
                 f"{out} already exists; pass --overwrite to replace it "
                 f"or --resume to continue the {what} there"
             )
+        else:
+            for line in recover_interrupted(out):
+                log.info("%s", line)
     out.mkdir(parents=True, exist_ok=True)
 
 

@@ -6,8 +6,10 @@
     <folder>/normalizer.json     planner only: state and action statistics from the training data (and,
                                  for a planner on state, object-feature statistics)
 
-Training writes this as `<out>/model/` with the resume state (optimiser, step) beside it in
-`<out>/resume/`. Folders are written under a temporary name and renamed, so a kill never leaves a
+Training writes this as `<out>/model/` with the resume state beside it in `<out>/resume/`: the
+weights again, the optimiser and the step (the refiner's also its target networks, generators and
+replay buffer), so that what `--resume` continues from is one unit even when a kill falls between
+the two writes. Folders are written under a temporary name and renamed, so a kill never leaves a
 half-written checkpoint in place.
 """
 
@@ -89,6 +91,13 @@ def _open_checkpoint(path: Path, what: str, files: tuple[str, ...], kind: str) -
     """The checkpoint folder of `path` and its config.json without the kind tag, checked: a missing
     folder or file, or another kind of checkpoint, is a CheckpointError saying what to do."""
     folder = planner_folder(path)
+    path = Path(path)
+    for target, old in ((path / "model", path / ".model.old"), (path, path.with_name(f".{path.name}.old"))):
+        if not target.exists() and old.is_dir():  # killed between moving it aside and renaming the new one
+            raise CheckpointError(
+                f"{path}: its {what} checkpoint was being replaced when the run was killed; run the "
+                f"same `dsdyn train-{what}` command with --resume to restore it and continue"
+            )
     if not folder.is_dir():
         raise CheckpointError(
             f"{path}: no {what} checkpoint there; train one with `dsdyn train-{what} --out {path}`"
@@ -140,16 +149,23 @@ def load_refiner(path: Path, device: str = "cpu") -> tuple[Refiner, dict]:
     return model.to(device), trained_with
 
 
-def save_resume(folder: Path, optimizer: torch.optim.Optimizer, step: int) -> None:
-    """Optimiser state and step (tensors and numbers only; loaded with weights_only=True)."""
+def save_resume(folder: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, step: int) -> None:
+    """Weights, optimiser state and step, as one folder (tensors and numbers only; loaded with
+    weights_only=True)."""
     with atomic_dir(folder) as tmp:
+        state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+        save_file(state, str(tmp / "weights.safetensors"))
         torch.save(optimizer.state_dict(), tmp / "optimizer.pt")
         (tmp / "state.json").write_text(json.dumps({"step": step}))
 
 
-def load_resume(folder: Path, optimizer: torch.optim.Optimizer) -> int:
+def load_resume(folder: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer) -> int:
+    """Restore what `save_resume` wrote into `model` and `optimizer`; returns the step. A resume
+    folder from before it held the weights leaves `model` as the caller loaded it (from model/)."""
     folder = Path(folder)
     try:
+        if (folder / "weights.safetensors").is_file():
+            model.load_state_dict(load_file(str(folder / "weights.safetensors")), strict=True)
         optimizer.load_state_dict(torch.load(folder / "optimizer.pt", weights_only=True))
         return int(json.loads((folder / "state.json").read_text())["step"])
     except (OSError, KeyError, ValueError, RuntimeError) as exc:

@@ -364,7 +364,7 @@ def run(cfg: TrainPlannerConfig) -> Path:
     if cfg.resume and (out / "resume" / "state.json").exists():
         model, _ = load_planner(out / "model", trainer.device)
         trainer.model.load_state_dict(model.state_dict())
-        start_step = load_resume(out / "resume", trainer.optimizer)
+        start_step = load_resume(out / "resume", trainer.model, trainer.optimizer)
         truncate_log(out / "metrics.jsonl", "step", start_step)
         if rank == 0:
             log.info("resuming %s at step %d", out, start_step)
@@ -453,9 +453,10 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict
 
 
 def save_checkpoint(trainer: Trainer, out: Path, step: int) -> None:
-    """The model folder, then the resume state that points at it."""
+    """The model folder, then the resume state (which holds the weights too: a kill between the two
+    writes resumes from the older state as a whole)."""
     save_planner(out / "model", trainer.model, trainer.normalizer)
-    save_resume(out / "resume", trainer.optimizer, step)
+    save_resume(out / "resume", trainer.model, trainer.optimizer, step)
 
 
 def _append(path: Path, row: dict) -> None:
