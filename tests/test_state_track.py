@@ -215,3 +215,30 @@ def test_profile_of_a_state_planner_times_no_image_parts(state_planner, tmp_path
     modules = json.loads((out / "profile.json").read_text())["modules"]
     assert "planner_total" in modules and "action_decoding" in modules
     assert "rgb_encoder" not in modules and "flow_encoder" not in modules
+
+
+def test_object_state_perturbations_move_positions_only_and_are_refused_where_unread(
+    state_planner, debug_planner
+):
+    from dsdyn.flow.perturb import parse_perturbation
+
+    obs = {"privileged": np.arange(20, dtype=np.float32), "front": np.zeros((4, 4, 3), np.uint8)}
+    noise, bias = parse_perturbation("object-noise=0.05", seed=3), parse_perturbation("object-bias", seed=3)
+    a, b = (noise.observe(obs, (), t)["privileged"].reshape(2, 10) for t in (0, 1))
+    base = obs["privileged"].reshape(2, 10)
+    assert np.all(a[:, 3:] == base[:, 3:]) and not np.allclose(a[:, :3], base[:, :3])  # positions only
+    assert not np.allclose(a, b) and np.array_equal(a, noise.observe(obs, (), 0)["privileged"].reshape(2, 10))
+    assert np.array_equal(bias.observe(obs, (), 0)["privileged"], bias.observe(obs, (), 9)["privileged"])
+    assert 0.005 < np.abs(bias.observe(obs, (), 0)["privileged"] - obs["privileged"]).max() < 0.1
+    with pytest.raises(DsdynError, match="does not read .*object state"):
+        evaluate.check_method(EvalConfig(method="vlash", planner=state_planner, perturb="blink"))
+    with pytest.raises(DsdynError, match="does not read .*camera images"):
+        evaluate.check_method(
+            EvalConfig(
+                method="dsdyn-no-refiner",
+                planner=debug_planner,
+                horizon=3,
+                delays=(0,),
+                perturb="object-bias",
+            )
+        )

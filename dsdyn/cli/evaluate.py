@@ -44,7 +44,10 @@ def evaluate(
     seed: int = typer.Option(D.seed, help="Episode i uses seed 1000000 + seed + i."),
     workers: int = typer.Option(D.workers, help="Worker processes (results do not depend on it)."),
     out: Path = typer.Option(D.out, help="Output folder."),
-    perturb: str | None = typer.Option(None, help="occlusion=0.2, low-light, high-light, noise or blink."),
+    perturb: str | None = typer.Option(
+        None,
+        help="occlusion=0.2, low-light, high-light, noise, blink; state: object-noise=0.02, object-bias (m).",
+    ),
     record_rerun: int = typer.Option(D.record_rerun, help="Save this many episodes as Rerun .rrd files."),
     device: str = typer.Option(D.device, help="Planner device."),
     list_methods: bool = typer.Option(False, "--list-methods", help="Print the methods and exit."),

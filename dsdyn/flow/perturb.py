@@ -1,9 +1,13 @@
-"""Camera-image perturbations for the robustness study (`eval --perturb`), applied before flow.
+"""Observation perturbations for the robustness studies (`eval --perturb`): of the camera images,
+applied before flow, or of the object state a policy on state reads.
 
 Spec strings: `occlusion=0.2` (a grey box over that fraction of the image, placed by the seed and
 fixed for the episode), `low-light[=0.35]`, `high-light[=1.8]`, `noise[=12]` (Gaussian, std in grey
-levels, fresh each frame), `blink[=0.3]` (the light drops to that factor for 5 of every 10 frames).
-Everything is deterministic given (seed, frame index).
+levels, fresh each frame), `blink[=0.3]` (the light drops to that factor for 5 of every 10 frames);
+on state, `object-noise[=0.02]` (Gaussian, std in metres, on every tracked body's observed position,
+fresh each step) and `object-bias[=0.02]` (a fixed offset per body for the whole episode, of that
+std: how a perception error that does not average out looks to the policy). Everything is
+deterministic given (seed, frame index).
 """
 
 from __future__ import annotations
@@ -15,7 +19,16 @@ import numpy as np
 from dsdyn.errors import DsdynError
 from dsdyn.registry import lookup
 
-DEFAULTS = {"occlusion": 0.2, "low-light": 0.35, "high-light": 1.8, "noise": 12.0, "blink": 0.3}
+DEFAULTS = {
+    "occlusion": 0.2,
+    "low-light": 0.35,
+    "high-light": 1.8,
+    "noise": 12.0,
+    "blink": 0.3,
+    "object-noise": 0.02,
+    "object-bias": 0.02,
+}
+ON_STATE = ("object-noise", "object-bias")
 
 
 @dataclass(frozen=True)
@@ -25,6 +38,19 @@ class Perturbation:
     name: str
     strength: float
     seed: int = 0
+
+    @property
+    def on_state(self) -> bool:
+        return self.name in ON_STATE
+
+    def observe(self, obs: dict, cameras: tuple[str, ...], t: int) -> dict:
+        """`obs` with this perturbation applied to its camera images or to its object state."""
+        if not self.on_state:
+            return dict(obs, **{c: self.apply(obs[c], t) for c in cameras})
+        bodies = np.asarray(obs["privileged"], np.float32).reshape(-1, 10).copy()
+        key = [self.seed] if self.name == "object-bias" else [self.seed, t]
+        bodies[:, :3] += np.random.default_rng(key).normal(0.0, self.strength, (len(bodies), 3))
+        return dict(obs, privileged=bodies.reshape(-1))
 
     def apply(self, frame: np.ndarray, t: int) -> np.ndarray:
         out = frame.astype(np.float32)
@@ -54,6 +80,8 @@ def parse_perturbation(spec: str, seed: int = 0) -> Perturbation:
         strength = float(value) if value else default
     except ValueError as exc:
         raise DsdynError(f"perturbation strength must be a number: {spec!r}") from exc
+    if name in ON_STATE and strength < 0:
+        raise DsdynError(f"{name} takes a standard deviation in metres, not {strength}")
     if name == "occlusion" and not 0 < strength < 1:
         raise DsdynError(f"occlusion takes a fraction of the image in (0, 1), not {strength}")
     return Perturbation(name.strip(), strength, seed)

@@ -50,8 +50,7 @@ class PlannerAgent:
 
     def act(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:
         if self.perturbation is not None:
-            cams = self.policy.cfg.cameras
-            obs = dict(obs, **{c: self.perturbation.apply(obs[c], step) for c in cams})
+            obs = self.perturbation.observe(obs, self.policy.cfg.cameras, step)
         obs = self.inputs.observe(obs)
         self.last_obs = obs
         hold = np.r_[np.zeros(7), gripper_cmd].astype(np.float32)

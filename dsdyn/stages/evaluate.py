@@ -78,6 +78,11 @@ def check_method(cfg: EvalConfig) -> Method:
     largest = max(cfg.execution(d) for d in cfg.delays)
     if largest > model.cfg.horizon:
         raise DsdynError(f"--horizon {largest} exceeds the planner's chunk of {model.cfg.horizon} actions")
+    if cfg.perturb and parse_perturbation(cfg.perturb).on_state != (model.cfg.inputs == "state"):
+        reads = "object state" if model.cfg.inputs == "state" else "camera images"
+        raise DsdynError(
+            f"--perturb {cfg.perturb} perturbs what {cfg.planner} does not read (it reads {reads})"
+        )
     if method.rollout and max(cfg.delays) > model.cfg.max_shift:
         log.warning(
             "delay %d exceeds the time shifts %s was trained with (0..%d): its rolled-forward state is "
