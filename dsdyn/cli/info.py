@@ -19,6 +19,10 @@ def info(path: Path = typer.Argument(..., help="A dataset folder or one .mcap ep
     console = Console()
     if path.is_dir() and _schema(path) == "dsdyn.flowset/1":
         _flow_info(path, console)
+        _check_files(path, "dsdyn extract-flow")
+        return
+    if path.is_dir() and _schema(path) in RUNS:
+        _run_info(path, console)
         return
     if path.is_dir():
         manifest = load_dataset_manifest(path)
@@ -43,6 +47,7 @@ def info(path: Path = typer.Argument(..., help="A dataset folder or one .mcap ep
                 f"channels of {first.name}: "
                 + ", ".join(f"{t} ({n})" for t, n in topic_counts(first).items())
             )
+        _check_files(path, "dsdyn generate-demos")
         return
     if not path.exists():
         raise DsdynError(f"{path}: no such file or folder")
@@ -56,6 +61,58 @@ def info(path: Path = typer.Argument(..., help="A dataset folder or one .mcap ep
     console.print(f"parameters: {meta['params']}")
     counts = topic_counts(path)
     console.print("channels: " + ", ".join(f"{t} ({n})" for t, n in counts.items()))
+
+
+RUNS = {
+    "dsdyn.planner-run/1": "a planner (train-planner): eval, profile, deploy and train-refiner read it",
+    "dsdyn.refiner-run/1": "a refiner (train-refiner): read by eval and deploy --refiner",
+    "dsdyn.eval-run/1": "an evaluation (eval): results.json, report.md; `dsdyn eval report` combines runs",
+    "dsdyn.profile-run/1": "a latency profile (profile): profile.json, profile.md",
+}
+
+
+def _check_files(root: Path, command: str) -> None:
+    """Every episode file of a dataset against the sha256 its manifest recorded: one line naming the
+    damaged ones (and exit 1) where any differs."""
+    from dsdyn.io.artifacts import file_sha256
+
+    entries = json.loads((root / "manifest.json").read_text())["episodes"]
+    damaged = [
+        e["file"]
+        for e in entries
+        if (root / e["file"]).is_file() and "sha256" in e and file_sha256(root / e["file"]) != e["sha256"]
+    ]
+    missing = [e["file"] for e in entries if not (root / e["file"]).is_file()]
+    if damaged or missing:
+        parts = [f"{len(damaged)} damaged ({', '.join(damaged[:3])})" if damaged else ""]
+        parts += [f"{len(missing)} missing ({', '.join(missing[:3])})" if missing else ""]
+        raise DsdynError(
+            f"{root}: {' and '.join(p for p in parts if p)} of {len(entries)} episode files; "
+            f"redo them with `{command} --out {root} --resume`"
+        )
+
+
+def _run_info(path: Path, console: Console) -> None:
+    """A planner, refiner, eval or profile folder: what it is, how it was made, its final numbers,
+    and its outputs checked against the manifest."""
+    from dsdyn.io.artifacts import file_sha256
+
+    manifest = json.loads((path / "manifest.json").read_text())
+    console.print(f"[bold]{path}[/bold]: {RUNS[manifest['schema']]}")
+    console.print(f"made by: {manifest.get('command') or manifest.get('stage')}  ({manifest.get('created')})")
+    final = manifest.get("final") or {}
+    numbers = {k: v for k, v in final.items() if isinstance(v, int | float) and not isinstance(v, bool)}
+    if numbers:
+        console.print("final: " + ", ".join(f"{k} {v:.4g}" for k, v in numbers.items()))
+    outputs = manifest.get("outputs", {})
+    bad = [f for f, sha in outputs.items() if file_sha256(path / "model" / f) != sha]
+    if bad:
+        raise DsdynError(
+            f"{path}/model: {', '.join(bad)} damaged (not what its manifest recorded); "
+            "`--resume` on the same training command rewrites it from the resume state, or retrain"
+        )
+    if outputs:
+        console.print(f"checkpoint {path / 'model'}: {', '.join(outputs)} match the manifest")
 
 
 def _schema(path: Path) -> str | None:

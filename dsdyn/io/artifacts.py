@@ -44,6 +44,43 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
     return digest.hexdigest()
 
 
+class DamagedFile(DsdynError):
+    """A file whose bytes are not those its manifest recorded."""
+
+
+_verified: dict[tuple[str, int, int], str] = {}
+"""sha256 of files already hashed by this process, by (path, size, mtime): each is read once."""
+
+
+def file_sha256(path: Path) -> str:
+    """`sha256_file`, computed once per process for a file that has not changed size or mtime."""
+    st = Path(path).stat()
+    key = (str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _verified:
+        _verified[key] = sha256_file(path)
+    return _verified[key]
+
+
+def verify_file(path: Path, sha256: str | None, fix: str) -> None:
+    """DamagedFile naming `path` unless its bytes hash to what the manifest recorded (`sha256`; None:
+    nothing recorded, nothing to check). `fix` says what to run."""
+    if sha256 is not None and Path(path).is_file() and file_sha256(path) != sha256:
+        raise DamagedFile(f"{path}: damaged (its sha256 is not the one its manifest recorded); {fix}")
+
+
+def recorded_hashes(out: Path) -> dict[str, str]:
+    """file -> sha256 of the episodes in `out`'s manifest, if it has one (read before `begin_output`
+    removes it, so that --resume can tell a damaged file from a good one)."""
+    path = Path(out) / MANIFEST
+    if not path.is_file():
+        return {}
+    try:
+        entries = json.loads(path.read_text()).get("episodes", [])
+    except (ValueError, AttributeError):
+        return {}
+    return {e["file"]: e["sha256"] for e in entries if isinstance(e, dict) and "sha256" in e}
+
+
 def temp_sibling(path: Path) -> Path:
     """A hidden temporary name next to `path`, unique to this process (what `--resume` ignores)."""
     path = Path(path)

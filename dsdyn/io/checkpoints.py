@@ -24,9 +24,11 @@ from dataclasses import asdict, fields
 from pathlib import Path
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from dsdyn.errors import DsdynError
+from dsdyn.io.artifacts import MANIFEST, verify_file
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.refiner import Refiner, RefinerConfig
@@ -111,6 +113,12 @@ def _open_checkpoint(path: Path, what: str, files: tuple[str, ...], kind: str) -
         raise CheckpointError(
             f"{folder}: incomplete {what} checkpoint (missing {', '.join(missing)}); retrain or resume it"
         )
+    run = folder.parent
+    if folder.name == "model" and (run / MANIFEST).is_file():  # a finished run recorded its outputs
+        outputs = json.loads((run / MANIFEST).read_text()).get("outputs", {})
+        fix = f"`dsdyn train-{what} --out {run} --resume` rewrites it from the run's resume state, or retrain"
+        for f in files:
+            verify_file(folder / f, outputs.get(f), fix)
     raw.pop("kind")
     return folder, raw
 
@@ -124,6 +132,11 @@ def _config(kind, raw: dict):
 def _load_weights(model: torch.nn.Module, folder: Path) -> None:
     try:
         model.load_state_dict(load_file(str(folder / "model.safetensors")), strict=True)
+    except SafetensorError as exc:
+        raise CheckpointError(
+            f"{folder}/model.safetensors is not a readable safetensors file ({exc}); retrain, or rewrite it "
+            "with --resume if its run's resume state survives"
+        ) from exc
     except (RuntimeError, OSError, ValueError) as exc:
         first = str(exc).strip().splitlines()[0][:200]
         raise CheckpointError(f"{folder}/model.safetensors does not match its config.json ({first})") from exc
@@ -168,7 +181,7 @@ def load_resume(folder: Path, model: torch.nn.Module, optimizer: torch.optim.Opt
             model.load_state_dict(load_file(str(folder / "weights.safetensors")), strict=True)
         optimizer.load_state_dict(torch.load(folder / "optimizer.pt", weights_only=True))
         return int(json.loads((folder / "state.json").read_text())["step"])
-    except (OSError, KeyError, ValueError, RuntimeError) as exc:
+    except (OSError, KeyError, ValueError, RuntimeError, SafetensorError) as exc:
         raise CheckpointError(
             f"{folder}: unreadable resume state ({exc}); use --overwrite to start again"
         ) from exc

@@ -25,14 +25,18 @@ from typing import Any
 import cv2
 import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
+from zstandard import ZstdError
 
 from dsdyn.errors import DsdynError
-from dsdyn.io.artifacts import load_manifest, temp_sibling
+from dsdyn.io.artifacts import load_manifest, temp_sibling, verify_file
 
+UNREADABLE = (McapError, ValueError, EOFError, KeyError, OSError, ZstdError, DecodeError)
+"""What reading a damaged MCAP raises (a bad record, a corrupt zstd chunk, a garbled protobuf message)."""
 SCHEMA = "dsdyn.episode/1"
 PROFILE = "dsdyn"
 STATE_KEYS = ("qpos", "qtarget", "gripper", "gripper_cmd", "ee_pos", "ee_quat")
@@ -228,7 +232,7 @@ def _open_reader(path: Path, profile: str = PROFILE):
         reader = make_reader(f)
         header = reader.get_header()
         summary = reader.get_summary()
-    except (McapError, ValueError, EOFError, OSError, KeyError) as exc:
+    except UNREADABLE as exc:
         f.close()
         raise EpisodeError(
             f"{path}: not a readable MCAP file ({exc}); regenerate it (--resume redoes bad files)"
@@ -255,7 +259,7 @@ def read_meta_and_summary(
         try:
             for _, channel, message in reader.iter_messages(topics=[f"{prefix}/meta", f"{prefix}/summary"]):
                 found[channel.topic] = json.loads(message.data)
-        except (McapError, ValueError, EOFError) as exc:
+        except UNREADABLE as exc:
             raise EpisodeError(f"{path}: corrupted file ({exc}); {fix}") from exc
     meta, summary = found.get(f"{prefix}/meta"), found.get(f"{prefix}/summary")
     if meta is None or meta.get("schema") != schema:
@@ -297,7 +301,7 @@ def read_frames(path: Path, cameras: tuple[str, ...]) -> dict[str, np.ndarray]:
             ):
                 image = decode_image(CompressedImage.FromString(message.data).data)
                 frames[channel.topic[len("/camera/") :]].append(image)
-        except (McapError, ValueError, EOFError, KeyError) as exc:
+        except UNREADABLE as exc:
             raise EpisodeError(f"{path}: corrupted episode ({exc}); regenerate it with --resume") from exc
     if any(len(v) != summary["steps"] for v in frames.values()):
         raise EpisodeError(f"{path}: camera frames do not match the summary; regenerate it")
@@ -335,7 +339,7 @@ def read_episode(path: Path, cameras: tuple[str, ...] | None = None, images: boo
                     actions.append(json.loads(message.data)["action"])
                 else:
                     objects.append(json.loads(message.data))
-        except (McapError, ValueError, EOFError, KeyError) as exc:
+        except UNREADABLE as exc:
             raise EpisodeError(f"{path}: corrupted episode ({exc}); regenerate it with --resume") from exc
     n = summary["steps"]
     lengths = {"state": len(states), "action": len(actions), "object": len(objects)}
@@ -368,4 +372,8 @@ def iter_episodes(
     manifest = load_dataset_manifest(root)
     for entry in manifest["episodes"]:
         if (entry["success"] or include_failed) and (tasks is None or entry["task"] in tasks):
-            yield read_episode(Path(root) / entry["file"], **read_kwargs)
+            path = Path(root) / entry["file"]
+            verify_file(
+                path, entry.get("sha256"), f"redo it with `dsdyn generate-demos --out {root} --resume`"
+            )
+            yield read_episode(path, **read_kwargs)

@@ -21,12 +21,12 @@ from typing import Any
 
 import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-from mcap.exceptions import McapError
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
-from dsdyn.io.artifacts import load_manifest, sha256_file, temp_sibling
+from dsdyn.io.artifacts import file_sha256, load_manifest, temp_sibling, verify_file
 from dsdyn.io.episodes import (
+    UNREADABLE,
     Episode,
     EpisodeError,
     _open_reader,
@@ -120,7 +120,7 @@ def read_flow(path: Path, cameras: tuple[str, ...] | None = None) -> dict[str, n
                 frames[channel.topic[len("/flow/") :]].append(
                     np.frombuffer(message.data, "<f2").reshape(shape)
                 )
-        except (McapError, ValueError, EOFError, KeyError) as exc:
+        except UNREADABLE as exc:
             raise EpisodeError(
                 f"{path}: corrupted flow episode ({exc}); re-run extract-flow --resume"
             ) from exc
@@ -140,7 +140,7 @@ def read_flow_episode(
         raise EpisodeError(
             f"{path}: its source episode {source} is missing; re-run extract-flow on that dataset"
         )
-    if sha256_file(source) != meta["source_sha256"]:
+    if file_sha256(source) != meta["source_sha256"]:
         raise EpisodeError(
             f"{path}: its source episode {source} changed since the flow was extracted; "
             "re-run extract-flow (--overwrite)"
@@ -164,4 +164,6 @@ def iter_flow_episodes(root: Path, include_failed: bool = False, **kwargs) -> It
     source_root = Path(manifest["source"]["path"])
     for entry in manifest["episodes"]:
         if entry["success"] or include_failed:
-            yield read_flow_episode(Path(root) / entry["file"], source_root, **kwargs)
+            path = Path(root) / entry["file"]
+            verify_file(path, entry.get("sha256"), f"redo it with `dsdyn extract-flow --out {root} --resume`")
+            yield read_flow_episode(path, source_root, **kwargs)

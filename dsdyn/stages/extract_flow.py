@@ -18,8 +18,11 @@ from dsdyn.io.artifacts import (
     MANIFEST,
     begin_output,
     config_dict,
+    file_sha256,
     provenance,
+    recorded_hashes,
     sha256_file,
+    verify_file,
     write_json_atomic,
 )
 from dsdyn.io.episodes import EpisodeError, load_dataset_manifest, read_frames
@@ -35,6 +38,7 @@ def flow_episode(
 ) -> dict[str, Any]:
     """Compute and write the flow of one source episode; returns its manifest entry."""
     start = time.perf_counter()
+    verify_file(source, entry.get("sha256"), "redo it with `dsdyn generate-demos --resume` on its dataset")
     images = read_frames(source, cameras)
     backend = make_flow(spec)
     flows = {cam: backend.sequence(images[cam]) for cam in cameras}
@@ -70,10 +74,16 @@ def _entry(
     }
 
 
-def existing_entry(out: Path, source: dict[str, Any], cfg: ExtractFlowConfig) -> dict[str, Any] | None:
-    """The entry of a flow episode already on disk, if complete and made from this source and spec."""
+def existing_entry(
+    out: Path, source: dict[str, Any], cfg: ExtractFlowConfig, recorded: dict[str, str] | None = None
+) -> dict[str, Any] | None:
+    """The entry of a flow episode already on disk, if complete, made from this source and spec and,
+    where the previous manifest recorded its sha256 (`recorded`), still those bytes."""
     dest = out / source["file"]
     if not dest.exists():
+        return None
+    if recorded and source["file"] in recorded and file_sha256(dest) != recorded[source["file"]]:
+        log.warning("redoing %s: damaged (not the bytes its manifest recorded)", dest)
         return None
     try:
         meta, summary = read_flow_meta(dest)
@@ -102,12 +112,13 @@ def run(cfg: ExtractFlowConfig) -> Path:
         raise DsdynError(
             f"{source_root} has no camera {', '.join(missing)} (it has {', '.join(sorted(available))})"
         )
+    recorded = recorded_hashes(out) if cfg.resume else {}
     settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="flow extraction")
 
     entries: dict[str, dict[str, Any]] = {}
     todo = []
     for entry in source["episodes"]:
-        done = existing_entry(out, entry, cfg) if cfg.resume else None
+        done = existing_entry(out, entry, cfg, recorded) if cfg.resume else None
         if done is None:
             todo.append(entry)
         else:

@@ -21,7 +21,9 @@ from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
     MANIFEST,
     begin_output,
+    file_sha256,
     provenance,
+    recorded_hashes,
     sha256_file,
     write_json_atomic,
 )
@@ -99,10 +101,16 @@ def _entry(job: Job, path: Path, length: int, success: bool, instruction: str) -
     }
 
 
-def existing_entry(out: Path, job: Job, cfg: GenerateDemosConfig) -> dict[str, Any] | None:
-    """The manifest entry of an episode already on disk, if it is complete and from this run's settings."""
+def existing_entry(
+    out: Path, job: Job, cfg: GenerateDemosConfig, recorded: dict[str, str] | None = None
+) -> dict[str, Any] | None:
+    """The manifest entry of an episode already on disk, if it is complete, from this run's settings
+    and, where the previous manifest recorded its sha256 (`recorded`), still those bytes."""
     path = out / job.file
     if not path.exists():
+        return None
+    if recorded and job.file in recorded and file_sha256(path) != recorded[job.file]:
+        log.warning("redoing %s: damaged (not the bytes its manifest recorded)", path)
         return None
     try:
         meta, summary = read_summary(path)
@@ -145,12 +153,13 @@ def run(cfg: GenerateDemosConfig) -> Path:
     if cfg.image_format not in ("png", "jpeg"):
         raise DsdynError(f"--image-format must be png or jpeg, not {cfg.image_format!r}")
     out = Path(cfg.out)
+    recorded = recorded_hashes(out) if cfg.resume else {}
     settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="demo generation", legacy=LEGACY)
 
     entries: dict[str, dict[str, Any]] = {}
     todo = []
     for job in jobs:
-        entry = existing_entry(out, job, cfg) if cfg.resume else None
+        entry = existing_entry(out, job, cfg, recorded) if cfg.resume else None
         if entry is None:
             todo.append(job)
         else:

@@ -362,8 +362,9 @@ def run(cfg: TrainPlannerConfig) -> Path:
     trainer = Trainer(cfg, data, rank, world)
     start_step = 0
     if cfg.resume and (out / "resume" / "state.json").exists():
-        model, _ = load_planner(out / "model", trainer.device)
-        trainer.model.load_state_dict(model.state_dict())
+        if not (out / "resume" / "weights.safetensors").is_file():  # a resume state from before it held them
+            model, _ = load_planner(out / "model", trainer.device)
+            trainer.model.load_state_dict(model.state_dict())
         start_step = load_resume(out / "resume", trainer.model, trainer.optimizer)
         truncate_log(out / "metrics.jsonl", "step", start_step)
         if rank == 0:
