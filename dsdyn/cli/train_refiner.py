@@ -37,6 +37,9 @@ def train_refiner(
         None, help="Environment (sft: gradient) steps between evaluations."
     ),
     eval_episodes: int | None = typer.Option(None, help="Evaluation episodes per task."),
+    episode_steps: int | None = typer.Option(
+        None, help="Cut episodes at this many steps (default: each task's time limit)."
+    ),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
     seed: int = typer.Option(D.seed),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
@@ -63,6 +66,7 @@ def train_refiner(
         max_demos=max_demos,
         eval_every=eval_every,
         eval_episodes=eval_episodes,
+        episode_steps=episode_steps,
         device=device,
         seed=seed,
         overwrite=overwrite,

@@ -50,6 +50,8 @@ class TrainRefinerConfig:
     """Critic updates per environment step."""
     learning_starts: int = 200
     """Environment steps collected before the first update."""
+    episode_steps: int | None = None
+    """Cut training and evaluation episodes at this many steps (None: each task's time limit)."""
     drq_pad: int = 4
     """DrQ random shift, pixels each way (at the refiner's image size)."""
     eval_every: int = 1000
@@ -83,6 +85,7 @@ REFINER_PRESETS: dict[str, TrainRefinerConfig] = {
         sft_steps=30,
         batch_size=16,
         learning_starts=20,
+        episode_steps=40,
         eval_every=30,
         eval_episodes=1,
         save_every=30,

@@ -46,10 +46,15 @@ class DynBenchEnv(gym.Env):
         render_mode: str | None = None,
         quality: str = "fast",
         speed_scale: float = 1.0,
+        time_limit: int | None = None,
     ):
         from dsdyn.dynbench.tasks import make_task
 
         self.task = make_task(task) if isinstance(task, str) else task
+        self.time_limit = self.task.time_limit if time_limit is None else int(time_limit)
+        """Steps after which an episode is truncated (the task's unless told otherwise)."""
+        if self.time_limit < 1:
+            raise DsdynError(f"an episode needs a time limit of at least one step, not {time_limit}")
         self.robot = robot_model(robot)
         self.image_size = image_size
         self.cameras = tuple(cameras)
@@ -138,7 +143,7 @@ class DynBenchEnv(gym.Env):
         success = self.task.success(self.sim, self.params)
         self._held = self._held + 1 if success else 0
         terminated = self._held >= self.task.success_hold
-        truncated = self.steps >= self.task.time_limit and not terminated
+        truncated = self.steps >= self.time_limit and not terminated
         return self._observe(), float(success), terminated, truncated, self._info(success)
 
     def render(self):
@@ -168,7 +173,7 @@ class DynBenchEnv(gym.Env):
             "image_size": self.image_size,
             "robot": self.robot.name,
             "control_hz": S.CONTROL_HZ,
-            "time_limit": self.task.time_limit,
+            "time_limit": self.time_limit,
             "speed_scale": self.speed_scale,
         }
 

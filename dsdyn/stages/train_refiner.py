@@ -156,7 +156,9 @@ class RefinerRun:
             cameras = tuple(
                 dict.fromkeys(self.cfg.model.cameras + (self.policy.cfg.cameras if self.policy else ()))
             )
-            self.envs[task] = DynBenchEnv(task, image_size=size, cameras=cameras)
+            self.envs[task] = DynBenchEnv(
+                task, image_size=size, cameras=cameras, time_limit=self.cfg.episode_steps
+            )
         return self.envs[task]
 
     def agent(self, actor: RefinerPolicy) -> PlannerAgent | ScratchAgent:
