@@ -72,7 +72,7 @@ def test_corrupted_input_episode_is_named(tiny_dataset, tmp_path):
     bad = source / "dynamic_drop/episode_000001.mcap"
     bad.write_bytes(bad.read_bytes()[:4000])
     out = tmp_path / "flow"
-    with pytest.raises(EpisodeError, match=r"dynamic_drop/episode_000001\.mcap"):
+    with pytest.raises(DsdynError, match=r"dynamic_drop/episode_000001\.mcap: damaged"):  # by its sha256
         extract_flow.run(ExtractFlowConfig(input=source, out=out))
     assert not (out / "manifest.json").exists()
 

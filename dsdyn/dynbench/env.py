@@ -51,10 +51,9 @@ class DynBenchEnv(gym.Env):
         from dsdyn.dynbench.tasks import make_task
 
         self.task = make_task(task) if isinstance(task, str) else task
-        self.time_limit = self.task.time_limit if time_limit is None else int(time_limit)
-        """Steps after which an episode is truncated (the task's unless told otherwise)."""
-        if self.time_limit < 1:
+        if time_limit is not None and time_limit < 1:
             raise DsdynError(f"an episode needs a time limit of at least one step, not {time_limit}")
+        self._time_limit = time_limit
         self.robot = robot_model(robot)
         self.image_size = image_size
         self.cameras = tuple(cameras)
@@ -111,6 +110,11 @@ class DynBenchEnv(gym.Env):
         self._held = 0
 
     # --- gymnasium API ---------------------------------------------------------------------
+    @property
+    def time_limit(self) -> int:
+        """Steps after which an episode is truncated (the task's unless told otherwise)."""
+        return self.task.time_limit if self._time_limit is None else int(self._time_limit)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random  # seeded by `seed`; a reset without a seed continues its stream

@@ -203,6 +203,18 @@ def check_resumable(
         )
 
 
+def write_manifest(
+    out: Path, schema: str, stage: str, settings: dict[str, Any], seed: int | None, **fields: Any
+) -> None:
+    """A stage's last write: `out/manifest.json` with its schema, stage, settings, provenance (seed,
+    versions, git revision, command, host, time) and whatever else the stage records (`fields`:
+    inputs and their hashes, outputs, final metrics, episodes)."""
+    write_json_atomic(
+        Path(out) / MANIFEST,
+        {"schema": schema, "stage": stage, "config": settings, **provenance(seed), **fields},
+    )
+
+
 def provenance(seed: int | None) -> dict[str, Any]:
     """What made an artifact: versions, git revision, host, time, seed."""
     versions = {"python": platform.python_version()}

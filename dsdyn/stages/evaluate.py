@@ -17,7 +17,13 @@ from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.errors import DsdynError
 from dsdyn.flow.perturb import parse_perturbation
-from dsdyn.io.artifacts import MANIFEST, begin_output, provenance, sha256_file, write_json_atomic
+from dsdyn.io.artifacts import (
+    MANIFEST,
+    begin_output,
+    sha256_file,
+    write_json_atomic,
+    write_manifest,
+)
 from dsdyn.io.checkpoints import load_planner, load_refiner, planner_folder
 from dsdyn.io.reports import summarise, write_report
 from dsdyn.io.rerun_log import RerunRecorder
@@ -280,16 +286,7 @@ def run(cfg: EvalConfig) -> Path:
         for name, path in (("planner", cfg.planner), ("refiner", cfg.refiner))
         if path
     }
-    write_json_atomic(
-        out / MANIFEST,
-        {
-            "schema": "dsdyn.eval-run/1",
-            "stage": "eval",
-            "config": settings,
-            "inputs": inputs,
-            **provenance(cfg.seed),
-        },
-    )
+    write_manifest(out, "dsdyn.eval-run/1", "eval", settings, cfg.seed, inputs=inputs)
     return out
 
 

@@ -19,11 +19,10 @@ from dsdyn.io.artifacts import (
     begin_output,
     config_dict,
     file_sha256,
-    provenance,
     recorded_hashes,
     sha256_file,
     verify_file,
-    write_json_atomic,
+    write_manifest,
 )
 from dsdyn.io.episodes import EpisodeError, load_dataset_manifest, read_frames
 from dsdyn.io.flow_episodes import FLOW_SCHEMA, preview_images, read_flow_meta, write_flow_episode
@@ -134,20 +133,16 @@ def run(cfg: ExtractFlowConfig) -> Path:
     seconds = time.perf_counter() - start
 
     ordered = [entries[e["file"]] for e in source["episodes"]]
-    write_json_atomic(
-        out / MANIFEST,
-        {
-            "schema": FLOWSET_SCHEMA,
-            "episode_schema": FLOW_SCHEMA,
-            "stage": "extract-flow",
-            "config": settings,
-            "source": {
-                "path": str(source_root.resolve()),
-                "manifest_sha256": sha256_file(source_root / MANIFEST),
-            },
-            **provenance(None),
-            "episodes": ordered,
-        },
+    source = {"path": str(source_root.resolve()), "manifest_sha256": sha256_file(source_root / MANIFEST)}
+    write_manifest(
+        out,
+        FLOWSET_SCHEMA,
+        "extract-flow",
+        settings,
+        None,
+        episode_schema=FLOW_SCHEMA,
+        source=source,
+        episodes=ordered,
     )
     _print_summary(ordered, todo, seconds, cfg.cameras, out)
     return out

@@ -19,13 +19,11 @@ from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
-    MANIFEST,
     begin_output,
     file_sha256,
-    provenance,
     recorded_hashes,
     sha256_file,
-    write_json_atomic,
+    write_manifest,
 )
 from dsdyn.io.episodes import SCHEMA, EpisodeError, EpisodeWriter, read_summary
 from dsdyn.stages.common import parallel_map, track
@@ -172,16 +170,8 @@ def run(cfg: GenerateDemosConfig) -> Path:
     seconds = time.perf_counter() - start
 
     ordered = [entries[job.file] for job in jobs]
-    write_json_atomic(
-        out / MANIFEST,
-        {
-            "schema": DATASET_SCHEMA,
-            "episode_schema": SCHEMA,
-            "stage": "generate-demos",
-            "config": settings,
-            **provenance(cfg.seed),
-            "episodes": ordered,
-        },
+    write_manifest(
+        out, DATASET_SCHEMA, "generate-demos", settings, cfg.seed, episode_schema=SCHEMA, episodes=ordered
     )
     _print_summary(ordered, seconds, len(todo), out)
     return out

@@ -26,7 +26,12 @@ from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.spec import CONTROL_HZ
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.errors import DsdynError
-from dsdyn.io.artifacts import MANIFEST, begin_output, provenance, sha256_file, write_json_atomic
+from dsdyn.io.artifacts import (
+    begin_output,
+    sha256_file,
+    write_json_atomic,
+    write_manifest,
+)
 from dsdyn.io.checkpoints import load_planner, load_refiner, planner_folder
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.runtime.live_flow import PlannerInputs
@@ -113,16 +118,7 @@ def run(cfg: ProfileConfig) -> Path:
     inputs = {"planner": sha256_file(planner_folder(cfg.planner) / "model.safetensors")}
     if cfg.refiner:
         inputs["refiner"] = sha256_file(planner_folder(cfg.refiner) / "model.safetensors")
-    write_json_atomic(
-        out / MANIFEST,
-        {
-            "schema": "dsdyn.profile-run/1",
-            "stage": "profile",
-            "config": settings,
-            "inputs": inputs,
-            **provenance(cfg.seed),
-        },
-    )
+    write_manifest(out, "dsdyn.profile-run/1", "profile", settings, cfg.seed, inputs=inputs)
     Console().print((out / "profile.md").read_text())
     return out
 

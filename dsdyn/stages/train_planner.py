@@ -32,11 +32,10 @@ from dsdyn.io.artifacts import (
     MANIFEST,
     begin_output,
     config_dict,
-    provenance,
     sha256_file,
-    write_json_atomic,
+    write_manifest,
 )
-from dsdyn.io.checkpoints import load_planner, load_resume, save_planner, save_resume
+from dsdyn.io.checkpoints import FILES, load_planner, load_resume, save_planner, save_resume
 from dsdyn.io.episodes import load_dataset_manifest
 from dsdyn.io.flow_episodes import load_flow_manifest
 from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, shift_indices
@@ -376,27 +375,19 @@ def run(cfg: TrainPlannerConfig) -> Path:
     _barrier(world)
     if rank == 0:
         save_checkpoint(trainer, out, cfg.steps)
-        write_json_atomic(
-            out / MANIFEST,
-            {
-                "schema": "dsdyn.planner-run/1",
-                "stage": "train-planner",
-                "config": settings,
-                "inputs": [
-                    {
-                        "path": str(Path(d).resolve()),
-                        "manifest_sha256": sha256_file(Path(d) / "manifest.json"),
-                    }
-                    for d in cfg.data
-                ],
-                **provenance(cfg.seed),
-                "world_size": world,
-                "final": metrics,
-                "outputs": {
-                    f: sha256_file(out / "model" / f)
-                    for f in ("model.safetensors", "config.json", "normalizer.json")
-                },
-            },
+        write_manifest(
+            out,
+            "dsdyn.planner-run/1",
+            "train-planner",
+            settings,
+            cfg.seed,
+            inputs=[
+                {"path": str(Path(d).resolve()), "manifest_sha256": sha256_file(Path(d) / MANIFEST)}
+                for d in cfg.data
+            ],
+            world_size=world,
+            final=metrics,
+            outputs={f: sha256_file(out / "model" / f) for f in FILES},
         )
         plot_curves(out / "metrics.jsonl", out / "curves.png")
         _print_summary(metrics, out)

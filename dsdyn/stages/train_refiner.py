@@ -27,8 +27,13 @@ from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.spec import clip_action
 from dsdyn.dynbench.tasks import make_task, resolve_tasks
 from dsdyn.errors import DsdynError
-from dsdyn.io.artifacts import MANIFEST, begin_output, provenance, sha256_file, write_json_atomic
-from dsdyn.io.checkpoints import atomic_dir, load_planner, planner_folder, save_refiner
+from dsdyn.io.artifacts import (
+    MANIFEST,
+    begin_output,
+    sha256_file,
+    write_manifest,
+)
+from dsdyn.io.checkpoints import REFINER_FILES, atomic_dir, load_planner, planner_folder, save_refiner
 from dsdyn.io.episodes import Episode, iter_episodes, load_dataset_manifest
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy, refiner_inputs
@@ -340,21 +345,21 @@ def run(cfg: TrainRefinerConfig) -> Path:
         "eval_s": run_.seconds["eval"],
         "wall_s": sum(run_.seconds.values()),
     }
-    write_json_atomic(
-        out / MANIFEST,
-        {
-            "schema": "dsdyn.refiner-run/1",
-            "stage": "train-refiner",
-            "config": settings,
-            "inputs": {
-                "demos_manifest_sha256": sha256_file(Path(cfg.demos) / MANIFEST),
-                "planner_sha256": trained_with["planner_sha256"],
-            },
-            **provenance(cfg.seed),
-            "final": final,
-            "timing": timing,
-            "outputs": {f: sha256_file(out / "model" / f) for f in ("model.safetensors", "config.json")},
-        },
+    inputs = {
+        "demos_manifest_sha256": sha256_file(Path(cfg.demos) / MANIFEST),
+        "planner_sha256": trained_with["planner_sha256"],
+    }
+    outputs = {f: sha256_file(out / "model" / f) for f in REFINER_FILES}
+    write_manifest(
+        out,
+        "dsdyn.refiner-run/1",
+        "train-refiner",
+        settings,
+        cfg.seed,
+        inputs=inputs,
+        final=final,
+        timing=timing,
+        outputs=outputs,
     )
     plot_curve(out / "metrics.jsonl", out / "curve.png", "updates" if cfg.mode == "sft" else "env_steps")
     Console().print(
