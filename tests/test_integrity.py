@@ -24,7 +24,7 @@ def _flip(path, at=0.5, n=64):
     path.write_bytes(bytes(data))
 
 
-def test_a_damaged_episode_is_named_and_resume_redoes_only_it(tiny_dataset, tmp_path):
+def test_a_damaged_episode_is_named_and_resume_redoes_only_it(tiny_dataset, tmp_path, monkeypatch):
     ds = tmp_path / "ds"
     shutil.copytree(tiny_dataset, ds)
     victim, other = ds / "conveyor_pick/episode_000001.mcap", ds / "dynamic_drop/episode_000000.mcap"
@@ -36,9 +36,20 @@ def test_a_damaged_episode_is_named_and_resume_redoes_only_it(tiny_dataset, tmp_
         result.exception
     )
     other_bytes = other.read_bytes()
-    generate_demos.run(
-        GenerateDemosConfig(out=ds, tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3, resume=True)
+    cfg = GenerateDemosConfig(
+        out=ds, tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3, resume=True
     )
+
+    def crash(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(generate_demos, "record_episode", crash)  # a first resume dies mid-way
+    with pytest.raises(KeyboardInterrupt):
+        generate_demos.run(cfg)
+    assert not (ds / "manifest.json").exists() and (ds / ".manifest.previous.json").is_file()
+    monkeypatch.undo()
+    generate_demos.run(cfg)  # the hashes it needs survived the crash
+    assert not (ds / ".manifest.previous.json").exists()
     manifest = {e["file"]: e["sha256"] for e in json.loads((ds / "manifest.json").read_text())["episodes"]}
     assert manifest["conveyor_pick/episode_000001.mcap"] == sha256_file(victim)  # redone, and recorded
     assert other.read_bytes() == other_bytes  # the good ones kept as they were

@@ -68,11 +68,16 @@ def verify_file(path: Path, sha256: str | None, fix: str) -> None:
         raise DamagedFile(f"{path}: damaged (its sha256 is not the one its manifest recorded); {fix}")
 
 
+PREVIOUS = ".manifest.previous.json"
+"""Where `begin_output` keeps a resumed folder's last manifest until the new one is written: the
+folder reads as incomplete meanwhile, and the recorded hashes survive a crash of the resume."""
+
+
 def recorded_hashes(out: Path) -> dict[str, str]:
-    """file -> sha256 of the episodes in `out`'s manifest, if it has one (read before `begin_output`
-    removes it, so that --resume can tell a damaged file from a good one)."""
-    path = Path(out) / MANIFEST
-    if not path.is_file():
+    """file -> sha256 of the episodes in `out`'s last manifest (the current one, or the one a resume
+    set aside), so that --resume can tell a damaged file from a good one."""
+    path = next((p for p in (Path(out) / MANIFEST, Path(out) / PREVIOUS) if p.is_file()), None)
+    if path is None:
         return {}
     try:
         entries = json.loads(path.read_text()).get("episodes", [])
@@ -147,14 +152,18 @@ def begin_output(
     out: Path, cfg: Any, *, run_options: tuple[str, ...], what: str, legacy: dict[str, Any] | None = None
 ) -> dict[str, Any]:
     """Open a stage's output folder: refuse or clear it as told, check a resume matches, write
-    config.json, and remove any old manifest (the folder is incomplete until the new one lands).
+    config.json, and set any old manifest aside (the folder is incomplete until the new one lands; a
+    resume keeps it as PREVIOUS for its recorded hashes).
     `legacy` holds what a setting was in effect before it existed, where that is not its default
     now (a folder made then did not record it). Returns the settings written."""
     prepare_output(out, overwrite=cfg.overwrite, resume=cfg.resume, what=what)
     settings = config_dict(cfg)
     check_resumable(out, settings, run_options, defaults={**_defaults(cfg), **(legacy or {})})
     write_json_atomic(Path(out) / CONFIG, settings)
-    (Path(out) / MANIFEST).unlink(missing_ok=True)
+    manifest = Path(out) / MANIFEST
+    if cfg.resume and manifest.is_file():
+        os.replace(manifest, Path(out) / PREVIOUS)  # never lose the old one before the new one lands
+    manifest.unlink(missing_ok=True)
     return settings
 
 
@@ -213,6 +222,7 @@ def write_manifest(
         Path(out) / MANIFEST,
         {"schema": schema, "stage": stage, "config": settings, **provenance(seed), **fields},
     )
+    (Path(out) / PREVIOUS).unlink(missing_ok=True)
 
 
 def provenance(seed: int | None) -> dict[str, Any]:

@@ -111,8 +111,8 @@ def run(cfg: ExtractFlowConfig) -> Path:
         raise DsdynError(
             f"{source_root} has no camera {', '.join(missing)} (it has {', '.join(sorted(available))})"
         )
-    recorded = recorded_hashes(out) if cfg.resume else {}
     settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="flow extraction")
+    recorded = recorded_hashes(out) if cfg.resume else {}
 
     entries: dict[str, dict[str, Any]] = {}
     todo = []

@@ -151,8 +151,8 @@ def run(cfg: GenerateDemosConfig) -> Path:
     if cfg.image_format not in ("png", "jpeg"):
         raise DsdynError(f"--image-format must be png or jpeg, not {cfg.image_format!r}")
     out = Path(cfg.out)
-    recorded = recorded_hashes(out) if cfg.resume else {}
     settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="demo generation", legacy=LEGACY)
+    recorded = recorded_hashes(out) if cfg.resume else {}
 
     entries: dict[str, dict[str, Any]] = {}
     todo = []
