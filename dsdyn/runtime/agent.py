@@ -11,7 +11,7 @@ from dsdyn.dynbench.spec import clip_action
 from dsdyn.flow.encode import polar_rgb_uint8
 from dsdyn.flow.perturb import Perturbation
 from dsdyn.models.policy import PlannerPolicy
-from dsdyn.runtime.executor import ChunkExecutor, Schedule
+from dsdyn.runtime.executor import ChunkExecutor, Schedule, scheme
 from dsdyn.runtime.live_flow import PlannerInputs
 from dsdyn.runtime.methods import Method
 
@@ -74,7 +74,7 @@ def planner_call(method: Method, obs: dict, pending: np.ndarray, delay: int, exe
     policy with them; deploy sends the same request to its planner thread or server."""
     return {
         "obs": PlannerInputs.for_planner(obs, pending if method.rollout else None),
-        "previous": pending if method.scheme == "rtc" else None,
+        "previous": pending if scheme(method.scheme).hands == "plan" else None,
         "delay": delay,
         "execute": execute,
     }

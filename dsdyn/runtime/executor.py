@@ -23,19 +23,59 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from dsdyn.errors import DsdynError
 from dsdyn.registry import lookup
 
-SCHEMES = {
-    "sync": "hold still while the planner thinks",
-    "naive": "new chunk replaces the queue from its first action",
-    "future": "as naive, policy told the actions still to run (state roll-forward)",
-    "streaming": "continuous inference; arriving chunk drops its stale actions",
-    "rtc": "as naive, policy inpaints toward the rest of the current plan; runs from index delay",
+
+@dataclass(frozen=True)
+class Scheme:
+    """One execution scheme, as the three rules `ChunkQueue` follows."""
+
+    description: str
+    starts: Literal["empty", "delay", "always"]
+    """When inference starts: "empty" (nothing left to run), "delay" (no more than `delay` actions
+    left, so the chunk arrives as the queue runs out) or "always" (whenever none is in flight)."""
+    hands: Literal["nothing", "queued", "plan"]
+    """What the policy is handed: "nothing", "queued" (the `delay` actions that run before its chunk
+    arrives: state roll-forward) or "plan" (the rest of the current plan: RTC inpainting)."""
+    runs: Literal["first", "fresh", "after-delay"]
+    """Which of an arriving chunk's actions run: "first" (its first K, or d if more, from step t + d:
+    computed for the world at t but run as if it were now), "fresh" (every one still in the future,
+    chunk[i] at step t + i: the stale prefix dropped) or "after-delay" (indices d .. d + K - 1 at
+    steps t + d ..: each at the step it was planned for)."""
+
+    @property
+    def needs_horizon_over_delay(self) -> bool:
+        """Whether K must cover the delay (else the queue runs dry before the next chunk)."""
+        return self.starts == "delay"
+
+
+SCHEMES: dict[str, Scheme] = {
+    "sync": Scheme("hold still while the planner thinks", "empty", "nothing", "first"),
+    "naive": Scheme("new chunk replaces the queue from its first action", "delay", "nothing", "first"),
+    "future": Scheme(
+        "as naive, policy told the actions still to run (state roll-forward)", "delay", "queued", "first"
+    ),
+    "streaming": Scheme(
+        "continuous inference; arriving chunk drops its stale actions", "always", "nothing", "fresh"
+    ),
+    "rtc": Scheme(
+        "as naive, policy inpaints toward the rest of the current plan; runs from index delay",
+        "delay",
+        "plan",
+        "after-delay",
+    ),
 }
+
+
+def scheme(name: str) -> Scheme:
+    """The scheme of that name (unknown names list the valid ones)."""
+    return lookup(SCHEMES, name, "execution scheme")
+
 
 Policy = Callable[[dict, np.ndarray], np.ndarray]
 """policy(observation, pending (n, 8)) -> chunk (H, 8). `pending` is empty for sync, naive and
@@ -52,10 +92,10 @@ class Schedule:
     horizon: int = 5
 
     def __post_init__(self):
-        lookup(SCHEMES, self.scheme, "execution scheme")
+        rules = scheme(self.scheme)
         if self.delay < 0 or self.horizon < 1:
             raise DsdynError(f"delay must be >= 0 and horizon >= 1 (got {self.delay}, {self.horizon})")
-        if self.scheme in ("naive", "future", "rtc") and self.delay > self.horizon:
+        if rules.needs_horizon_over_delay and self.delay > self.horizon:
             raise DsdynError(f"a delay of {self.delay} steps needs a horizon of at least that many actions")
 
 
@@ -73,9 +113,8 @@ class ChunkQueue:
     meant for steps already past when it arrives (a late reply) are dropped and counted.
     """
 
-    def __init__(self, scheme: str, horizon: int):
-        lookup(SCHEMES, scheme, "execution scheme")
-        self.scheme, self.horizon = scheme, horizon
+    def __init__(self, name: str, horizon: int):
+        self.name, self.rules, self.horizon = name, scheme(name), horizon
         self.reset()
 
     def reset(self) -> None:
@@ -89,16 +128,16 @@ class ChunkQueue:
 
     def due(self, step: int, delay: int) -> bool:
         """Whether inference should start at `step` (the caller has none in flight)."""
-        if self.scheme == "streaming":
+        if self.rules.starts == "always":
             return True
         left = self.remaining(step)
-        return left == 0 if self.scheme == "sync" else left <= delay
+        return left == 0 if self.rules.starts == "empty" else left <= delay
 
     def pending(self, step: int, delay: int) -> np.ndarray:
         """What the policy is handed with an observation at `step` (see `Policy`)."""
-        if self.scheme == "future":
+        if self.rules.hands == "queued":
             return self._run(self.actions, step, stop=step + delay)
-        if self.scheme == "rtc":
+        if self.rules.hands == "plan":
             return self._run(self.plan, step)
         return np.zeros((0, 8), np.float32)
 
@@ -114,10 +153,11 @@ class ChunkQueue:
     def arrive(self, chunk: np.ndarray, obs_step: int, delay: int, step: int) -> int:
         """Enter `chunk`, computed from the observation at `obs_step` for a delay of `delay` steps, at
         control step `step`; returns how many of its actions came too late to run."""
-        first = obs_step + (delay if self.scheme in ("sync", "naive", "future") else 0)
-        if self.scheme == "streaming":
+        runs = self.rules.runs
+        first = obs_step + (delay if runs == "first" else 0)  # the step chunk[0] is laid out at
+        if runs == "fresh":
             lo, hi = 0, len(chunk)
-        elif self.scheme == "rtc":
+        elif runs == "after-delay":
             lo, hi = delay, delay + self.horizon
         else:  # at least `delay` actions, so the queue lasts until the next chunk can arrive
             lo, hi = 0, max(self.horizon, delay)

@@ -31,6 +31,7 @@ from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.registry import lookup
 from dsdyn.runtime.agent import PlannerAgent, residual_shares
 from dsdyn.runtime.closed_loop import play_episode
+from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS, Method
 from dsdyn.stages.common import parallel_map, track
 
@@ -79,7 +80,7 @@ def check_method(cfg: EvalConfig) -> Method:
             f"method {cfg.method} needs a {method.variant} planner, but {cfg.planner} is "
             f"{model.cfg.variant}; make one with `{make}`"
         )
-    if method.scheme in ("naive", "future", "rtc") and cfg.horizon and max(cfg.delays) > cfg.horizon:
+    if scheme(method.scheme).needs_horizon_over_delay and cfg.horizon and max(cfg.delays) > cfg.horizon:
         raise DsdynError(f"--horizon {cfg.horizon} is below the largest delay {max(cfg.delays)}")
     largest = max(cfg.execution(d) for d in cfg.delays)
     if largest > model.cfg.horizon:

@@ -41,6 +41,7 @@ from dsdyn.models.refiner import Refiner
 from dsdyn.models.rlpd import Batch, Learner, random_shift, sft_loss
 from dsdyn.registry import lookup
 from dsdyn.runtime.agent import PlannerAgent, residual_shares
+from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS
 from dsdyn.stages.common import truncate_log
 
@@ -462,7 +463,7 @@ def _normalise(cfg: TrainRefinerConfig) -> TrainRefinerConfig:
     method = lookup(METHODS, cfg.method, "method")
     if method.scheme is None or method.refiner is not None:
         raise DsdynError(f"--method must be a planner method without a refiner, not {cfg.method}")
-    if cfg.delay < 0 or (cfg.delay > cfg.horizon and method.scheme in ("naive", "future", "rtc")):
+    if cfg.delay < 0 or (cfg.delay > cfg.horizon and scheme(method.scheme).needs_horizon_over_delay):
         raise DsdynError(f"--delay must be in 0..horizon ({cfg.horizon}), not {cfg.delay}")
     load_dataset_manifest(cfg.demos)  # a clear error for a wrong --demos, before anything is written
     if cfg.eval_episodes < 0 or cfg.eval_every < 1 or cfg.save_every < 1:
