@@ -8,6 +8,7 @@ import torch
 
 from dsdyn.dynbench.tasks import TASKS
 from dsdyn.flow.encode import direct_encoding, polar_rgb
+from dsdyn.models.planner import VARIANTS
 
 
 def rgb_input(images: torch.Tensor) -> torch.Tensor:
@@ -23,16 +24,17 @@ def motion_input(
 
     flow: (B, C, H, W, 2) pixels per stride; past: (B, C, H, W, 3) uint8. Returns (B, C, M, H, W).
     """
-    if variant in ("no-flow", "base"):
+    motion = VARIANTS[variant].motion
+    if motion == "none":
         return None
-    if variant == "frame-stack":
+    if motion == "past":
         if past is None:
             raise ValueError("the frame-stack planner needs the past frames")
         return rgb_input(past)
     if flow is None:
         raise ValueError(f"the {variant} planner needs optical flow")
     f = flow.permute(0, 1, 4, 2, 3).float()
-    return direct_encoding(f, max_speed) if variant == "direct-flow" else polar_rgb(f, max_speed)
+    return direct_encoding(f, max_speed) if motion == "direct" else polar_rgb(f, max_speed)
 
 
 # --- the state track: what a planner or refiner on state sees of the objects ---------------------

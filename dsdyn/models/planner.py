@@ -19,17 +19,44 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-VARIANTS = ("full", "no-flow", "no-future", "direct-flow", "frame-stack", "base")
-"""full: RGB + polar flow + time shift; no-flow: RGB + time shift (VLASH); no-future: RGB + flow;
-direct-flow, frame-stack: the motion-input ablations; base: RGB only, no time shift (the plain VLA
-that the execution-scheme baselines run)."""
-MOTION_CHANNELS = {"full": 3, "no-future": 3, "direct-flow": 2, "frame-stack": 3, "no-flow": 0, "base": 0}
-NO_TIME_SHIFT = ("no-future", "base")
+
+@dataclass(frozen=True)
+class Variant:
+    """One planner variant: its motion stream and whether it trains with the time shift."""
+
+    description: str
+    motion: Literal["none", "polar", "direct", "past"]
+    """The motion stream E_motion reads: none, the polar flow image (3 channels), the direct 2-channel
+    flow encoding, or the frame `flow_stride` steps back (3 channels)."""
+    time_shift: bool
+    """Trained with the future-state (time-shift) augmentation."""
+
+    @property
+    def motion_channels(self) -> int:
+        return {"none": 0, "polar": 3, "direct": 2, "past": 3}[self.motion]
+
+    @property
+    def uses_flow(self) -> bool:
+        return self.motion in ("polar", "direct")
+
+
+VARIANTS: dict[str, Variant] = {
+    "full": Variant("RGB + polar flow + time shift (DSDyn)", "polar", True),
+    "no-flow": Variant("RGB + time shift (VLASH)", "none", True),
+    "no-future": Variant("RGB + polar flow, no time shift", "polar", False),
+    "direct-flow": Variant("the 2-channel flow instead of the polar image", "direct", True),
+    "frame-stack": Variant("the past frame instead of flow", "past", True),
+    "base": Variant(
+        "RGB only, no time shift (the plain VLA the execution-scheme baselines run)", "none", False
+    ),
+}
+NO_TIME_SHIFT = tuple(name for name, v in VARIANTS.items() if not v.time_shift)
 INPUTS = ("images", "state")
 STATE_VARIANTS = ("full", "base")
 """On state there is no motion stream: a planner is trained with time shift (full) or without (base)."""
@@ -92,24 +119,24 @@ class PlannerConfig:
 
     @property
     def motion_channels(self) -> int:
-        return 0 if self.inputs == "state" else MOTION_CHANNELS[self.variant]
+        return 0 if self.inputs == "state" else VARIANTS[self.variant].motion_channels
 
     def serves(self, variant: str) -> bool:
         """Whether this planner is what a method needing `variant` runs: that variant itself or, on
         state (no motion stream), any variant trained the same way (with or without time shift)."""
         if self.inputs == "state":
-            return (variant in NO_TIME_SHIFT) == (self.variant in NO_TIME_SHIFT)
+            return VARIANTS[variant].time_shift == VARIANTS[self.variant].time_shift
         return variant == self.variant
 
     @property
     def uses_flow(self) -> bool:
         """Whether the motion stream is optical flow (so the runtime must compute it)."""
-        return self.inputs == "images" and self.variant in ("full", "no-future", "direct-flow")
+        return self.inputs == "images" and VARIANTS[self.variant].uses_flow
 
     @property
     def uses_past_frame(self) -> bool:
         """Whether the motion stream is the frame `flow_stride` steps back."""
-        return self.inputs == "images" and self.variant == "frame-stack"
+        return self.inputs == "images" and VARIANTS[self.variant].motion == "past"
 
 
 class KeypointTokens(nn.Module):

@@ -42,7 +42,7 @@ from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, shift_in
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.inputs import motion_input, rgb_input
 from dsdyn.models.normalizer import Normalizer
-from dsdyn.models.planner import FlowMatching, PlannerConfig, build_planner
+from dsdyn.models.planner import VARIANTS, FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.runtime.closed_loop import closed_loop
 from dsdyn.stages.common import truncate_log
@@ -72,9 +72,10 @@ def motion_rows(data: PlannerData, m: PlannerConfig, rows: np.ndarray, device) -
     variants without one), from the cache: the polar image, the direct flow or the past frame."""
     if m.inputs == "state":
         return None
-    if m.variant in ("full", "no-future"):  # the cached polar image (see build_cache)
+    motion = VARIANTS[m.variant].motion
+    if motion == "polar":  # the cached polar image (see build_cache)
         return torch.from_numpy(np.array(data.polar[rows], np.float32)).to(device)
-    if m.variant == "direct-flow":
+    if motion == "direct":
         flow = torch.from_numpy(np.array(data.flow[rows], np.float32)).to(device)
         return motion_input(m.variant, m.flow_max_speed, flow=flow)
     if m.uses_past_frame:
