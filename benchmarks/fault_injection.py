@@ -23,6 +23,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 RESULTS = Path(__file__).parent / "results" / "fault_injection.json"
@@ -35,7 +36,13 @@ def dsdyn(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     )
 
 
-def stages(work: Path) -> dict[str, callable]:
+def eval_command(planner: Path, out: Path, refiner: Path | None = None, *settings: str) -> list[str]:
+    """`dsdyn eval` of the planner (dsdyn with `refiner`, else the planner alone) into `out`."""
+    method = ["--method", "dsdyn", "--refiner", str(refiner)] if refiner else ["--method", "dsdyn-no-refiner"]
+    return ["eval", *method, "--planner", str(planner), *settings, "--out", str(out)]
+
+
+def stages(work: Path) -> dict[str, Callable[[Path], list[str]]]:
     """Each long stage's command line for an output folder (its inputs are the reference runs)."""
     return {
         "generate-demos": lambda out: [
@@ -82,25 +89,12 @@ def stages(work: Path) -> dict[str, callable]:
             "--out",
             str(out),
         ],
-        "eval": lambda out: [
-            "eval",
-            "--method",
-            "dsdyn",
-            "--planner",
-            str(work / "train-planner"),
-            "--refiner",
-            str(work / "train-refiner"),
-            "--tasks",
-            TASKS,
-            "--episodes",
-            "2",
-            "--delay",
-            "0,2",
-            "--horizon",
-            "3",
-            "--out",
-            str(out),
-        ],
+        "eval": lambda out: eval_command(
+            work / "train-planner",
+            out,
+            work / "train-refiner",
+            *("--tasks", TASKS, "--episodes", "2", "--delay", "0,2", "--horizon", "3"),
+        ),
     }
 
 
@@ -189,16 +183,7 @@ def corruptions(work: Path) -> dict[str, bool]:
     flip(weights, at=0.7)
     eval_args = ["--tasks", "conveyor_pick", "--episodes", "1", "--delay", "0", "--horizon", "3"]
     caught["planner weights: eval"] = one_line_refusal(
-        dsdyn(
-            "eval",
-            "--method",
-            "dsdyn-no-refiner",
-            "--planner",
-            str(lab / "train-planner"),
-            *eval_args,
-            "--out",
-            str(lab / "e1"),
-        ),
+        dsdyn(*eval_command(lab / "train-planner", lab / "e1", None, *eval_args)),
         "model.safetensors",
     )
     caught["planner weights: dsdyn info"] = one_line_refusal(
@@ -207,34 +192,14 @@ def corruptions(work: Path) -> dict[str, bool]:
     refiner = lab / "train-refiner/model/model.safetensors"
     flip(refiner, at=0.7)
     caught["refiner weights: eval"] = one_line_refusal(
-        dsdyn(
-            "eval",
-            "--method",
-            "dsdyn",
-            "--planner",
-            str(work / "train-planner"),
-            "--refiner",
-            str(lab / "train-refiner"),
-            *eval_args,
-            "--out",
-            str(lab / "e2"),
-        ),
+        dsdyn(*eval_command(work / "train-planner", lab / "e2", lab / "train-refiner", *eval_args)),
         "model.safetensors",
     )
     bare = lab / "bare_planner"
     shutil.copytree(work / "train-planner/model", bare)
     (bare / "model.safetensors").write_bytes((bare / "model.safetensors").read_bytes()[:100])
     caught["truncated weights (no manifest): eval"] = one_line_refusal(
-        dsdyn(
-            "eval",
-            "--method",
-            "dsdyn-no-refiner",
-            "--planner",
-            str(bare),
-            *eval_args,
-            "--out",
-            str(lab / "e3"),
-        ),
+        dsdyn(*eval_command(bare, lab / "e3", None, *eval_args)),
         "model.safetensors",
     )
     return caught

@@ -59,6 +59,13 @@ mu, sd = tgt[tr_rows].mean(0), tgt[tr_rows].std(0)
 smu, ssd = state[tr_rows].mean(0), state[tr_rows].std(0) + 1e-6
 
 
+def soft_argmax(logits: torch.Tensor, like: torch.Tensor):
+    """(B, K, h, w) logits -> the spatial softmax (B, K, h w) and its expected x, y in [-1, 1] (B, K)."""
+    p = logits.flatten(2).softmax(-1)
+    py, px = KeypointTokens.grid(*logits.shape[-2:], like)
+    return p, (p * px.flatten()).sum(-1), (p * py.flatten()).sum(-1)
+
+
 class Fine(nn.Module):
     """Spatial softmax at half resolution: 3x3 s1, 3x3 s2, 3x3 -> K maps of 32x32."""
 
@@ -76,20 +83,11 @@ class Fine(nn.Module):
             nn.GELU(),
         )
         self.att = nn.Conv2d(2 * w, k, 1)
-        self.k = k
-        self.w = w
 
     def forward(self, x):
-        b, _, h, w = x.shape
-        gy, gx = KeypointTokens.grid(h, w, x)
-        x = torch.cat([x, gx.expand(b, 1, h, w), gy.expand(b, 1, h, w)], 1)
+        x = KeypointTokens.with_coords(x)
         f = self.net(x)
-        lg = self.att(f)
-        hh, ww = lg.shape[-2:]
-        p = lg.flatten(2).softmax(-1)
-        py, px = KeypointTokens.grid(hh, ww, x)
-        ex = (p * px.flatten()).sum(-1)
-        ey = (p * py.flatten()).sum(-1)
+        p, ex, ey = soft_argmax(self.att(f), x)
         pooled = torch.einsum("bkn,bfn->bkf", p, f.flatten(2))
         return torch.cat([ex, ey, pooled.flatten(1)], 1)
 
@@ -97,23 +95,13 @@ class Fine(nn.Module):
 class Pix(nn.Module):
     """Per-pixel MLP (1x1 convs, receptive field one pixel) -> K full-resolution maps -> spatial softmax."""
 
-    def __init__(self, k=16, w=16, ctx=False):
+    def __init__(self, k=16, w=16):
         super().__init__()
         self.net = nn.Sequential(nn.Conv2d(5, w, 1), nn.GELU(), nn.Conv2d(w, w, 1), nn.GELU())
         self.att = nn.Conv2d(w, k, 1)
-        self.ctx = nn.Sequential(nn.Conv2d(5, w, 4, 4), nn.GELU(), nn.Conv2d(w, k, 3, 1, 1)) if ctx else None
 
     def forward(self, x):
-        b, _, h, w = x.shape
-        gy, gx = KeypointTokens.grid(h, w, x)
-        x = torch.cat([x, gx.expand(b, 1, h, w), gy.expand(b, 1, h, w)], 1)
-        f = self.net(x)
-        lg = self.att(f)
-        if self.ctx is not None:
-            lg = lg + F.interpolate(self.ctx(x), scale_factor=4, mode="nearest")
-        p = lg.flatten(2).softmax(-1)
-        ex = (p * gx.flatten()).sum(-1)
-        ey = (p * gy.flatten()).sum(-1)
+        p, ex, ey = soft_argmax(self.att(self.net(KeypointTokens.with_coords(x))), x)
         peak = p.amax(-1)
         return torch.cat([ex, ey, peak.log() / 8], 1)
 
@@ -133,7 +121,6 @@ def enc():
         "kp2": lambda: KP(2),
         "fine": lambda: Fine(),
         "pix": lambda: Pix(),
-        "pixctx": lambda: Pix(ctx=True),
     }[kind]()
 
 

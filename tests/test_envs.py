@@ -122,3 +122,15 @@ def test_unknown_task_names_the_closest_one():
     with pytest.raises(UnknownName, match="Valid: conveyor_pick"):
         resolve_tasks("conveyor_pick,nope")
     assert resolve_tasks("all") == list(TASKS)
+
+
+def test_a_shorter_time_limit_truncates_there_and_a_bad_one_is_refused():
+    from dsdyn.errors import DsdynError
+
+    env = DynBenchEnv("conveyor_pick", cameras=(), time_limit=3)
+    env.reset(seed=0)
+    ends = [env.step(np.zeros(8, np.float32))[3] for _ in range(3)]
+    assert ends == [False, False, True] and env.time_limit == 3
+    assert DynBenchEnv("conveyor_pick", cameras=()).time_limit == make_task("conveyor_pick").time_limit
+    with pytest.raises(DsdynError, match="at least one step"):
+        DynBenchEnv("conveyor_pick", cameras=(), time_limit=0)

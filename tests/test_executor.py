@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 
 from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
@@ -142,7 +143,7 @@ class _MarkerPolicy:
 
     def __init__(self, cfg):
         self.cfg = cfg
-        self.generator = __import__("torch").Generator()
+        self.generator = torch.Generator()
 
     def infer(self, obs, previous=None, delay=0, execute=1):
         h = self.cfg.horizon

@@ -316,9 +316,11 @@ def test_bad_inputs_are_clear_errors(debug_refiner, tmp_path):
         train_refiner.run(replace(cfg, tasks=("conveyor_pik",), out=tmp_path / "c"))
     with pytest.raises(DsdynError, match="already exists"):
         train_refiner.run(replace(cfg, out=debug_refiner[0]))
+    with pytest.raises(DsdynError, match="--episode-steps must be at least 1"):
+        train_refiner.run(replace(cfg, episode_steps=0, out=tmp_path / "e"))
     with pytest.raises(CheckpointError, match="not a dsdyn.refiner/1 checkpoint"):
         load_refiner(cfg.planner)
-    assert not (tmp_path / "a").exists()  # refused before the output folder is made
+    assert not (tmp_path / "a").exists() and not (tmp_path / "e").exists()  # refused before any output
 
 
 def test_eval_applies_the_refiner_and_checks_it(debug_refiner, debug_planner, tmp_path):

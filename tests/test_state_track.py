@@ -230,6 +230,8 @@ def test_object_state_perturbations_move_positions_only_and_are_refused_where_un
     assert not np.allclose(a, b) and np.array_equal(a, noise.observe(obs, (), 0)["privileged"].reshape(2, 10))
     assert np.array_equal(bias.observe(obs, (), 0)["privileged"], bias.observe(obs, (), 9)["privileged"])
     assert 0.005 < np.abs(bias.observe(obs, (), 0)["privileged"] - obs["privileged"]).max() < 0.1
+    with pytest.raises(DsdynError, match="standard deviation in metres"):
+        parse_perturbation("object-noise=-0.01")
     with pytest.raises(DsdynError, match="does not read .*object state"):
         evaluate.check_method(EvalConfig(method="vlash", planner=state_planner, perturb="blink"))
     with pytest.raises(DsdynError, match="does not read .*camera images"):

@@ -74,14 +74,10 @@ RUNS = {
 def _check_files(root: Path, command: str) -> None:
     """Every episode file of a dataset against the sha256 its manifest recorded: one line naming the
     damaged ones (and exit 1) where any differs."""
-    from dsdyn.io.artifacts import file_sha256
+    from dsdyn.io.artifacts import damaged as is_damaged
 
     entries = json.loads((root / "manifest.json").read_text())["episodes"]
-    damaged = [
-        e["file"]
-        for e in entries
-        if (root / e["file"]).is_file() and "sha256" in e and file_sha256(root / e["file"]) != e["sha256"]
-    ]
+    damaged = [e["file"] for e in entries if is_damaged(root / e["file"], e.get("sha256"))]
     missing = [e["file"] for e in entries if not (root / e["file"]).is_file()]
     if damaged or missing:
         parts = [f"{len(damaged)} damaged ({', '.join(damaged[:3])})" if damaged else ""]
@@ -95,7 +91,7 @@ def _check_files(root: Path, command: str) -> None:
 def _run_info(path: Path, console: Console) -> None:
     """A planner, refiner, eval or profile folder: what it is, how it was made, its final numbers,
     and its outputs checked against the manifest."""
-    from dsdyn.io.artifacts import file_sha256
+    from dsdyn.io.artifacts import damaged
 
     manifest = json.loads((path / "manifest.json").read_text())
     console.print(f"[bold]{path}[/bold]: {RUNS[manifest['schema']]}")
@@ -105,7 +101,7 @@ def _run_info(path: Path, console: Console) -> None:
     if numbers:
         console.print("final: " + ", ".join(f"{k} {v:.4g}" for k, v in numbers.items()))
     outputs = manifest.get("outputs", {})
-    bad = [f for f, sha in outputs.items() if file_sha256(path / "model" / f) != sha]
+    bad = [f for f, sha in outputs.items() if damaged(path / "model" / f, sha)]
     if bad:
         raise DsdynError(
             f"{path}/model: {', '.join(bad)} damaged (not what its manifest recorded); "

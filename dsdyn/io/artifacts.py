@@ -61,10 +61,15 @@ def file_sha256(path: Path) -> str:
     return _verified[key]
 
 
+def damaged(path: Path, sha256: str | None) -> bool:
+    """Whether `path` exists but its bytes are not the ones its manifest recorded (`sha256`; None:
+    nothing recorded, nothing to compare)."""
+    return sha256 is not None and Path(path).is_file() and file_sha256(path) != sha256
+
+
 def verify_file(path: Path, sha256: str | None, fix: str) -> None:
-    """DamagedFile naming `path` unless its bytes hash to what the manifest recorded (`sha256`; None:
-    nothing recorded, nothing to check). `fix` says what to run."""
-    if sha256 is not None and Path(path).is_file() and file_sha256(path) != sha256:
+    """DamagedFile naming `path` if it is `damaged`; `fix` says what to run."""
+    if damaged(path, sha256):
         raise DamagedFile(f"{path}: damaged (its sha256 is not the one its manifest recorded); {fix}")
 
 

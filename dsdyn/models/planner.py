@@ -187,13 +187,18 @@ class KeypointTokens(nn.Module):
         xs = torch.linspace(-1 + 1 / w, 1 - 1 / w, w, device=like.device, dtype=like.dtype)
         return torch.meshgrid(ys, xs, indexing="ij")
 
+    @classmethod
+    def with_coords(cls, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> (B, C + 2, H, W): the image with its pixels' x and y in [-1, 1] appended."""
+        b, _, h, w = x.shape
+        gy, gx = cls.grid(h, w, x)
+        return torch.cat([x, gx.expand(b, 1, h, w), gy.expand(b, 1, h, w)], dim=1)
+
     def points(self, x: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) -> (B, K, 3 + F): expected x, y in [-1, 1], the peak's log-probability above
         uniform as a share of its maximum (0 for a flat map, 1 for one cell), and the F trunk
         features averaged under the map."""
-        b, _, h, w = x.shape
-        gy, gx = self.grid(h, w, x)
-        x = torch.cat([x, gx.expand(b, 1, h, w), gy.expand(b, 1, h, w)], dim=1)
+        x = self.with_coords(x)
         feats = self.trunk(x)  # (B, F, h/4, w/4)
         logits = self.attend(feats)  # (B, K, h/4, w/4)
         if self.fine is not None:  # context from the trunk, position from the fine branch

@@ -18,7 +18,7 @@ from dsdyn.io.artifacts import (
     MANIFEST,
     begin_output,
     config_dict,
-    file_sha256,
+    damaged,
     recorded_hashes,
     sha256_file,
     verify_file,
@@ -81,7 +81,7 @@ def existing_entry(
     dest = out / source["file"]
     if not dest.exists():
         return None
-    if recorded and source["file"] in recorded and file_sha256(dest) != recorded[source["file"]]:
+    if damaged(dest, (recorded or {}).get(source["file"])):
         log.warning("redoing %s: damaged (not the bytes its manifest recorded)", dest)
         return None
     try:

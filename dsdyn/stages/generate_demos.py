@@ -20,7 +20,7 @@ from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
     begin_output,
-    file_sha256,
+    damaged,
     recorded_hashes,
     sha256_file,
     write_manifest,
@@ -107,7 +107,7 @@ def existing_entry(
     path = out / job.file
     if not path.exists():
         return None
-    if recorded and job.file in recorded and file_sha256(path) != recorded[job.file]:
+    if damaged(path, (recorded or {}).get(job.file)):
         log.warning("redoing %s: damaged (not the bytes its manifest recorded)", path)
         return None
     try:

@@ -463,6 +463,8 @@ def _normalise(cfg: TrainRefinerConfig) -> TrainRefinerConfig:
     method = lookup(METHODS, cfg.method, "method")
     if method.scheme is None or method.refiner is not None:
         raise DsdynError(f"--method must be a planner method without a refiner, not {cfg.method}")
+    if cfg.episode_steps is not None and cfg.episode_steps < 1:
+        raise DsdynError(f"--episode-steps must be at least 1 (or left out), not {cfg.episode_steps}")
     if cfg.delay < 0 or (cfg.delay > cfg.horizon and scheme(method.scheme).needs_horizon_over_delay):
         raise DsdynError(f"--delay must be in 0..horizon ({cfg.horizon}), not {cfg.delay}")
     load_dataset_manifest(cfg.demos)  # a clear error for a wrong --demos, before anything is written
