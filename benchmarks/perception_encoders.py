@@ -11,7 +11,8 @@ what the policy tolerates (benchmarks/results/perception_tolerance.md).
 
 CACHE: a train-planner cache folder (WORK/cache/<key> as benchmarks/planner_recipe.sh makes it);
 ENCODER: kp4 (the planner's keypoints, quarter-resolution maps), kp2 (its half-resolution option),
-fine (three 3x3 convs, maps at half resolution), pix (a per-pixel MLP, full resolution);
+fine (three 3x3 convs, maps at half resolution:
+the estimating planner's `SpatialSoftmax`), pix (a per-pixel MLP, full resolution);
 CAMERAS: front,wrist. Appends one line to benchmarks/results/planner_recipe/perception_encoders.jsonl.
 """
 
@@ -27,7 +28,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from dsdyn.io.episodes import read_episode
-from dsdyn.models.planner import KeypointTokens
+from dsdyn.models.planner import KeypointTokens, SpatialSoftmax, soft_argmax
 
 torch.manual_seed(0)
 torch.set_num_threads(2)
@@ -59,39 +60,6 @@ mu, sd = tgt[tr_rows].mean(0), tgt[tr_rows].std(0)
 smu, ssd = state[tr_rows].mean(0), state[tr_rows].std(0) + 1e-6
 
 
-def soft_argmax(logits: torch.Tensor, like: torch.Tensor):
-    """(B, K, h, w) logits -> the spatial softmax (B, K, h w) and its expected x, y in [-1, 1] (B, K)."""
-    p = logits.flatten(2).softmax(-1)
-    py, px = KeypointTokens.grid(*logits.shape[-2:], like)
-    return p, (p * px.flatten()).sum(-1), (p * py.flatten()).sum(-1)
-
-
-class Fine(nn.Module):
-    """Spatial softmax at half resolution: 3x3 s1, 3x3 s2, 3x3 -> K maps of 32x32."""
-
-    def __init__(self, k=16, w=16):
-        super().__init__()
-        self.net = nn.Sequential(
-            nn.Conv2d(5, w, 3, 1, 1),
-            nn.GroupNorm(2, w),
-            nn.GELU(),
-            nn.Conv2d(w, 2 * w, 3, 2, 1),
-            nn.GroupNorm(4, 2 * w),
-            nn.GELU(),
-            nn.Conv2d(2 * w, 2 * w, 3, 1, 1),
-            nn.GroupNorm(4, 2 * w),
-            nn.GELU(),
-        )
-        self.att = nn.Conv2d(2 * w, k, 1)
-
-    def forward(self, x):
-        x = KeypointTokens.with_coords(x)
-        f = self.net(x)
-        p, ex, ey = soft_argmax(self.att(f), x)
-        pooled = torch.einsum("bkn,bfn->bkf", p, f.flatten(2))
-        return torch.cat([ex, ey, pooled.flatten(1)], 1)
-
-
 class Pix(nn.Module):
     """Per-pixel MLP (1x1 convs, receptive field one pixel) -> K full-resolution maps -> spatial softmax."""
 
@@ -101,7 +69,7 @@ class Pix(nn.Module):
         self.att = nn.Conv2d(w, k, 1)
 
     def forward(self, x):
-        p, ex, ey = soft_argmax(self.att(self.net(KeypointTokens.with_coords(x))), x)
+        p, ex, ey = soft_argmax(self.att(self.net(KeypointTokens.with_coords(x))))
         peak = p.amax(-1)
         return torch.cat([ex, ey, peak.log() / 8], 1)
 
@@ -119,7 +87,7 @@ def enc():
     return {
         "kp4": lambda: KP(4),
         "kp2": lambda: KP(2),
-        "fine": lambda: Fine(),
+        "fine": lambda: SpatialSoftmax(3, 16, 16),  # the estimating planner's encoder
         "pix": lambda: Pix(),
     }[kind]()
 

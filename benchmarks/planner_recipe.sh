@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
 # The Flow-Planner recipe, resumable: demonstrations (DEMOS per task, DART noise on by default) ->
-# optical flow -> the cpu-preset planner of VARIANT (default full) at WORK/planner_VARIANT -> the
+# optical flow -> the cpu-preset planner of VARIANT (default full; HEAD=estimate by default: perception,
+# then the state planner on its estimates; HEAD=transformer the first design) at WORK/planner_VARIANT -> the
 # planner alone in closed loop (the method eval names for it: dsdyn-no-refiner for full, pi05 for
 # base), delay 0, TRIALS per task on evaluation seeds. Results and stage times are copied to
-# benchmarks/results/planner_recipe/VARIANT/ (results.json, report.md, metrics.jsonl, curves.png,
+# benchmarks/results/planner_recipe/VARIANT/ (HEAD_VARIANT/ for another head; results.json, report.md, metrics.jsonl, curves.png,
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
-#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> EVAL=1 from the environment; EVAL=0 stops after training)
+#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 from the environment; EVAL=0 stops
+#   after training)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:?usage: benchmarks/planner_recipe.sh WORK [VARIANT]}
@@ -15,9 +17,11 @@ DEMOS=${DEMOS:-100}
 TRIALS=${TRIALS:-50}
 WORKERS=${WORKERS:-2}
 EVAL=${EVAL:-1}
+HEAD=${HEAD:-estimate}
 D=.venv/bin/dsdyn
 PY=.venv/bin/python
 RES=benchmarks/results/planner_recipe/$VARIANT
+[ "$HEAD" = estimate ] || RES=benchmarks/results/planner_recipe/${HEAD}_$VARIANT
 done_() { [ -f "$1/manifest.json" ]; }
 declare -A seconds
 timed() {  # timed NAME command...: run it, keep its wall time
@@ -34,7 +38,7 @@ done_ "$WORK/flow" || timed flow $D extract-flow --in "$WORK/demos" --out "$WORK
 steps=()
 [ -n "${STEPS:-}" ] && steps=(--steps "$STEPS")
 done_ "$WORK/planner_$VARIANT" || timed planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
-  --preset cpu --variant "$VARIANT" "${steps[@]}" --cache-dir "$WORK/cache" --resume
+  --preset cpu --variant "$VARIANT" --head "$HEAD" "${steps[@]}" --cache-dir "$WORK/cache" --resume
 [ "$EVAL" = 1 ] || exit 0
 
 method=$($PY -c "from dsdyn.runtime.closed_loop import planner_alone; print(planner_alone('$VARIANT'))")

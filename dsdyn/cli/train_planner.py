@@ -22,10 +22,18 @@ def train_planner(
     inputs: str = typer.Option(
         "images", help="images (the Flow-Planner) or state (robot and object state, the MLP planner)."
     ),
+    head: str = typer.Option(
+        D.model.head,
+        help="Image planners: transformer (image tokens -> action expert) or estimate (images -> object "
+        "state estimate -> the state MLP planner; trained in two phases).",
+    ),
     encoder: str | None = typer.Option(
-        None, help="Image tokeniser: keypoints (spatial softmax) or pool (default: the preset's)."
+        None, help="Transformer head's image tokeniser: keypoints or pool (default: the preset's)."
     ),
     steps: int | None = typer.Option(None, help="Optimiser steps (default: the preset's)."),
+    perception_steps: int | None = typer.Option(
+        None, help="Estimate head: steps of the perception phase before --steps (default: the preset's)."
+    ),
     batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
     rollout_every: int | None = typer.Option(
@@ -50,9 +58,11 @@ def train_planner(
         variant,
         encoder,
         inputs,
+        head,
         data=tuple(data),
         out=out,
         steps=steps,
+        perception_steps=perception_steps,
         batch_size=batch_size,
         device=device,
         rollout_every=rollout_every,

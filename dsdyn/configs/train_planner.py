@@ -8,7 +8,15 @@ from pathlib import Path
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
 from dsdyn.models.inputs import OBJECT_DIM
-from dsdyn.models.planner import ENCODERS, INPUTS, NO_TIME_SHIFT, STATE_VARIANTS, VARIANTS, PlannerConfig
+from dsdyn.models.planner import (
+    ENCODERS,
+    HEADS,
+    INPUTS,
+    NO_TIME_SHIFT,
+    STATE_VARIANTS,
+    VARIANTS,
+    PlannerConfig,
+)
 from dsdyn.registry import lookup
 
 
@@ -22,8 +30,20 @@ class TrainPlannerConfig:
     out: Path = Path("artifacts/planner/full")
     model: PlannerConfig = field(default_factory=PlannerConfig)
     steps: int = 3000
+    """Optimiser steps of flow matching (after `perception_steps`, for the estimate head)."""
     batch_size: int = 64
     """Global batch (split across processes under torchrun)."""
+    perception_steps: int = 0
+    """Estimate head: steps of the perception phase first (encoders and estimator regress the object
+    state; then they are frozen and the planner trains on their estimates). Other planners: unused."""
+    perception_batch: int = 64
+    """Estimate head: the perception phase's global batch."""
+    position_weight: float = 4.0
+    """Estimate head: weight of the tracked bodies' positions in the perception loss (everything else
+    weighs 1). Position is what the planner needs (benchmarks/results/perception_tolerance.md); with
+    equal weights the orientation jitter and velocities, which one frame barely shows, took most of
+    the loss and the target's position stayed at 6.4 cm after 2000 steps
+    (benchmarks/results/planner_recipe/estimate/)."""
     lr: float = 3e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 100
@@ -57,7 +77,13 @@ class TrainPlannerConfig:
 
 RUN_OPTIONS = ("overwrite", "resume", "out", "device", "cache_dir", "rollout_every", "rollout_episodes")
 """Fields that may differ on --resume (how the run goes, not what it makes)."""
-LEGACY = {"image_shift": 0, "aux_weight": 0.0}
+LEGACY = {
+    "image_shift": 0,
+    "aux_weight": 0.0,
+    "perception_steps": 0,
+    "perception_batch": 64,
+    "position_weight": 1.0,
+}
 """What settings were before they existed (runs made then lack them): no shift, no auxiliary loss."""
 
 _DEBUG_MODEL = PlannerConfig(
@@ -145,11 +171,63 @@ STATE_PRESETS: dict[str, TrainPlannerConfig] = {
 """Presets of `--inputs state` (no images: no shift augmentation, no auxiliary head, no cache)."""
 
 
+def _estimate_model(**fields) -> PlannerConfig:
+    """The estimating image planner: the state track's planner (chunks of H = 8, 5 Euler steps)
+    planning from objects estimated by spatial-softmax encoders."""
+    fields = {"flow_steps": 5, "conv_width": 16, "keypoints": 16, **fields}
+    return PlannerConfig(head="estimate", object_dim=OBJECT_DIM, horizon=8, max_shift=4, aux_dim=0, **fields)
+
+
+ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
+    "debug": replace(
+        PLANNER_PRESETS["debug"],
+        model=_estimate_model(conv_width=8, keypoints=4, dim=16, hidden=32, mlp_layers=1, flow_steps=4),
+        perception_steps=10,
+        perception_batch=8,
+    ),
+    "cpu": TrainPlannerConfig(
+        model=_estimate_model(),
+        perception_steps=3000,
+        perception_batch=64,
+        steps=12000,
+        batch_size=256,
+        lr=1e-3,
+        image_shift=2,
+        eval_every=500,
+        save_every=1000,
+        rollout_every=3000,
+        rollout_episodes=3,
+    ),
+    "paper": TrainPlannerConfig(
+        model=_estimate_model(conv_width=32, keypoints=32, hidden=512, mlp_layers=4),
+        perception_steps=20000,
+        perception_batch=256,
+        steps=50000,
+        batch_size=512,
+        warmup_steps=1000,
+        eval_every=2000,
+        save_every=2000,
+        rollout_every=5000,
+        rollout_episodes=5,
+        device="cuda",
+    ),
+}
+"""Presets of `--head estimate` (perception first, then the state track's planner on its estimates;
+the cpu preset's numbers: perception as benchmarks/perception_encoders.py measured it, planning as
+the state track's cpu preset)."""
+
+
 def planner_config(
-    preset: str, variant: str = "full", encoder: str | None = None, inputs: str = "images", **overrides
+    preset: str,
+    variant: str = "full",
+    encoder: str | None = None,
+    inputs: str = "images",
+    head: str = "transformer",
+    **overrides,
 ) -> TrainPlannerConfig:
     """A preset with a variant applied (no-future and base turn the time shift off), an image encoder
-    and overrides (None ignored); `inputs="state"` takes the state track's presets."""
+    and overrides (None ignored); `inputs="state"` takes the state track's presets, `head="estimate"`
+    the estimating planner's."""
     if variant not in VARIANTS:
         lookup(dict.fromkeys(VARIANTS), variant, "planner variant")
     if encoder is not None and encoder not in ENCODERS:
@@ -163,7 +241,16 @@ def planner_config(
         )
     if inputs == "state" and encoder is not None:
         raise DsdynError("--encoder is for image planners; a planner on state has none")
-    base = lookup(STATE_PRESETS if inputs == "state" else PLANNER_PRESETS, preset, "preset")
+    if head not in HEADS:
+        lookup(dict.fromkeys(HEADS), head, "planner head")
+    if head == "estimate" and (inputs == "state" or encoder is not None):
+        raise DsdynError(
+            "--head estimate is an image planner with its own encoders: no --inputs state, no --encoder"
+        )
+    presets = {"state": STATE_PRESETS, "estimate": ESTIMATE_PRESETS}.get(
+        inputs if inputs == "state" else head, PLANNER_PRESETS
+    )
+    base = lookup(presets, preset, "preset")
     model = replace(
         base.model,
         variant=variant,
@@ -175,6 +262,8 @@ def planner_config(
         raise DsdynError("--image-shift is for image planners; a planner on state sees no images")
     if cfg.steps < 1 or cfg.batch_size < 1:
         raise DsdynError("--steps and --batch-size must be positive")
+    if head == "estimate" and (cfg.perception_steps < 1 or cfg.perception_batch < 1):
+        raise DsdynError("--head estimate needs --perception-steps and its batch of 1 or more")
     if cfg.rollout_every < 0 or cfg.rollout_episodes < 1 or cfg.image_shift < 0:
         raise DsdynError("--rollout-every and --image-shift must be 0 or more, --rollout-episodes 1 or more")
     return cfg

@@ -23,7 +23,7 @@ from dsdyn.flow.encode import polar_rgb
 from dsdyn.io.artifacts import sha256_file
 from dsdyn.io.episodes import iter_episodes, read_episode
 from dsdyn.io.flow_episodes import iter_flow_episodes, load_flow_manifest
-from dsdyn.models.inputs import object_features
+from dsdyn.models.inputs import OBJECT_DIM, object_features
 from dsdyn.models.tokenizer import tokenize
 
 CACHE_VERSION = 2
@@ -154,18 +154,39 @@ def target_state(privileged: np.ndarray, ee_pos: np.ndarray, task: str) -> np.nd
 
 
 def ensure_aux(folder: Path) -> Path:
-    """Add the auxiliary targets (`target_state` of every frame) to a cache folder that lacks them,
-    reading only the episodes' state (no images); the file appears whole or not at all."""
-    path = Path(folder) / AUX
+    """Add the auxiliary targets (`target_state` of every frame) to a cache folder that lacks them."""
+    return _ensure_column(
+        folder, AUX, 6, lambda ep, e: target_state(ep.privileged, ep.state["ee_pos"], e["task"])
+    )
+
+
+OBJECTS = "objects.npy"
+
+
+def ensure_objects(folder: Path) -> Path:
+    """Add the object features of every frame (`object_features`: what the estimating planner
+    learns to see) to a cache folder that lacks them."""
+
+    def features(ep, e: dict) -> np.ndarray:
+        st = ep.state
+        context = make_task(e["task"]).context(ep.meta["params"])
+        return object_features(st["qpos"], st["gripper"], st["ee_pos"], ep.privileged, context)
+
+    return _ensure_column(folder, OBJECTS, OBJECT_DIM, features)
+
+
+def _ensure_column(folder: Path, name: str, width: int, of_episode) -> Path:
+    """The (frames, width) array `name` of a cache folder, computed per episode by `of_episode(ep,
+    entry)` from the episodes' state (no images) when missing; the file appears whole or not at all."""
+    path = Path(folder) / name
     if path.is_file():
         return path
     meta = json.loads((Path(folder) / "meta.json").read_text())
-    out = np.zeros((meta["frames"], 6), np.float32)
+    out = np.zeros((meta["frames"], width), np.float32)
     for e in meta["episodes"]:
         ep = read_episode(Path(e["file"]), images=False)
-        rows = slice(e["start"], e["start"] + e["length"])
-        out[rows] = target_state(ep.privileged, ep.state["ee_pos"], e["task"])
-    tmp = path.with_name(f".{AUX}.{os.getpid()}.tmp")
+        out[e["start"] : e["start"] + e["length"]] = of_episode(ep, e)
+    tmp = path.with_name(f".{name}.{os.getpid()}.tmp")
     with open(tmp, "wb") as f:
         np.save(f, out)
     os.replace(tmp, path)
@@ -193,7 +214,8 @@ class PlannerData:
     aux: np.ndarray | None = None
     """(N, 6) float32 auxiliary targets (see `target_state`), when asked for."""
     objects: np.ndarray | None = None
-    """(N, OBJECT_DIM) float32 object features (see `object_features`), planners on state only."""
+    """(N, OBJECT_DIM) float32 object features (see `object_features`): planners on state, and image
+    planners that learn to estimate them."""
 
     @classmethod
     def from_demos(cls, data: tuple[Path, ...], include_failed: bool = False) -> PlannerData:
@@ -226,11 +248,15 @@ class PlannerData:
         return cls(rgb=None, flow=None, polar=None, **arrays, episodes=episodes, tasks=tasks, cameras=())
 
     @classmethod
-    def open(cls, folder: Path, aux: bool = False) -> PlannerData:
+    def open(cls, folder: Path, aux: bool = False, objects: bool = False) -> PlannerData:
+        """A cache folder's arrays, memory-mapped; with `aux` / `objects` the auxiliary targets and
+        the object features too (computed from the episodes the first time)."""
         meta = json.loads((Path(folder) / "meta.json").read_text())
         arrays = {k: np.load(Path(folder) / f"{k}.npy", mmap_mode="r") for k in ARRAYS}
         if aux:
             arrays["aux"] = np.load(ensure_aux(folder))
+        if objects:
+            arrays["objects"] = np.load(ensure_objects(folder))
         return cls(**arrays, episodes=meta["episodes"], tasks=meta["tasks"], cameras=tuple(meta["cameras"]))
 
     def split(self, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -8,7 +8,7 @@ import torch
 
 from dsdyn.dynbench.tasks import TASKS
 from dsdyn.flow.encode import direct_encoding, polar_rgb
-from dsdyn.models.planner import VARIANTS
+from dsdyn.models.planner import PROPRIO_DIM, VARIANTS
 
 
 def rgb_input(images: torch.Tensor) -> torch.Tensor:
@@ -41,7 +41,7 @@ def motion_input(
 MAX_TRACKED = max(len(t.tracked) for t in TASKS.values())
 """Bodies of the task with the most (mobile_pour); fewer are zero-padded."""
 MAX_CONTEXT = max(t.context_dim for t in TASKS.values())
-OBJECT_DIM = 11 + 10 * MAX_TRACKED + MAX_CONTEXT
+OBJECT_DIM = PROPRIO_DIM + 10 * MAX_TRACKED + MAX_CONTEXT
 """Length of `object_features`."""
 
 
@@ -66,6 +66,17 @@ def object_features(
     ctx = np.zeros((*lead, MAX_CONTEXT), np.float32)
     ctx[..., : context.shape[-1]] = context
     return np.concatenate([qpos, gripper, ee_pos, padded.reshape(*lead, -1), ctx], axis=-1, dtype=np.float32)
+
+
+def measured_robot(obs: dict) -> np.ndarray:
+    """(PROPRIO_DIM,) float32: the robot part of `object_features` of one observation (qpos,
+    gripper, ee_pos), what a planner estimating the objects from images reads beside them."""
+    missing = [k for k in ("qpos", "gripper", "ee_pos") if k not in obs]
+    if missing:
+        raise ValueError(
+            f"this planner reads the measured robot state, but the observation has no {', '.join(missing)}"
+        )
+    return np.concatenate([np.asarray(obs[k], np.float32).reshape(-1) for k in ("qpos", "gripper", "ee_pos")])
 
 
 def observed_objects(obs: dict) -> np.ndarray:

@@ -58,6 +58,10 @@ VARIANTS: dict[str, Variant] = {
 }
 NO_TIME_SHIFT = tuple(name for name, v in VARIANTS.items() if not v.time_shift)
 INPUTS = ("images", "state")
+HEADS = ("transformer", "estimate")
+PROPRIO_DIM = 11
+"""The measured robot part at the front of the object features (joints 7, gripper 1, TCP 3): what an
+image planner reads as it is; the rest (the objects) it has to estimate from its images."""
 STATE_VARIANTS = ("full", "base")
 """On state there is no motion stream: a planner is trained with time shift (full) or without (base)."""
 
@@ -77,9 +81,15 @@ class PlannerConfig:
     conv_width: int = 16
     """Channels of the first conv stage of each image encoder (doubling in the second)."""
     dim: int = 64
+    head: str = "transformer"
+    """images: how the planner reads its image features, one of HEADS. "transformer": image tokens,
+    words and state form a prefix that a transformer action expert attends to (the first design).
+    "estimate": perception, then planning: the image features are read into an estimate of the
+    objects' state (the state track's object features, learned first from the demonstrations'
+    privileged state) and the state track's MLP plans from that estimate (see `EstimatingPlanner`)."""
     encoder: str = "keypoints"
-    """Image tokeniser, one of ENCODERS: "keypoints" (spatial-softmax keypoints, one token each) or
-    "pool" (the first design: a feature map average-pooled to a grid; old checkpoints)."""
+    """transformer head: image tokeniser, one of ENCODERS: "keypoints" (spatial-softmax keypoints, one
+    token each) or "pool" (the first design: a feature map average-pooled to a grid; old checkpoints)."""
     tokens_side: int = 3
     """pool: each image becomes tokens_side x tokens_side tokens."""
     keypoints: int = 16
@@ -107,11 +117,11 @@ class PlannerConfig:
     onto the moving target's position relative to the TCP and its velocity (privileged state, known
     in demonstrations), so the image encoders learn where the target is; nothing acts on it."""
     object_dim: int = 0
-    """state: length of the object features (see `dsdyn.models.inputs.object_features`)."""
+    """state, estimate head: length of the object features (see `dsdyn.models.inputs.object_features`)."""
     hidden: int = 256
-    """state: width of the MLPs."""
+    """state, estimate head: width of the MLPs."""
     mlp_layers: int = 3
-    """state: hidden layers of the velocity MLP."""
+    """state, estimate head: hidden layers of the velocity MLP."""
     flow_method: str = "dis"
     flow_quality: str = "ultrafast"
     flow_stride: int = 4
@@ -132,6 +142,12 @@ class PlannerConfig:
     def uses_flow(self) -> bool:
         """Whether the motion stream is optical flow (so the runtime must compute it)."""
         return self.inputs == "images" and VARIANTS[self.variant].uses_flow
+
+    @property
+    def estimates_objects(self) -> bool:
+        """Whether the planner reads its images into an estimate of the object state (the estimate
+        head), so it also takes the measured robot state (qpos, gripper, ee_pos)."""
+        return self.inputs == "images" and self.head == "estimate"
 
     @property
     def uses_past_frame(self) -> bool:
@@ -217,6 +233,47 @@ class KeypointTokens(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, H, W) -> (B, K, dim)
         return self.point(self.points(x)) + self.embed
+
+
+class SpatialSoftmax(nn.Module):
+    """Image -> features that keep where things are: three 3x3 convs (the second of stride 2, with
+    coordinate channels in) give K attention maps at half resolution; each becomes the expected
+    (x, y) of its activation and the trunk features averaged under it. Returns (B, K * (2 + 2 width)).
+
+    Measured against the planner's keypoint tokens on the target-location probe
+    (benchmarks/perception_encoders.py): half-resolution maps over 3x3 convs locate a 2-5 px target
+    to 2.5 cm after 4000 steps where quarter-resolution ones stay at 5-6 cm.
+    """
+
+    def __init__(self, in_channels: int, width: int, keypoints: int):
+        super().__init__()
+        w = width
+        self.trunk = nn.Sequential(
+            nn.Conv2d(in_channels + 2, w, 3, 1, 1),
+            nn.GroupNorm(max(1, w // 8), w),
+            nn.GELU(),
+            nn.Conv2d(w, 2 * w, 3, 2, 1),
+            nn.GroupNorm(max(1, w // 4), 2 * w),
+            nn.GELU(),
+            nn.Conv2d(2 * w, 2 * w, 3, 1, 1),
+            nn.GroupNorm(max(1, w // 4), 2 * w),
+            nn.GELU(),
+        )
+        self.attend = nn.Conv2d(2 * w, keypoints, 1)
+        self.out_dim = keypoints * (2 + 2 * w)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        feats = self.trunk(KeypointTokens.with_coords(x))  # (B, 2w, H/2, W/2)
+        prob, ex, ey = soft_argmax(self.attend(feats))  # (B, K, n), (B, K), (B, K)
+        pooled = torch.einsum("bkn,bfn->bkf", prob, feats.flatten(2))
+        return torch.cat([ex, ey, pooled.flatten(1)], dim=1)
+
+
+def soft_argmax(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(B, K, h, w) logits -> the spatial softmax (B, K, h w) and its expected x, y in [-1, 1] (B, K)."""
+    prob = logits.flatten(2).softmax(-1)
+    py, px = KeypointTokens.grid(*logits.shape[-2:], logits)
+    return prob, (prob * px.flatten()).sum(-1), (prob * py.flatten()).sum(-1)
 
 
 class ConvTokens(nn.Module):
@@ -502,12 +559,105 @@ class StatePlanner(FlowMatching):
         return self.net(first).view(b, h, a)
 
 
+class EstimatingPlanner(FlowMatching):
+    """The Flow-Planner as perception, then planning. E_rgb and E_motion (the same `SpatialSoftmax`
+    architecture, one per camera) read the images and the motion stream into features; an MLP turns
+    those and the measured robot state (joints, gripper, TCP; never rolled forward) into an estimate
+    of everything else in the state track's object features (every tracked body's position relative
+    to the TCP, orientation and velocity, the task's context); the state track's MLP planner
+    (`StatePlanner`) then plans from the estimate, the commanded state and the instruction.
+
+    Trained in two phases (train-planner's `perception_steps`): the encoders and the estimator
+    regress the demonstrations' privileged object state, then, frozen, they feed the planner's flow
+    matching. Splitting the two is what makes it trainable on a CPU: the planner needs ~12000 steps
+    of batch 256 (measured on state), which it takes on estimates computed once, while the encoders
+    need ~3000 steps of batch 64 on images.
+    """
+
+    def __init__(self, cfg: PlannerConfig):
+        super().__init__()
+        if cfg.object_dim <= PROPRIO_DIM:
+            raise ValueError("an estimating planner needs object_dim > PROPRIO_DIM")
+        self.cfg = cfg
+        n_cam = len(cfg.cameras)
+        self.rgb_encoders = nn.ModuleList(
+            SpatialSoftmax(3, cfg.conv_width, cfg.keypoints) for _ in range(n_cam)
+        )
+        self.motion_encoders = (
+            nn.ModuleList(
+                SpatialSoftmax(cfg.motion_channels, cfg.conv_width, cfg.keypoints) for _ in range(n_cam)
+            )
+            if cfg.motion_channels
+            else None
+        )
+        streams = 2 if self.motion_encoders is not None else 1
+        features = streams * sum(e.out_dim for e in self.rgb_encoders)
+        h = cfg.hidden
+        self.estimator = mlp([features + PROPRIO_DIM, h, h, cfg.object_dim - PROPRIO_DIM])
+        self.planner = StatePlanner(cfg)
+
+    def perception(self) -> list[nn.Module]:
+        """The modules of the perception phase (the encoders and the estimator)."""
+        return [m for m in (self.rgb_encoders, self.motion_encoders, self.estimator) if m is not None]
+
+    # --- perception ------------------------------------------------------------------------
+    def encode_rgb(self, rgb: torch.Tensor) -> torch.Tensor:
+        """rgb (B, C, 3, H, W) in [0, 1] -> E_rgb features (B, F) of every camera."""
+        return torch.cat([e(rgb[:, i]) for i, e in enumerate(self.rgb_encoders)], dim=1)
+
+    def encode_motion(self, motion: torch.Tensor | None) -> torch.Tensor | None:
+        """motion (B, C, M, H, W) -> E_motion features (B, F); None for variants without one."""
+        if self.motion_encoders is None:
+            return None
+        if motion is None:
+            raise ValueError(f"the {self.cfg.variant} planner needs a motion input")
+        return torch.cat([e(motion[:, i]) for i, e in enumerate(self.motion_encoders)], dim=1)
+
+    @staticmethod
+    def join_tokens(rgb: torch.Tensor, motion: torch.Tensor | None) -> torch.Tensor:
+        return rgb if motion is None else torch.cat([rgb, motion], dim=1)
+
+    def estimate(self, features: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """Image features (B, F) and the normalised measured robot state (B, PROPRIO_DIM) -> the
+        object features (B, object_dim), normalised: the robot part as given, the rest estimated."""
+        return torch.cat([proprio, self.estimator(torch.cat([features, proprio], dim=1))], dim=1)
+
+    def perception_loss(self, b, position_weight: float = 1.0) -> torch.Tensor:
+        """Weighted mean squared error of the estimate against a batch's true (normalised) object
+        features: the tracked bodies' positions weigh `position_weight`, everything else 1."""
+        features = self.join_tokens(self.encode_rgb(b.rgb), self.encode_motion(b.motion))
+        est = self.estimate(features, b.objects[:, :PROPRIO_DIM])
+        err = (est[:, PROPRIO_DIM:] - b.objects[:, PROPRIO_DIM:]) ** 2  # (B, object_dim - PROPRIO_DIM)
+        weight = torch.ones(err.shape[1], device=err.device, dtype=err.dtype)
+        bodies = (self.cfg.object_dim - PROPRIO_DIM) // 10  # the context's few values sit after them
+        weight[: 10 * bodies].view(bodies, 10)[:, :3] = position_weight
+        return (err * weight).mean() / weight.mean()
+
+    # --- planning (the state track's MLP) ---------------------------------------------------
+    def encode_prefix(
+        self, objects: torch.Tensor, state: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The planner's conditioning from (estimated) object features; see `StatePlanner`."""
+        return self.planner.encode_prefix(objects, state, text, text_mask)
+
+    def condition(self, b) -> tuple[torch.Tensor, torch.Tensor]:
+        """The encoded prefix of a batch whose `objects` hold the estimates."""
+        return self.encode_prefix(b.objects, b.state, b.text, b.text_mask)
+
+    def velocity(
+        self, x_t: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
+    ) -> torch.Tensor:
+        return self.planner.velocity(x_t, t, prefix, pad)
+
+
 def build_planner(cfg: PlannerConfig) -> FlowMatching:
-    """The planner a config describes (its `inputs` pick the model)."""
+    """The planner a config describes (its `inputs` and `head` pick the model)."""
     if cfg.inputs == "state":
         return StatePlanner(cfg)
     if cfg.inputs == "images":
-        return FlowPlanner(cfg)
+        if cfg.head not in HEADS:
+            raise ValueError(f"unknown planner head {cfg.head!r}; one of {', '.join(HEADS)}")
+        return EstimatingPlanner(cfg) if cfg.head == "estimate" else FlowPlanner(cfg)
     raise ValueError(f"unknown planner inputs {cfg.inputs!r}; one of {', '.join(INPUTS)}")
 
 

@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import torch
 
-from dsdyn.models.inputs import motion_input, observed_objects, rgb_input
+from dsdyn.models.inputs import measured_robot, motion_input, observed_objects, rgb_input
 from dsdyn.models.normalizer import Normalizer
-from dsdyn.models.planner import FlowMatching, Guidance, rtc_weights
+from dsdyn.models.planner import PROPRIO_DIM, FlowMatching, Guidance, PlannerConfig, rtc_weights
 from dsdyn.models.refiner import Refiner, RefinerConfig
 from dsdyn.models.tokenizer import tokenize
 
@@ -24,7 +24,9 @@ class PlannerPolicy:
     `obs` holds, per camera name, the (H, W, 3) uint8 image; `qtarget` (7) and `gripper_cmd` (1), the
     commanded state (rolled forward by the caller when it wants future-state awareness);
     `instruction`; and, for the motion stream, `flow` {camera: (H, W, 2) pixels per stride} or, for
-    the frame-stack variant, `past` {camera: (H, W, 3) image `stride` steps back}. A planner on state
+    the frame-stack variant, `past` {camera: (H, W, 3) image `stride` steps back}; a planner that
+    estimates the objects from its images also reads the measured `qpos`, `gripper` and `ee_pos`. A
+    planner on state
     reads no images but `qpos`, `gripper`, `ee_pos`, `privileged` and `context` (the environment's
     observation keys; see `dsdyn.models.inputs.object_features`).
     """
@@ -59,7 +61,12 @@ class PlannerPolicy:
 
     def blank_obs(self) -> dict:
         """An all-zero observation of the right shapes (for warm-up and tests)."""
-        size, cams = self.cfg.image_size, self.cfg.cameras
+        return self.blank_obs_of(self.cfg)
+
+    @staticmethod
+    def blank_obs_of(cfg: PlannerConfig) -> dict:
+        """An all-zero observation of the shapes a planner of config `cfg` takes."""
+        size, cams = cfg.image_size, cfg.cameras
         obs = {c: np.zeros((size, size, 3), np.uint8) for c in cams}
         obs.update(
             qtarget=np.zeros(7, np.float32),
@@ -104,10 +111,11 @@ class PlannerPolicy:
         if not isinstance(obs.get("instruction"), str):
             raise ValueError("instruction must be a string")
         out["instruction"] = obs["instruction"]
-        if cfg.inputs == "state":
-            observed_objects(obs)  # says which keys a planner on state needs, when any is missing
+        if cfg.inputs == "state" or cfg.estimates_objects:
+            (observed_objects if cfg.inputs == "state" else measured_robot)(obs)  # names what is missing
             for key, shape in (("qpos", (7,)), ("gripper", (1,)), ("ee_pos", (3,))):
                 out[key] = array(obs[key], shape, key).astype(np.float32)
+        if cfg.inputs == "state":
             for key in ("privileged", "context"):
                 out[key] = np.asarray(obs[key], np.float32).reshape(-1)
                 array(out[key], out[key].shape, key)
@@ -145,10 +153,8 @@ class PlannerPolicy:
             torch.cuda.synchronize(self.device)
         timing[name] = timing.get(name, 0.0) + (time.perf_counter() - start) * 1e3
 
-    def _image_prefix(
-        self, obs: dict, state: torch.Tensor, ids: torch.Tensor, mask: torch.Tensor, timing: dict
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The Flow-Planner's encoded prefix: images, motion stream, words and state."""
+    def _image_features(self, obs: dict, timing: dict) -> torch.Tensor:
+        """The image encoders' output for one observation: E_rgb of every camera, then E_motion."""
         cfg, dev = self.cfg, self.device
         with self._clock(timing, "preprocess"):
             images = torch.as_tensor(np.stack([obs[c] for c in cfg.cameras])[None], device=dev)
@@ -162,9 +168,7 @@ class PlannerPolicy:
         with self._clock(timing, "rgb_encoder"):
             rgb_tokens = self.model.encode_rgb(rgb_input(images))
         with self._clock(timing, "flow_encoder"):
-            tokens = self.model.join_tokens(rgb_tokens, self.model.encode_motion(motion))
-        with self._clock(timing, "prefix"):
-            return self.model.encode_prefix(tokens, state, ids, mask)
+            return self.model.join_tokens(rgb_tokens, self.model.encode_motion(motion))
 
     @torch.no_grad()
     def infer(
@@ -192,7 +196,14 @@ class PlannerPolicy:
                 objects = torch.as_tensor(observed_objects(obs), device=dev)[None]
                 prefix, pad = self.model.encode_prefix(self.normalizer.objects(objects), state, ids, mask)
         else:
-            prefix, pad = self._image_prefix(obs, state, ids, mask, timing)
+            features = self._image_features(obs, timing)
+            with self._clock(timing, "prefix"):
+                if cfg.estimates_objects:  # features -> the objects' state, then the state planner
+                    robot = torch.zeros((1, cfg.object_dim), device=dev)  # objects: normalised below
+                    robot[0, :PROPRIO_DIM] = torch.as_tensor(measured_robot(obs), device=dev)
+                    proprio = self.normalizer.objects(robot)[:, :PROPRIO_DIM]
+                    features = self.model.estimate(features, proprio)
+                prefix, pad = self.model.encode_prefix(features, state, ids, mask)
         noise = torch.randn((1, cfg.horizon, cfg.action_dim), generator=self.generator, device=dev)
         steps: list[float] = []
         last = [time.perf_counter()]

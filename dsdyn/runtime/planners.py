@@ -1,6 +1,7 @@
 """The slow stream of the real-time runtime: a planner answering requests on its own thread, in this
-process (`LocalPlanner`) or behind a websocket server (`RemotePlanner`). `submit` never blocks the
-fast loop; `poll` returns a finished reply, if any."""
+process (`LocalPlanner`), behind a dsdyn planner server (`RemotePlanner`) or behind any policy server
+that speaks openpi's protocol (`OpenpiPlanner`). `submit` never blocks the fast loop; `poll` returns a
+finished reply, if any."""
 
 from __future__ import annotations
 
@@ -8,14 +9,15 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
+import cv2
 import numpy as np
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 from websockets.sync.client import ClientConnection, connect
 
 from dsdyn.errors import DsdynError
-from dsdyn.models.planner import PlannerConfig
+from dsdyn.models.planner import VARIANTS, PlannerConfig
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.runtime.server import KIND
 from dsdyn.runtime.wire import WireError, pack, unpack
@@ -183,3 +185,99 @@ class RemotePlanner(AsyncPlanner):
         super().close(timeout_s)
         if self._ws is not None:
             self._ws.close()
+
+
+@dataclass(frozen=True)
+class OpenpiMapping:
+    """How a DynBench observation becomes a request to a policy served by openpi, and its reply an
+    action chunk. The defaults follow openpi's LIBERO example (`examples/libero/main.py`): the cameras
+    under `observation/image` and `observation/wrist_image`, resized to 224 x 224 uint8, the robot
+    state under `observation/state` and the instruction under `prompt`. The state is the commanded
+    joint targets and gripper command (8), rolled forward by the runtime where the scheme does so.
+    The reply's `actions` (H, >= 8) must be in DynBench's action space (7 joint-target deltas, then
+    the gripper); extra columns are dropped."""
+
+    images: tuple[tuple[str, str], ...] = (
+        ("observation/image", "front"),
+        ("observation/wrist_image", "wrist"),
+    )
+    """(request key, DynBench camera) pairs."""
+    state: str = "observation/state"
+    prompt: str = "prompt"
+    image_size: int = 224
+    """Side of the images the served policy takes (DynBench renders `render_size`; resized here)."""
+    render_size: int = 64
+
+    def request(self, obs: dict) -> dict:
+        """The served policy's observation for one DynBench observation."""
+        size = (self.image_size, self.image_size)
+        out = {
+            key: obs[camera] if obs[camera].shape[:2] == size else cv2.resize(obs[camera], size)
+            for key, camera in self.images
+        }
+        out[self.state] = np.concatenate([obs["qtarget"], obs["gripper_cmd"]]).astype(np.float32)
+        out[self.prompt] = obs["instruction"]
+        return out
+
+    def chunk(self, reply) -> np.ndarray:
+        """The (H, 8) chunk of a reply; ValueError naming what is wrong with it."""
+        if isinstance(reply, str):  # openpi's server answers a failure with its traceback, as text
+            raise RuntimeError(f"openpi server: {reply.strip().splitlines()[-1] if reply.strip() else reply}")
+        actions = np.asarray(reply.get("actions") if isinstance(reply, dict) else None)
+        if actions.ndim != 2 or actions.shape[1] < 8 or actions.dtype.kind not in "fiu":
+            raise ValueError(
+                f"the served policy must reply {{'actions': (H, 8 or more) numbers}}, not {actions.shape}"
+            )
+        actions = actions[:, :8].astype(np.float32)
+        if not np.all(np.isfinite(actions)):
+            raise FloatingPointError("the served policy replied non-finite actions")
+        return actions
+
+
+class OpenpiPlanner(AsyncPlanner):
+    """A policy served by openpi's `WebsocketPolicyServer` (or anything speaking its protocol) at
+    `url` (openpi://host:port or ws://host:port) as the slow stream: each request sends the mapped
+    observation and takes the reply's chunk. The chunk length comes from a first, blank request at
+    connect. Such a policy answers observations only: no optical flow or past frame, no inpainting
+    guidance (RTC), so it serves variants without a motion stream, under schemes that hand it nothing
+    or the rolled-forward state."""
+
+    def __init__(self, url: str, variant: str, mapping: OpenpiMapping | None = None, timeout_s: float = 30.0):
+        if VARIANTS[variant].motion != "none":
+            raise DsdynError(
+                f"a policy served by openpi gets images, state and a prompt, not the {variant} planner's "
+                "motion stream: run a method whose planner has none (pi05, naive, dynamicvla, vlash)"
+            )
+        self.url = "ws://" + url.removeprefix("openpi://") if url.startswith("openpi://") else url
+        self.mapping, self.timeout_s = mapping or OpenpiMapping(), timeout_s
+        cams = tuple(camera for _, camera in self.mapping.images)
+        cfg = PlannerConfig(variant=variant, cameras=cams, image_size=self.mapping.render_size, aux_dim=0)
+        try:
+            self._ws = connect(self.url, open_timeout=timeout_s, max_size=None, compression=None).__enter__()
+            self.metadata = unpack(self._ws.recv(timeout=timeout_s))
+            chunk, _ = self._ask(PlannerPolicy.blank_obs_of(cfg))
+        except (OSError, InvalidHandshake, TimeoutError, ConnectionClosed, WireError) as exc:
+            raise DsdynError(f"cannot use the openpi policy server at {self.url} ({exc})") from exc
+        except InvalidURI as exc:
+            raise DsdynError(f"{url}: not a websocket address (openpi://host:port)") from exc
+        except (ValueError, RuntimeError) as exc:
+            raise DsdynError(f"the openpi policy server at {self.url}: {exc}") from exc
+        self.cfg = replace(cfg, horizon=len(chunk))
+        super().__init__()
+
+    def _ask(self, obs: dict) -> tuple[np.ndarray, float | None]:
+        """One round trip: the chunk and the server's own inference time (ms), when it says."""
+        self._ws.send(pack(self.mapping.request(obs)))
+        message = self._ws.recv(timeout=self.timeout_s)
+        reply = message if isinstance(message, str) else unpack(message)
+        timing = reply.get("server_timing") if isinstance(reply, dict) else None
+        return self.mapping.chunk(reply), timing.get("infer_ms") if isinstance(timing, dict) else None
+
+    def _infer(self, request: Request) -> tuple[np.ndarray, float | None]:
+        if request.previous is not None and len(request.previous):
+            raise RuntimeError("an openpi-served policy cannot be guided toward a previous chunk (RTC)")
+        return self._ask(request.obs)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        super().close(timeout_s)
+        self._ws.close()

@@ -1,11 +1,14 @@
 """Serving a planner's `infer` over websockets, as openpi's policy server does.
 
 On connect the server sends its metadata (the planner's config: cameras, image size, chunk length,
-flow settings). Each request is a msgpack map {"obs": {...}, "previous": (n, 8) or absent, "delay",
-"execute"}; the reply is {"actions": (H, 8), "timing_ms": the planner's per-part timings,
-"server_timing": {"infer_ms", "total_ms"}} or, for anything wrong with the request, {"error": "..."}
-(the connection and the server stay up). `GET /healthz` answers 200. Messages above `max_message`
-bytes get an error reply; far larger ones (4x) close that connection, as websockets protects memory.
+flow settings). Messages are openpi's msgpack-numpy (`dsdyn.runtime.wire`). A request is either a
+dsdyn map {"obs": {...}, "previous": (n, 8) or absent, "delay", "execute"} or, as openpi's
+`WebsocketClientPolicy` sends it, the observation itself; either way the reply is {"actions": (H, 8),
+"timing_ms": the planner's per-part timings, "server_timing": {"infer_ms", "total_ms"}}. Anything wrong
+with a request is answered {"error": "..."} (dsdyn requests) or, as openpi's server does, with a text
+frame (which openpi's client raises); the connection and the server stay up either way. `GET /healthz`
+answers 200. Messages above `max_message` bytes get an error reply; far larger ones (4x) close that
+connection, as websockets protects memory.
 """
 
 from __future__ import annotations
@@ -56,29 +59,34 @@ class PlannerServer:
         except ConnectionClosed:
             pass
 
-    def answer(self, message: bytes | str) -> bytes:
-        """The reply to one request message (an error reply for anything malformed)."""
+    def answer(self, message: bytes | str) -> bytes | str:
+        """The reply to one request message (an error reply for anything malformed: text for an
+        openpi client, an error map otherwise)."""
         start = time.perf_counter()
         self.requests += 1
+        bare = False
         try:
             if len(message) > self.max_message:
                 raise WireError(f"message of {len(message)} bytes exceeds the limit of {self.max_message}")
             request = unpack(message)
-            if not isinstance(request, dict) or not isinstance(request.get("obs"), dict):
-                raise WireError("a request is a map with an 'obs' map")
-            obs = self.policy.check_obs(request["obs"])
-            delay, execute, previous = self._schedule(request)
+            if not isinstance(request, dict):
+                raise WireError("a request is a map: an observation (openpi) or {'obs': observation, ...}")
+            bare = "obs" not in request  # openpi's client sends the observation itself
+            if not bare and not isinstance(request["obs"], dict):
+                raise WireError("a request's 'obs' is a map")
+            obs = self.policy.check_obs(request if bare else request["obs"])
+            delay, execute, previous = (0, 1, None) if bare else self._schedule(request)
             with self._lock:
                 infer_start = time.perf_counter()
                 result = self.policy.infer(obs, previous=previous, delay=delay, execute=execute)
                 infer_ms = (time.perf_counter() - infer_start) * 1e3
         except (WireError, ValueError, TypeError, KeyError, FloatingPointError) as exc:
             self.errors += 1
-            return pack({"error": f"{type(exc).__name__}: {exc}"})
+            return self._error(f"{type(exc).__name__}: {exc}", bare)
         except Exception as exc:  # a server never dies of one request
             self.errors += 1
             log.exception("request failed")
-            return pack({"error": f"internal error: {type(exc).__name__}: {exc}"})
+            return self._error(f"internal error: {type(exc).__name__}: {exc}", bare)
         total_ms = (time.perf_counter() - start) * 1e3
         return pack(
             {
@@ -87,6 +95,10 @@ class PlannerServer:
                 "server_timing": {"infer_ms": infer_ms, "total_ms": total_ms},
             }
         )
+
+    @staticmethod
+    def _error(text: str, bare: bool) -> bytes | str:
+        return text if bare else pack({"error": text})
 
     def _schedule(self, request: dict) -> tuple[int, int, np.ndarray | None]:
         """The request's delay and execution horizon (integers within the planner's chunk) and its

@@ -31,8 +31,9 @@ from dsdyn.io.episodes import EpisodeWriter
 from dsdyn.io.rerun_log import RerunRecorder
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.registry import lookup
-from dsdyn.runtime.methods import METHODS
-from dsdyn.runtime.planners import AsyncPlanner, LocalPlanner, RemotePlanner
+from dsdyn.runtime.executor import scheme
+from dsdyn.runtime.methods import METHODS, Method
+from dsdyn.runtime.planners import AsyncPlanner, LocalPlanner, OpenpiPlanner, RemotePlanner
 from dsdyn.runtime.realtime import DualStreamController
 from dsdyn.runtime.robot import SimRobot
 from dsdyn.runtime.server import PlannerServer
@@ -41,8 +42,16 @@ log = logging.getLogger(__name__)
 ROBOTS = {"sim": "DynBench in wall-clock time (MuJoCo)"}
 
 
-def make_planner(cfg: DeployConfig) -> AsyncPlanner:
-    """The slow stream: a websocket client for ws:// addresses, else a checkpoint run in-process."""
+def make_planner(cfg: DeployConfig, method: Method) -> AsyncPlanner:
+    """The slow stream: a client of a policy served by openpi for openpi:// addresses, of a dsdyn
+    planner server for ws:// ones, else a checkpoint run in-process."""
+    if cfg.planner.startswith("openpi://"):
+        if scheme(method.scheme).hands == "plan":
+            raise DsdynError(
+                f"method {cfg.method} guides the planner's denoising toward its current plan, which a policy "
+                "served by openpi cannot do: run pi05, naive, dynamicvla or vlash with it"
+            )
+        return OpenpiPlanner(cfg.planner, method.variant)
     if cfg.planner.startswith(("ws://", "wss://")):
         return RemotePlanner(cfg.planner)
     model, normalizer = load_planner(Path(cfg.planner), cfg.device)
@@ -63,7 +72,7 @@ def run(cfg: DeployConfig) -> dict[str, Any]:
     task = tasks[0]
     torch.set_num_threads(1)  # batch-1 work on both streams; more threads stall each other on 2 cores
     refiner = RefinerPolicy(load_refiner(cfg.refiner, cfg.device)[0], cfg.device) if cfg.refiner else None
-    planner = make_planner(cfg)
+    planner = make_planner(cfg, method)
     if not planner.cfg.serves(method.variant):
         planner.close()
         raise DsdynError(f"method {cfg.method} runs a {method.variant} planner, not {planner.cfg.variant}")

@@ -27,6 +27,7 @@ from rich.table import Table
 
 from dsdyn.configs.evaluate import EVAL_SEED_BASE
 from dsdyn.configs.train_planner import LEGACY, RUN_OPTIONS, TrainPlannerConfig
+from dsdyn.dynbench.tasks import TASKS
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
     MANIFEST,
@@ -38,11 +39,11 @@ from dsdyn.io.artifacts import (
 from dsdyn.io.checkpoints import FILES, load_planner, load_resume, save_planner, save_resume
 from dsdyn.io.episodes import load_dataset_manifest
 from dsdyn.io.flow_episodes import load_flow_manifest
-from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, shift_indices
+from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, ensure_objects, shift_indices
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.inputs import motion_input, rgb_input
 from dsdyn.models.normalizer import Normalizer
-from dsdyn.models.planner import VARIANTS, FlowMatching, PlannerConfig, build_planner
+from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.runtime.closed_loop import closed_loop
 from dsdyn.stages.common import truncate_log
@@ -102,8 +103,14 @@ class Trainer:
         self.lengths = np.array([e["length"] for e in data.episodes])
         self.text_ids, self.text_mask = data.text(self.mcfg.vocab_size, self.mcfg.max_text)
         train = np.sort(self.train_rows)
-        objects = data.objects[train] if self.mcfg.inputs == "state" else None
+        objects = data.objects[train] if data.objects is not None else None
         self.normalizer = Normalizer.fit(data.state[train], data.action[train], objects)
+        # The estimate head first learns to see (perception), then plans from frozen estimates.
+        self.perception_steps = cfg.perception_steps if self.mcfg.estimates_objects else 0
+        self.total_steps = self.perception_steps + cfg.steps
+        self.estimates: np.ndarray | None = None  # (N, object_dim - PROPRIO_DIM) normalised
+        self.estimate_noise: np.ndarray | None = None
+        self.perception_report: dict[str, Any] = {}
         if self.mcfg.aux_dim:
             if data.aux is None or data.aux.shape[1] != self.mcfg.aux_dim:
                 raise DsdynError(f"the planner's auxiliary head needs {self.mcfg.aux_dim} targets per frame")
@@ -111,16 +118,36 @@ class Trainer:
             self.aux_mean, self.aux_std = train_aux.mean(0), train_aux.std(0) + 1e-6
         torch.manual_seed(cfg.seed)  # the same initial weights on every process
         self.model = build_planner(self.mcfg).to(self.device)
-        loss = PlannerLoss(self.model, cfg.aux_weight)
-        # Under torchrun the whole loss is one DistributedDataParallel forward, so gradients sync.
-        self.loss = torch.nn.parallel.DistributedDataParallel(loss) if world > 1 else loss
+        self.loss = self.wrap_loss()
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
+    def wrap_loss(self) -> torch.nn.Module:
+        """The loss module; under torchrun one DistributedDataParallel forward, so gradients sync
+        (over the parameters that train: the frozen encoders drop out after perception)."""
+        loss = PlannerLoss(self.model, self.cfg.aux_weight, self.cfg.position_weight)
+        if self.world == 1:
+            return loss
+        return torch.nn.parallel.DistributedDataParallel(
+            loss, find_unused_parameters=self.perception_steps > 0
+        )
+
+    def perceiving(self, step: int) -> bool:
+        """Whether optimiser step `step` (from 0) belongs to the perception phase."""
+        return step < self.perception_steps
+
     # --- data --------------------------------------------------------------------------------
-    def batch(self, rows: np.ndarray, shift: np.ndarray, augment: torch.Generator | None = None) -> Batch:
+    def batch(
+        self,
+        rows: np.ndarray,
+        shift: np.ndarray,
+        augment: torch.Generator | None = None,
+        images: bool = True,
+    ) -> Batch:
         """Gather samples: images and motion (or object features) at t, state at t + d, actions
         t + d .. t + d + H - 1. With `augment`, each sample's cameras are randomly shifted (the motion
-        image with its camera)."""
+        image with its camera). Once perception is frozen, `objects` hold its estimates (with
+        `augment`, plus noise that makes them as wrong as on held-out episodes) and `images=False`
+        skips reading the images."""
         d, m = self.data, self.mcfg
         order = np.argsort(rows)  # sorted reads from the memory map are much faster
         rows, shift = rows[order], shift[order]
@@ -130,12 +157,19 @@ class Trainer:
         raw = np.array(d.action[(start[:, None] + chunk).ravel()]).reshape(len(rows), m.horizon, -1)
         raw[..., :7] *= valid[..., None]  # past the end the robot holds still; gripper stays as last
         dev = self.device
-        motion = motion_rows(d, m, rows, dev)
+        images = images and d.rgb is not None
+        motion = motion_rows(d, m, rows, dev) if images else None
         state = torch.from_numpy(np.array(d.state[start + state_step])).to(dev)
-        rgb = rgb_input(torch.from_numpy(np.array(d.rgb[rows])).to(dev)) if d.rgb is not None else None
+        rgb = rgb_input(torch.from_numpy(np.array(d.rgb[rows])).to(dev)) if images else None
         objects = None
         if d.objects is not None:
             objects = self.normalizer.objects(torch.from_numpy(d.objects[rows]).to(dev))
+        if self.estimates is not None:
+            est = torch.from_numpy(self.estimates[rows]).to(dev)
+            if augment is not None:
+                scale = torch.from_numpy(self.estimate_noise).to(dev)
+                est = est + scale * torch.randn(est.shape, generator=augment, device=dev)
+            objects = torch.cat([objects[:, :PROPRIO_DIM], est], dim=1)
         if augment is not None and self.cfg.image_shift > 0 and rgb is not None:
             offsets = draw_shifts(rgb.shape[0] * rgb.shape[1], self.cfg.image_shift, augment, dev)
             rgb = shift_images(rgb, offsets, channels_last=False)
@@ -161,40 +195,117 @@ class Trainer:
     def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
         """This process's sample rows and shifts for a step, and its generator for noise and time."""
         rng = np.random.default_rng([self.cfg.seed, step, self.rank])
-        per_rank = max(1, self.cfg.batch_size // self.world)
+        perceiving = self.perceiving(step)
+        batch = self.cfg.perception_batch if perceiving else self.cfg.batch_size
+        per_rank = max(1, batch // self.world)
         rows = rng.choice(self.train_rows, per_rank, replace=len(self.train_rows) < per_rank)
-        shift = rng.integers(0, self.mcfg.max_shift + 1, per_rank)
+        # Perception sees each frame with its own state: the time shift is the planner's business.
+        shift = rng.integers(0, 1 if perceiving else self.mcfg.max_shift + 1, per_rank)
         gen = torch.Generator(device=self.device).manual_seed(int(rng.integers(2**62)))
         return rows, shift, gen
 
     # --- steps -------------------------------------------------------------------------------
     def lr_at(self, step: int) -> float:
-        """Linear warm-up, then cosine decay to a tenth."""
+        """Linear warm-up, then cosine decay to a tenth (in each phase of the estimate head)."""
         cfg = self.cfg
+        length = self.perception_steps if self.perceiving(step) else cfg.steps
+        step = step if self.perceiving(step) else step - self.perception_steps
         if step < cfg.warmup_steps:
             return cfg.lr * (step + 1) / cfg.warmup_steps
-        progress = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+        progress = (step - cfg.warmup_steps) / max(1, length - cfg.warmup_steps)
         return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
 
     def update_step(self, step: int) -> float:
-        """One optimiser step of the flow-matching loss; returns the loss."""
+        """One optimiser step of the flow-matching loss (or, first, of perception); returns the loss."""
+        perceiving = self.perceiving(step)
+        if self.perception_steps and not perceiving:
+            self.freeze_perception()
         rows, shift, gen = self.draw(step)
-        batch = self.batch(rows, shift, augment=gen)
+        batch = self.batch(rows, shift, augment=gen, images=self.estimates is None)
         for group in self.optimizer.param_groups:
             group["lr"] = self.lr_at(step)
         self.model.train()
-        loss = self.loss(batch, gen)
+        loss = self.loss(batch, gen, perceiving)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
         self.optimizer.step()
         return float(loss.detach())
 
+    # --- the estimate head's perception ------------------------------------------------------
     @torch.no_grad()
-    def evaluate(self) -> dict[str, Any]:
-        """Validation loss, and the error of sampled chunks against the expert's, overall and per task."""
-        if len(self.val_rows) == 0:
+    def estimate_rows(self, rows: np.ndarray) -> np.ndarray:
+        """The estimated part of the object features (normalised) of the sorted frames `rows`."""
+        self.model.eval()
+        out = []
+        for i in range(0, len(rows), 256):
+            chunk = rows[i : i + 256]
+            b = self.batch(chunk, np.zeros(len(chunk), int))
+            features = self.model.join_tokens(
+                self.model.encode_rgb(b.rgb), self.model.encode_motion(b.motion)
+            )
+            out.append(
+                self.model.estimate(features, b.objects[:, :PROPRIO_DIM])[:, PROPRIO_DIM:].cpu().numpy()
+            )
+        self.model.train()
+        return np.concatenate(out) if out else np.zeros((0, self.mcfg.object_dim - PROPRIO_DIM), np.float32)
+
+    def perception_errors(self, rows: np.ndarray, est: np.ndarray) -> dict[str, float]:
+        """How far the estimates of sorted frames `rows` are from the truth: the moving target's
+        position relative to the TCP (cm, mean over frames; beside it the error of always guessing the
+        mean), and the mean squared error in normalised units."""
+        if len(rows) == 0:
             return {}
+        d = self.data
+        true = self.normalizer.objects(torch.from_numpy(d.objects[rows])).numpy()[:, PROPRIO_DIM:]
+        std = self.normalizer.objects_std[PROPRIO_DIM:]
+        tasks = [d.episodes[e]["task"] for e in d.episode[rows]]
+        k = np.array([10 * TASKS[t].tracked.index(TASKS[t].moving) for t in tasks])  # in the estimate
+        pos = k[:, None] + np.arange(3)[None]
+        err = np.take_along_axis((est - true) * std, pos, 1)
+        off = np.take_along_axis(true * std, pos, 1)  # the mean's error: the truth in normalised units
+        return {
+            "target_pos_err_cm": float(np.linalg.norm(err, axis=1).mean() * 100),
+            "target_pos_err_mean_cm": float(np.linalg.norm(off, axis=1).mean() * 100),
+            "estimate_mse": float(((est - true) ** 2).mean()),
+        }
+
+    def freeze_perception(self) -> None:
+        """End the perception phase (once): freeze the encoders and the estimator, estimate the
+        objects of every frame, and measure how much worse the estimates are on held-out episodes
+        than on training ones (the noise the planner trains with, per dimension)."""
+        if self.estimates is not None:
+            return
+        for module in self.model.perception():
+            module.requires_grad_(False)
+        self.loss = self.wrap_loss()
+        rows = np.arange(len(self.data.state))
+        log.info("perception frozen: estimating the objects of %d frames", len(rows))
+        est = self.estimate_rows(rows)
+        true = self.normalizer.objects(torch.from_numpy(np.asarray(self.data.objects))).numpy()
+        residual = est - true[:, PROPRIO_DIM:]
+        train, val = np.sort(self.train_rows), np.sort(self.val_rows)
+        val_var = residual[val].var(0) if len(val) else residual[train].var(0)
+        self.estimate_noise = np.sqrt(np.maximum(val_var - residual[train].var(0), 0.0)).astype(np.float32)
+        self.estimates = est.astype(np.float32)
+        self.perception_report = {
+            **{f"perception_train_{k}": v for k, v in self.perception_errors(train, est[train]).items()},
+            **{f"perception_val_{k}": v for k, v in self.perception_errors(val, est[val]).items()},
+        }
+        log.info("perception: %s", self.perception_report)
+
+    @torch.no_grad()
+    def evaluate(self, step: int) -> dict[str, Any]:
+        """Validation loss, and the error of sampled chunks against the expert's, overall and per task;
+        during perception, the estimates' error on held-out frames instead. `step`: steps done."""
+        if len(self.val_rows) == 0:
+            return dict(self.perception_report)
+        if self.perception_steps and step <= self.perception_steps and self.estimates is None:
+            rng = np.random.default_rng([self.cfg.seed, 1_000_005])
+            rows = np.sort(rng.choice(self.val_rows, min(512, len(self.val_rows)), replace=False))
+            return {f"val_{k}": v for k, v in self.perception_errors(rows, self.estimate_rows(rows)).items()}
+        if self.perception_steps:
+            self.freeze_perception()
         self.model.eval()
         rng = np.random.default_rng([self.cfg.seed, 1_000_003])
         n = min(self.cfg.val_samples, len(self.val_rows))
@@ -236,6 +347,7 @@ class Trainer:
             "val_gripper_mae": float(grip.mean()),
             "val_per_task": per_task,
             **aux,
+            **self.perception_report,
         }
 
     def trivial_errors(self, rows: np.ndarray, shift: np.ndarray, b: Batch) -> tuple[float, float]:
@@ -271,11 +383,13 @@ class Trainer:
 class PlannerLoss(torch.nn.Module):
     """The flow-matching loss of a batch as one module (what DistributedDataParallel wraps)."""
 
-    def __init__(self, model: FlowMatching, aux_weight: float = 0.0):
+    def __init__(self, model: FlowMatching, aux_weight: float = 0.0, position_weight: float = 1.0):
         super().__init__()
-        self.model, self.aux_weight = model, aux_weight
+        self.model, self.aux_weight, self.position_weight = model, aux_weight, position_weight
 
-    def forward(self, b: Batch, generator: torch.Generator) -> torch.Tensor:
+    def forward(self, b: Batch, generator: torch.Generator, perceiving: bool = False) -> torch.Tensor:
+        if perceiving:  # the estimate head's first phase: learn to see the objects
+            return self.model.perception_loss(b, self.position_weight)
         prefix, pad = self.model.condition(b)
         loss = self.model.loss(prefix, pad, b.actions, generator)
         if b.aux is not None and self.aux_weight > 0:
@@ -325,8 +439,12 @@ def _open_data(cfg: TrainPlannerConfig, rank: int, world: int) -> PlannerData:
     _barrier(world)
     if rank == 0 and cfg.model.aux_dim:
         ensure_aux(build_cache(*cache))
+    if rank == 0 and cfg.model.estimates_objects:
+        ensure_objects(build_cache(*cache))
     _barrier(world)
-    return PlannerData.open(build_cache(*cache), aux=cfg.model.aux_dim > 0)
+    return PlannerData.open(
+        build_cache(*cache), aux=cfg.model.aux_dim > 0, objects=cfg.model.estimates_objects
+    )
 
 
 def _distributed() -> tuple[int, int]:
@@ -372,10 +490,10 @@ def run(cfg: TrainPlannerConfig) -> Path:
 
     metrics = _train_loop(trainer, out, start_step, rank)
     if rank == 0 and not metrics:  # resumed at its last step (killed after the final checkpoint)
-        metrics = trainer.evaluate()
+        metrics = trainer.evaluate(trainer.total_steps)
     _barrier(world)
     if rank == 0:
-        save_checkpoint(trainer, out, cfg.steps)
+        save_checkpoint(trainer, out, trainer.total_steps)
         write_manifest(
             out,
             "dsdyn.planner-run/1",
@@ -409,14 +527,20 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict
         TimeRemainingColumn(),
     )
     with Progress(*columns, disable=rank != 0) as progress:
-        bar = progress.add_task("train", total=cfg.steps, completed=start_step, loss="-", rate="-")
+        total = trainer.total_steps
+        bar = progress.add_task("train", total=total, completed=start_step, loss="-", rate="-")
         tick, losses = time.perf_counter(), []
-        for step in range(start_step, cfg.steps):
+        for step in range(start_step, total):
             losses.append(trainer.update_step(step))
             done = step + 1
-            rollout_now = cfg.rollout_every > 0 and (done % cfg.rollout_every == 0 or done == cfg.steps)
-            if done % max(1, cfg.eval_every // 5) == 0 or done == cfg.steps or rollout_now:
-                rate = len(losses) * cfg.batch_size / (time.perf_counter() - tick)
+            rollout_now = (
+                cfg.rollout_every > 0
+                and (done % cfg.rollout_every == 0 or done == total)
+                and not trainer.perceiving(step)
+            )
+            if done % max(1, cfg.eval_every // 5) == 0 or done == total or rollout_now:
+                batch = cfg.perception_batch if trainer.perceiving(step) else cfg.batch_size
+                rate = len(losses) * batch / (time.perf_counter() - tick)
                 row = {
                     "step": done,
                     "train_loss": float(np.mean(losses)),
@@ -425,8 +549,8 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict
                 }
                 progress.update(bar, loss=f"{row['train_loss']:.3f}", rate=f"{rate:.0f}")
                 if rank == 0:
-                    if done % cfg.eval_every == 0 or done == cfg.steps:
-                        metrics = trainer.evaluate()
+                    if done % cfg.eval_every == 0 or done == total or done == trainer.perception_steps:
+                        metrics = trainer.evaluate(done)
                         row.update(metrics)
                     if rollout_now:
                         row.update(trainer.rollouts())
@@ -439,7 +563,7 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict
                         )
                     _append(out / "metrics.jsonl", row)
                 tick, losses = time.perf_counter(), []
-            if rank == 0 and done % cfg.save_every == 0 and done < cfg.steps:
+            if rank == 0 and done % cfg.save_every == 0 and done < total:
                 save_checkpoint(trainer, out, done)
             progress.advance(bar)
     return metrics

@@ -1,0 +1,125 @@
+"""The estimate head: images -> object-state estimate -> the state planner, trained in two phases."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from dsdyn.configs.train_planner import planner_config
+from dsdyn.errors import DsdynError
+from dsdyn.io.checkpoints import load_planner
+from dsdyn.models.planner import PROPRIO_DIM, EstimatingPlanner, build_planner
+from dsdyn.models.policy import PlannerPolicy
+from dsdyn.stages import train_planner
+from dsdyn.stages.train_planner import Trainer
+
+
+@pytest.fixture(scope="module")
+def est_cfg(debug_planner_cfg):
+    c = debug_planner_cfg
+    return planner_config("debug", head="estimate", data=c.data, cache_dir=c.cache_dir, out=c.out)
+
+
+def _state(out):
+    model, _ = load_planner(out)
+    assert isinstance(model, EstimatingPlanner)
+    return model.state_dict()
+
+
+def _split(state):
+    seen = {k: v for k, v in state.items() if not k.startswith("planner.")}
+    return seen, {k: v for k, v in state.items() if k.startswith("planner.")}
+
+
+def test_perception_trains_first_then_freezes_while_the_planner_trains(est_cfg, tmp_path):
+    cfg = replace(est_cfg, perception_steps=10, eval_every=5, save_every=100)
+    short = train_planner.run(replace(cfg, steps=5, out=tmp_path / "short"))
+    long = train_planner.run(replace(cfg, steps=15, out=tmp_path / "long"))
+    (seen_a, plan_a), (seen_b, plan_b) = _split(_state(short)), _split(_state(long))
+    assert all(torch.equal(seen_a[k], seen_b[k]) for k in seen_a)  # frozen after step 10
+    assert not all(torch.equal(plan_a[k], plan_b[k]) for k in plan_a)  # the planner kept training
+    torch.manual_seed(cfg.seed)  # the trainer's initial weights
+    init, plan_init = _split(build_planner(load_planner(short)[0].cfg).state_dict())
+    assert not torch.equal(init["estimator.0.weight"], seen_a["estimator.0.weight"])  # perception trained
+    assert not torch.equal(plan_init["planner.chunk_in.weight"], plan_a["planner.chunk_in.weight"])
+
+    rows = [json.loads(line) for line in (long / "metrics.jsonl").read_text().splitlines()]
+    perceiving = [r for r in rows if r["step"] <= 10 and "val_target_pos_err_cm" in r]
+    assert perceiving and all("val_loss" not in r for r in perceiving)
+    final = json.loads((long / "manifest.json").read_text())["final"]
+    assert final["val_joint_mae_rad"] > 0 and final["perception_val_target_pos_err_cm"] > 0
+
+
+def test_perception_fits_the_object_state_of_its_frames(est_cfg, tmp_path):
+    """150 perception steps on the tiny data's own frames: the estimates' squared error falls well
+    below that of always guessing the mean object state."""
+    cfg = replace(
+        est_cfg,
+        perception_steps=150,
+        perception_batch=16,
+        steps=1,
+        lr=2e-3,
+        val_fraction=0,
+        image_shift=0,
+        eval_every=1000,
+        out=tmp_path / "p",
+    )
+    out = train_planner.run(cfg)
+    final = json.loads((out / "manifest.json").read_text())["final"]
+    model, norm = load_planner(out)
+    trainer = Trainer(cfg, train_planner._open_data(cfg, 0, 1), 0, 1)
+    true = norm.objects(torch.from_numpy(np.asarray(trainer.data.objects))).numpy()[:, PROPRIO_DIM:]
+    mean_guess = float(((true - true.mean(0)) ** 2).mean())
+    assert final["perception_train_estimate_mse"] < 0.5 * mean_guess
+    assert (
+        final["perception_train_target_pos_err_cm"] < 0.7 * final["perception_train_target_pos_err_mean_cm"]
+    )
+
+
+def test_a_kill_in_the_planning_phase_resumes_to_the_same_weights(est_cfg, tmp_path, monkeypatch):
+    cfg = replace(est_cfg, perception_steps=6, steps=8, save_every=4, eval_every=7)
+    whole = train_planner.run(replace(cfg, out=tmp_path / "whole"))
+    real = Trainer.update_step
+
+    def killed(self, step):
+        if step == 10:
+            raise KeyboardInterrupt
+        return real(self, step)
+
+    monkeypatch.setattr(Trainer, "update_step", killed)
+    with pytest.raises(KeyboardInterrupt):
+        train_planner.run(replace(cfg, out=tmp_path / "killed"))
+    monkeypatch.setattr(Trainer, "update_step", real)
+    train_planner.run(replace(cfg, out=tmp_path / "killed", resume=True))  # from step 8: estimates redone
+    a, b = _state(whole), _state(tmp_path / "killed")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_the_policy_estimates_from_images_and_needs_the_measured_robot_state(est_cfg, tmp_path):
+    out = train_planner.run(replace(est_cfg, perception_steps=2, steps=2, eval_every=2, out=tmp_path / "p"))
+    policy = PlannerPolicy(*load_planner(out))
+    obs = policy.blank_obs()
+    chunk = policy.infer(obs)["actions"]
+    assert chunk.shape == (8, 8) and np.all(np.isfinite(chunk))
+    # The estimate reads the images: another front image gives another chunk (same noise).
+    policy.generator.manual_seed(0)
+    a = policy.infer(obs)["actions"]
+    policy.generator.manual_seed(0)
+    b = policy.infer({**obs, "front": np.full_like(obs["front"], 200)})["actions"]
+    assert not np.allclose(a, b)
+    del obs["ee_pos"]
+    with pytest.raises(ValueError, match="measured robot state.*ee_pos"):
+        policy.check_obs(obs)
+
+
+def test_the_estimate_head_refuses_what_it_cannot_be(est_cfg):
+    with pytest.raises(DsdynError, match="no --inputs state, no --encoder"):
+        planner_config("debug", head="estimate", encoder="pool")
+    with pytest.raises(DsdynError, match="no --inputs state"):
+        planner_config("debug", head="estimate", inputs="state")
+    with pytest.raises(DsdynError, match="unknown planner head .mlp.*estimate, transformer"):
+        planner_config("debug", head="mlp")
+    with pytest.raises(DsdynError, match="--perception-steps"):
+        planner_config("debug", head="estimate", perception_steps=0)
