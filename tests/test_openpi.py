@@ -1,6 +1,7 @@
 """openpi's protocol for real, with openpi's own packages (openpi-client 0.1.2, openpi-server 0.1.0):
 an openpi client against our planner server, and our runtime against an openpi server."""
 
+import json
 import socket
 import threading
 import time
@@ -15,12 +16,13 @@ from openpi_client.websocket_client_policy import WebsocketClientPolicy  # noqa:
 from openpi_server.websocket_policy_server import WebsocketPolicyServer  # noqa: E402
 
 from dsdyn.configs.deploy import DeployConfig  # noqa: E402
+from dsdyn.configs.evaluate import EvalConfig  # noqa: E402
 from dsdyn.errors import DsdynError  # noqa: E402
 from dsdyn.io.checkpoints import load_planner  # noqa: E402
 from dsdyn.models.policy import PlannerPolicy  # noqa: E402
 from dsdyn.runtime.server import PlannerServer  # noqa: E402
 from dsdyn.runtime.wire import WireError, pack, unpack  # noqa: E402
-from dsdyn.stages import deploy  # noqa: E402
+from dsdyn.stages import deploy, evaluate  # noqa: E402
 
 
 def test_the_wire_is_openpis_msgpack_numpy_both_ways():
@@ -31,7 +33,9 @@ def test_the_wire_is_openpis_msgpack_numpy_both_ways():
     theirs = msgpack_numpy.unpackb(pack(message))  # we write, openpi reads
     assert np.array_equal(theirs["a"], message["a"]) and theirs["s"] == 2.5 and theirs["n"] == -3
     with pytest.raises(WireError, match="dtype object"):  # openpi's encoding of an object array
-        unpack(msgpack_numpy.packb({"x": {b"__ndarray__": True, b"data": b"", b"dtype": "|O", b"shape": [0]}}))
+        unpack(
+            msgpack_numpy.packb({"x": {b"__ndarray__": True, b"data": b"", b"dtype": "|O", b"shape": [0]}})
+        )
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +110,12 @@ def openpi_server():
 def test_deploy_runs_a_policy_served_by_openpi(openpi_server, method, tmp_path):
     stub, url = openpi_server
     cfg = DeployConfig(
-        planner=url, method=method, task="conveyor_pick", duration_s=1.0, horizon=3, summary=tmp_path / "s.json"
+        planner=url,
+        method=method,
+        task="conveyor_pick",
+        duration_s=1.0,
+        horizon=3,
+        summary=tmp_path / "s.json",
     )
     seen = len(stub.seen)
     summary = deploy.run(cfg)
@@ -114,6 +123,22 @@ def test_deploy_runs_a_policy_served_by_openpi(openpi_server, method, tmp_path):
     asked = stub.seen[seen + 1]  # after the blank request that measures the chunk length
     assert asked["observation/image"].shape == (224, 224, 3) and asked["observation/image"].dtype == np.uint8
     assert asked["observation/state"].shape == (8,) and asked["prompt"] == "grab the moving cube and lift it"
+
+
+def test_eval_runs_a_policy_served_by_openpi(openpi_server, tmp_path):
+    stub, url = openpi_server
+    seen = len(stub.seen)
+    cfg = EvalConfig(
+        method="naive", planner=url, tasks=("rolling_ball",), episodes=1, delays=(0, 2), out=tmp_path
+    )
+    out = evaluate.run(cfg)
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["episodes"]) == 2 and results["planner"] == url
+    # After the blank request, each episode asks for a chunk about every K steps (eval's horizon).
+    expected = sum(e["steps"] / cfg.execution(e["delay"]) for e in results["episodes"])
+    assert len(stub.seen) - seen - 1 >= 0.8 * expected
+    with pytest.raises(DsdynError, match="cannot do"):
+        evaluate.run(replace(cfg, method="rtc", out=tmp_path / "rtc"))
 
 
 def test_what_an_openpi_policy_cannot_do_is_refused_in_one_line(openpi_server, tmp_path):

@@ -28,7 +28,10 @@ def _ints(text: str) -> tuple[int, ...]:
 def evaluate(
     ctx: typer.Context,
     method: str = typer.Option(D.method, help="Method name (see --list-methods)."),
-    planner: Path | None = typer.Option(None, help="Planner run folder (from train-planner)."),
+    planner: str | None = typer.Option(
+        None,
+        help="Planner run folder (from train-planner), or openpi://host:port (a policy served by openpi).",
+    ),
     refiner: Path | None = typer.Option(
         None, help="Refiner run folder (from train-refiner), for dsdyn / refiner-sft."
     ),

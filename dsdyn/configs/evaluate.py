@@ -14,8 +14,9 @@ class EvalConfig:
     """What to evaluate and how."""
 
     method: str = "dsdyn"
-    planner: Path | None = None
-    """Planner checkpoint (a train-planner output folder); not needed for `expert`."""
+    planner: Path | str | None = None
+    """Planner checkpoint (a train-planner output folder) or openpi://host:port (a policy served by
+    openpi, see `dsdyn.runtime.planners.OpenpiMapping`); not needed for `expert`."""
     refiner: Path | None = None
     """Res-Refiner checkpoint (a train-refiner output folder), for methods with a refiner."""
     tasks: tuple[str, ...] = ("all",)

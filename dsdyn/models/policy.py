@@ -49,6 +49,13 @@ class PlannerPolicy:
             self.infer(self.blank_obs())
         self.generator.manual_seed(seed)
 
+    def reset(self, seed: int) -> None:
+        """Reseed the sampling noise (eval does it per episode, so any worker gives the same episode)."""
+        self.generator.manual_seed(seed)
+
+    def close(self) -> None:
+        """Nothing to release (a served policy's client closes its connection here)."""
+
     def _tokens(self, instruction: str) -> tuple[torch.Tensor, torch.Tensor]:
         """Token ids and mask (1, L) of an instruction; an episode repeats one, so it is kept."""
         if instruction not in self._text:

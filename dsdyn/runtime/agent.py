@@ -40,7 +40,7 @@ class PlannerAgent:
         self.last_residual = np.zeros(8, np.float32)
 
     def reset(self, seed: int) -> None:
-        self.policy.generator.manual_seed(seed)  # the same noise whichever worker runs the episode
+        self.policy.reset(seed)  # the same noise whichever worker runs the episode
         self.inputs.reset()
         self.executor.reset()
 

@@ -19,6 +19,8 @@ from websockets.sync.client import ClientConnection, connect
 from dsdyn.errors import DsdynError
 from dsdyn.models.planner import VARIANTS, PlannerConfig
 from dsdyn.models.policy import PlannerPolicy
+from dsdyn.runtime.executor import scheme
+from dsdyn.runtime.methods import Method
 from dsdyn.runtime.server import KIND
 from dsdyn.runtime.wire import WireError, pack, unpack
 
@@ -111,9 +113,13 @@ class AsyncPlanner:
 class LocalPlanner(AsyncPlanner):
     """The planner in this process, on its own thread."""
 
-    def __init__(self, policy: PlannerPolicy):
+    def __init__(self, policy: PlannerPolicy | OpenpiPolicy):
         self.policy, self.cfg = policy, policy.cfg
         super().__init__()
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        super().close(timeout_s)
+        self.policy.close()
 
     def _infer(self, request: Request) -> tuple[np.ndarray, float | None]:
         out = self.policy.infer(
@@ -234,15 +240,24 @@ class OpenpiMapping:
         return actions
 
 
-class OpenpiPlanner(AsyncPlanner):
+class OpenpiPolicy:
     """A policy served by openpi's `WebsocketPolicyServer` (or anything speaking its protocol) at
-    `url` (openpi://host:port or ws://host:port) as the slow stream: each request sends the mapped
-    observation and takes the reply's chunk. The chunk length comes from a first, blank request at
-    connect. Such a policy answers observations only: no optical flow or past frame, no inpainting
-    guidance (RTC), so it serves variants without a motion stream, under schemes that hand it nothing
-    or the rolled-forward state."""
+    `url` (openpi://host:port or ws://host:port), with `PlannerPolicy`'s `cfg` and `infer`, so eval
+    runs it in place of a checkpoint and deploy on its planner thread (`LocalPlanner`). Each call sends
+    the mapped observation and takes the reply's chunk; the chunk length comes from a first, blank
+    request at connect. Such a policy answers observations only (no optical flow or past frame, no
+    inpainting guidance): it serves variants without a motion stream, under schemes that hand it
+    nothing or the rolled-forward state."""
 
-    def __init__(self, url: str, variant: str, mapping: OpenpiMapping | None = None, timeout_s: float = 30.0):
+    def __init__(
+        self, url: str, method: Method, mapping: OpenpiMapping | None = None, timeout_s: float = 30.0
+    ):
+        variant = method.variant
+        if scheme(method.scheme).hands == "plan":
+            raise DsdynError(
+                "this method guides the planner's denoising toward its current plan, which a policy "
+                "served by openpi cannot do: run pi05, naive, dynamicvla or vlash with it"
+            )
         if VARIANTS[variant].motion != "none":
             raise DsdynError(
                 f"a policy served by openpi gets images, state and a prompt, not the {variant} planner's "
@@ -263,7 +278,6 @@ class OpenpiPlanner(AsyncPlanner):
         except (ValueError, RuntimeError) as exc:
             raise DsdynError(f"the openpi policy server at {self.url}: {exc}") from exc
         self.cfg = replace(cfg, horizon=len(chunk))
-        super().__init__()
 
     def _ask(self, obs: dict) -> tuple[np.ndarray, float | None]:
         """One round trip: the chunk and the server's own inference time (ms), when it says."""
@@ -273,11 +287,24 @@ class OpenpiPlanner(AsyncPlanner):
         timing = reply.get("server_timing") if isinstance(reply, dict) else None
         return self.mapping.chunk(reply), timing.get("infer_ms") if isinstance(timing, dict) else None
 
-    def _infer(self, request: Request) -> tuple[np.ndarray, float | None]:
-        if request.previous is not None and len(request.previous):
+    def infer(self, obs: dict, previous: np.ndarray | None = None, delay: int = 0, execute: int = 1) -> dict:
+        """{'actions': (H, 8), 'timing_ms': {'total': the server's inference time, else the round trip}}."""
+        if previous is not None and len(previous):
             raise RuntimeError("an openpi-served policy cannot be guided toward a previous chunk (RTC)")
-        return self._ask(request.obs)
+        start = time.perf_counter()
+        chunk, server_ms = self._ask(obs)
+        return {"actions": chunk, "timing_ms": {"total": server_ms or (time.perf_counter() - start) * 1e3}}
 
-    def close(self, timeout_s: float = 5.0) -> None:
-        super().close(timeout_s)
+    def reset(self, seed: int) -> None:
+        """Nothing to reseed here: the served policy owns its noise."""
+
+    def close(self) -> None:
         self._ws.close()
+
+
+OPENPI = "openpi://"
+
+
+def served_by_openpi(planner) -> bool:
+    """Whether a --planner names a policy served by openpi (openpi://host:port)."""
+    return str(planner).startswith(OPENPI)

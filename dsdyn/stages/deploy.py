@@ -31,9 +31,8 @@ from dsdyn.io.episodes import EpisodeWriter
 from dsdyn.io.rerun_log import RerunRecorder
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.registry import lookup
-from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS, Method
-from dsdyn.runtime.planners import AsyncPlanner, LocalPlanner, OpenpiPlanner, RemotePlanner
+from dsdyn.runtime.planners import AsyncPlanner, LocalPlanner, OpenpiPolicy, RemotePlanner, served_by_openpi
 from dsdyn.runtime.realtime import DualStreamController
 from dsdyn.runtime.robot import SimRobot
 from dsdyn.runtime.server import PlannerServer
@@ -45,13 +44,8 @@ ROBOTS = {"sim": "DynBench in wall-clock time (MuJoCo)"}
 def make_planner(cfg: DeployConfig, method: Method) -> AsyncPlanner:
     """The slow stream: a client of a policy served by openpi for openpi:// addresses, of a dsdyn
     planner server for ws:// ones, else a checkpoint run in-process."""
-    if cfg.planner.startswith("openpi://"):
-        if scheme(method.scheme).hands == "plan":
-            raise DsdynError(
-                f"method {cfg.method} guides the planner's denoising toward its current plan, which a policy "
-                "served by openpi cannot do: run pi05, naive, dynamicvla or vlash with it"
-            )
-        return OpenpiPlanner(cfg.planner, method.variant)
+    if served_by_openpi(cfg.planner):
+        return LocalPlanner(OpenpiPolicy(cfg.planner, method))
     if cfg.planner.startswith(("ws://", "wss://")):
         return RemotePlanner(cfg.planner)
     model, normalizer = load_planner(Path(cfg.planner), cfg.device)

@@ -33,6 +33,7 @@ from dsdyn.runtime.agent import PlannerAgent, residual_shares
 from dsdyn.runtime.closed_loop import play_episode
 from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS, Method
+from dsdyn.runtime.planners import OpenpiPolicy, served_by_openpi
 from dsdyn.stages.common import parallel_map, track
 
 log = logging.getLogger(__name__)
@@ -74,7 +75,12 @@ def check_method(cfg: EvalConfig) -> Method:
         raise DsdynError(
             f"method {cfg.method} needs --planner (a {method.variant} planner; make one with `{make}`)"
         )
-    model, _ = load_planner(cfg.planner)
+    if served_by_openpi(cfg.planner):  # connects once: the refusals and the chunk length
+        policy = OpenpiPolicy(str(cfg.planner), method)
+        policy.close()
+        model = policy
+    else:
+        model, _ = load_planner(cfg.planner)
     if not model.cfg.serves(method.variant):
         raise DsdynError(
             f"method {cfg.method} needs a {method.variant} planner, but {cfg.planner} is "
@@ -109,6 +115,10 @@ def check_refiner(cfg: EvalConfig, method: Method) -> None:
             raise DsdynError(f"method {cfg.method} runs no refiner; drop --refiner (or use --method dsdyn)")
         return
     make = f"dsdyn train-refiner --mode {method.refiner} --planner {cfg.planner} --out <dir>"
+    if served_by_openpi(cfg.planner):
+        raise DsdynError(
+            f"method {cfg.method} needs a refiner trained on a planner checkpoint, not {cfg.planner}"
+        )
     if cfg.refiner is None:
         raise DsdynError(
             f"method {cfg.method} needs --refiner (a {method.refiner} refiner; make one with `{make}`)"
@@ -138,7 +148,9 @@ def demo_seeds(planner: Path) -> dict[str, set[int]]:
 
 
 def check_seeds(cfg: EvalConfig, trials: list[Trial]) -> None:
-    if cfg.planner is None or not (planner_folder(cfg.planner).parent / MANIFEST).exists():
+    if cfg.planner is None or served_by_openpi(cfg.planner):
+        return  # a served policy's training data is its own business
+    if not (planner_folder(cfg.planner).parent / MANIFEST).exists():
         return
     used = demo_seeds(cfg.planner)
     clash = sorted({t.seed for t in trials if t.seed in used.get(t.task, set())})
@@ -150,7 +162,12 @@ _worker: dict[Any, Any] = {}
 """What a process keeps between its episodes: policies by (checkpoint, device), envs by (task, size)."""
 
 
-def _policy(cfg: EvalConfig) -> PlannerPolicy:
+def _policy(cfg: EvalConfig) -> PlannerPolicy | OpenpiPolicy:
+    if served_by_openpi(cfg.planner):  # one connection per worker
+        key = ("policy", str(cfg.planner))
+        if key not in _worker:
+            _worker[key] = OpenpiPolicy(str(cfg.planner), METHODS[cfg.method])
+        return _worker[key]
     key = ("policy", str(Path(cfg.planner).resolve()), cfg.device)
     if key not in _worker:
         torch.set_num_threads(1)  # batch-1 inference stalls with more threads beside other work
@@ -285,7 +302,7 @@ def run(cfg: EvalConfig) -> Path:
     inputs = {
         name: sha256_file(planner_folder(path) / "model.safetensors")
         for name, path in (("planner", cfg.planner), ("refiner", cfg.refiner))
-        if path
+        if path and not served_by_openpi(path)
     }
     write_manifest(out, "dsdyn.eval-run/1", "eval", settings, cfg.seed, inputs=inputs)
     return out
