@@ -11,10 +11,10 @@ OUT=data/prelim
 TASKS=dynamic_drop,conveyor_pick
 for m in pi05 naive dynamicvla rtc; do
   .venv/bin/dsdyn eval --method $m --planner "$WORK/planner_base" --tasks $TASKS --episodes 10 --delay 0,2,4 \
-    --horizon 5 --workers 2 --out $OUT/$m --overwrite
+    --execute 5 --workers 2 --out $OUT/$m --overwrite
 done
 .venv/bin/dsdyn eval --method dsdyn --planner "$WORK/planner_full" --tasks $TASKS --episodes 10 --delay 0,2,4 \
-  --horizon 5 --workers 2 --out $OUT/dsdyn --overwrite
+  --execute 5 --workers 2 --out $OUT/dsdyn --overwrite
 .venv/bin/dsdyn eval --method expert --tasks $TASKS --episodes 10 --delay 0 --out $OUT/expert --overwrite
 .venv/bin/dsdyn eval report $OUT/expert $OUT/pi05 $OUT/naive $OUT/dynamicvla $OUT/rtc $OUT/dsdyn \
   --out benchmarks/results/eval_preliminary

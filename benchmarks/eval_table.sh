@@ -17,13 +17,13 @@ SFT_STEPS=${SFT_STEPS:-2000}
 OUT=data/eval_table
 RES=benchmarks/results/eval_table
 D=.venv/bin/dsdyn
-ARGS=(--tasks all --episodes "$EPISODES" --delay 0,1,2,3,4 --horizon 5 --workers "$WORKERS" --resume)
+ARGS=(--tasks all --episodes "$EPISODES" --delay 0,1,2,3,4 --execute 5 --workers "$WORKERS" --resume)
 done_() { [ -f "$1/manifest.json" ]; }
 
 for variant in base no-flow full no-future direct-flow frame-stack; do
   EVAL=0 WORKERS="$WORKERS" benchmarks/planner_recipe.sh "$WORK" "$variant"
 done
-REFINE=(--planner "$WORK/planner_full" --task all --demos "$WORK/demos" --delay 2 --horizon 5 --eval-every 2000
+REFINE=(--planner "$WORK/planner_full" --task all --demos "$WORK/demos" --delay 2 --execute 5 --eval-every 2000
         --eval-episodes 2)
 done_ "$OUT/refiner_rl" || $D train-refiner "${REFINE[@]}" --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
 done_ "$OUT/refiner_sft" || $D train-refiner "${REFINE[@]}" --mode sft --sft-steps "$SFT_STEPS" --out "$OUT/refiner_sft" \

@@ -51,7 +51,7 @@ def main() -> None:
             tasks=tuple(TASKS),
             episodes=8,
             delays=(args.delay,),
-            horizon=0,
+            execute=0,
             out=args.work / "eval_unchanged" / name,
             workers=args.workers,
             overwrite=True,

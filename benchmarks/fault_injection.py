@@ -84,7 +84,7 @@ def stages(work: Path) -> dict[str, Callable[[Path], list[str]]]:
             "60",
             "--delay",
             "1",
-            "--horizon",
+            "--execute",
             "3",
             "--out",
             str(out),
@@ -93,7 +93,7 @@ def stages(work: Path) -> dict[str, Callable[[Path], list[str]]]:
             work / "train-planner",
             out,
             work / "train-refiner",
-            *("--tasks", TASKS, "--episodes", "2", "--delay", "0,2", "--horizon", "3"),
+            *("--tasks", TASKS, "--episodes", "2", "--delay", "0,2", "--execute", "3"),
         ),
     }
 
@@ -181,7 +181,7 @@ def corruptions(work: Path) -> dict[str, bool]:
     caught["flow: dsdyn info"] = one_line_refusal(dsdyn("info", str(lab / "extract-flow")), "episode_000000")
     weights = lab / "train-planner/model/model.safetensors"
     flip(weights, at=0.7)
-    eval_args = ["--tasks", "conveyor_pick", "--episodes", "1", "--delay", "0", "--horizon", "3"]
+    eval_args = ["--tasks", "conveyor_pick", "--episodes", "1", "--delay", "0", "--execute", "3"]
     caught["planner weights: eval"] = one_line_refusal(
         dsdyn(*eval_command(lab / "train-planner", lab / "e1", None, *eval_args)),
         "model.safetensors",

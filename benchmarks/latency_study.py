@@ -55,11 +55,11 @@ PAPER = {  # the paper's Kinetix figures quoted in the issue (success at d = 0 a
 
 
 def cell(
-    work: Path, row: str, delays: tuple[int, ...], horizon: int, speed: float, trials: int, workers: int
+    work: Path, row: str, delays: tuple[int, ...], execute: int, speed: float, trials: int, workers: int
 ):
     """Run (or resume) one eval run; returns its per-episode rows."""
     method, planner, refiner = ROWS[row]
-    name = f"{method}_K{horizon or 'auto'}_x{speed:g}"
+    name = f"{method}_K{execute or 'auto'}_x{speed:g}"
     out = work / "eval" / name
     if not (out / "results.json").exists():
         # A cell started with more trials finishes with them (eval resumes only its own settings).
@@ -73,7 +73,7 @@ def cell(
             tasks=tuple(TASKS),
             episodes=max(trials, started),
             delays=delays,
-            horizon=horizon,
+            execute=execute,
             speed_scale=speed,
             out=out,
             workers=workers,

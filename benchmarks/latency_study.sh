@@ -47,7 +47,7 @@ refiner() {  # refiner NAME MODE PLANNER METHOD
   [ "$3" = none ] || planner=(--planner "$WORK/planner_$3" --method "$4")
   done_ "$WORK/refiner_$1" || timed "refiner_$1" $D train-refiner --inputs state --mode "$2" "${planner[@]}" \
     --task all --demos "$WORK/demos" --out "$WORK/refiner_$1" --env-steps "$REFINER_STEPS" \
-    --delay "$REFINER_DELAY" --horizon "$REFINER_DELAY" --eval-every 1000 --eval-episodes 3 --max-demos 30 --resume
+    --delay "$REFINER_DELAY" --execute "$REFINER_DELAY" --eval-every 1000 --eval-episodes 3 --max-demos 30 --resume
 }
 refiner rl rl full dsdyn-no-refiner &
 refiner scratch scratch none - &

@@ -39,7 +39,7 @@ def cell(work: Path, planner: Path, perturb: str | None, trials: int, workers: i
                 tasks=tuple(TASKS),
                 episodes=trials,
                 delays=(0,),
-                horizon=5,
+                execute=5,
                 perturb=perturb,
                 out=out,
                 workers=workers,

@@ -14,13 +14,13 @@ EPISODES=${EPISODES:-50}
 OUT=data/refiner_bench/$TASK
 RES=benchmarks/results/refiner_$TASK
 D=.venv/bin/dsdyn
-COMMON=(--task "$TASK" --demos "$WORK/demos" --delay "$DELAY" --horizon 5 --eval-every 1000 --eval-episodes 10)
+COMMON=(--task "$TASK" --demos "$WORK/demos" --delay "$DELAY" --execute 5 --eval-every 1000 --eval-episodes 10)
 # Each stage resumes (a finished one is kept), so the script can be rerun after a kill.
 done_() { [ -f "$1/manifest.json" ]; }
 done_ "$OUT/rl" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --env-steps "$STEPS" --out "$OUT/rl" --resume
 done_ "$OUT/sft" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --mode sft --sft-steps 2000 \
   --out "$OUT/sft" --resume
-EVAL=(--planner "$WORK/planner_full" --tasks "$TASK" --episodes "$EPISODES" --delay "$DELAY" --horizon 5 --workers 2)
+EVAL=(--planner "$WORK/planner_full" --tasks "$TASK" --episodes "$EPISODES" --delay "$DELAY" --execute 5 --workers 2)
 $D eval --method dsdyn-no-refiner "${EVAL[@]}" --out "$OUT/eval_no_refiner" --resume
 $D eval --method dsdyn --refiner "$OUT/rl" "${EVAL[@]}" --out "$OUT/eval_dsdyn" --resume
 $D eval --method refiner-sft --refiner "$OUT/sft" "${EVAL[@]}" --out "$OUT/eval_sft" --resume

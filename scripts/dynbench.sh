@@ -4,7 +4,7 @@
 # combined report.
 #
 #   scripts/dynbench.sh [WORK_DIR]          (defaults: data/dynbench, artifacts/dynbench)
-#   EPISODES=50 DEMOS=100 STEPS=<preset> REFINER_STEPS=4000 WORKERS=2 DELAYS=0,1,2,3,4 HORIZON=5 scripts/dynbench.sh
+#   EPISODES=50 DEMOS=100 STEPS=<preset> REFINER_STEPS=4000 WORKERS=2 DELAYS=0,1,2,3,4 EXECUTE=5 scripts/dynbench.sh
 #
 # Stages resume where a killed run stopped (--resume). On a 2-core CPU machine, measured pieces:
 # demos (270 episodes) 1 min, flow 1 min, each planner variant about 9 min (6 variants), and eval
@@ -22,7 +22,7 @@ DEMOS=${DEMOS:-100}
 STEPS=${STEPS:-}
 WORKERS=${WORKERS:-2}
 DELAYS=${DELAYS:-0,1,2,3,4}
-HORIZON=${HORIZON:-5}
+EXECUTE=${EXECUTE:-5}
 TASKS=${TASKS:-all}
 REFINER_STEPS=${REFINER_STEPS:-4000}
 REFINER_DELAY=${REFINER_DELAY:-2}
@@ -34,7 +34,7 @@ for variant in full no-flow no-future direct-flow frame-stack base; do
 done
 for mode in rl sft; do
   $DSDYN train-refiner --planner "$DATA/planner_full" --task "$TASKS" --demos "$DATA/demos" --mode "$mode" \
-    --env-steps "$REFINER_STEPS" --delay "$REFINER_DELAY" --horizon "$HORIZON" --out "$ART/refiner/$mode" --resume
+    --env-steps "$REFINER_STEPS" --delay "$REFINER_DELAY" --execute "$EXECUTE" --out "$ART/refiner/$mode" --resume
 done
 
 planner_for() {  # the planner variant each method needs (dsdyn eval --list-methods)
@@ -57,7 +57,7 @@ for method in expert pi05 naive dynamicvla rtc vlash dsdyn refiner-sft dsdyn-no-
   [ "$method" = dsdyn ] && planner_args+=(--refiner "$ART/refiner/rl")
   [ "$method" = refiner-sft ] && planner_args+=(--refiner "$ART/refiner/sft")
   $DSDYN eval --method "$method" "${planner_args[@]}" --tasks "$TASKS" --episodes "$EPISODES" \
-    --delay "$DELAYS" --horizon "$HORIZON" --workers "$WORKERS" --out "$ART/eval/$method" --resume
+    --delay "$DELAYS" --execute "$EXECUTE" --workers "$WORKERS" --out "$ART/eval/$method" --resume
   runs+=("$ART/eval/$method")
 done
 $DSDYN eval report "${runs[@]}" --out "$ART/report"

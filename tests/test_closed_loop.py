@@ -5,7 +5,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-import torch
 
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.models.planner import PlannerConfig
@@ -18,8 +17,10 @@ class HoldStill:
 
     def __init__(self):
         self.cfg = PlannerConfig(variant="base", horizon=4)
-        self.generator = torch.Generator()
         self.calls = 0
+
+    def reset(self, seed):
+        """Nothing random to reseed."""
 
     def infer(self, obs, **_):
         self.calls += 1
@@ -36,7 +37,7 @@ def test_each_variant_runs_alone_as_eval_names_it():
 
 def test_a_policy_that_never_moves_never_succeeds_nor_reaches_the_first_stage():
     policy = HoldStill()
-    result = closed_loop(policy, ("conveyor_pick",), episodes=1, seeds=1_000_000, horizon=2)
+    result = closed_loop(policy, ("conveyor_pick",), episodes=1, seeds=1_000_000, execute=2)
     assert result["rollout_success"] == 0.0 and result["rollout_first_stage"] == 0.0
     assert policy.calls >= DynBenchEnv("conveyor_pick", cameras=()).task.time_limit // 2
 

@@ -186,7 +186,7 @@ def test_a_stalled_planner_makes_the_arm_hold(policy):
     cfg = policy.cfg
     planner = StallingPlanner(cfg)
     robot = FakeRobot(cfg.image_size)
-    controller = DualStreamController(robot, planner, METHODS["dsdyn-no-refiner"], horizon=3)
+    controller = DualStreamController(robot, planner, METHODS["dsdyn-no-refiner"], execute=3)
     controller.recent_latency.append(1.0)  # a fast planner: d = 1
     try:
         controller.tick()  # step 0: nothing planned yet; the request goes out
@@ -216,7 +216,7 @@ def test_deploy_runs_in_real_time_and_records_an_episode(debug_planner, tmp_path
         planner=str(debug_planner),
         method="dsdyn-no-refiner",
         duration_s=1.5,
-        horizon=3,
+        execute=3,
         stop_on_done=False,
         record=tmp_path / "run.mcap",
         record_rerun=tmp_path / "run.rrd",
@@ -274,7 +274,7 @@ def test_ctrl_c_ends_a_deploy_run_cleanly_with_a_whole_recording(debug_planner, 
         planner=str(debug_planner),
         method="dsdyn-no-refiner",
         duration_s=30.0,
-        horizon=3,
+        execute=3,
         stop_on_done=False,
         record=tmp_path / "run.mcap",
     )

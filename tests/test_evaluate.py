@@ -67,7 +67,7 @@ def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_pa
         tasks=("conveyor_pick",),
         episodes=2,
         delays=(0, 2),
-        horizon=3,
+        execute=3,
     )
     one = evaluate.run(replace(cfg, out=tmp_path / "one"))
     two = evaluate.run(replace(cfg, out=tmp_path / "two", workers=2))
@@ -89,7 +89,7 @@ def test_resume_does_not_redo_finished_episodes(debug_planner, tmp_path, monkeyp
         tasks=("rolling_ball",),
         episodes=3,
         delays=(1,),
-        horizon=3,
+        execute=3,
         out=tmp_path / "r",
     )
     real = evaluate.run_trial
@@ -129,7 +129,7 @@ def test_bad_method_planner_and_seeds_are_clear_errors(debug_planner, tmp_path):
                 planner=debug_planner,
                 tasks=("conveyor_pick",),
                 episodes=2,
-                horizon=3,
+                execute=3,
                 delays=(0,),
                 seed=-1_000_000 + 3,
                 out=tmp_path / "e",
@@ -186,7 +186,7 @@ def test_record_rerun_saves_the_first_episodes(debug_planner, tmp_path):
             tasks=("rolling_ball",),
             episodes=2,
             delays=(0,),
-            horizon=3,
+            execute=3,
             record_rerun=1,
             out=tmp_path / "rec",
         )
@@ -197,7 +197,7 @@ def test_record_rerun_saves_the_first_episodes(debug_planner, tmp_path):
 
 def test_a_delay_beyond_the_trained_time_shifts_is_reported(debug_planner, caplog):
     """The debug planner trains shifts 0..2: a sweep to 3 says so in one line; one to 2 says nothing."""
-    cfg = EvalConfig(method="dsdyn-no-refiner", planner=debug_planner, delays=(0, 3), horizon=3)
+    cfg = EvalConfig(method="dsdyn-no-refiner", planner=debug_planner, delays=(0, 3), execute=3)
     with caplog.at_level("WARNING", logger="dsdyn.stages.evaluate"):
         evaluate.check_method(cfg)
         assert [r.getMessage() for r in caplog.records if "exceeds the time shifts" in r.getMessage()]

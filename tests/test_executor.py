@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import torch
 
 from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
@@ -16,7 +15,7 @@ MID = (S.JOINT_LOWER + S.JOINT_UPPER) / 2
 HOLD = np.full(8, -1.0, np.float32)
 
 
-def run(scheme, delay, horizon, steps=12):
+def run(scheme, delay, execute, steps=12):
     """A fake policy writes its observation step and each action's index into the chunk."""
     seen_pending = []
 
@@ -27,7 +26,7 @@ def run(scheme, delay, horizon, steps=12):
         chunk[:, 1] = np.arange(H)
         return chunk
 
-    ex = ChunkExecutor(policy, Schedule(scheme, delay, horizon))
+    ex = ChunkExecutor(policy, Schedule(scheme, delay, execute))
     trace = []
     for t in range(steps):
         a = ex.act(t, {"step": t}, HOLD)
@@ -36,7 +35,7 @@ def run(scheme, delay, horizon, steps=12):
 
 
 def test_naive_replaces_the_queue_with_a_stale_chunk():
-    trace, _, ex = run("naive", delay=2, horizon=4)
+    trace, _, ex = run("naive", delay=2, execute=4)
     assert trace == [
         None,
         None,
@@ -55,20 +54,20 @@ def test_naive_replaces_the_queue_with_a_stale_chunk():
 
 
 def test_future_hands_the_policy_the_actions_still_to_run():
-    trace, pending, _ = run("future", delay=2, horizon=4)
+    trace, pending, _ = run("future", delay=2, execute=4)
     assert trace[:8] == [None, None, (0, 0), (0, 1), (0, 2), (0, 3), (4, 0), (4, 1)]
     # At step 4 the chunk from obs 0 still has to run its actions 2 and 3 (obs field 0) before arrival.
     assert pending[0] == (0, []) and pending[1] == (4, [0.0, 0.0])
 
 
 def test_sync_holds_while_thinking():
-    trace, _, ex = run("sync", delay=2, horizon=4)
+    trace, _, ex = run("sync", delay=2, execute=4)
     assert trace == [None, None, (0, 0), (0, 1), (0, 2), (0, 3), None, None, (6, 0), (6, 1), (6, 2), (6, 3)]
     assert ex.holds == 4
 
 
 def test_streaming_drops_the_stale_prefix():
-    trace, _, _ = run("streaming", delay=2, horizon=4)
+    trace, _, _ = run("streaming", delay=2, execute=4)
     assert trace == [
         None,
         None,
@@ -87,7 +86,7 @@ def test_streaming_drops_the_stale_prefix():
 
 @pytest.mark.parametrize("scheme", ["sync", "naive", "future", "streaming"])
 def test_without_latency_every_scheme_acts_from_the_first_step(scheme):
-    trace, _, ex = run(scheme, delay=0, horizon=3, steps=7)
+    trace, _, ex = run(scheme, delay=0, execute=3, steps=7)
     assert None not in trace and ex.holds == 0
     expected = {"streaming": [(t, 0) for t in range(7)]}.get(
         scheme, [(0, 0), (0, 1), (0, 2), (3, 0), (3, 1), (3, 2), (6, 0)]
@@ -98,8 +97,8 @@ def test_without_latency_every_scheme_acts_from_the_first_step(scheme):
 def test_bad_schedules_and_chunks_are_clear_errors():
     with pytest.raises(DsdynError, match="Did you mean 'naive'"):
         Schedule("naiv")
-    with pytest.raises(DsdynError, match="horizon of at least"):
-        Schedule("naive", delay=5, horizon=3)
+    with pytest.raises(DsdynError, match="execution horizon K .execute. of at least as many"):
+        Schedule("naive", delay=5, execute=3)
     ex = ChunkExecutor(lambda obs, pending: np.zeros((2, 8)), Schedule("naive", 0, 4))
     with pytest.raises(DsdynError, match="chunk of shape"):
         ex.act(0, {}, HOLD)
@@ -117,7 +116,7 @@ def test_live_flow_matches_extract_flow(tiny_dataset):
 
 
 def test_rtc_runs_every_action_at_its_planned_step_and_hands_over_the_plan():
-    trace, pending, _ = run("rtc", delay=2, horizon=4)
+    trace, pending, _ = run("rtc", delay=2, execute=4)
     assert trace == [
         None,
         None,
@@ -143,7 +142,9 @@ class _MarkerPolicy:
 
     def __init__(self, cfg):
         self.cfg = cfg
-        self.generator = torch.Generator()
+
+    def reset(self, seed):
+        """Nothing random to reseed."""
 
     def infer(self, obs, previous=None, delay=0, execute=1):
         h = self.cfg.horizon
@@ -219,9 +220,9 @@ def test_eval_and_deploy_send_the_same_actions(method, delay):
     from dsdyn.runtime.realtime import DualStreamController
 
     cfg = PlannerConfig(variant="base", cameras=("front",), image_size=8, horizon=8)
-    horizon, steps = 3, 20
+    execute, steps = 3, 20
 
-    agent = PlannerAgent(METHODS[method], _MarkerPolicy(cfg), delay, horizon)
+    agent = PlannerAgent(METHODS[method], _MarkerPolicy(cfg), delay, execute)
     agent.reset(0)
     robot, evaluated = _IntegratingRobot(), []
     for t in range(steps):
@@ -234,7 +235,7 @@ def test_eval_and_deploy_send_the_same_actions(method, delay):
     latency = (delay - 0.5) * period_ms / 1.2  # p90 x (1 + margin 0.2), rounded up: d steps
     controller = None
     planner = _ClockedPlanner(_MarkerPolicy(cfg), lambda: controller.step, latency)
-    controller = DualStreamController(robot, planner, METHODS[method], horizon=horizon)
+    controller = DualStreamController(robot, planner, METHODS[method], execute=execute)
     controller.recent_latency.append(latency)
     deployed = [controller.tick()[1] for _ in range(steps)]
 

@@ -10,19 +10,20 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-msgpack_numpy = pytest.importorskip("openpi_client.msgpack_numpy", reason="make setup installs openpi-client")
-from openpi_client.action_chunk_broker import ActionChunkBroker  # noqa: E402
-from openpi_client.websocket_client_policy import WebsocketClientPolicy  # noqa: E402
-from openpi_server.websocket_policy_server import WebsocketPolicyServer  # noqa: E402
+# Test dependencies, installed by `make setup` (scripts/setup.sh) beside the dev extras.
+from openpi_client import msgpack_numpy
+from openpi_client.action_chunk_broker import ActionChunkBroker
+from openpi_client.websocket_client_policy import WebsocketClientPolicy
+from openpi_server.websocket_policy_server import WebsocketPolicyServer
 
-from dsdyn.configs.deploy import DeployConfig  # noqa: E402
-from dsdyn.configs.evaluate import EvalConfig  # noqa: E402
-from dsdyn.errors import DsdynError  # noqa: E402
-from dsdyn.io.checkpoints import load_planner  # noqa: E402
-from dsdyn.models.policy import PlannerPolicy  # noqa: E402
-from dsdyn.runtime.server import PlannerServer  # noqa: E402
-from dsdyn.runtime.wire import WireError, pack, unpack  # noqa: E402
-from dsdyn.stages import deploy, evaluate  # noqa: E402
+from dsdyn.configs.deploy import DeployConfig
+from dsdyn.configs.evaluate import EvalConfig
+from dsdyn.errors import DsdynError
+from dsdyn.io.checkpoints import load_planner
+from dsdyn.models.policy import PlannerPolicy
+from dsdyn.runtime.server import PlannerServer
+from dsdyn.runtime.wire import WireError, pack, unpack
+from dsdyn.stages import deploy, evaluate
 
 
 def test_the_wire_is_openpis_msgpack_numpy_both_ways():
@@ -114,7 +115,7 @@ def test_deploy_runs_a_policy_served_by_openpi(openpi_server, method, tmp_path):
         method=method,
         task="conveyor_pick",
         duration_s=1.0,
-        horizon=3,
+        execute=3,
         summary=tmp_path / "s.json",
     )
     seen = len(stub.seen)
@@ -134,7 +135,7 @@ def test_eval_runs_a_policy_served_by_openpi(openpi_server, tmp_path):
     out = evaluate.run(cfg)
     results = json.loads((out / "results.json").read_text())
     assert len(results["episodes"]) == 2 and results["planner"] == url
-    # After the blank request, each episode asks for a chunk about every K steps (eval's horizon).
+    # After the blank request, each episode asks for a chunk about every K steps (eval's --execute).
     expected = sum(e["steps"] / cfg.execution(e["delay"]) for e in results["episodes"])
     assert len(stub.seen) - seen - 1 >= 0.8 * expected
     with pytest.raises(DsdynError, match="cannot do"):

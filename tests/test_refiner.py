@@ -229,7 +229,7 @@ def debug_refiner(debug_planner, tiny_dataset, tmp_path_factory):
         out=out,
         env_steps=40,
         delay=1,
-        horizon=3,
+        execute=3,
     )
     return train_refiner.run(cfg), cfg
 
@@ -259,7 +259,7 @@ def test_offline_labels_are_expert_minus_planner_clipped(debug_refiner, tiny_dat
     policy = PlannerPolicy(*load_planner(cfg.planner), seed=cfg.seed)
     buffer = train_refiner.offline_buffer(cfg, model, policy)
     ep = next(iter_episodes(tiny_dataset, tasks=("conveyor_pick",)))
-    agent = PlannerAgent(METHODS["dsdyn-no-refiner"], policy, cfg.delay, cfg.horizon)
+    agent = PlannerAgent(METHODS["dsdyn-no-refiner"], policy, cfg.delay, cfg.execute)
     agent.reset(ep.meta["seed"])
     bound = cfg.model.bound.numpy()
     for t in range(5):
@@ -332,7 +332,7 @@ def test_eval_applies_the_refiner_and_checks_it(debug_refiner, debug_planner, tm
         tasks=("conveyor_pick",),
         episodes=1,
         delays=(1,),
-        horizon=3,
+        execute=3,
     )
     res = evaluate.run(replace(base, out=tmp_path / "e", record_rerun=1))
     cell = json.loads((res / "results.json").read_text())["summary"]["conveyor_pick"]["1"]

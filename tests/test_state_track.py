@@ -157,7 +157,7 @@ def test_state_track_end_to_end_eval_and_refiner(state_demos, state_planner, deb
         tasks=("conveyor_pick",),
         episodes=1,
         delays=(0, 3),
-        horizon=0,
+        execute=0,
         out=tmp_path / "eval",
     )
     results = json.loads((evaluate.run(cfg) / "results.json").read_text())
@@ -165,7 +165,7 @@ def test_state_track_end_to_end_eval_and_refiner(state_demos, state_planner, deb
     # K = max(d, 1): at delay 0 a chunk per step; at delay 3, one every 3 steps (after the first).
     assert rows[0]["chunks"] == rows[0]["steps"]
     assert abs(rows[3]["chunks"] - rows[3]["steps"] / 3) <= 2
-    assert results["horizon"] == 0
+    assert results["execute"] == 0
 
     out = tmp_path / "refiner"
     rcfg = refiner_config(
@@ -178,7 +178,7 @@ def test_state_track_end_to_end_eval_and_refiner(state_demos, state_planner, deb
         out=out,
         method="dsdyn-no-refiner",
         delay=1,
-        horizon=1,
+        execute=1,
     )
     train_refiner.run(rcfg)
     saved = json.loads((out / "model" / "config.json").read_text())
@@ -239,7 +239,7 @@ def test_object_state_perturbations_move_positions_only_and_are_refused_where_un
             EvalConfig(
                 method="dsdyn-no-refiner",
                 planner=debug_planner,
-                horizon=3,
+                execute=3,
                 delays=(0,),
                 perturb="object-bias",
             )

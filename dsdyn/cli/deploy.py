@@ -26,7 +26,9 @@ def run(
     method: str = typer.Option(D.method, help="Planner handling to follow (dsdyn, dsdyn-no-future, ...)."),
     duration: float = typer.Option(D.duration_s, help="Seconds to run (ends earlier when the task is done)."),
     hz: float = typer.Option(D.hz, help="Rate of the fast loop."),
-    horizon: int = typer.Option(D.horizon, help="Execution horizon K: planned actions used per chunk."),
+    execute: int = typer.Option(
+        D.execute, help="Execution horizon K: planned actions used per chunk (H is the planner's)."
+    ),
     seed: int = typer.Option(D.seed, help="Episode seed of the simulated robot."),
     record: Path | None = typer.Option(None, help="Record the run as an MCAP episode."),
     record_rerun: Path | None = typer.Option(None, help="Record the run as a Rerun .rrd file."),
@@ -47,7 +49,7 @@ def run(
             method=method,
             duration_s=duration,
             hz=hz,
-            horizon=horizon,
+            execute=execute,
             stop_on_done=not keep_going,
             record=record,
             record_rerun=record_rerun,

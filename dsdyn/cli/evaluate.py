@@ -40,8 +40,8 @@ def evaluate(
     delay: str = typer.Option(
         ",".join(map(str, D.delays)), help="Comma-separated inference delays (control steps)."
     ),
-    horizon: int = typer.Option(
-        D.horizon, help="Execution horizon K: actions used per chunk (0: max(delay, 1))."
+    execute: int = typer.Option(
+        D.execute, help="Execution horizon K: actions used per chunk (0: max(delay, 1))."
     ),
     speed_scale: float = typer.Option(D.speed_scale, help="Every object speed times this (difficulty axis)."),
     seed: int = typer.Option(D.seed, help="Episode i uses seed 1000000 + seed + i."),
@@ -78,7 +78,7 @@ def evaluate(
         tasks=tuple(tasks.split(",")),
         episodes=episodes,
         delays=_ints(delay),
-        horizon=horizon,
+        execute=execute,
         speed_scale=speed_scale,
         seed=seed,
         perturb=perturb,

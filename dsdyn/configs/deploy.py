@@ -26,7 +26,7 @@ class DeployConfig:
     """Which eval method's planner handling to follow (roll-forward on or off); its refiner is optional."""
     duration_s: float = 10.0
     hz: float = CONTROL_HZ
-    horizon: int = 5
+    execute: int = 5
     """Execution horizon K: planned actions used from each chunk."""
     stop_on_done: bool = True
     """End when the task succeeds or times out."""

@@ -24,7 +24,7 @@ class EvalConfig:
     """Trials per task and delay."""
     delays: tuple[int, ...] = (0, 1, 2, 3, 4)
     """Inference latency in control steps."""
-    horizon: int = 5
+    execute: int = 5
     """Execution horizon K: actions used from each chunk (0: max(delay, 1) at each delay, the
     smallest that hides the delay: the latency study's K)."""
     speed_scale: float = 1.0
@@ -42,7 +42,7 @@ class EvalConfig:
 
     def execution(self, delay: int) -> int:
         """The execution horizon K used at `delay`."""
-        return self.horizon or max(delay, 1)
+        return self.execute or max(delay, 1)
 
 
 RUN_OPTIONS = ("workers", "overwrite", "resume", "out", "device", "record_rerun")

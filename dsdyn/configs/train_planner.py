@@ -64,7 +64,7 @@ class TrainPlannerConfig:
     `rollout_episodes` fixed evaluation seeds per task; success and first-stage rate go to
     metrics.jsonl and curves.png (0: never)."""
     rollout_episodes: int = 2
-    rollout_horizon: int = EvalConfig.horizon
+    rollout_execute: int = EvalConfig.execute
     """Execution horizon K of those rollouts (eval's default)."""
     seed: int = 0
     device: str = "cpu"

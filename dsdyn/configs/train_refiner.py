@@ -41,7 +41,7 @@ class TrainRefinerConfig:
     """Gradient steps (sft)."""
     delay: int = 2
     """Simulated planner latency during training (control steps)."""
-    horizon: int = 5
+    execute: int = 5
     """Execution horizon K of the planner's chunks."""
     batch_size: int = 256
     offline_ratio: float = 0.5

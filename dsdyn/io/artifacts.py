@@ -197,6 +197,11 @@ def _defaults(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(found, default=_jsonable))
 
 
+RENAMED = {"horizon": "execute", "rollout_horizon": "rollout_execute"}
+"""Top-level settings under their old names (runs made before the rename): the execution horizon K
+was `horizon`, the word the planner's chunk length H keeps."""
+
+
 def check_resumable(
     out: Path, cfg: dict[str, Any], ignore: tuple[str, ...], defaults: dict[str, Any] | None = None
 ) -> None:
@@ -206,7 +211,8 @@ def check_resumable(
     path = Path(out) / CONFIG
     if not path.exists():
         return
-    before = {**(defaults or {}), **json.loads(path.read_text())}
+    stored = {RENAMED.get(k, k): v for k, v in json.loads(path.read_text()).items()}
+    before = {**(defaults or {}), **stored}
     before = {k: v for k, v in before.items() if k not in ignore}
     now = {k: v for k, v in cfg.items() if k not in ignore}
     changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))

@@ -54,7 +54,8 @@ def write_report(results: list[dict[str, Any]], out: Path) -> None:
         lines.append(
             f"- **{r['method']}**: {r['description']} (planner: {r['planner'] or '-'}, "
             + (f"refiner: {r['refiner']}, " if r.get("refiner") else "")
-            + f"horizon {r['horizon'] or 'max(delay, 1)'}, perturbation {r['perturb'] or 'none'}"
+            + f"K {r.get('execute', r.get('horizon')) or 'max(delay, 1)'}, "
+            + f"perturbation {r['perturb'] or 'none'}"
             + (f", object speeds x{r['speed_scale']:g}" if r.get("speed_scale", 1.0) != 1.0 else "")
             + ")"
         )

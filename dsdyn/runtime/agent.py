@@ -27,14 +27,14 @@ class PlannerAgent:
         method: Method,
         policy: PlannerPolicy,
         delay: int,
-        horizon: int,
+        execute: int,
         perturbation: Perturbation | None = None,
         refiner: Refiner | None = None,
     ):
-        self.method, self.policy, self.delay, self.horizon = method, policy, delay, horizon
+        self.method, self.policy, self.delay, self.execute = method, policy, delay, execute
         self.perturbation, self.refiner = perturbation, refiner
         self.inputs = PlannerInputs(policy.cfg)
-        self.executor = ChunkExecutor(self._plan, Schedule(method.scheme, delay, horizon))
+        self.executor = ChunkExecutor(self._plan, Schedule(method.scheme, delay, execute))
         self.last_obs: dict = {}
         self.last_planned = np.zeros(8, np.float32)
         self.last_residual = np.zeros(8, np.float32)
@@ -45,7 +45,7 @@ class PlannerAgent:
         self.executor.reset()
 
     def _plan(self, obs: dict, pending: np.ndarray) -> np.ndarray:
-        call = planner_call(self.method, obs, pending, self.delay, self.horizon)
+        call = planner_call(self.method, obs, pending, self.delay, self.execute)
         return self.policy.infer(**call)["actions"]
 
     def act(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:

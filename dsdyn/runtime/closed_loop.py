@@ -52,12 +52,12 @@ def planner_alone(variant: str) -> str:
 
 
 def closed_loop(
-    policy: PlannerPolicy, tasks: tuple[str, ...], episodes: int, seeds: int, horizon: int, delay: int = 0
+    policy: PlannerPolicy, tasks: tuple[str, ...], episodes: int, seeds: int, execute: int, delay: int = 0
 ) -> dict[str, Any]:
     """Success and first-stage rate of the planner alone on `episodes` seeds per task (seeds,
     seeds + 1, ...), at `delay`; overall and per task."""
     method = METHODS[planner_alone(policy.cfg.variant)]
-    agent = PlannerAgent(method, policy, delay, horizon)
+    agent = PlannerAgent(method, policy, delay, execute)
     per_task: dict[str, dict[str, float]] = {}
     for task in tasks:
         env = DynBenchEnv(task, image_size=policy.cfg.image_size, cameras=policy.cfg.cameras)

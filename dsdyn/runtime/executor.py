@@ -4,7 +4,7 @@ A chunk computed from the observation at step t becomes usable at step t + delay
 when inference starts and how an arriving chunk enters the action queue (the baselines of the paper):
 
 - `sync`: the robot holds still while the planner thinks (the world keeps moving); then it runs the
-  first `horizon` actions of the chunk and thinks again.
+  first `execute` (K) actions of the chunk and thinks again.
 - `naive`: inference starts when `delay` actions remain in the queue, so the new chunk arrives as the
   queue runs out and replaces it from its first action (computed for a world `delay` steps old).
 - `future`: as `naive`, but the policy is handed the actions that will run before its chunk arrives,
@@ -89,14 +89,16 @@ class Schedule:
 
     scheme: str = "naive"
     delay: int = 0
-    horizon: int = 5
+    execute: int = 5
 
     def __post_init__(self):
         rules = scheme(self.scheme)
-        if self.delay < 0 or self.horizon < 1:
-            raise DsdynError(f"delay must be >= 0 and horizon >= 1 (got {self.delay}, {self.horizon})")
-        if rules.needs_horizon_over_delay and self.delay > self.horizon:
-            raise DsdynError(f"a delay of {self.delay} steps needs a horizon of at least that many actions")
+        if self.delay < 0 or self.execute < 1:
+            raise DsdynError(f"delay must be >= 0 and execute >= 1 (got {self.delay}, {self.execute})")
+        if rules.needs_horizon_over_delay and self.delay > self.execute:
+            raise DsdynError(
+                f"a delay of {self.delay} steps needs an execution horizon K (execute) of at least as many"
+            )
 
 
 class ChunkQueue:
@@ -113,8 +115,8 @@ class ChunkQueue:
     meant for steps already past when it arrives (a late reply) are dropped and counted.
     """
 
-    def __init__(self, name: str, horizon: int):
-        self.name, self.rules, self.horizon = name, scheme(name), horizon
+    def __init__(self, name: str, execute: int):
+        self.name, self.rules, self.execute = name, scheme(name), execute
         self.reset()
 
     def reset(self) -> None:
@@ -158,9 +160,9 @@ class ChunkQueue:
         if runs == "fresh":
             lo, hi = 0, len(chunk)
         elif runs == "after-delay":
-            lo, hi = delay, delay + self.horizon
+            lo, hi = delay, delay + self.execute
         else:  # at least `delay` actions, so the queue lasts until the next chunk can arrive
-            lo, hi = 0, max(self.horizon, delay)
+            lo, hi = 0, max(self.execute, delay)
         self.plan = {first + i: a for i, a in enumerate(chunk)}
         self.actions = {s: a for s, a in self.actions.items() if step <= s < first + lo}
         late = 0
@@ -178,11 +180,11 @@ class ChunkQueue:
         return self.actions.pop(step, None)
 
 
-def check_chunk(chunk: np.ndarray, horizon: int, step: int) -> np.ndarray:
+def check_chunk(chunk: np.ndarray, execute: int, step: int) -> np.ndarray:
     """`chunk` as float32 (H, 8), or DsdynError saying what is wrong with what the policy returned."""
     chunk = np.asarray(chunk, np.float32)
-    if chunk.ndim != 2 or chunk.shape[1] != 8 or len(chunk) < horizon:
-        raise DsdynError(f"policy returned a chunk of shape {chunk.shape}; need (>= {horizon}, 8)")
+    if chunk.ndim != 2 or chunk.shape[1] != 8 or len(chunk) < execute:
+        raise DsdynError(f"policy returned a chunk of shape {chunk.shape}; need (>= {execute}, 8)")
     if not np.all(np.isfinite(chunk)):
         raise DsdynError(f"policy returned non-finite actions at step {step}")
     return chunk
@@ -201,7 +203,7 @@ class ChunkExecutor:
 
     def __init__(self, policy: Policy, schedule: Schedule):
         self.policy, self.schedule = policy, schedule
-        self.queue = ChunkQueue(schedule.scheme, schedule.horizon)
+        self.queue = ChunkQueue(schedule.scheme, schedule.execute)
         self.reset()
 
     def reset(self) -> None:
@@ -214,7 +216,7 @@ class ChunkExecutor:
 
     def _start(self, step: int, obs: dict) -> None:
         d = self.schedule.delay
-        chunk = check_chunk(self.policy(obs, self.queue.pending(step, d)), self.schedule.horizon, step)
+        chunk = check_chunk(self.policy(obs, self.queue.pending(step, d)), self.schedule.execute, step)
         self.in_flight = _InFlight(step, step + d, chunk)
         self.chunks += 1
 

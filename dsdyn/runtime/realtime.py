@@ -84,15 +84,15 @@ class DualStreamController:
         method: Method,
         refiner: Refiner | None = None,
         hz: float = CONTROL_HZ,
-        horizon: int = 5,
+        execute: int = 5,
         margin: float = 0.2,
     ):
         cfg = planner.cfg
         self.robot, self.planner, self.method, self.refiner = robot, planner, method, refiner
         self.hz, self.period, self.margin = hz, 1.0 / hz, margin
-        self.horizon = min(horizon, cfg.horizon)
+        self.execute = min(execute, cfg.horizon)
         self.inputs = PlannerInputs(cfg)
-        self.queue = ChunkQueue(method.scheme, self.horizon)
+        self.queue = ChunkQueue(method.scheme, self.execute)
         self.cfg = cfg
         self.limits = robot.limits()
         self.stats = LoopStats()
@@ -113,7 +113,7 @@ class DualStreamController:
     def _request(self, obs: dict, delay: int) -> Request:
         """The scheme's request for a chunk from `obs` at this step (eval's `planner_call`). RTC's
         execution horizon is kept within the chunk beyond the frozen delay."""
-        execute = max(1, min(self.horizon, self.cfg.horizon - delay))
+        execute = max(1, min(self.execute, self.cfg.horizon - delay))
         call = planner_call(self.method, obs, self.queue.pending(self.step, delay), delay, execute)
         return Request(self.step, **call)
 

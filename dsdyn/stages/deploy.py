@@ -55,8 +55,8 @@ def make_planner(cfg: DeployConfig, method: Method) -> AsyncPlanner:
 def run(cfg: DeployConfig) -> dict[str, Any]:
     """One real-time run; returns its summary (also printed, and written to `cfg.summary`)."""
     lookup(ROBOTS, cfg.robot, "robot")
-    if cfg.hz <= 0 or cfg.duration_s <= 0 or cfg.horizon < 1:
-        raise DsdynError("--hz and --duration must be positive and --horizon at least 1")
+    if cfg.hz <= 0 or cfg.duration_s <= 0 or cfg.execute < 1:
+        raise DsdynError("--hz and --duration must be positive and --execute at least 1")
     method = lookup(METHODS, cfg.method, "method")
     if method.scheme is None:
         raise DsdynError("deploy runs a planner method, not the expert")
@@ -71,7 +71,7 @@ def run(cfg: DeployConfig) -> dict[str, Any]:
         planner.close()
         raise DsdynError(f"method {cfg.method} runs a {method.variant} planner, not {planner.cfg.variant}")
     robot = SimRobot(task, seed=cfg.seed, image_size=planner.cfg.image_size, hz=cfg.hz)
-    controller = DualStreamController(robot, planner, method, refiner, cfg.hz, cfg.horizon)
+    controller = DualStreamController(robot, planner, method, refiner, cfg.hz, cfg.execute)
     writer = _episode_writer(cfg, robot) if cfg.record else None
     rerun = RerunRecorder(cfg.record_rerun, "dsdyn-deploy") if cfg.record_rerun else None
 

@@ -86,11 +86,11 @@ def check_method(cfg: EvalConfig) -> Method:
             f"method {cfg.method} needs a {method.variant} planner, but {cfg.planner} is "
             f"{model.cfg.variant}; make one with `{make}`"
         )
-    if scheme(method.scheme).needs_horizon_over_delay and cfg.horizon and max(cfg.delays) > cfg.horizon:
-        raise DsdynError(f"--horizon {cfg.horizon} is below the largest delay {max(cfg.delays)}")
+    if scheme(method.scheme).needs_horizon_over_delay and cfg.execute and max(cfg.delays) > cfg.execute:
+        raise DsdynError(f"--execute {cfg.execute} is below the largest delay {max(cfg.delays)}")
     largest = max(cfg.execution(d) for d in cfg.delays)
     if largest > model.cfg.horizon:
-        raise DsdynError(f"--horizon {largest} exceeds the planner's chunk of {model.cfg.horizon} actions")
+        raise DsdynError(f"--execute {largest} exceeds the planner's chunk of {model.cfg.horizon} actions")
     if cfg.perturb and parse_perturbation(cfg.perturb).on_state != (model.cfg.inputs == "state"):
         reads = "object state" if model.cfg.inputs == "state" else "camera images"
         raise DsdynError(
@@ -291,7 +291,7 @@ def run(cfg: EvalConfig) -> Path:
         "description": method.description,
         "planner": str(cfg.planner) if cfg.planner else None,
         "refiner": str(cfg.refiner) if cfg.refiner else None,
-        "horizon": cfg.horizon,
+        "execute": cfg.execute,
         "speed_scale": cfg.speed_scale,
         "perturb": cfg.perturb,
         "summary": summarise(ordered),
@@ -311,8 +311,8 @@ def run(cfg: EvalConfig) -> Path:
 def _normalise(cfg: EvalConfig) -> EvalConfig:
     if cfg.episodes < 1:
         raise DsdynError("--episodes must be at least 1")
-    if cfg.horizon < 0 or not 0.0 < cfg.speed_scale <= 5.0:
-        raise DsdynError("--horizon must be 0 (max(delay, 1)) or more, --speed-scale in (0, 5]")
+    if cfg.execute < 0 or not 0.0 < cfg.speed_scale <= 5.0:
+        raise DsdynError("--execute must be 0 (max(delay, 1)) or more, --speed-scale in (0, 5]")
     if not cfg.delays or any(d < 0 for d in cfg.delays):
         raise DsdynError("--delay needs one or more non-negative integers")
     if cfg.perturb:

@@ -134,7 +134,7 @@ def _measure(
     episode = 0
     obs, _ = env.reset(seed=EVAL_SEED_BASE + cfg.seed)
     chunk = np.zeros((1, 8), np.float32)
-    horizon = min(5, pcfg.horizon)
+    execute = min(5, pcfg.horizon)
     for i in range(cfg.warmup + cfg.iters):
         rec = i >= cfg.warmup
         with _timer(samples, "camera_capture", rec):
@@ -150,9 +150,9 @@ def _measure(
             for name, part in INFER_PARTS.items():
                 if part in result["timing_ms"]:
                     samples.setdefault(name, []).append(result["timing_ms"][part])
-        if i % horizon == 0:  # execute chunks as a runtime with K = min(5, H) would
+        if i % execute == 0:  # execute chunks as a runtime with K = min(5, H) would
             chunk = result["actions"]
-        action = chunk[i % horizon].copy()
+        action = chunk[i % execute].copy()
         if refiner is not None:
             with _timer(samples, "refiner_total", rec):
                 action = action + refiner.residual(obs, action)

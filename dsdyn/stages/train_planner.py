@@ -372,9 +372,9 @@ class Trainer:
         cfg = self.cfg
         policy = PlannerPolicy(self.model, self.normalizer, device=str(self.device), warmup=False)
         try:
-            horizon = min(cfg.rollout_horizon, self.mcfg.horizon)  # a short chunk runs whole
+            execute = min(cfg.rollout_execute, self.mcfg.horizon)  # a short chunk runs whole
             return closed_loop(
-                policy, tuple(self.data.tasks), cfg.rollout_episodes, EVAL_SEED_BASE + cfg.seed, horizon
+                policy, tuple(self.data.tasks), cfg.rollout_episodes, EVAL_SEED_BASE + cfg.seed, execute
             )
         finally:
             self.model.train()
@@ -582,7 +582,8 @@ def _append(path: Path, row: dict) -> None:
 
 
 def plot_curves(log_path: Path, png: Path) -> None:
-    """Training and validation loss, and validation joint error, against steps."""
+    """Training and validation loss, validation joint error, and where logged the closed-loop checks
+    and the estimate head's held-out target error (cm), against steps."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -590,7 +591,9 @@ def plot_curves(log_path: Path, png: Path) -> None:
 
     rows = [json.loads(line) for line in log_path.read_text().splitlines() if line]
     rollouts = [r for r in rows if "rollout_success" in r]
-    fig, axes = plt.subplots(1, 3 if rollouts else 2, figsize=(13.5 if rollouts else 9, 3.2))
+    seen = [r for r in rows if "val_target_pos_err_cm" in r]
+    panels = 2 + bool(rollouts) + bool(seen)
+    fig, axes = plt.subplots(1, panels, figsize=(4.5 * panels, 3.2))
     ax1, ax2 = axes[:2]
     ax1.plot([r["step"] for r in rows], [r["train_loss"] for r in rows], label="train")
     val = [r for r in rows if "val_loss" in r]
@@ -603,7 +606,7 @@ def plot_curves(log_path: Path, png: Path) -> None:
                 errors = [r.get(f"val_joint_mae_{key}_rad") for r in val]
                 ax2.plot(steps, errors, style, color="gray", label=label)
         ax2.legend(fontsize=8)
-    ax1.set(xlabel="step", ylabel="loss (training: + auxiliary term)", yscale="log")
+    ax1.set(xlabel="step", ylabel="loss (estimate head: perception, then flow)", yscale="log")
     ax1.legend()
     ax2.set(xlabel="step", ylabel="validation joint error (rad / step)")
     if rollouts:
@@ -612,6 +615,13 @@ def plot_curves(log_path: Path, png: Path) -> None:
         axes[2].plot(steps, [r["rollout_first_stage"] for r in rollouts], "s--", label="first stage")
         axes[2].set(xlabel="step", ylabel="closed loop, delay 0", ylim=(-0.02, 1.02))
         axes[2].legend(fontsize=8)
+    if seen:
+        ax = axes[-1]
+        steps = [r["step"] for r in seen]
+        ax.plot(steps, [r["val_target_pos_err_cm"] for r in seen], "o-", color="C3", label="estimate")
+        ax.plot(steps, [r["val_target_pos_err_mean_cm"] for r in seen], "--", color="gray", label="the mean")
+        ax.set(xlabel="step", ylabel="held-out target position error (cm)", ylim=(0, None))
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)

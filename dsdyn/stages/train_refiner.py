@@ -129,7 +129,7 @@ def image_shape(cfg) -> tuple[int, int, int, int]:
 
 # --- the run -------------------------------------------------------------------------------------
 def _agent(cfg: TrainRefinerConfig, policy: PlannerPolicy, refiner: RefinerPolicy | None) -> PlannerAgent:
-    return PlannerAgent(METHODS[cfg.method], policy, cfg.delay, cfg.horizon, refiner=refiner)
+    return PlannerAgent(METHODS[cfg.method], policy, cfg.delay, cfg.execute, refiner=refiner)
 
 
 class RefinerRun:
@@ -324,7 +324,7 @@ def run(cfg: TrainRefinerConfig) -> Path:
         "planner_sha256": sha256_file(planner_folder(cfg.planner) / "model.safetensors") if policy else None,
         "method": cfg.method if policy else None,
         "delay": cfg.delay,
-        "horizon": cfg.horizon,
+        "execute": cfg.execute,
         "tasks": list(cfg.tasks),
     }
     run_ = RefinerRun(cfg, policy)
@@ -452,9 +452,9 @@ def _planner_policy(cfg: TrainRefinerConfig) -> PlannerPolicy | None:
         raise DsdynError(
             f"{cfg.demos} has {size}px images but the planner was trained on {model.cfg.image_size}px"
         )
-    if cfg.horizon > model.cfg.horizon:
+    if cfg.execute > model.cfg.horizon:
         raise DsdynError(
-            f"--horizon {cfg.horizon} exceeds the planner's chunk of {model.cfg.horizon} actions"
+            f"--execute {cfg.execute} exceeds the planner's chunk of {model.cfg.horizon} actions"
         )
     return PlannerPolicy(model, normalizer, device=cfg.device, seed=cfg.seed)
 
@@ -465,8 +465,8 @@ def _normalise(cfg: TrainRefinerConfig) -> TrainRefinerConfig:
         raise DsdynError(f"--method must be a planner method without a refiner, not {cfg.method}")
     if cfg.episode_steps is not None and cfg.episode_steps < 1:
         raise DsdynError(f"--episode-steps must be at least 1 (or left out), not {cfg.episode_steps}")
-    if cfg.delay < 0 or (cfg.delay > cfg.horizon and scheme(method.scheme).needs_horizon_over_delay):
-        raise DsdynError(f"--delay must be in 0..horizon ({cfg.horizon}), not {cfg.delay}")
+    if cfg.delay < 0 or (cfg.delay > cfg.execute and scheme(method.scheme).needs_horizon_over_delay):
+        raise DsdynError(f"--delay must be in 0..--execute ({cfg.execute}), not {cfg.delay}")
     load_dataset_manifest(cfg.demos)  # a clear error for a wrong --demos, before anything is written
     if cfg.eval_episodes < 0 or cfg.eval_every < 1 or cfg.save_every < 1:
         raise DsdynError("--eval-every and --save-every must be positive")
