@@ -34,6 +34,9 @@ def train_planner(
     perception_steps: int | None = typer.Option(
         None, help="Estimate head: steps of the perception phase before --steps (default: the preset's)."
     ),
+    position_weight: float | None = typer.Option(
+        None, help="Estimate head: weight of the bodies' positions in the perception loss (default: 4)."
+    ),
     batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
     rollout_every: int | None = typer.Option(
@@ -63,6 +66,7 @@ def train_planner(
         out=out,
         steps=steps,
         perception_steps=perception_steps,
+        position_weight=position_weight,
         batch_size=batch_size,
         device=device,
         rollout_every=rollout_every,
