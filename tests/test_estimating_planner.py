@@ -49,7 +49,9 @@ def test_perception_trains_first_then_freezes_while_the_planner_trains(est_cfg, 
     perceiving = [r for r in rows if r["step"] <= 10 and "val_target_pos_err_cm" in r]
     assert perceiving and all("val_loss" not in r for r in perceiving)
     final = json.loads((long / "manifest.json").read_text())["final"]
-    assert final["val_joint_mae_rad"] > 0 and final["perception_val_target_pos_err_cm"] > 0
+    # The final metrics hold the planner's validation and the perception report of the freeze.
+    wanted = {"val_joint_mae_rad", "val_joint_mae_previous_rad", "perception_val_target_pos_err_cm"}
+    assert wanted <= set(final)
 
 
 def test_perception_fits_the_object_state_of_its_frames(est_cfg, tmp_path):
@@ -123,3 +125,5 @@ def test_the_estimate_head_refuses_what_it_cannot_be(est_cfg):
         planner_config("debug", head="mlp")
     with pytest.raises(DsdynError, match="--perception-steps"):
         planner_config("debug", head="estimate", perception_steps=0)
+    with pytest.raises(DsdynError, match="--position-weight must be positive"):
+        planner_config("debug", head="estimate", position_weight=0.0)

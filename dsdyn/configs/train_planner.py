@@ -264,6 +264,8 @@ def planner_config(
         raise DsdynError("--steps and --batch-size must be positive")
     if head == "estimate" and (cfg.perception_steps < 1 or cfg.perception_batch < 1):
         raise DsdynError("--head estimate needs --perception-steps and its batch of 1 or more")
+    if not cfg.position_weight > 0:
+        raise DsdynError(f"--position-weight must be positive, not {cfg.position_weight}")
     if cfg.rollout_every < 0 or cfg.rollout_episodes < 1 or cfg.image_shift < 0:
         raise DsdynError("--rollout-every and --image-shift must be 0 or more, --rollout-episodes 1 or more")
     return cfg

@@ -59,9 +59,9 @@ def _decode(obj: dict) -> Any:
         if len(data) != dtype.itemsize * int(np.prod(shape)):
             raise WireError(f"array data of {len(data)} bytes does not fit shape {shape} of {dtype}")
         return np.frombuffer(data, dtype).reshape(shape)
+    except WireError:
+        raise
     except (KeyError, TypeError, ValueError) as exc:
-        if isinstance(exc, WireError):
-            raise
         raise WireError(f"malformed array ({exc})") from exc
 
 

@@ -312,7 +312,7 @@ class Trainer:
         rows = rng.choice(self.val_rows, n, replace=False)
         shift = rng.integers(0, self.mcfg.max_shift + 1, n)
         gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed + 7)
-        b = self.batch(rows, shift)
+        b = self.batch(rows, shift, images=self.estimates is None)
         prefix, pad = self.model.condition(b)
         val_loss = float(self.model.loss(prefix, pad, b.actions, gen))
         aux = {}
