@@ -10,7 +10,9 @@ from typer.testing import CliRunner
 from dsdyn.cli import app
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
+from dsdyn.io.plots import method_style, pyplot, save_figure
 from dsdyn.io.reports import wilson, write_report
+from dsdyn.runtime.methods import METHODS
 from dsdyn.stages import evaluate
 
 runner = CliRunner()
@@ -20,6 +22,24 @@ def test_wilson_interval_known_values():
     low, high = wilson(5, 10)
     assert low == pytest.approx(0.2366, abs=1e-3) and high == pytest.approx(0.7634, abs=1e-3)
     assert wilson(0, 20)[0] == 0 and wilson(20, 20)[1] == 1
+
+
+def test_every_method_has_its_own_look_and_the_papers_name(tmp_path):
+    """The delay plot draws up to 14 methods: no two share a colour and marker, each legend says the
+    paper's name, and a figure that fails to save leaves no PNG behind."""
+    styles = {m: method_style(m) for m in METHODS}
+    assert len({(s["color"], s["marker"]) for s in styles.values()}) == len(METHODS)
+    assert len({s["color"] for s in styles.values()}) == len(METHODS)
+    assert styles["pi05"]["label"] == "PI0.5 (sync)" and styles["dsdyn-no-refiner"]["label"] == "w/o Refiner"
+    assert all(m.label for m in METHODS.values())
+    fig, ax = pyplot().subplots()
+    ax.plot([0, 1], [0, 1])
+    with pytest.raises(ValueError):
+        save_figure(fig, tmp_path / "a.png", dpi=-1)
+    assert list(tmp_path.iterdir()) == []
+    fig, ax = pyplot().subplots()
+    save_figure(fig, tmp_path / "a.png")
+    assert (tmp_path / "a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_expert_eval_writes_results_report_and_plots(tmp_path):

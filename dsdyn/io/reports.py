@@ -6,6 +6,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from dsdyn.io.plots import method_style, pyplot, save_figure
+
 
 def wilson(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
     """95% Wilson score interval of a success rate."""
@@ -143,25 +145,20 @@ def _residual_table(results: list[dict[str, Any]], tasks: list[str], delays: lis
 
 
 def _plots(results, tasks, delays, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.5))
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
     for r in results:
         avg = []
         for d in delays:
             cells = [r["summary"][t][str(d)] for t in r["summary"] if str(d) in r["summary"][t]]
             avg.append(sum(c["success_rate"] for c in cells) / len(cells) if cells else float("nan"))
-        ax.plot(delays, avg, "o-", label=r["method"])
+        ax.plot(delays, avg, "-", **method_style(r["method"]))
+    ax.set_xticks(delays)  # delays are whole control steps
     ax.set(
         xlabel="inference delay (control steps)", ylabel="success rate (mean over tasks)", ylim=(-0.02, 1.02)
     )
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "success_vs_delay.png", dpi=100)
-    plt.close(fig)
+    ax.legend(fontsize=7, ncol=2)
+    save_figure(fig, out / "success_vs_delay.png")
 
     fig, ax = plt.subplots(figsize=(max(5, 1.2 * len(tasks)), 3.5))
     width = 0.8 / max(1, len(results))
@@ -170,12 +167,12 @@ def _plots(results, tasks, delays, out: Path) -> None:
         for t in tasks:
             cells = r["summary"].get(t, {})
             rates.append(sum(c["success_rate"] for c in cells.values()) / len(cells) if cells else 0.0)
-        ax.bar([i + k * width for i in range(len(tasks))], rates, width, label=r["method"])
+        style = method_style(r["method"])
+        x = [i + k * width for i in range(len(tasks))]
+        ax.bar(x, rates, width, color=style["color"], label=style["label"])
     ax.set_xticks(
         [i + 0.4 - width / 2 for i in range(len(tasks))], tasks, rotation=30, ha="right", fontsize=8
     )
     ax.set(ylabel="success rate (mean over delays)", ylim=(0, 1.02))
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "success_per_task.png", dpi=100)
-    plt.close(fig)
+    ax.legend(fontsize=7, ncol=2)
+    save_figure(fig, out / "success_per_task.png")

@@ -617,6 +617,10 @@ class EstimatingPlanner(FlowMatching):
     def join_tokens(rgb: torch.Tensor, motion: torch.Tensor | None) -> torch.Tensor:
         return rgb if motion is None else torch.cat([rgb, motion], dim=1)
 
+    def encode_images(self, rgb: torch.Tensor, motion: torch.Tensor | None) -> torch.Tensor:
+        """rgb (B, C, 3, H, W) in [0, 1], motion (B, C, M, H, W) or None -> image features (B, F)."""
+        return self.join_tokens(self.encode_rgb(rgb), self.encode_motion(motion))
+
     def estimate(self, features: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """Image features (B, F) and the normalised measured robot state (B, PROPRIO_DIM) -> the
         object features (B, object_dim), normalised: the robot part as given, the rest estimated."""
@@ -625,8 +629,7 @@ class EstimatingPlanner(FlowMatching):
     def perception_loss(self, b, position_weight: float = 1.0) -> torch.Tensor:
         """Weighted mean squared error of the estimate against a batch's true (normalised) object
         features: the tracked bodies' positions weigh `position_weight`, everything else 1."""
-        features = self.join_tokens(self.encode_rgb(b.rgb), self.encode_motion(b.motion))
-        est = self.estimate(features, b.objects[:, :PROPRIO_DIM])
+        est = self.estimate(self.encode_images(b.rgb, b.motion), b.objects[:, :PROPRIO_DIM])
         err = (est[:, PROPRIO_DIM:] - b.objects[:, PROPRIO_DIM:]) ** 2  # (B, object_dim - PROPRIO_DIM)
         weight = torch.ones(err.shape[1], device=err.device, dtype=err.dtype)
         bodies = (self.cfg.object_dim - PROPRIO_DIM) // 10  # the context's few values sit after them

@@ -25,20 +25,44 @@ class Method:
     """Hand the planner the commanded state rolled forward over the delay (future-state awareness)."""
     refiner: str | None = None
     """The refiner mode the method needs (`train-refiner --mode`), or None for none."""
+    label: str = ""
+    """Its name in the paper's tables and in our plots' legends."""
 
 
 METHODS: dict[str, Method] = {
-    "expert": Method("scripted expert with privileged state, no latency (upper bound)", None, None),
-    "pi05": Method("synchronous: the robot holds still while the plain planner thinks", "sync", "base"),
-    "naive": Method("asynchronous: each new chunk replaces the queue from its first action", "naive", "base"),
+    "expert": Method(
+        "scripted expert with privileged state, no latency (upper bound)", None, None, label="Expert"
+    ),
+    "pi05": Method(
+        "synchronous: the robot holds still while the plain planner thinks",
+        "sync",
+        "base",
+        label="PI0.5 (sync)",
+    ),
+    "naive": Method(
+        "asynchronous: each new chunk replaces the queue from its first action",
+        "naive",
+        "base",
+        label="Naive async",
+    ),
     "dynamicvla": Method(
-        "continuous inference; an arriving chunk drops its stale actions", "streaming", "base"
+        "continuous inference; an arriving chunk drops its stale actions",
+        "streaming",
+        "base",
+        label="DynamicVLA",
     ),
     "rtc": Method(
-        "Real-Time Chunking: inpaint toward the current plan, frozen delayed prefix", "rtc", "base"
+        "Real-Time Chunking: inpaint toward the current plan, frozen delayed prefix",
+        "rtc",
+        "base",
+        label="RTC",
     ),
     "vlash": Method(
-        "RGB planner trained with time shift, given the rolled-forward state", "future", "no-flow", True
+        "RGB planner trained with time shift, given the rolled-forward state",
+        "future",
+        "no-flow",
+        True,
+        label="VLASH",
     ),
     "dsdyn": Method(
         "full planner (RGB + polar flow + time shift), rolled-forward state, RL Res-Refiner",
@@ -46,21 +70,36 @@ METHODS: dict[str, Method] = {
         "full",
         True,
         "rl",
+        label="DSDyn",
     ),
     "refiner-sft": Method(
-        "dsdyn with a refiner trained by SFT on residual labels", "future", "full", True, "sft"
+        "dsdyn with a refiner trained by SFT on residual labels",
+        "future",
+        "full",
+        True,
+        "sft",
+        label="DSDyn (SFT refiner)",
     ),
-    "dsdyn-no-flow": Method("dsdyn without optical flow", "future", "no-flow", True),
-    "dsdyn-no-future": Method("dsdyn without time shift or roll-forward", "naive", "no-future"),
+    "dsdyn-no-flow": Method("dsdyn without optical flow", "future", "no-flow", True, label="w/o Flow"),
+    "dsdyn-no-future": Method(
+        "dsdyn without time shift or roll-forward", "naive", "no-future", label="w/o Future (no refiner)"
+    ),
     "dsdyn-no-future-rl": Method(
         "dsdyn without time shift or roll-forward, with an RL refiner trained on that planner",
         "naive",
         "no-future",
         refiner="rl",
+        label="w/o Future",
     ),
-    "dsdyn-no-refiner": Method("dsdyn's planner alone", "future", "full", True),
+    "dsdyn-no-refiner": Method("dsdyn's planner alone", "future", "full", True, label="w/o Refiner"),
     "dsdyn-direct-flow": Method(
-        "dsdyn with 2-channel flow instead of the polar image", "future", "direct-flow", True
+        "dsdyn with 2-channel flow instead of the polar image",
+        "future",
+        "direct-flow",
+        True,
+        label="direct flow",
     ),
-    "dsdyn-frame-stack": Method("dsdyn with the past frame instead of flow", "future", "frame-stack", True),
+    "dsdyn-frame-stack": Method(
+        "dsdyn with the past frame instead of flow", "future", "frame-stack", True, label="frame stack"
+    ),
 }

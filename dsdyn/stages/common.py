@@ -1,5 +1,5 @@
 """What the stages share: a process pool that keeps results identical to one worker, progress bars,
-the metrics log of a resumed run."""
+the metrics log of a resumed run, the summary table a stage prints when it ends."""
 
 from __future__ import annotations
 
@@ -10,7 +10,11 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TypeVar
 
+from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from dsdyn.io.plots import read_log
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -58,12 +62,26 @@ def truncate_log(path: Path, key: str, upto: int) -> None:
     from); a line torn by a kill (not valid JSON) is dropped, not an error."""
     if not Path(path).exists():
         return
-    rows = []
-    for line in Path(path).read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if row[key] <= upto:
-            rows.append(line)
-    Path(path).write_text("".join(r + "\n" for r in rows))
+    rows = [row for row in read_log(path) if row[key] <= upto]
+    Path(path).write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def by_task(entries: Iterable[dict]) -> dict[str, list[dict]]:
+    """Manifest entries (each with a "task") grouped by task, tasks in the order they first appear."""
+    groups: dict[str, list[dict]] = {}
+    for e in entries:
+        groups.setdefault(e["task"], []).append(e)
+    return groups
+
+
+def print_table(title: str, columns: Iterable[str], rows: Iterable[Iterable[str]], *after: str) -> None:
+    """A stage's closing summary: a table (first column left-aligned, the numbers right), then lines."""
+    table = Table(title=title)
+    for i, col in enumerate(columns):
+        table.add_column(col, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(*row)
+    console = Console()
+    console.print(table)
+    for line in after:
+        console.print(line)

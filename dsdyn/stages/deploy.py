@@ -18,8 +18,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from rich.console import Console
-from rich.table import Table
 
 import dsdyn
 from dsdyn.configs.deploy import DeployConfig, ServeConfig
@@ -36,6 +34,7 @@ from dsdyn.runtime.planners import AsyncPlanner, LocalPlanner, OpenpiPolicy, Rem
 from dsdyn.runtime.realtime import DualStreamController
 from dsdyn.runtime.robot import SimRobot
 from dsdyn.runtime.server import PlannerServer
+from dsdyn.stages.common import print_table
 
 log = logging.getLogger(__name__)
 ROBOTS = {"sim": "DynBench in wall-clock time (MuJoCo)"}
@@ -153,14 +152,15 @@ def _diagnostics(info: dict[str, Any]) -> dict[str, float]:
 
 
 def _print(summary: dict[str, Any], cfg: DeployConfig) -> None:
-    table = Table(title=f"deploy {summary['task']} at {cfg.hz:g} Hz, planner {cfg.planner}")
-    table.add_column("measure")
-    table.add_column("value", justify="right")
-    for key, value in summary.items():
-        if key in ("task", "planner"):
-            continue
-        table.add_row(key, f"{value:.2f}" if isinstance(value, float) else str(value))
-    Console().print(table)
+    print_table(
+        f"deploy {summary['task']} at {cfg.hz:g} Hz, planner {cfg.planner}",
+        ("measure", "value"),
+        (
+            (key, f"{value:.2f}" if isinstance(value, float) else str(value))
+            for key, value in summary.items()
+            if key not in ("task", "planner")
+        ),
+    )
 
 
 def serve(cfg: ServeConfig) -> None:

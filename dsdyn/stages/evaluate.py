@@ -25,6 +25,7 @@ from dsdyn.io.artifacts import (
     write_manifest,
 )
 from dsdyn.io.checkpoints import load_planner, load_refiner, planner_folder
+from dsdyn.io.plots import read_log
 from dsdyn.io.reports import summarise, write_report
 from dsdyn.io.rerun_log import RerunRecorder
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
@@ -322,12 +323,4 @@ def _normalise(cfg: EvalConfig) -> EvalConfig:
 
 def _load_done(path: Path) -> dict[str, dict]:
     """Finished episodes of an interrupted run (a torn last line is ignored)."""
-    done: dict[str, dict] = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            done[row["key"]] = row
-    return done
+    return {row["key"]: row for row in read_log(path)} if path.exists() else {}

@@ -8,8 +8,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rich.console import Console
-from rich.table import Table
 
 from dsdyn.configs.extract_flow import RUN_OPTIONS, ExtractFlowConfig
 from dsdyn.errors import DsdynError
@@ -26,7 +24,7 @@ from dsdyn.io.artifacts import (
 )
 from dsdyn.io.episodes import EpisodeError, load_dataset_manifest, read_frames
 from dsdyn.io.flow_episodes import FLOW_SCHEMA, preview_images, read_flow_meta, write_flow_episode
-from dsdyn.stages.common import parallel_map, track
+from dsdyn.stages.common import by_task, parallel_map, print_table, track
 
 log = logging.getLogger(__name__)
 FLOWSET_SCHEMA = "dsdyn.flowset/1"
@@ -149,20 +147,17 @@ def run(cfg: ExtractFlowConfig) -> Path:
 
 
 def _print_summary(entries, todo, seconds: float, cameras: tuple[str, ...], out: Path) -> None:
-    table = Table(title=f"optical flow in {out}")
-    table.add_column("task")
-    for col in ("episodes", "frames", *(f"mean |flow| {c} (px)" for c in cameras)):
-        table.add_column(col, justify="right")
-    for task in dict.fromkeys(e["task"] for e in entries):
-        rows = [e for e in entries if e["task"] == task]
+    def row(task: str, rows: list[dict]) -> tuple[str, ...]:
         frames = sum(e["frames"] for e in rows)
         mags = [sum(e["mean_magnitude"][c] * e["frames"] for e in rows) / frames for c in cameras]
-        table.add_row(task, str(len(rows)), str(frames), *(f"{m:.3f}" for m in mags))
-    console = Console()
-    console.print(table)
+        return (task, str(len(rows)), str(frames), *(f"{m:.3f}" for m in mags))
+
     done_frames = sum(e["frames"] for e in entries if e["file"] in {t["file"] for t in todo})
     rate = done_frames * len(cameras) / seconds if seconds > 0 else float("nan")
-    console.print(
+    print_table(
+        f"optical flow in {out}",
+        ("task", "episodes", "frames", *(f"mean |flow| {c} (px)" for c in cameras)),
+        (row(task, rows) for task, rows in by_task(entries).items()),
         f"computed {done_frames} frames x {len(cameras)} cameras in {seconds:.1f} s "
-        f"({rate:.0f} camera frames/s)"
+        f"({rate:.0f} camera frames/s)",
     )

@@ -9,8 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rich.console import Console
-from rich.table import Table
 
 import dsdyn
 from dsdyn.configs.generate_demos import LEGACY, RUN_OPTIONS, GenerateDemosConfig
@@ -26,7 +24,7 @@ from dsdyn.io.artifacts import (
     write_manifest,
 )
 from dsdyn.io.episodes import SCHEMA, EpisodeError, EpisodeWriter, read_summary
-from dsdyn.stages.common import parallel_map, track
+from dsdyn.stages.common import by_task, parallel_map, print_table, track
 
 log = logging.getLogger(__name__)
 DATASET_SCHEMA = "dsdyn.demos/1"
@@ -178,20 +176,19 @@ def run(cfg: GenerateDemosConfig) -> Path:
 
 
 def _print_summary(entries: list[dict[str, Any]], seconds: float, recorded: int, out: Path) -> None:
-    table = Table(title=f"demonstrations in {out}")
-    for col in ("task", "episodes", "success", "mean steps", "MB"):
-        table.add_column(col, justify="left" if col == "task" else "right")
-    tasks = dict.fromkeys(e["task"] for e in entries)
-    for task in tasks:
-        rows = [e for e in entries if e["task"] == task]
-        table.add_row(
-            task,
-            str(len(rows)),
-            f"{sum(e['success'] for e in rows) / len(rows):.0%}",
-            f"{sum(e['length'] for e in rows) / len(rows):.0f}",
-            f"{sum(e['bytes'] for e in rows) / 1e6:.2f}",
-        )
-    console = Console()
-    console.print(table)
     rate = recorded / seconds * 60 if seconds > 0 else float("nan")
-    console.print(f"recorded {recorded} episodes in {seconds:.1f} s ({rate:.1f} episodes/min)")
+    print_table(
+        f"demonstrations in {out}",
+        ("task", "episodes", "success", "mean steps", "MB"),
+        (
+            (
+                task,
+                str(len(rows)),
+                f"{sum(e['success'] for e in rows) / len(rows):.0%}",
+                f"{sum(e['length'] for e in rows) / len(rows):.0f}",
+                f"{sum(e['bytes'] for e in rows) / 1e6:.2f}",
+            )
+            for task, rows in by_task(entries).items()
+        ),
+        f"recorded {recorded} episodes in {seconds:.1f} s ({rate:.1f} episodes/min)",
+    )

@@ -33,6 +33,7 @@ from dsdyn.io.artifacts import (
     write_manifest,
 )
 from dsdyn.io.checkpoints import load_planner, load_refiner, planner_folder
+from dsdyn.io.plots import pyplot, save_figure
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.runtime.live_flow import PlannerInputs
 from dsdyn.runtime.rollout import PandaKinematics
@@ -204,13 +205,8 @@ def _markdown(report: dict[str, Any], path: Path) -> None:
 
 
 def _plot(stats: dict[str, dict[str, float]], png: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     names = list(stats)
-    fig, ax = plt.subplots(figsize=(7, 0.32 * len(names) + 1))
+    fig, ax = pyplot().subplots(figsize=(7, 0.32 * len(names) + 1))
     y = np.arange(len(names))
     ax.barh(y, [stats[n]["median"] for n in names], color="C0", label="median")
     ax.errorbar(
@@ -227,6 +223,4 @@ def _plot(stats: dict[str, dict[str, float]], png: Path) -> None:
     ax.invert_yaxis()
     ax.set(xlabel="ms")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
+    save_figure(fig, png)

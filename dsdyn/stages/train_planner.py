@@ -21,9 +21,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 import torch.nn.functional as F
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-from rich.table import Table
 
 from dsdyn.configs.evaluate import EVAL_SEED_BASE
 from dsdyn.configs.train_planner import LEGACY, RUN_OPTIONS, TrainPlannerConfig
@@ -40,13 +38,14 @@ from dsdyn.io.checkpoints import FILES, load_planner, load_resume, save_planner,
 from dsdyn.io.episodes import load_dataset_manifest
 from dsdyn.io.flow_episodes import load_flow_manifest
 from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, ensure_objects, shift_indices
+from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.inputs import motion_input, rgb_input
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.runtime.closed_loop import closed_loop
-from dsdyn.stages.common import truncate_log
+from dsdyn.stages.common import print_table, truncate_log
 
 log = logging.getLogger(__name__)
 
@@ -241,9 +240,7 @@ class Trainer:
         for i in range(0, len(rows), 256):
             chunk = rows[i : i + 256]
             b = self.batch(chunk, np.zeros(len(chunk), int))
-            features = self.model.join_tokens(
-                self.model.encode_rgb(b.rgb), self.model.encode_motion(b.motion)
-            )
+            features = self.model.encode_images(b.rgb, b.motion)
             out.append(
                 self.model.estimate(features, b.objects[:, :PROPRIO_DIM])[:, PROPRIO_DIM:].cpu().numpy()
             )
@@ -584,16 +581,11 @@ def _append(path: Path, row: dict) -> None:
 def plot_curves(log_path: Path, png: Path) -> None:
     """Training and validation loss, validation joint error, and where logged the closed-loop checks
     and the estimate head's held-out target error (cm), against steps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [json.loads(line) for line in log_path.read_text().splitlines() if line]
+    rows = read_log(log_path)
     rollouts = [r for r in rows if "rollout_success" in r]
     seen = [r for r in rows if "val_target_pos_err_cm" in r]
     panels = 2 + bool(rollouts) + bool(seen)
-    fig, axes = plt.subplots(1, panels, figsize=(4.5 * panels, 3.2))
+    fig, axes = pyplot().subplots(1, panels, figsize=(4.5 * panels, 3.2))
     ax1, ax2 = axes[:2]
     ax1.plot([r["step"] for r in rows], [r["train_loss"] for r in rows], label="train")
     val = [r for r in rows if "val_loss" in r]
@@ -622,18 +614,16 @@ def plot_curves(log_path: Path, png: Path) -> None:
         ax.plot(steps, [r["val_target_pos_err_mean_cm"] for r in seen], "--", color="gray", label="the mean")
         ax.set(xlabel="step", ylabel="held-out target position error (cm)", ylim=(0, None))
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
+    save_figure(fig, png)
 
 
 def _print_summary(metrics: dict[str, Any], out: Path) -> None:
-    console = Console()
-    if metrics.get("val_per_task"):
-        table = Table(title=f"validation action error, {out}")
-        for col in ("task", "joint MAE (rad)", "gripper MAE"):
-            table.add_column(col, justify="left" if col == "task" else "right")
-        for task, r in metrics["val_per_task"].items():
-            table.add_row(task, f"{r['joint_mae_rad']:.4f}", f"{r['gripper_mae']:.3f}")
-        console.print(table)
-    console.print(f"checkpoint: {out / 'model'}   curves: {out / 'curves.png'}")
+    print_table(
+        f"validation action error, {out}",
+        ("task", "joint MAE (rad)", "gripper MAE"),
+        (
+            (task, f"{r['joint_mae_rad']:.4f}", f"{r['gripper_mae']:.3f}")
+            for task, r in metrics.get("val_per_task", {}).items()
+        ),
+        f"checkpoint: {out / 'model'}   curves: {out / 'curves.png'}",
+    )

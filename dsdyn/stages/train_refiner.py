@@ -35,6 +35,7 @@ from dsdyn.io.artifacts import (
 )
 from dsdyn.io.checkpoints import REFINER_FILES, atomic_dir, load_planner, planner_folder, save_refiner
 from dsdyn.io.episodes import Episode, iter_episodes, load_dataset_manifest
+from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy, refiner_inputs
 from dsdyn.models.refiner import Refiner
@@ -475,16 +476,8 @@ def _normalise(cfg: TrainRefinerConfig) -> TrainRefinerConfig:
 
 def plot_curve(log_path: Path, png: Path, x: str) -> None:
     """Evaluation success against environment steps (or, for sft, gradient steps)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [json.loads(line) for line in log_path.read_text().splitlines() if line]
-    rows = [r for r in rows if "success_rate" in r]
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    rows = [r for r in read_log(log_path) if "success_rate" in r]
+    fig, ax = pyplot().subplots(figsize=(5, 3.2))
     ax.plot([r[x] for r in rows], [r["success_rate"] for r in rows], "o-")
     ax.set(xlabel=x.replace("_", " "), ylabel="success rate", ylim=(-0.05, 1.05))
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
+    save_figure(fig, png)
