@@ -127,3 +127,25 @@ def test_the_estimate_head_refuses_what_it_cannot_be(est_cfg):
         planner_config("debug", head="estimate", perception_steps=0)
     with pytest.raises(DsdynError, match="--position-weight must be positive"):
         planner_config("debug", head="estimate", position_weight=0.0)
+
+
+def test_init_continues_from_a_checkpoint_and_refuses_another_model(est_cfg, tmp_path):
+    """--init: a run starts from another run's weights (one small step away from them, where a fresh
+    run starts far off), records that checkpoint in its manifest, and refuses a different model."""
+    cfg = replace(est_cfg, perception_steps=10, steps=10, eval_every=100, lr=3e-3)
+    first = train_planner.run(replace(cfg, out=tmp_path / "first"))
+    cfg = replace(cfg, perception_steps=1, steps=1, lr=1e-5)
+    more = train_planner.run(replace(cfg, out=tmp_path / "more", init=first))
+    fresh = train_planner.run(replace(cfg, out=tmp_path / "fresh"))
+    a, b, c = _state(first), _state(more), _state(fresh)
+
+    def gap(x, y):
+        return sum(float((x[k] - y[k]).norm()) for k in x)
+
+    assert gap(a, b) < 0.1 * gap(a, c)
+    inputs = json.loads((more / "manifest.json").read_text())["inputs"]
+    assert inputs[-1]["path"] == str((first / "model").resolve()) and "model.safetensors_sha256" in inputs[-1]
+    other = replace(cfg, model=replace(cfg.model, keypoints=cfg.model.keypoints * 2))
+    with pytest.raises(DsdynError, match="another model .keypoints differ"):
+        train_planner.run(replace(other, out=tmp_path / "other", init=first))
+    assert not (tmp_path / "other").exists()

@@ -48,6 +48,11 @@ def train_planner(
     image_shift: int | None = typer.Option(
         None, help="Random-shift augmentation in pixels (default: the preset's)."
     ),
+    init: Path | None = typer.Option(
+        D.init,
+        help="Start from the weights of this planner checkpoint (same preset, variant and head), e.g. "
+        "more perception steps on top of a finished run.",
+    ),
     seed: int = typer.Option(D.seed),
     cache_dir: Path = typer.Option(D.cache_dir, help="Where decoded training arrays are kept."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
@@ -72,6 +77,7 @@ def train_planner(
         rollout_every=rollout_every,
         rollout_episodes=rollout_episodes,
         image_shift=image_shift,
+        init=init,
         seed=seed,
         cache_dir=cache_dir,
         overwrite=overwrite,

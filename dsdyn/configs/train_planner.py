@@ -66,6 +66,9 @@ class TrainPlannerConfig:
     rollout_episodes: int = 2
     rollout_execute: int = EvalConfig.execute
     """Execution horizon K of those rollouts (eval's default)."""
+    init: Path | None = None
+    """Start from the weights (and normaliser) of this planner checkpoint instead of random ones: the
+    same model (head, variant, sizes), for example more perception steps on top of a finished run."""
     seed: int = 0
     device: str = "cpu"
     cache_dir: Path = Path("data/cache")

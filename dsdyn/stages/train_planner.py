@@ -34,7 +34,7 @@ from dsdyn.io.artifacts import (
     sha256_file,
     write_manifest,
 )
-from dsdyn.io.checkpoints import FILES, load_planner, load_resume, save_planner, save_resume
+from dsdyn.io.checkpoints import FILES, load_planner, load_resume, planner_folder, save_planner, save_resume
 from dsdyn.io.episodes import load_dataset_manifest
 from dsdyn.io.flow_episodes import load_flow_manifest
 from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, ensure_objects, shift_indices
@@ -471,10 +471,15 @@ def run(cfg: TrainPlannerConfig) -> Path:
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise DsdynError("--device cuda asked for, but torch sees no GPU; use --device cpu")
     settings = config_dict(cfg)
+    init = _init_from(cfg) if cfg.init is not None else None  # refused before anything is written
     if rank == 0:
         begin_output(out, cfg, run_options=RUN_OPTIONS, what="training", legacy=LEGACY)  # writes settings
     data = _open_data(cfg, rank, world)
     trainer = Trainer(cfg, data, rank, world)
+    if init is not None:
+        trainer.model.load_state_dict(init[0].state_dict())
+        trainer.normalizer = init[1]
+        log.info("starting from the weights of %s", cfg.init)
     start_step = 0
     if cfg.resume and (out / "resume" / "state.json").exists():
         if not (out / "resume" / "weights.safetensors").is_file():  # a resume state from before it held them
@@ -500,7 +505,8 @@ def run(cfg: TrainPlannerConfig) -> Path:
             inputs=[
                 {"path": str(Path(d).resolve()), "manifest_sha256": sha256_file(Path(d) / MANIFEST)}
                 for d in cfg.data
-            ],
+            ]
+            + _init_input(cfg.init),
             world_size=world,
             final=metrics,
             outputs={f: sha256_file(out / "model" / f) for f in FILES},
@@ -510,6 +516,27 @@ def run(cfg: TrainPlannerConfig) -> Path:
     if world > 1:
         dist.destroy_process_group()
     return out
+
+
+def _init_from(cfg: TrainPlannerConfig) -> tuple[FlowMatching, Normalizer]:
+    """`--init`: the weights and normaliser of another planner checkpoint of the same model."""
+    model, normalizer = load_planner(Path(cfg.init))
+    mine, theirs = config_dict(cfg.model), config_dict(model.cfg)
+    differ = sorted(k for k in mine if mine[k] != theirs.get(k))
+    if differ:
+        raise DsdynError(
+            f"--init {cfg.init}: that planner is another model ({', '.join(differ)} differ); "
+            "start from a checkpoint trained with the same --preset, --variant and --head"
+        )
+    return model, normalizer
+
+
+def _init_input(init: Path | None) -> list[dict[str, str]]:
+    """The manifest's record of the checkpoint `--init` started from."""
+    if init is None:
+        return []
+    folder = planner_folder(init)
+    return [{"path": str(folder.resolve()), **{f"{f}_sha256": sha256_file(folder / f) for f in FILES}}]
 
 
 def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict[str, Any]:
