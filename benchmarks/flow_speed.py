@@ -30,6 +30,9 @@ from dsdyn.dynbench.flow_truth import FlowTruth, flow_errors
 from dsdyn.dynbench.tasks import TASKS
 from dsdyn.flow import FlowSpec, make_flow
 from dsdyn.io import read_episode
+from dsdyn.io.artifacts import sha256_file
+from dsdyn.io.episodes import read_frames
+from dsdyn.io.flow_episodes import preview_images, write_flow_episode
 from dsdyn.stages import extract_flow, generate_demos
 
 RESULTS = Path(__file__).parent / "results"
@@ -81,7 +84,37 @@ def speed(episodes: int) -> dict:
                 f"extract-flow {pairs / stage:7.0f} frames/s   ratio {raw / stage:.2f}",
                 flush=True,
             )
+            rows[key]["parts_s"] = parts(sorted(demos.rglob("*.mcap")), spec, Path(tmp) / f"parts_{key}")
+            rows[key]["parts_s"]["bare_opencv_flow"] = raw
+            rows[key]["parts_s"]["stage_total_threaded"] = stage
     return rows
+
+
+def parts(sources: list[Path], spec: FlowSpec, out: Path) -> dict[str, float]:
+    """Seconds of each part of `extract_flow.flow_episode` over the same episodes, one thread:
+    what the stage spends beside the bare OpenCV calls."""
+    cams = ("front", "wrist")
+    seconds = dict.fromkeys(
+        ("decode_png", "flow_with_grey_conversion", "preview_jpeg", "write_mcap", "sha256"), 0.0
+    )
+    out.mkdir(parents=True)
+    for i, src in enumerate(sources):
+        t0 = time.perf_counter()
+        images = read_frames(src, cams)
+        t1 = time.perf_counter()
+        backend = make_flow(spec)
+        flows = {c: backend.sequence(images[c]) for c in cams}
+        t2 = time.perf_counter()
+        previews = {c: preview_images(flows[c], spec.max_speed) for c in cams}
+        t3 = time.perf_counter()
+        dest = out / f"{i}.mcap"
+        write_flow_episode(dest, {"cameras": list(cams)}, flows, previews, {"frames": len(images["front"])})
+        t4 = time.perf_counter()
+        sha256_file(dest)
+        t5 = time.perf_counter()
+        for name, (a, b) in zip(seconds, ((t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5))):
+            seconds[name] += b - a
+    return seconds
 
 
 def accuracy(episodes: int, strides=(1, 2, 4, 8), camera: str = "front") -> dict:

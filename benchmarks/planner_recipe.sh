@@ -39,7 +39,26 @@ steps=()
 [ -n "${STEPS:-}" ] && steps=(--steps "$STEPS")
 done_ "$WORK/planner_$VARIANT" || timed planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
   --preset cpu --variant "$VARIANT" --head "$HEAD" "${steps[@]}" --cache-dir "$WORK/cache" --resume
-[ "$EVAL" = 1 ] || exit 0
+record_times() {  # timing.json under RES: the stage times of this run (a resumed run keeps the others)
+  mkdir -p "$RES"
+  local times
+  times=$(for k in "${!seconds[@]}"; do printf '"%s": %s,' "$k" "${seconds[$k]}"; done)
+  $PY - "$RES" "{${times%,}}" "$WORK" "$VARIANT" <<'PY'
+import json, sys
+from pathlib import Path
+res, times, work, variant = Path(sys.argv[1]), json.loads(sys.argv[2]), Path(sys.argv[3]), sys.argv[4]
+path = res / "timing.json"
+old = json.loads(path.read_text())["seconds"] if path.exists() else {}
+old.update(times)
+manifest = json.loads((work / f"planner_{variant}" / "manifest.json").read_text())
+json.dump({"seconds": old, "planner_final": manifest["final"]}, open(path, "w"), indent=1)
+print(json.dumps(old))
+PY
+}
+if [ "$EVAL" != 1 ]; then
+  record_times
+  exit 0
+fi
 
 method=$($PY -c "from dsdyn.runtime.closed_loop import planner_alone; print(planner_alone('$VARIANT'))")
 timed eval $D eval --method "$method" --planner "$WORK/planner_$VARIANT" --tasks all --episodes "$TRIALS" \
@@ -48,15 +67,4 @@ timed eval $D eval --method "$method" --planner "$WORK/planner_$VARIANT" --tasks
 mkdir -p "$RES"
 cp "$WORK/eval_$VARIANT/results.json" "$WORK/eval_$VARIANT/report.md" "$WORK/planner_$VARIANT/metrics.jsonl" \
   "$WORK/planner_$VARIANT/curves.png" "$RES/"
-times=$(for k in "${!seconds[@]}"; do printf '"%s": %s,' "$k" "${seconds[$k]}"; done)
-$PY - "$RES" "{${times%,}}" "$WORK" "$VARIANT" <<'PY'
-import json, sys
-from pathlib import Path
-res, times, work, variant = Path(sys.argv[1]), json.loads(sys.argv[2]), Path(sys.argv[3]), sys.argv[4]
-path = res / "timing.json"
-old = json.loads(path.read_text()) if path.exists() else {}
-old.update(times)  # a resumed run keeps the times of the stages it did not redo
-manifest = json.loads((work / f"planner_{variant}" / "manifest.json").read_text())
-json.dump({"seconds": old, "planner_final": manifest["final"]}, open(path, "w"), indent=1)
-print(json.dumps(old))
-PY
+record_times
