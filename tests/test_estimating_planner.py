@@ -13,6 +13,7 @@ from dsdyn.io.checkpoints import load_planner
 from dsdyn.models.planner import PROPRIO_DIM, EstimatingPlanner, build_planner
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.stages import train_planner
+from dsdyn.stages.evaluate import demo_seeds
 from dsdyn.stages.train_planner import Trainer
 
 
@@ -145,6 +146,7 @@ def test_init_continues_from_a_checkpoint_and_refuses_another_model(est_cfg, tmp
     assert gap(a, b) < 0.1 * gap(a, c)
     inputs = json.loads((more / "manifest.json").read_text())["inputs"]
     assert inputs[-1]["path"] == str((first / "model").resolve()) and "model.safetensors_sha256" in inputs[-1]
+    assert demo_seeds(more) == demo_seeds(first) and demo_seeds(first)  # eval keeps off their seeds
     other = replace(cfg, model=replace(cfg.model, keypoints=cfg.model.keypoints * 2))
     with pytest.raises(DsdynError, match="another model .keypoints differ"):
         train_planner.run(replace(other, out=tmp_path / "other", init=first))

@@ -536,7 +536,8 @@ def _init_input(init: Path | None) -> list[dict[str, str]]:
     if init is None:
         return []
     folder = planner_folder(init)
-    return [{"path": str(folder.resolve()), **{f"{f}_sha256": sha256_file(folder / f) for f in FILES}}]
+    hashes = {f"{f}_sha256": sha256_file(folder / f) for f in FILES}
+    return [{"kind": "init", "path": str(folder.resolve()), **hashes}]
 
 
 def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict[str, Any]:
