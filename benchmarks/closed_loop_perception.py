@@ -47,8 +47,14 @@ class Score:
         self.vel: list[float] = []
         self.near: list[float] = []
         self.mid: list[float] = []
+        self.first: list[float] = []
         self.close_at: list[float] = []
         self.closed = False
+        self.episodes = 0
+
+    def begin(self) -> None:
+        self.closed = False
+        self.episodes += 1
 
     def on_step(self, obs: dict, action: np.ndarray) -> None:
         k, truth = self.k, observed_objects(obs)
@@ -56,6 +62,8 @@ class Score:
             est = self.estimates.pop()
             self.estimates.clear()
             err = float(np.linalg.norm(est[k : k + 3] - truth[k : k + 3]) * 100)
+            if not self.closed and len(self.first) < self.episodes:  # the episode's first chunk
+                self.first.append(err)
             self.pos.append(err)
             self.vel.append(float(np.linalg.norm(est[k + 7 : k + 10] - truth[k + 7 : k + 10]) * 100))
             distance = np.linalg.norm(truth[k : k + 3])
@@ -71,6 +79,7 @@ class Score:
     def summary(self) -> dict:
         return {
             "target_pos_err_cm": float(np.mean(self.pos)),
+            "target_pos_err_first_chunk_cm": float(np.mean(self.first)),
             "target_pos_err_within_5cm_cm": float(np.mean(self.near)) if self.near else None,
             "target_pos_err_within_15cm_cm": float(np.mean(self.mid)) if self.mid else None,
             "target_vel_err_cm_s": float(np.mean(self.vel)),
@@ -114,7 +123,7 @@ def main() -> None:
         for i in range(args.episodes):
             obs, info = env.reset(seed=EVAL_SEED + i)
             agent.reset(EVAL_SEED + i)
-            score.closed = False
+            score.begin()
             ok, got = play_episode(env, obs, info, partial(_agent_act, agent, env), score.on_step)
             wins, reached = wins + ok, reached + got
         env.close()
@@ -127,7 +136,8 @@ def main() -> None:
         r = per_task[task]
         print(
             f"{task:15s} success {r['success']:.2f} first {r['first_stage']:.2f} | target error "
-            f"{r['target_pos_err_cm']:5.2f} cm (within 15 cm: {r['target_pos_err_within_15cm_cm']}, "
+            f"{r['target_pos_err_cm']:5.2f} cm (first chunk {r['target_pos_err_first_chunk_cm']:5.2f}, "
+            f"within 15 cm: {r['target_pos_err_within_15cm_cm']}, "
             f"5 cm: {r['target_pos_err_within_5cm_cm']}) "
             f"vel {r['target_vel_err_cm_s']:5.1f} cm/s | closes {r['gripper_closes_cm_from_target_median']} "
             f"cm from it ({r['episodes_that_close']} episodes)",
