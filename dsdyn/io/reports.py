@@ -146,7 +146,7 @@ def _residual_table(results: list[dict[str, Any]], tasks: list[str], delays: lis
 
 def _plots(results, tasks, delays, out: Path) -> None:
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(7.5, 4))
     for r in results:
         avg = []
         for d in delays:
@@ -157,7 +157,7 @@ def _plots(results, tasks, delays, out: Path) -> None:
     ax.set(
         xlabel="inference delay (control steps)", ylabel="success rate (mean over tasks)", ylim=(-0.02, 1.02)
     )
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the lines, not on them
     save_figure(fig, out / "success_vs_delay.png")
 
     fig, ax = plt.subplots(figsize=(max(5, 1.2 * len(tasks)), 3.5))
