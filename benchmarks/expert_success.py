@@ -1,9 +1,11 @@
 """Scripted-expert success rate per DynBench task over many seeds (no rendering).
 
     python benchmarks/expert_success.py [--episodes 100] [--tasks all] [--seed 0] [--speed-scale 1]
+        [--robot panda|menagerie]
 
 Prints a table and saves benchmarks/results/expert_success.json (expert_success_speed<S>.json
-with a speed scale other than 1: every object speed times S, the latency study's difficulty axis).
+with a speed scale other than 1: every object speed times S, the latency study's difficulty axis;
+expert_success_menagerie.json on the Menagerie Panda, which needs MENAGERIE_ROOT or mujoco-menagerie).
 """
 
 from __future__ import annotations
@@ -34,14 +36,16 @@ def main() -> None:
     parser.add_argument("--tasks", default="all")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--speed-scale", type=float, default=1.0)
+    parser.add_argument("--robot", default="panda")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     suffix = "" if args.speed_scale == 1.0 else f"_speed{args.speed_scale:g}"
+    suffix += "" if args.robot == "panda" else f"_{args.robot}"
     args.out = args.out or Path(__file__).parent / "results" / f"expert_success{suffix}.json"
 
     rows = {}
     for task in resolve_tasks(args.tasks):
-        env = DynBenchEnv(task, cameras=(), speed_scale=args.speed_scale)
+        env = DynBenchEnv(task, cameras=(), speed_scale=args.speed_scale, robot=args.robot)
         start = time.perf_counter()
         results = [run_expert(env, args.seed + i) for i in range(args.episodes)]
         seconds = time.perf_counter() - start
@@ -62,7 +66,13 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(
         json.dumps(
-            {"dsdyn": dsdyn.__version__, "seed": args.seed, "speed_scale": args.speed_scale, "tasks": rows},
+            {
+                "dsdyn": dsdyn.__version__,
+                "robot": args.robot,
+                "seed": args.seed,
+                "speed_scale": args.speed_scale,
+                "tasks": rows,
+            },
             indent=2,
         )
         + "\n"
