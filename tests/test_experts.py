@@ -66,3 +66,22 @@ def test_pick_expert_never_opens_for_a_single_step(name):
             runs.append(length)
             length = 0
     assert all(r > 1 for r in runs), f"{name}: open for one step between closes ({runs})"
+
+
+def test_experts_lead_moving_targets_by_their_robots_tracking_lag(monkeypatch):
+    """The lead is the robot's (`RobotModel.tracking_lag`, tuned per arm), not one constant: a far
+    larger lag on the built-in Panda changes the expert's actions toward a moving cube and, leading
+    the cube by half a second, costs it the grasp."""
+    import dataclasses
+
+    from dsdyn.dynbench import robot
+
+    env = DynBenchEnv("conveyor_pick", cameras=())
+    ok, tuned, _ = run_expert(env, 1000)
+    assert ok and env.expert().lag == robot.ROBOTS["panda"].tracking_lag
+    monkeypatch.setitem(robot.ROBOTS, "panda", dataclasses.replace(robot.ROBOTS["panda"], tracking_lag=0.5))
+    env = DynBenchEnv("conveyor_pick", cameras=())
+    ok, leading, _ = run_expert(env, 1000)
+    assert env.expert().lag == 0.5
+    n = min(len(tuned), len(leading))
+    assert not np.allclose(tuned[:n], leading[:n]) and not ok

@@ -229,8 +229,6 @@ class PickPlace(Expert):
     grasp_offset: float = 0.004
     """TCP height above the object's centre when grasping (m)."""
     lift_height: float = 0.16
-    lag: float = 0.08
-    """Servo tracking lag the expert leads its targets by (s)."""
     close_steps: int = 8
     release_steps: int = 8
     align_tolerance: float = 0.012
@@ -243,6 +241,11 @@ class PickPlace(Expert):
         self.phase = self.first_phase
         self.lift_from = sim.tcp_pos
         self.slip = np.zeros(3)
+
+    @property
+    def lag(self) -> float:
+        """Servo tracking lag the expert leads its targets by (s): the robot's."""
+        return self.sim.robot.tracking_lag
 
     # --- what tasks override ---------------------------------------------------------------
     def grasp_yaw(self) -> float:

@@ -220,9 +220,14 @@ class RobotModel:
     build: Callable[[], mujoco.MjSpec]
     gripper_ctrl_scale: float
     """Actuator control value for a fully open gripper (ctrl = command * scale)."""
+    tracking_lag: float
+    """How far (s) the scripted experts lead a moving target for this arm's servos: tuned per robot
+    on the experts' success (benchmarks/expert_success.py --robot)."""
 
 
 ROBOTS: dict[str, RobotModel] = {
-    "panda": RobotModel("panda", _panda_spec, S.FINGER_MAX_OPENING),
-    "menagerie": RobotModel("menagerie", _menagerie_spec, 255.0),
+    "panda": RobotModel("panda", _panda_spec, S.FINGER_MAX_OPENING, tracking_lag=0.08),
+    # The Menagerie servos track more tightly: with the built-in arm's 0.08 s lead its experts
+    # overshoot moving targets (conveyor_sort 64%, moving_insert 77% over 100 seeds).
+    "menagerie": RobotModel("menagerie", _menagerie_spec, 255.0, tracking_lag=0.0),
 }
