@@ -62,7 +62,7 @@ class Score:
             est = self.estimates.pop()
             self.estimates.clear()
             err = float(np.linalg.norm(est[k : k + 3] - truth[k : k + 3]) * 100)
-            if not self.closed and len(self.first) < self.episodes:  # the episode's first chunk
+            if len(self.first) < self.episodes:  # the episode's first chunk
                 self.first.append(err)
             self.pos.append(err)
             self.vel.append(float(np.linalg.norm(est[k + 7 : k + 10] - truth[k + 7 : k + 10]) * 100))

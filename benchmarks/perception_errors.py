@@ -104,6 +104,7 @@ def main() -> None:
         k = PROPRIO_DIM + 10 * spec.tracked.index(spec.moving)
         acc: dict[str, list] = {
             "pos": [],
+            "first": [],
             "vel": [],
             "bias": [],
             "vary": [],
@@ -121,6 +122,7 @@ def main() -> None:
             err = est[:, k : k + 3] - true[:, k : k + 3]
             verr = est[:, k + 7 : k + 10] - true[:, k + 7 : k + 10]
             acc["pos"].append(err)
+            acc["first"].append(err[:1])  # the episode's first frame (compare closed_loop_perception.py)
             acc["vel"].append(verr)
             acc["bias"].append(np.broadcast_to(err.mean(0), err.shape))
             acc["vary"].append(err - err.mean(0))

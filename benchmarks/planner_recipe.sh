@@ -64,7 +64,7 @@ method=$($PY -c "from dsdyn.runtime.closed_loop import planner_alone; print(plan
 timed eval $D eval --method "$method" --planner "$WORK/planner_$VARIANT" --tasks all --episodes "$TRIALS" \
   --delay 0 --workers "$WORKERS" --out "$WORK/eval_$VARIANT" --resume
 
-mkdir -p "$RES"
+mkdir -p "$RES"  # before record_times, for the copies
 cp "$WORK/eval_$VARIANT/results.json" "$WORK/eval_$VARIANT/report.md" "$WORK/planner_$VARIANT/metrics.jsonl" \
   "$WORK/planner_$VARIANT/curves.png" "$RES/"
 record_times
