@@ -85,3 +85,26 @@ def test_experts_lead_moving_targets_by_their_robots_tracking_lag(monkeypatch):
     assert env.expert().lag == 0.5
     n = min(len(tuned), len(leading))
     assert not np.allclose(tuned[:n], leading[:n]) and not ok
+
+
+@pytest.mark.parametrize("name", ["conveyor_pick", "rolling_ball"])
+def test_pick_expert_tries_again_after_a_missed_grasp(name):
+    """Keep the fingers open through the expert's first close and lift: the object stays behind, so
+    within `regrasp_steps` of lifting the expert goes back to approach, and the second grasp succeeds
+    (what makes it a teacher for a policy's own states, where grasps miss)."""
+    env = DynBenchEnv(name, cameras=())
+    env.reset(seed=1003)
+    expert = env.expert()
+    phases = []
+    while True:
+        action = env.expert_action(expert)
+        phases.append(expert.phase)
+        first_try = "close" in phases and "approach" not in phases[phases.index("close") :]
+        if first_try:
+            action[7] = 1.0  # the fingers stay open: the grasp misses
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    lifted = phases.index("lift")
+    assert "approach" in phases[lifted : lifted + expert.regrasp_steps + 2], phases[lifted : lifted + 10]
+    assert terminated, f"{name}: no success after the regrasp ({phases[-1]} at step {env.steps})"

@@ -244,3 +244,58 @@ def test_object_state_perturbations_move_positions_only_and_are_refused_where_un
                 perturb="object-bias",
             )
         )
+
+
+def _drift(folder, task="conveyor_pick", index=0):
+    """How far an episode's commanded state strays from the sum of its recorded labels, per step:
+    zero where the expert's (recorded) action was executed, larger where the policy's was."""
+    from dsdyn.dynbench import spec as S
+    from dsdyn.io import read_episode
+
+    ep = read_episode(folder / f"{task}/episode_{index:06d}.mcap", images=False)
+    labelled = np.clip(
+        ep.state["qtarget"][:-1] + np.clip(ep.actions[:-1, :7], S.ACTION_LOW[:7], S.ACTION_HIGH[:7]),
+        S.JOINT_LOWER,
+        S.JOINT_UPPER,
+    )
+    return np.abs(ep.state["qtarget"][1:] - labelled).max(1), ep
+
+
+def test_dagger_records_the_policys_states_with_the_experts_labels(state_demos, state_planner, tmp_path):
+    """generate-demos --policy: with beta 1 the expert drives every step (the episode is the plain
+    demonstration, step for step); with beta 0 the policy drives, the labels stay the expert's (the
+    commanded state no longer follows them), and training reads the episodes even where they failed."""
+    from dsdyn.io.planner_data import PlannerData
+
+    base = GenerateDemosConfig(tasks=("conveyor_pick",), episodes=2, seed=5, cameras=(), action_noise=0.0)
+    plain = generate_demos.run(replace(base, out=tmp_path / "plain"))
+    expert = generate_demos.run(replace(base, out=tmp_path / "b1", policy=state_planner, beta=1.0))
+    policy = generate_demos.run(replace(base, out=tmp_path / "b0", policy=state_planner, beta=0.0))
+
+    drift, ep = _drift(expert)
+    plain_drift, plain_ep = _drift(plain)
+    assert drift.max() < 1e-6 and np.array_equal(ep.actions, plain_ep.actions)
+    drift, ep = _drift(policy)
+    assert (drift > 1e-3).mean() > 0.5, "the policy's actions were not the ones executed"
+    assert ep.meta["driver"] == {"method": "dsdyn-no-refiner", "beta": 0.0}
+
+    manifest = json.loads((policy / "manifest.json").read_text())
+    assert all(e["driver"] == "policy" for e in manifest["episodes"])
+    [record] = manifest["inputs"]
+    assert record["kind"] == "policy" and len(record["model.safetensors_sha256"]) == 64
+    assert not all(e["success"] for e in manifest["episodes"]), "a 6-step planner succeeded?"
+    data = PlannerData.from_demos((policy,))
+    assert len(data.episodes) == 2, "DAgger episodes are training data, failed or not"
+
+
+def test_dagger_refuses_a_policy_it_cannot_run(state_planner, debug_planner, tmp_path):
+    """A planner whose cameras are not recorded, a method that is not its planner alone, a beta that
+    is not a probability: refused before anything is written."""
+    base = GenerateDemosConfig(tasks=("conveyor_pick",), episodes=1, cameras=())
+    with pytest.raises(DsdynError, match="--cameras front,wrist"):
+        generate_demos.run(replace(base, out=tmp_path / "a", policy=debug_planner))
+    with pytest.raises(DsdynError, match="does not run"):
+        generate_demos.run(replace(base, out=tmp_path / "b", policy=state_planner, method="dsdyn"))
+    with pytest.raises(DsdynError, match="beta"):
+        generate_demos.run(replace(base, out=tmp_path / "c", policy=state_planner, beta=1.5))
+    assert not any((tmp_path / n).exists() for n in "abc")

@@ -30,6 +30,13 @@ def generate_demos(
     action_noise: float | None = typer.Option(
         None, help="DART noise on executed joint deltas (fraction of bound)."
     ),
+    policy: Path | None = typer.Option(
+        None,
+        help="DAgger: a planner checkpoint that drives the arm while the expert labels every step.",
+    ),
+    method: str = typer.Option(D.method, help="With --policy: the method it runs as (default: alone)."),
+    execute: int = typer.Option(D.execute, help="With --policy: its execution horizon K."),
+    beta: float = typer.Option(D.beta, help="With --policy: the chance the expert acts on a step."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(
         False, "--resume", help="Keep complete episodes already there, redo the rest."
@@ -52,6 +59,10 @@ def generate_demos(
         overwrite=overwrite,
         resume=resume,
         action_noise=action_noise,
+        policy=policy,
+        method=method,
+        execute=execute,
+        beta=beta,
     )
     path = stage.run(cfg)
     typer.echo(f"wrote {path}  (inspect: dsdyn info {path}; view: open any .mcap in Foxglove)")

@@ -28,6 +28,17 @@ class GenerateDemosConfig:
     """Noise injection (DART): the executed joint deltas get Gaussian noise of this fraction of their
     bound, while the expert's clean action is what is recorded, so demos show recoveries (0: none).
     An MLP on object state went from 40% to 75% success on conveyor_pick with 0.3."""
+    policy: Path | None = None
+    """DAgger (Ross et al., 2011): a planner checkpoint that drives the arm, as `method` runs it at
+    delay 0, while the expert labels every step; the states the policy visits become demonstrations
+    (failed episodes included: their labels are the expert's). None: the expert drives."""
+    method: str = ""
+    """The eval method the policy runs as (empty: its variant's planner alone)."""
+    execute: int = 5
+    """Execution horizon K the policy runs with: as eval's --execute (0: one action per chunk)."""
+    beta: float = 0.5
+    """DAgger's mixture: on each step the expert's action is executed with this probability, the
+    policy's otherwise (with --policy only)."""
     workers: int = 1
     """Processes; results are identical for any number."""
     overwrite: bool = False

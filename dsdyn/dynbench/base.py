@@ -217,10 +217,12 @@ class PickPlace(Expert):
     goal and release it there.
 
     Phases: approach -> descend -> close -> lift [-> carry -> lower -> release -> retreat]. Tasks that
-    start with the object in hand begin at `carry`. Targets are extrapolated at their measured velocity
-    over the time the arm needs to get there, and the TCP follows the target's velocity while it
-    descends, closes, lowers and releases, so the fingers meet the object (and the object its goal)
-    where it will be rather than where it was.
+    start with the object in hand begin at `carry`. Targets are extrapolated at their measured
+    velocity over the time the arm needs to get there, and the TCP follows the target's velocity while
+    it descends, closes, lowers and releases, so the fingers meet the object (and the object its goal)
+    where it will be rather than where it was. A picked object that is out of the fingers for
+    `regrasp_steps` steps of lift, carry or lower (a missed grasp, or a policy's states when the expert
+    labels them) sends the expert back to `approach`.
     """
 
     target: str = ""
@@ -235,12 +237,15 @@ class PickPlace(Expert):
     first_phase: str = "approach"
     held: str = ""
     """Body carried to the goal (defaults to `target`); its slip in the fingers is corrected for."""
+    regrasp_steps: int = 5
 
     def __init__(self, task: Task, sim: Sim, params: dict[str, Any]):
         super().__init__(task, sim, params)
         self.phase = self.first_phase
         self.lift_from = sim.tcp_pos
         self.slip = np.zeros(3)
+        self.ungrasped = 0
+        """Consecutive steps of lift, carry or lower with the picked object out of the fingers."""
 
     @property
     def lag(self) -> float:
@@ -278,6 +283,11 @@ class PickPlace(Expert):
 
     def policy(self, qtarget: np.ndarray) -> np.ndarray:
         tcp = self.sim.tcp_pos
+        if self.target and self.phase in ("lift", "carry", "lower"):
+            self.ungrasped = 0 if self.sim.grasped(self.target) else self.ungrasped + 1
+            if self.ungrasped >= self.regrasp_steps:
+                self.ungrasped = 0
+                self.goto("approach")
         if self.phase in ("approach", "descend", "close"):
             return self._pick(qtarget, tcp)
         if self.phase == "lift":

@@ -28,7 +28,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from dsdyn.errors import DsdynError
-from dsdyn.io.artifacts import MANIFEST, verify_file
+from dsdyn.io.artifacts import MANIFEST, sha256_file, verify_file
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.refiner import Refiner, RefinerConfig
@@ -75,6 +75,14 @@ def planner_folder(path: Path) -> Path:
     """Accept a training output folder or its model/ folder (planners and refiners alike)."""
     path = Path(path)
     return path / "model" if (path / "model" / "config.json").exists() else path
+
+
+def planner_record(path: Path, kind: str) -> dict[str, str]:
+    """A manifest's record of a planner checkpoint a stage read (`kind`: what it was to the stage):
+    its folder and the hash of each of its files."""
+    folder = planner_folder(path)
+    hashes = {f"{f}_sha256": sha256_file(folder / f) for f in FILES}
+    return {"kind": kind, "path": str(folder.resolve()), **hashes}
 
 
 def load_planner(path: Path, device: str = "cpu") -> tuple[FlowMatching, Normalizer]:

@@ -365,13 +365,20 @@ def load_dataset_manifest(root: Path) -> dict[str, Any]:
     return load_manifest(root, "dsdyn.demos/1", "demonstration dataset", "dsdyn generate-demos")
 
 
+def trainable(entry: dict[str, Any], include_failed: bool = False) -> bool:
+    """Whether training reads a dataset's episode: one the expert drove to success, or any a policy
+    drove (DAgger: the expert labelled every step, whether the policy got there or not), or any at all
+    with `include_failed`."""
+    return entry["success"] or include_failed or entry.get("driver") == "policy"
+
+
 def iter_episodes(
     root: Path, include_failed: bool = False, tasks: tuple[str, ...] | None = None, **read_kwargs
 ) -> Iterator[Episode]:
     """Episodes of a dataset in manifest order; failed expert episodes are left out by default."""
     manifest = load_dataset_manifest(root)
     for entry in manifest["episodes"]:
-        if (entry["success"] or include_failed) and (tasks is None or entry["task"] in tasks):
+        if trainable(entry, include_failed) and (tasks is None or entry["task"] in tasks):
             path = Path(root) / entry["file"]
             verify_file(
                 path, entry.get("sha256"), f"redo it with `dsdyn generate-demos --out {root} --resume`"

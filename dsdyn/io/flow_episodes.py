@@ -33,6 +33,7 @@ from dsdyn.io.episodes import (
     encode_image,
     read_episode,
     read_meta_and_summary,
+    trainable,
 )
 
 FLOW_SCHEMA = "dsdyn.flow/1"
@@ -163,7 +164,7 @@ def iter_flow_episodes(root: Path, include_failed: bool = False, **kwargs) -> It
     manifest = load_flow_manifest(root)
     source_root = Path(manifest["source"]["path"])
     for entry in manifest["episodes"]:
-        if entry["success"] or include_failed:
+        if trainable(entry, include_failed):
             path = Path(root) / entry["file"]
             verify_file(path, entry.get("sha256"), f"redo it with `dsdyn extract-flow --out {root} --resume`")
             yield read_flow_episode(path, source_root, **kwargs)

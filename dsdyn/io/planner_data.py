@@ -21,7 +21,7 @@ import torch
 from dsdyn.dynbench.tasks import TASKS, make_task
 from dsdyn.flow.encode import polar_rgb
 from dsdyn.io.artifacts import sha256_file
-from dsdyn.io.episodes import iter_episodes, read_episode
+from dsdyn.io.episodes import iter_episodes, read_episode, trainable
 from dsdyn.io.flow_episodes import iter_flow_episodes, load_flow_manifest
 from dsdyn.models.inputs import OBJECT_DIM, object_features
 from dsdyn.models.tokenizer import tokenize
@@ -77,7 +77,7 @@ def build_cache(
     if (folder / "meta.json").is_file():
         return folder
     manifests = [load_flow_manifest(d) for d in data]
-    entries = [e for m in manifests for e in m["episodes"] if e["success"] or include_failed]
+    entries = [e for m in manifests for e in m["episodes"] if trainable(e, include_failed)]
     if not entries:
         raise ValueError("no successful episodes in " + ", ".join(map(str, data)))
     n = sum(e["frames"] for e in entries)

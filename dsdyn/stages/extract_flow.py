@@ -68,6 +68,7 @@ def _entry(
         "mean_magnitude": magnitude,
         "sha256": sha256_file(dest),
         "seconds": seconds,
+        **({"driver": source["driver"]} if "driver" in source else {}),
     }
 
 

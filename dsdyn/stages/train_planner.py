@@ -34,7 +34,14 @@ from dsdyn.io.artifacts import (
     sha256_file,
     write_manifest,
 )
-from dsdyn.io.checkpoints import FILES, load_planner, load_resume, planner_folder, save_planner, save_resume
+from dsdyn.io.checkpoints import (
+    FILES,
+    load_planner,
+    load_resume,
+    planner_record,
+    save_planner,
+    save_resume,
+)
 from dsdyn.io.episodes import load_dataset_manifest
 from dsdyn.io.flow_episodes import load_flow_manifest
 from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, ensure_objects, shift_indices
@@ -533,11 +540,7 @@ def _init_from(cfg: TrainPlannerConfig) -> tuple[FlowMatching, Normalizer]:
 
 def _init_input(init: Path | None) -> list[dict[str, str]]:
     """The manifest's record of the checkpoint `--init` started from."""
-    if init is None:
-        return []
-    folder = planner_folder(init)
-    hashes = {f"{f}_sha256": sha256_file(folder / f) for f in FILES}
-    return [{"kind": "init", "path": str(folder.resolve()), **hashes}]
+    return [] if init is None else [planner_record(init, "init")]
 
 
 def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict[str, Any]:
