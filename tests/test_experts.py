@@ -1,5 +1,7 @@
 """Each scripted expert succeeds on a few seeds (the 100-seed table is benchmarks/expert_success.py)."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -108,3 +110,29 @@ def test_pick_expert_tries_again_after_a_missed_grasp(name):
     lifted = phases.index("lift")
     assert "approach" in phases[lifted : lifted + expert.regrasp_steps + 2], phases[lifted : lifted + 10]
     assert terminated, f"{name}: no success after the regrasp ({phases[-1]} at step {env.steps})"
+
+
+def test_insert_expert_steers_the_pegs_tip_not_its_centre():
+    """The peg tilts a few degrees in the fingers; what must meet the hole is its tip, half the peg's
+    length down its axis from the centre, on the side the tilt swings it to."""
+    from dsdyn.dynbench.tasks.moving_insert import PEG_HALF
+
+    env = DynBenchEnv("moving_insert", cameras=())
+    env.reset(seed=1000)
+    expert = env.expert()
+    centre = env.sim.body_pos("peg")
+    axis = env.sim.data.xmat[env.sim.body_id("peg")].reshape(3, 3)[:, 2]
+    tip = expert.steered()
+    assert np.linalg.norm(tip - centre) == pytest.approx(PEG_HALF, abs=1e-9)
+    assert tip[2] < centre[2] - 0.95 * PEG_HALF
+    assert np.allclose(tip[:2] - centre[:2], -np.sign(axis[2]) * axis[:2] * PEG_HALF)
+
+
+@pytest.mark.skipif(not os.environ.get("MENAGERIE_ROOT"), reason="needs MENAGERIE_ROOT (franka_emika_panda/)")
+@pytest.mark.parametrize("name", ["conveyor_sort", "moving_insert"])
+def test_experts_succeed_on_the_menagerie_panda(name):
+    """The two tasks that failed on the Menagerie arm (conveyor_sort: its longer fingers struck the
+    second cube from a 4 cm hover; moving_insert: its peg tilts 3-4 degrees and the tip missed)."""
+    env = DynBenchEnv(name, cameras=(), robot="menagerie")
+    wins = sum(run_expert(env, 2000 + i)[0] for i in range(20))
+    assert wins >= 19

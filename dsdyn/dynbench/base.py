@@ -264,6 +264,10 @@ class PickPlace(Expert):
     def carry_yaw(self) -> float:
         return self.grasp_yaw()
 
+    def steered(self) -> np.ndarray:
+        """The point of the held object brought onto the goal (the default: the body's origin)."""
+        return self.sim.body_pos(self.held or self.target)
+
     def released(self) -> bool:
         """Whether the release at the goal is over (the default: after `release_steps`)."""
         return self.phase_steps >= self.release_steps
@@ -322,7 +326,7 @@ class PickPlace(Expert):
         # Objects slip a little in the fingers: steer the held object, not the TCP, onto the goal
         # (measured while carrying; once released the object no longer follows the hand).
         if self.phase in ("carry", "lower") and (self.held or self.target):
-            self.slip[:2] = (tcp - self.sim.body_pos(self.held or self.target))[:2]
+            self.slip[:2] = (tcp - self.steered())[:2]
         slip = self.slip
         now = now + slip
         if self.phase == "carry":

@@ -110,7 +110,9 @@ class ConveyorSort(Task):
 class BinPlace(PickPlace):
     """Pick one cube off the belt and drop it into the bin of its colour."""
 
-    hover = 0.04
+    hover = 0.05
+    """Low, to fit two cubes in the time limit; at 4 cm the Menagerie Panda's longer fingers struck the
+    second cube on the way in (its conveyor_sort 85%, 98% at 5 cm; the built-in arm 99 -> 100%)."""
 
     def __init__(self, task, sim, params, index: int):
         self.target = f"obj{index}"

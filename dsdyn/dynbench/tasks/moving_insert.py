@@ -105,5 +105,11 @@ class InsertExpert(PickPlace):
         tcp_z = 0.001 + BLOCK_HEIGHT - DEPTH - 0.008 + PEG_HALF + PEG_BELOW_TCP
         return np.array([pos[0], pos[1], tcp_z]), vel
 
+    def steered(self) -> np.ndarray:
+        """The peg's tip: the peg tilts a few degrees in the fingers (3-4 on the Menagerie Panda),
+        enough to put the tip off the hole (6 mm of clearance) with the centre over it."""
+        axis = self.sim.data.xmat[self.sim.body_id("peg")].reshape(3, 3)[:, 2]
+        return self.sim.body_pos("peg") - np.sign(axis[2]) * axis * PEG_HALF
+
     def release(self, qtarget, pos, rot, vel):
         return self.move(qtarget, pos, rot, 0.0, velocity=vel, speed=0.2)
