@@ -151,3 +151,24 @@ def test_init_continues_from_a_checkpoint_and_refuses_another_model(est_cfg, tmp
     with pytest.raises(DsdynError, match="another model .keypoints differ"):
         train_planner.run(replace(other, out=tmp_path / "other", init=first))
     assert not (tmp_path / "other").exists()
+
+
+def test_perception_loss_clips_outlying_targets(est_cfg):
+    """An object flung far from anything the demonstrations showed (DAgger: a policy's own states)
+    counts as OUTLIER_STD standard deviations off, not its hundreds: the loss is the same whether it
+    is 10 or 500 std away, and it still grows with the estimate's error below that."""
+    from dsdyn.models.planner import OUTLIER_STD
+    from dsdyn.stages.train_planner import _open_data
+
+    trainer = Trainer(est_cfg, _open_data(est_cfg, 0, 1), 0, 1)
+    b = trainer.batch(np.arange(4), np.zeros(4, np.int64))
+    model = trainer.model
+
+    def loss_with(value: float) -> float:
+        objects = b.objects.clone()
+        objects[0, PROPRIO_DIM] = value
+        with torch.no_grad():
+            return float(model.perception_loss(replace(b, objects=objects), position_weight=3.0))
+
+    assert loss_with(OUTLIER_STD) == pytest.approx(loss_with(500.0))
+    assert loss_with(OUTLIER_STD / 2) < loss_with(OUTLIER_STD)

@@ -64,6 +64,10 @@ PROPRIO_DIM = 11
 image planner reads as it is; the rest (the objects) it has to estimate from its images."""
 STATE_VARIANTS = ("full", "base")
 """On state there is no motion stream: a planner is trained with time shift (full) or without (base)."""
+OUTLIER_STD = 10.0
+"""Perception targets are clipped to this many standard deviations of the demonstrations: an object
+knocked or flung by a policy (DAgger data) otherwise rules the loss (the recipe's DAgger set reaches
+525 std, mean square 17 against 0.84 on demonstrations, whose largest is 28)."""
 
 
 @dataclass(frozen=True)
@@ -628,9 +632,11 @@ class EstimatingPlanner(FlowMatching):
 
     def perception_loss(self, b, position_weight: float = 1.0) -> torch.Tensor:
         """Weighted mean squared error of the estimate against a batch's true (normalised) object
-        features: the tracked bodies' positions weigh `position_weight`, everything else 1."""
+        features, clipped to +-OUTLIER_STD: the tracked bodies' positions weigh `position_weight`,
+        everything else 1."""
         est = self.estimate(self.encode_images(b.rgb, b.motion), b.objects[:, :PROPRIO_DIM])
-        err = (est[:, PROPRIO_DIM:] - b.objects[:, PROPRIO_DIM:]) ** 2  # (B, object_dim - PROPRIO_DIM)
+        truth = b.objects[:, PROPRIO_DIM:].clamp(-OUTLIER_STD, OUTLIER_STD)
+        err = (est[:, PROPRIO_DIM:] - truth) ** 2  # (B, object_dim - PROPRIO_DIM)
         weight = torch.ones(err.shape[1], device=err.device, dtype=err.dtype)
         bodies = (self.cfg.object_dim - PROPRIO_DIM) // 10  # the context's few values sit after them
         weight[: 10 * bodies].view(bodies, 10)[:, :3] = position_weight

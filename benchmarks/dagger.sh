@@ -1,0 +1,115 @@
+#!/usr/bin/env bash
+# DAgger for the Flow-Planner, resumable: the expert labels the states the planner itself visits, and
+# the planner retrains on them beside the demonstrations.
+#   benchmarks/dagger.sh WORK state   the state track: WORK/demos (no cameras) -> WORK/planner_0 (base
+#                                     variant, eval's pi05) -> rounds
+#   benchmarks/dagger.sh WORK image   the image track: WORK holds benchmarks/planner_recipe.sh's demos,
+#                                     flow and planner_full (its planner_0) -> rounds
+# Round r: generate-demos --policy planner_{r-1} (BETA: the chance the expert acts on a step; seeds
+# 5000 r ...) -> [image: extract-flow] -> planner_r on the demonstrations and every DAgger set so far
+# (state: from scratch; image: --init planner_{r-1} with PERCEPTION more perception steps, which also
+# retrains the planner on the new estimates) -> the planner alone in closed loop at delay 0, TRIALS per
+# task. Each round's results.json and report.md go to benchmarks/results/dagger/TRACK/round_R/, and
+# summary.json there holds every round's success and stage times.
+#   (ROUNDS=1 BETA=0.5 DEMOS=100 TRIALS=50 WORKERS=2 PERCEPTION=1500 from the environment)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+[ -x .venv/bin/dsdyn ] || make setup
+WORK=${1:?usage: benchmarks/dagger.sh WORK state|image}
+TRACK=${2:?usage: benchmarks/dagger.sh WORK state|image}
+ROUNDS=${ROUNDS:-1}
+BETA=${BETA:-0.5}
+DEMOS=${DEMOS:-100}
+TRIALS=${TRIALS:-50}
+WORKERS=${WORKERS:-2}
+PERCEPTION=${PERCEPTION:-1500}
+D=.venv/bin/dsdyn
+PY=.venv/bin/python
+RES=benchmarks/results/dagger/$TRACK
+mkdir -p "$WORK" "$RES"
+TIMES=$WORK/timing_$TRACK.jsonl
+done_() { [ -f "$1/manifest.json" ]; }
+timed() {  # timed NAME command...: run it, append its wall time to TIMES
+  local name=$1 start
+  shift
+  start=$(date +%s)
+  "$@" > "$WORK/$name.log" 2>&1 || { echo "$name failed; see $WORK/$name.log" >&2; tail -5 "$WORK/$name.log" >&2; return 1; }
+  echo "{\"stage\": \"$name\", \"seconds\": $(($(date +%s) - start))}" >> "$TIMES"
+}
+
+case $TRACK in
+  state)
+    cameras=(--cameras none)
+    method=pi05
+    execute=0  # K = 1 at delay 0, as in the latency study
+    data=(--data "$WORK/demos")
+    done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "$DEMOS" --cameras none \
+      --out "$WORK/demos" --workers "$WORKERS" --resume
+    done_ "$WORK/planner_0" || timed planner_0 $D train-planner --inputs state --variant base \
+      --data "$WORK/demos" --out "$WORK/planner_0" --resume
+    ;;
+  image)
+    cameras=()
+    method=dsdyn-no-refiner
+    execute=5  # eval's default
+    data=(--data "$WORK/flow")
+    done_ "$WORK/planner_full" || { echo "run benchmarks/planner_recipe.sh $WORK full first" >&2; exit 1; }
+    [ -e "$WORK/planner_0" ] || ln -s planner_full "$WORK/planner_0"
+    ;;
+  *) echo "TRACK is state or image, not $TRACK" >&2; exit 1 ;;
+esac
+
+evaluate() {  # evaluate ROUND: the planner alone at delay 0, copied to RES/round_ROUND
+  local r=$1
+  done_ "$WORK/eval_$TRACK$r" || timed "eval_$r" $D eval --method "$method" --planner "$WORK/planner_$r" \
+    --tasks all --episodes "$TRIALS" --delay 0 --execute "$execute" --workers "$WORKERS" \
+    --out "$WORK/eval_$TRACK$r" --resume
+  mkdir -p "$RES/round_$r"
+  cp "$WORK/eval_$TRACK$r/results.json" "$WORK/eval_$TRACK$r/report.md" "$RES/round_$r/"
+}
+
+evaluate 0
+for r in $(seq 1 "$ROUNDS"); do
+  prev=$((r - 1))
+  done_ "$WORK/dagger_$r" || timed "dagger_$r" $D generate-demos --task all --episodes "$DEMOS" \
+    --seed $((5000 * r)) "${cameras[@]}" --policy "$WORK/planner_$prev" --execute "$execute" --beta "$BETA" \
+    --out "$WORK/dagger_$r" --workers "$WORKERS" --resume
+  if [ "$TRACK" = state ]; then
+    data+=(--data "$WORK/dagger_$r")
+    done_ "$WORK/planner_$r" || timed "planner_$r" $D train-planner --inputs state --variant base \
+      "${data[@]}" --out "$WORK/planner_$r" --resume
+  else
+    done_ "$WORK/flow_dagger_$r" || timed "flow_$r" $D extract-flow --in "$WORK/dagger_$r" \
+      --out "$WORK/flow_dagger_$r" --workers "$WORKERS" --resume
+    data+=(--data "$WORK/flow_dagger_$r")
+    done_ "$WORK/planner_$r" || timed "planner_$r" $D train-planner "${data[@]}" \
+      --out "$WORK/planner_$r" --preset cpu --head estimate --init "$WORK/planner_$prev" \
+      --perception-steps "$PERCEPTION" --cache-dir "$WORK/cache" --rollout-every 0 --resume
+    # (--rollout-every 0: closed-loop checks while training only log, and cost minutes each here)
+  fi
+  evaluate "$r"
+done
+
+$PY - "$RES" "$TIMES" "$TRACK" "$BETA" <<'PY'
+import json, sys
+from pathlib import Path
+res, times, track, beta = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], float(sys.argv[4])
+rounds = []
+for folder in sorted(res.glob("round_*"), key=lambda p: int(p.name.split("_")[1])):
+    cells = {task: by_delay["0"] for task, by_delay in json.loads((folder / "results.json").read_text())["summary"].items()}
+    wins, trials = sum(c["successes"] for c in cells.values()), sum(c["trials"] for c in cells.values())
+    rounds.append({
+        "round": int(folder.name.split("_")[1]),
+        "successes": wins,
+        "trials": trials,
+        "success_rate": wins / trials,
+        "first_stage_rate": sum(c["milestone_rate"] * c["trials"] for c in cells.values()) / trials,
+        "per_task": {task: c["success_rate"] for task, c in cells.items()},
+    })
+stages = [json.loads(line) for line in times.read_text().splitlines() if line.strip()] if times.exists() else []
+summary = {"track": track, "beta": beta, "delay": 0, "rounds": rounds, "stages": stages}
+(res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+for r in rounds:
+    print(f"round {r['round']}: {r['successes']}/{r['trials']} = {r['success_rate']:.1%} success, "
+          f"first stage {r['first_stage_rate']:.0%}")
+PY
