@@ -10,7 +10,8 @@
 # (state: from scratch; image: --init planner_{r-1} with PERCEPTION more perception steps, which also
 # retrains the planner on the new estimates) -> the planner alone in closed loop at delay 0, TRIALS per
 # task. Each round's results.json and report.md go to benchmarks/results/dagger/TRACK/round_R/, and
-# summary.json there holds every round's success and stage times.
+# summary.json there holds every round's success and stage times. The state track adds a control
+# (CONTROL=1): the planner on as many more expert demonstrations instead (round_control/).
 #   (ROUNDS=1 BETA=0.5 DEMOS=100 TRIALS=50 WORKERS=2 PERCEPTION=1500 from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -90,16 +91,27 @@ for r in $(seq 1 "$ROUNDS"); do
   evaluate "$r"
 done
 
+if [ "$TRACK" = state ] && [ "${CONTROL:-1}" = 1 ]; then
+  # The control: as many more *expert* demonstrations as the rounds added (seeds 10000 ...), so what
+  # DAgger adds is told apart from what more data adds.
+  done_ "$WORK/demos_more" || timed demos_more $D generate-demos --task all --episodes $((DEMOS * ROUNDS)) \
+    --seed 10000 --cameras none --out "$WORK/demos_more" --workers "$WORKERS" --resume
+  done_ "$WORK/planner_control" || timed planner_control $D train-planner --inputs state --variant base \
+    --data "$WORK/demos" --data "$WORK/demos_more" --out "$WORK/planner_control" --resume
+  evaluate control
+fi
+
 $PY - "$RES" "$TIMES" "$TRACK" "$BETA" <<'PY'
 import json, sys
 from pathlib import Path
 res, times, track, beta = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], float(sys.argv[4])
 rounds = []
-for folder in sorted(res.glob("round_*"), key=lambda p: int(p.name.split("_")[1])):
+folders = sorted(res.glob("round_[0-9]*"), key=lambda p: int(p.name.split("_")[1]))
+for folder in folders + sorted(res.glob("round_control")):
     cells = {task: by_delay["0"] for task, by_delay in json.loads((folder / "results.json").read_text())["summary"].items()}
     wins, trials = sum(c["successes"] for c in cells.values()), sum(c["trials"] for c in cells.values())
     rounds.append({
-        "round": int(folder.name.split("_")[1]),
+        "round": folder.name.split("_")[1],
         "successes": wins,
         "trials": trials,
         "success_rate": wins / trials,
