@@ -118,10 +118,28 @@ for folder in folders + sorted(res.glob("round_control")):
         "first_stage_rate": sum(c["milestone_rate"] * c["trials"] for c in cells.values()) / trials,
         "per_task": {task: c["success_rate"] for task, c in cells.items()},
     })
+def outcomes(folder):
+    rows = json.loads((folder / "results.json").read_text())["episodes"]
+    return {(r["task"], r["seed"]): float(r["success"]) for r in rows}
+
+def paired(new, old):
+    """Mean paired difference in success (points) over shared (task, seed), with a 95% interval."""
+    a, b = outcomes(res / f"round_{new}"), outcomes(res / f"round_{old}")
+    d = [a[k] - b[k] for k in sorted(set(a) & set(b))]
+    mean = sum(d) / len(d)
+    half = 1.96 * (sum((x - mean) ** 2 for x in d) / (len(d) - 1) / len(d)) ** 0.5
+    return {"minus": f"round_{old}", "points": 100 * mean, "ci95": [100 * (mean - half), 100 * (mean + half)]}
+
+for r in rounds[1:]:
+    r["paired_vs_round_0"] = paired(r["round"], "0")
+if rounds and rounds[-1]["round"] == "control" and len(rounds) > 2:
+    rounds[-1]["paired_vs_last_round"] = paired("control", rounds[-2]["round"])
 stages = [json.loads(line) for line in times.read_text().splitlines() if line.strip()] if times.exists() else []
 summary = {"track": track, "beta": beta, "delay": 0, "rounds": rounds, "stages": stages}
 (res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
 for r in rounds:
+    diff = r.get("paired_vs_round_0")
+    vs = f"; {diff['points']:+.1f} points [{diff['ci95'][0]:+.1f}, {diff['ci95'][1]:+.1f}] paired vs round 0" if diff else ""
     print(f"round {r['round']}: {r['successes']}/{r['trials']} = {r['success_rate']:.1%} success, "
-          f"first stage {r['first_stage_rate']:.0%}")
+          f"first stage {r['first_stage_rate']:.0%}{vs}")
 PY
