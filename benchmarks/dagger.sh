@@ -10,8 +10,9 @@
 # (state: from scratch; image: --init planner_{r-1} with PERCEPTION more perception steps, which also
 # retrains the planner on the new estimates) -> the planner alone in closed loop at delay 0, TRIALS per
 # task. Each round's results.json and report.md go to benchmarks/results/dagger/TRACK/round_R/, and
-# summary.json there holds every round's success and stage times. The state track adds a control
-# (CONTROL=1): the planner on as many more expert demonstrations instead (round_control/).
+# summary.json there holds every round's success and stage times. A control follows (CONTROL=1, the
+# default): the planner on as many more expert demonstrations instead, trained the same way
+# (round_control/).
 #   (ROUNDS=1 BETA=0.5 DEMOS=100 TRIALS=50 WORKERS=2 PERCEPTION=1500 from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -91,13 +92,22 @@ for r in $(seq 1 "$ROUNDS"); do
   evaluate "$r"
 done
 
-if [ "$TRACK" = state ] && [ "${CONTROL:-1}" = 1 ]; then
-  # The control: as many more *expert* demonstrations as the rounds added (seeds 10000 ...), so what
-  # DAgger adds is told apart from what more data adds.
+if [ "${CONTROL:-1}" = 1 ]; then
+  # The control: as many more *expert* demonstrations as the rounds added (seeds 10000 ...), trained the
+  # same way, so what DAgger adds is told apart from what more data adds.
   done_ "$WORK/demos_more" || timed demos_more $D generate-demos --task all --episodes $((DEMOS * ROUNDS)) \
-    --seed 10000 --cameras none --out "$WORK/demos_more" --workers "$WORKERS" --resume
-  done_ "$WORK/planner_control" || timed planner_control $D train-planner --inputs state --variant base \
-    --data "$WORK/demos" --data "$WORK/demos_more" --out "$WORK/planner_control" --resume
+    --seed 10000 "${cameras[@]}" --out "$WORK/demos_more" --workers "$WORKERS" --resume
+  if [ "$TRACK" = state ]; then
+    done_ "$WORK/planner_control" || timed planner_control $D train-planner --inputs state --variant base \
+      --data "$WORK/demos" --data "$WORK/demos_more" --out "$WORK/planner_control" --resume
+  else
+    done_ "$WORK/flow_more" || timed flow_more $D extract-flow --in "$WORK/demos_more" \
+      --out "$WORK/flow_more" --workers "$WORKERS" --resume
+    done_ "$WORK/planner_control" || timed planner_control $D train-planner --data "$WORK/flow" \
+      --data "$WORK/flow_more" --out "$WORK/planner_control" --preset cpu --head estimate \
+      --init "$WORK/planner_0" --perception-steps "$PERCEPTION" --cache-dir "$WORK/cache" \
+      --rollout-every 0 --resume
+  fi
   evaluate control
 fi
 
