@@ -290,7 +290,7 @@ def test_dagger_records_the_policys_states_with_the_experts_labels(state_demos, 
 
 def test_dagger_refuses_a_policy_it_cannot_run(state_planner, debug_planner, tmp_path):
     """A planner whose cameras are not recorded, a method that is not its planner alone, a beta that
-    is not a probability: refused before anything is written."""
+    is not a probability, an execution horizon past its chunk: refused before anything is written."""
     base = GenerateDemosConfig(tasks=("conveyor_pick",), episodes=1, cameras=())
     with pytest.raises(DsdynError, match="--cameras front,wrist"):
         generate_demos.run(replace(base, out=tmp_path / "a", policy=debug_planner))
@@ -298,4 +298,6 @@ def test_dagger_refuses_a_policy_it_cannot_run(state_planner, debug_planner, tmp
         generate_demos.run(replace(base, out=tmp_path / "b", policy=state_planner, method="dsdyn"))
     with pytest.raises(DsdynError, match="beta"):
         generate_demos.run(replace(base, out=tmp_path / "c", policy=state_planner, beta=1.5))
-    assert not any((tmp_path / n).exists() for n in "abc")
+    with pytest.raises(DsdynError, match="--execute takes 0..8"):
+        generate_demos.run(replace(base, out=tmp_path / "d", policy=state_planner, execute=9))
+    assert not any((tmp_path / n).exists() for n in "abcd")
