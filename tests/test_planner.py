@@ -161,6 +161,18 @@ def test_auxiliary_targets_are_the_moving_bodys_offset_from_the_tcp_and_its_velo
     assert np.abs(data.aux[:, :3]).max() > 0.05  # the target is somewhere else than the hand
 
 
+def test_warming_the_cache_reads_the_named_arrays_once_and_only_when_they_fit(debug_planner_cfg, monkeypatch):
+    cfg = debug_planner_cfg
+    folder = build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
+    data = PlannerData.open(folder)
+    before = np.array(data.polar)
+    assert data.warm(("rgb", "polar")) == data.rgb.nbytes + data.polar.nbytes
+    assert np.array_equal(np.array(data.polar), before)  # reading changes nothing
+    assert data.warm(("state",)) == data.state.nbytes
+    monkeypatch.setattr("dsdyn.io.planner_data.available_memory", lambda: data.rgb.nbytes // 2)
+    assert data.warm(("rgb",)) == 0  # larger than the memory there is: left to the disk
+
+
 def test_motion_stream_is_required_where_the_variant_has_one():
     with pytest.raises(ValueError, match="needs a motion input"):
         FlowPlanner(SMALL).encode_images(torch.rand(1, 2, 3, 64, 64), None)

@@ -141,6 +141,17 @@ def build_cache(
     return folder
 
 
+def available_memory() -> int | None:
+    """Bytes the kernel could hand out without swapping (Linux's MemAvailable), or None elsewhere."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
 AUX = "aux.npy"
 
 
@@ -258,6 +269,24 @@ class PlannerData:
         if objects:
             arrays["objects"] = np.load(ensure_objects(folder))
         return cls(**arrays, episodes=meta["episodes"], tasks=meta["tasks"], cameras=tuple(meta["cameras"]))
+
+    def warm(self, names: tuple[str, ...], budget: float = 0.7) -> int:
+        """Read the memory-mapped arrays `names` through once, in order, so that training's random
+        rows come from the page cache, not the disk: cold, a random row of the rgb and polar arrays
+        costs 33 ms here, 29 times a warm one (`benchmarks/cache_warm.py`): a cache larger than what
+        the page cache kept made perception steps 2-3x slower.
+        Skipped when they would take more than `budget` of the memory available; returns the bytes read.
+        """
+        arrays = [a for a in (getattr(self, n) for n in names) if isinstance(a, np.memmap)]
+        size = sum(a.nbytes for a in arrays)
+        free = available_memory()
+        if not arrays or free is None or size > budget * free:
+            return 0
+        for a in arrays:
+            rows = max(1, (64 << 20) // max(1, a[0].nbytes))  # 64 MiB at a time
+            for i in range(0, len(a), rows):
+                np.asarray(a[i : i + rows]).reshape(-1).view(np.uint8)[::4096].max()  # a byte a page
+        return size
 
     def split(self, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
         """Train and validation episode ids: per task, a seeded share held out (one at least, when a

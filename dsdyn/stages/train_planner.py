@@ -446,9 +446,14 @@ def _open_data(cfg: TrainPlannerConfig, rank: int, world: int) -> PlannerData:
     if rank == 0 and cfg.model.estimates_objects:
         ensure_objects(build_cache(*cache))
     _barrier(world)
-    return PlannerData.open(
+    data = PlannerData.open(
         build_cache(*cache), aux=cfg.model.aux_dim > 0, objects=cfg.model.estimates_objects
     )
+    motion = {"polar": ("polar",), "direct": ("flow",)}.get(VARIANTS[cfg.model.variant].motion, ())
+    start = time.perf_counter()
+    if read := data.warm(("rgb", *motion)):  # the images every step (or perception) reads at random
+        log.info("read %.1f GB of the cache into memory in %.0f s", read / 1e9, time.perf_counter() - start)
+    return data
 
 
 def _distributed() -> tuple[int, int]:
