@@ -13,7 +13,9 @@
 # summary.json there holds every round's success and stage times. A control follows (CONTROL=1, the
 # default): the planner on as many more expert demonstrations instead, trained the same way
 # (round_control/).
-#   (ROUNDS=1 BETA=0.5 DEMOS=100 TRIALS=50 WORKERS=2 PERCEPTION=1500 from the environment)
+# With LONGER=N (image track), the last round's planner then continues (--init) with N more perception
+# steps on the same data (round_longer/): is the perception on the planner's own states undertrained?
+#   (ROUNDS=1 BETA=0.5 DEMOS=100 TRIALS=50 WORKERS=2 PERCEPTION=1500 LONGER=0 from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [ -x .venv/bin/dsdyn ] || make setup
@@ -111,13 +113,20 @@ if [ "${CONTROL:-1}" = 1 ]; then
   evaluate control
 fi
 
+if [ "${LONGER:-0}" -gt 0 ] && [ "$TRACK" = image ]; then
+  done_ "$WORK/planner_longer" || timed planner_longer $D train-planner "${data[@]}" \
+    --out "$WORK/planner_longer" --preset cpu --head estimate --init "$WORK/planner_$ROUNDS" \
+    --perception-steps "$LONGER" --cache-dir "$WORK/cache" --rollout-every 0 --resume
+  evaluate longer
+fi
+
 $PY - "$RES" "$TIMES" "$TRACK" "$BETA" <<'PY'
 import json, sys
 from pathlib import Path
 res, times, track, beta = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], float(sys.argv[4])
 rounds = []
 folders = sorted(res.glob("round_[0-9]*"), key=lambda p: int(p.name.split("_")[1]))
-for folder in folders + sorted(res.glob("round_control")):
+for folder in folders + sorted(res.glob("round_control")) + sorted(res.glob("round_longer")):
     cells = {task: by_delay["0"] for task, by_delay in json.loads((folder / "results.json").read_text())["summary"].items()}
     wins, trials = sum(c["successes"] for c in cells.values()), sum(c["trials"] for c in cells.values())
     rounds.append({
@@ -142,8 +151,10 @@ def paired(new, old):
 
 for r in rounds[1:]:
     r["paired_vs_round_0"] = paired(r["round"], "0")
-if rounds and rounds[-1]["round"] == "control" and len(rounds) > 2:
-    rounds[-1]["paired_vs_last_round"] = paired("control", rounds[-2]["round"])
+last = [r["round"] for r in rounds if r["round"].isdigit()][-1]
+for r in rounds:
+    if not r["round"].isdigit() and last != "0":  # the control and the longer arm, against the last round
+        r["paired_vs_last_round"] = paired(r["round"], last)
 stages = [json.loads(line) for line in times.read_text().splitlines() if line.strip()] if times.exists() else []
 summary = {"track": track, "beta": beta, "delay": 0, "rounds": rounds, "stages": stages}
 (res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
