@@ -18,7 +18,6 @@
 #   (ROUNDS=1 BETA=0.5 DEMOS=100 TRIALS=50 WORKERS=2 PERCEPTION=1500 LONGER=0 from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ -x .venv/bin/dsdyn ] || make setup
 WORK=${1:?usage: benchmarks/dagger.sh WORK state|image}
 TRACK=${2:?usage: benchmarks/dagger.sh WORK state|image}
 ROUNDS=${ROUNDS:-1}
@@ -27,19 +26,10 @@ DEMOS=${DEMOS:-100}
 TRIALS=${TRIALS:-50}
 WORKERS=${WORKERS:-2}
 PERCEPTION=${PERCEPTION:-1500}
-D=.venv/bin/dsdyn
-PY=.venv/bin/python
 RES=benchmarks/results/dagger/$TRACK
 mkdir -p "$WORK" "$RES"
 TIMES=$WORK/timing_$TRACK.jsonl
-done_() { [ -f "$1/manifest.json" ]; }
-timed() {  # timed NAME command...: run it, append its wall time to TIMES
-  local name=$1 start
-  shift
-  start=$(date +%s)
-  "$@" > "$WORK/$name.log" 2>&1 || { echo "$name failed; see $WORK/$name.log" >&2; tail -5 "$WORK/$name.log" >&2; return 1; }
-  echo "{\"stage\": \"$name\", \"seconds\": $(($(date +%s) - start))}" >> "$TIMES"
-}
+source benchmarks/lib.sh
 
 case $TRACK in
   state)

@@ -9,6 +9,7 @@
 #   (EPISODES, WORKERS, REFINER_STEPS, SFT_STEPS from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source benchmarks/lib.sh  # done_, $D, $PY
 WORK=${1:-data/bench_planner}
 EPISODES=${EPISODES:-10}
 WORKERS=${WORKERS:-2}
@@ -16,9 +17,7 @@ REFINER_STEPS=${REFINER_STEPS:-4000}
 SFT_STEPS=${SFT_STEPS:-2000}
 OUT=data/eval_table
 RES=benchmarks/results/eval_table
-D=.venv/bin/dsdyn
 ARGS=(--tasks all --episodes "$EPISODES" --delay 0,1,2,3,4 --execute 5 --workers "$WORKERS" --resume)
-done_() { [ -f "$1/manifest.json" ]; }
 
 for variant in base no-flow full no-future direct-flow frame-stack; do
   EVAL=0 WORKERS="$WORKERS" benchmarks/planner_recipe.sh "$WORK" "$variant"

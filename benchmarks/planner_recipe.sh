@@ -11,6 +11,7 @@
 #   after training)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source benchmarks/lib.sh  # done_, $D, $PY
 WORK=${1:?usage: benchmarks/planner_recipe.sh WORK [VARIANT]}
 VARIANT=${2:-full}
 DEMOS=${DEMOS:-100}
@@ -18,13 +19,10 @@ TRIALS=${TRIALS:-50}
 WORKERS=${WORKERS:-2}
 EVAL=${EVAL:-1}
 HEAD=${HEAD:-estimate}
-D=.venv/bin/dsdyn
-PY=.venv/bin/python
 RES=benchmarks/results/planner_recipe/$VARIANT
 [ "$HEAD" = estimate ] || RES=benchmarks/results/planner_recipe/${HEAD}_$VARIANT
-done_() { [ -f "$1/manifest.json" ]; }
 declare -A seconds
-timed() {  # timed NAME command...: run it, keep its wall time
+clock() {  # clock NAME command...: run it, keep its wall time (printed to the terminal, unlike lib.sh's timed)
   local name=$1 start
   shift
   start=$(date +%s)
@@ -32,12 +30,12 @@ timed() {  # timed NAME command...: run it, keep its wall time
   seconds[$name]=$(($(date +%s) - start))
 }
 
-done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "$DEMOS" --out "$WORK/demos" \
+done_ "$WORK/demos" || clock demos $D generate-demos --task all --episodes "$DEMOS" --out "$WORK/demos" \
   --workers "$WORKERS" --resume
-done_ "$WORK/flow" || timed flow $D extract-flow --in "$WORK/demos" --out "$WORK/flow" --workers "$WORKERS" --resume
+done_ "$WORK/flow" || clock flow $D extract-flow --in "$WORK/demos" --out "$WORK/flow" --workers "$WORKERS" --resume
 steps=()
 [ -n "${STEPS:-}" ] && steps=(--steps "$STEPS")
-done_ "$WORK/planner_$VARIANT" || timed planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
+done_ "$WORK/planner_$VARIANT" || clock planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
   --preset cpu --variant "$VARIANT" --head "$HEAD" "${steps[@]}" --cache-dir "$WORK/cache" --resume
 record_times() {  # timing.json under RES: the stage times of this run (a resumed run keeps the others)
   mkdir -p "$RES"
@@ -61,7 +59,7 @@ if [ "$EVAL" != 1 ]; then
 fi
 
 method=$($PY -c "from dsdyn.runtime.closed_loop import planner_alone; print(planner_alone('$VARIANT'))")
-timed eval $D eval --method "$method" --planner "$WORK/planner_$VARIANT" --tasks all --episodes "$TRIALS" \
+clock eval $D eval --method "$method" --planner "$WORK/planner_$VARIANT" --tasks all --episodes "$TRIALS" \
   --delay 0 --workers "$WORKERS" --out "$WORK/eval_$VARIANT" --resume
 
 mkdir -p "$RES"  # before record_times, for the copies

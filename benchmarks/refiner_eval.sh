@@ -6,6 +6,7 @@
 #   (TASK, STEPS, SCRATCH_STEPS, DELAY, EPISODES from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source benchmarks/lib.sh  # done_, $D, $PY
 WORK=${1:-data/bench_planner}
 TASK=${TASK:-dynamic_drop}
 STEPS=${STEPS:-4000}
@@ -13,10 +14,8 @@ DELAY=${DELAY:-2}
 EPISODES=${EPISODES:-50}
 OUT=data/refiner_bench/$TASK
 RES=benchmarks/results/refiner_$TASK
-D=.venv/bin/dsdyn
 COMMON=(--task "$TASK" --demos "$WORK/demos" --delay "$DELAY" --execute 5 --eval-every 1000 --eval-episodes 10)
 # Each stage resumes (a finished one is kept), so the script can be rerun after a kill.
-done_() { [ -f "$1/manifest.json" ]; }
 done_ "$OUT/rl" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --env-steps "$STEPS" --out "$OUT/rl" --resume
 done_ "$OUT/sft" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --mode sft --sft-steps 2000 \
   --out "$OUT/sft" --resume
