@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -36,7 +37,9 @@ ROWS = {  # row of the paper's table: (eval method, planner, refiner)
     "Sync (pi0.5)": ("pi05", "base", None),
     "Naive async": ("naive", "base", None),
     "RTC": ("rtc", "base", None),
-    "VLASH": ("vlash", "full", None),
+    # On state VLASH is DSDyn w/o Refiner: the time-shift planner given the rolled-forward state (there
+    # is no flow stream to ablate). One eval run serves both rows (the same cell name).
+    "VLASH": ("dsdyn-no-refiner", "full", None),
     "DSDyn w/o Future": ("dsdyn-no-future-rl", "base", "rl_base"),
     "DSDyn w/o Refiner": ("dsdyn-no-refiner", "full", None),
     "DSDyn (SFT refiner)": ("refiner-sft", "full", "sft"),
@@ -141,8 +144,8 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("work", type=Path)
-    parser.add_argument("--trials", type=int, default=8, help="Trials per task and cell (x 9 tasks).")
-    parser.add_argument("--extra-trials", type=int, default=4, help="Per task, K x d and speed cells.")
+    parser.add_argument("--trials", type=int, default=12, help="Trials per task and cell (x 9 tasks).")
+    parser.add_argument("--extra-trials", type=int, default=12, help="Per task, K x d and speed cells.")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--rows", default=None, help="Only these rows' d-sweep (comma-separated), no report.")
     parser.add_argument("--extras", action="store_true", help="Only the K x d and speed cells, no report.")
@@ -177,6 +180,7 @@ def main() -> None:
             "planner_horizon": 8,
             "execution_horizon": "K = max(d, 1) unless stated",
             "seeds": "the same evaluation seeds for every method",
+            "vlash": "on state VLASH and DSDyn w/o Refiner are one policy (no flow stream): one run",
         },
         "sweep": {row: {str(d): rate(rows, delay=d) for d in DELAYS} for row, rows in sweep.items()},
         "per_task": {
@@ -228,6 +232,8 @@ def main() -> None:
             {
                 "stages": timing,
                 "evaluation_s_this_run": round(eval_seconds),
+                # from the start of latency_study.sh (this invocation: a resumed run counts from its restart)
+                "wall_s_this_run": round(time.time() - float(os.environ.get("STUDY_START", time.time()))),
                 "episodes": sum(len(rows) for rows in cells),
                 "episode_core_seconds": round(episode_seconds),
             },
@@ -270,7 +276,9 @@ def report(r: dict) -> str:
         f"Planners and refiners on object state; {n} trials per task x 9 tasks per cell of the d-sweep "
         f"({r['protocol']['trials_per_task_kxd_and_speed']} per task for K = 8 and speeds other than x1), "
         "the same seeds for every method; success in % with 95% Wilson intervals. Chunks of H = 8; "
-        "K = max(d, 1) unless stated. Refiners trained at d = 4, K = 4.",
+        "K = max(d, 1) unless stated. Refiners trained at d = 4, K = 4. On state VLASH and DSDyn w/o "
+        "Refiner are one policy (the time-shift planner given the rolled-forward state; no flow stream to "
+        "ablate): one run fills both rows.",
         "Written by benchmarks/latency_study.py from the eval runs; nothing here is edited by hand.",
         "",
         "## Success against inference delay d",

@@ -7,28 +7,19 @@
 # benchmarks/results/latency_study/ (results.json, report.md, PNG plots, timing.json).
 # A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/latency_study.sh WORK
-#   (DEMOS=100 TRIALS=8 EXTRA_TRIALS=4 WORKERS=2 REFINER_STEPS=5000 REFINER_DELAY=4 PLANNER_STEPS=<preset>
+#   (DEMOS=200 TRIALS=12 EXTRA_TRIALS=12 WORKERS=2 REFINER_STEPS=5000 REFINER_DELAY=4 PLANNER_STEPS=<preset>
 #    from the environment; TRIALS per task for the d-sweep, EXTRA_TRIALS for the K x d and speed cells)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ -x .venv/bin/dsdyn ] || make setup
 WORK=${1:?usage: benchmarks/latency_study.sh WORK}
-DEMOS=${DEMOS:-100}
+DEMOS=${DEMOS:-200}
 WORKERS=${WORKERS:-2}
 REFINER_STEPS=${REFINER_STEPS:-5000}
 REFINER_DELAY=${REFINER_DELAY:-4}
-D=.venv/bin/dsdyn
-PY=.venv/bin/python
 mkdir -p "$WORK"
 TIMES=$WORK/timing.jsonl
-done_() { [ -f "$1/manifest.json" ]; }
-timed() {  # timed NAME command...: run it, append its wall time to WORK/timing.jsonl
-  local name=$1 start
-  shift
-  start=$(date +%s)
-  "$@" > "$WORK/$name.log" 2>&1 || { echo "$name failed; see $WORK/$name.log" >&2; tail -5 "$WORK/$name.log" >&2; return 1; }
-  echo "{\"stage\": \"$name\", \"seconds\": $(($(date +%s) - start))}" >> "$TIMES"
-}
+source benchmarks/lib.sh
+export STUDY_START=${STUDY_START:-$(date +%s)}  # the report gives this invocation's wall time
 export OMP_NUM_THREADS=1  # two single-threaded jobs at a time use the two cores best
 
 done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "$DEMOS" --cameras none \
@@ -56,5 +47,5 @@ refiner rl_base rl base dsdyn-no-future &
 refiner sft sft full dsdyn-no-refiner &
 wait
 
-$PY benchmarks/latency_study.py "$WORK" --trials "${TRIALS:-8}" --extra-trials "${EXTRA_TRIALS:-4}" \
+$PY benchmarks/latency_study.py "$WORK" --trials "${TRIALS:-12}" --extra-trials "${EXTRA_TRIALS:-12}" \
   --workers "$WORKERS"
