@@ -47,6 +47,7 @@ ROWS = {  # row of the paper's table: (eval method, planner, refiner)
 }
 KXD_ROWS = ("DSDyn", "DSDyn w/o Future", "DSDyn w/o Refiner")
 KXD_HORIZONS = (8,)
+"""Fixed execution horizons of the K x d table beside K = max(d, 1) (--horizons: the paper's 2..8)."""
 SPEED_ROWS = ("Naive async", "VLASH", "DSDyn")
 SPEEDS = (0.5, 1.0, 2.0)
 PAPER = {  # the paper's Kinetix figures quoted in the issue (success at d = 0 and d = 4, points)
@@ -128,10 +129,10 @@ def learning_curve(folder: Path) -> dict:
     }
 
 
-def extras(work: Path, m: int, w: int) -> None:
+def extras(work: Path, m: int, w: int, horizons: tuple[int, ...] = KXD_HORIZONS) -> None:
     """The K x d and speed cells (what `main` runs after the sweep), without the report."""
     for row in KXD_ROWS:
-        for k in KXD_HORIZONS:
+        for k in horizons:
             cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, m, w)
     for row in SPEED_ROWS:
         for s in SPEEDS:
@@ -149,20 +150,28 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--rows", default=None, help="Only these rows' d-sweep (comma-separated), no report.")
     parser.add_argument("--extras", action="store_true", help="Only the K x d and speed cells, no report.")
+    parser.add_argument(
+        "--horizons",
+        default=",".join(map(str, KXD_HORIZONS)),
+        help="Fixed K of the K x d table (2,4,6,8).",
+    )
+    parser.add_argument("--results", type=Path, default=RESULTS, help="Where the report goes.")
     args = parser.parse_args()
     work, n, m, w = args.work, args.trials, args.extra_trials, args.workers
+    horizons = tuple(int(k) for k in args.horizons.split(","))
+    res = args.results
     start = time.perf_counter()
     if args.rows:
         for row in args.rows.split(","):
             cell(work, row, DELAYS, 0, 1.0, n, w)
         return
     if args.extras:
-        extras(work, m, w)
+        extras(work, m, w, horizons)
         return
 
     sweep = {row: cell(work, row, DELAYS, 0, 1.0, n, w) for row in ROWS}
     kxd = {
-        row: {k: cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, m, w) for k in KXD_HORIZONS}
+        row: {k: cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, m, w) for k in horizons}
         for row in KXD_ROWS
     }
     speed = {
@@ -221,13 +230,13 @@ def main() -> None:
         if (work / "timing.jsonl").exists()
         else []
     )
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    res.mkdir(parents=True, exist_ok=True)
+    (res / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     cells = [rows for rows in sweep.values()]
     cells += [rows for by_k in kxd.values() for rows in by_k.values()]
     cells += [rows for row, by_s in speed.items() for s, rows in by_s.items() if s != 1.0]
     episode_seconds = sum(r["seconds"] for rows in cells for r in rows)
-    (RESULTS / "timing.json").write_text(
+    (res / "timing.json").write_text(
         json.dumps(
             {
                 "stages": timing,
@@ -251,11 +260,11 @@ def main() -> None:
     ):
         for f in ("metrics.jsonl", "curves.png", "curve.png", "manifest.json"):  # what made the numbers
             if (work / run / f).exists():
-                (RESULTS / "runs" / run).mkdir(parents=True, exist_ok=True)
-                shutil.copy(work / run / f, RESULTS / "runs" / run / f)
-    (RESULTS / "report.md").write_text(report(results))
-    plots(results)
-    print((RESULTS / "report.md").read_text())
+                (res / "runs" / run).mkdir(parents=True, exist_ok=True)
+                shutil.copy(work / run / f, res / "runs" / run / f)
+    (res / "report.md").write_text(report(results))
+    plots(results, res)
+    print((res / "report.md").read_text())
 
 
 def _head(first: str, columns: list[str]) -> list[str]:
@@ -359,7 +368,7 @@ def report(r: dict) -> str:
     return "\n".join(lines)
 
 
-def plots(r: dict) -> None:
+def plots(r: dict, res: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -376,7 +385,7 @@ def plots(r: dict) -> None:
     ax.set(xlabel="inference delay d (control steps), K = max(d, 1)", ylabel="success", ylim=(-0.02, 1.02))
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(RESULTS / "success_vs_delay.png", dpi=100)
+    fig.savefig(res / "success_vs_delay.png", dpi=100)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
@@ -391,7 +400,7 @@ def plots(r: dict) -> None:
     ax.set(xlabel="environment steps", ylabel="success (refiner's eval seeds)", ylim=(-0.02, 1.02))
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(RESULTS / "refiner_vs_scratch.png", dpi=100)
+    fig.savefig(res / "refiner_vs_scratch.png", dpi=100)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
@@ -401,7 +410,7 @@ def plots(r: dict) -> None:
     ax.set(xlabel="object speed (x the benchmark's)", ylabel="success at d = 4", ylim=(-0.02, 1.02))
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(RESULTS / "success_vs_speed.png", dpi=100)
+    fig.savefig(res / "success_vs_speed.png", dpi=100)
     plt.close(fig)
 
 
