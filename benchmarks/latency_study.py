@@ -4,7 +4,7 @@ Every cell is a `dsdyn eval` run (resumable) under WORK/eval/, on the same evalu
 method (paired), TRIALS per task over the nine tasks:
 
 - the d-sweep: success against delay d = 0..4 at K = max(d, 1) for every method of the study;
-- the K x d table: DSDyn and its two ablations at K = 8 (the whole chunk) next to K = max(d, 1);
+- the K x d table: DSDyn and its two ablations at K = 2, 4, 6, 8 (8: the whole chunk) next to K = max(d, 1);
 - the difficulty axis: naive, VLASH and DSDyn at d = 4 with every object speed x 0.5, 1 and 2;
 - the refiners' learning curves (residual RL against RL from scratch) from their metrics.jsonl.
 
@@ -13,7 +13,7 @@ success_vs_delay.png, refiner_vs_scratch.png, success_vs_speed.png, timing.json.
 
     python benchmarks/latency_study.py WORK [--trials 8] [--extra-trials 4] [--workers 2] [--rows R,...]
 
-The K x d and speed cells run `--extra-trials` per task (fewer: 2 cores, a 60-minute budget);
+The K x d and speed cells run `--extra-trials` per task (the same 12 by default);
 `--rows` evaluates only those rows' sweep (to start them while refiners still train) and writes nothing.
 """
 
@@ -46,8 +46,8 @@ ROWS = {  # row of the paper's table: (eval method, planner, refiner)
     "DSDyn": ("dsdyn", "full", "rl"),
 }
 KXD_ROWS = ("DSDyn", "DSDyn w/o Future", "DSDyn w/o Refiner")
-KXD_HORIZONS = (8,)
-"""Fixed execution horizons of the K x d table beside K = max(d, 1) (--horizons: the paper's 2..8)."""
+KXD_HORIZONS = (2, 4, 6, 8)
+"""Fixed execution horizons of the K x d table beside K = max(d, 1) (the paper: every K up to 8)."""
 SPEED_ROWS = ("Naive async", "VLASH", "DSDyn")
 SPEEDS = (0.5, 1.0, 2.0)
 PAPER = {  # the paper's Kinetix figures quoted in the issue (success at d = 0 and d = 4, points)
@@ -283,7 +283,7 @@ def report(r: dict) -> str:
         "# Latency study on state (the paper's Kinetix protocol, on DynBench)",
         "",
         f"Planners and refiners on object state; {n} trials per task x 9 tasks per cell of the d-sweep "
-        f"({r['protocol']['trials_per_task_kxd_and_speed']} per task for K = 8 and speeds other than x1), "
+        f"({r['protocol']['trials_per_task_kxd_and_speed']} per task for fixed K and other speeds), "
         "the same seeds for every method; success in % with 95% Wilson intervals. Chunks of H = 8; "
         "K = max(d, 1) unless stated. Refiners trained at d = 4, K = 4. On state VLASH and DSDyn w/o "
         "Refiner are one policy (the time-shift planner given the rolled-forward state; no flow stream to "

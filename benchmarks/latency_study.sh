@@ -7,7 +7,7 @@
 # benchmarks/results/latency_study/ (results.json, report.md, PNG plots, timing.json).
 # A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/latency_study.sh WORK
-#   (DEMOS=200 TRIALS=12 EXTRA_TRIALS=12 HORIZONS=8 WORKERS=2 REFINER_STEPS=5000 REFINER_DELAY=4
+#   (DEMOS=200 TRIALS=12 EXTRA_TRIALS=12 HORIZONS=2,4,6,8 WORKERS=2 REFINER_STEPS=5000 REFINER_DELAY=4
 #    PLANNER_STEPS=<preset> RESULTS=benchmarks/results/latency_study from the environment; TRIALS per
 #    task for the d-sweep, EXTRA_TRIALS for the K x d and speed cells, HORIZONS the fixed K beside max(d, 1))
 set -euo pipefail
@@ -49,4 +49,4 @@ refiner sft sft full dsdyn-no-refiner &
 wait
 
 $PY benchmarks/latency_study.py "$WORK" --trials "${TRIALS:-12}" --extra-trials "${EXTRA_TRIALS:-12}" \
-  --horizons "${HORIZONS:-8}" --results "${RESULTS:-benchmarks/results/latency_study}" --workers "$WORKERS"
+  --horizons "${HORIZONS:-2,4,6,8}" --results "${RESULTS:-benchmarks/results/latency_study}" --workers "$WORKERS"
