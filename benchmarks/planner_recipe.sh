@@ -7,8 +7,8 @@
 # benchmarks/results/planner_recipe/VARIANT/ (HEAD_VARIANT/ for another head; results.json, report.md, metrics.jsonl, curves.png,
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
-#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 from the environment; EVAL=0 stops
-#   after training)
+#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=<preset, 0.3> RESULTS=<above>
+#   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, $D, $PY
@@ -21,6 +21,9 @@ EVAL=${EVAL:-1}
 HEAD=${HEAD:-estimate}
 RES=benchmarks/results/planner_recipe/$VARIANT
 [ "$HEAD" = estimate ] || RES=benchmarks/results/planner_recipe/${HEAD}_$VARIANT
+RES=${RESULTS:-$RES}
+noise=()
+[ -n "${NOISE:-}" ] && noise=(--action-noise "$NOISE")
 declare -A seconds
 clock() {  # clock NAME command...: run it, keep its wall time (printed to the terminal, unlike lib.sh's timed)
   local name=$1 start
@@ -31,7 +34,7 @@ clock() {  # clock NAME command...: run it, keep its wall time (printed to the t
 }
 
 done_ "$WORK/demos" || clock demos $D generate-demos --task all --episodes "$DEMOS" --out "$WORK/demos" \
-  --workers "$WORKERS" --resume
+  "${noise[@]}" --workers "$WORKERS" --resume
 done_ "$WORK/flow" || clock flow $D extract-flow --in "$WORK/demos" --out "$WORK/flow" --workers "$WORKERS" --resume
 steps=()
 [ -n "${STEPS:-}" ] && steps=(--steps "$STEPS")
