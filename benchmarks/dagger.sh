@@ -113,6 +113,7 @@ fi
 $PY - "$RES" "$TIMES" "$TRACK" "$BETA" <<'PY'
 import json, sys
 from pathlib import Path
+from dsdyn.io.reports import paired_difference
 res, times, track, beta = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], float(sys.argv[4])
 rounds = []
 folders = sorted(res.glob("round_[0-9]*"), key=lambda p: int(p.name.split("_")[1]))
@@ -127,17 +128,11 @@ for folder in folders + sorted(res.glob("round_control")) + sorted(res.glob("rou
         "first_stage_rate": sum(c["milestone_rate"] * c["trials"] for c in cells.values()) / trials,
         "per_task": {task: c["success_rate"] for task, c in cells.items()},
     })
-def outcomes(folder):
-    rows = json.loads((folder / "results.json").read_text())["episodes"]
-    return {(r["task"], r["seed"]): float(r["success"]) for r in rows}
-
 def paired(new, old):
     """Mean paired difference in success (points) over shared (task, seed), with a 95% interval."""
-    a, b = outcomes(res / f"round_{new}"), outcomes(res / f"round_{old}")
-    d = [a[k] - b[k] for k in sorted(set(a) & set(b))]
-    mean = sum(d) / len(d)
-    half = 1.96 * (sum((x - mean) ** 2 for x in d) / (len(d) - 1) / len(d)) ** 0.5
-    return {"minus": f"round_{old}", "points": 100 * mean, "ci95": [100 * (mean - half), 100 * (mean + half)]}
+    new_rows, old_rows = (json.loads((res / f"round_{n}" / "results.json").read_text())["episodes"] for n in (new, old))
+    diff = paired_difference(new_rows, old_rows)
+    return {"minus": f"round_{old}", "points": 100 * diff["mean"], "ci95": [100 * x for x in diff["ci95"]]}
 
 for r in rounds[1:]:
     r["paired_vs_round_0"] = paired(r["round"], "0")

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from dsdyn.configs.evaluate import EVAL_SEED_BASE, EvalConfig
 from dsdyn.dynbench.tasks import TASKS
-from dsdyn.io.reports import wilson
+from dsdyn.io.reports import paired_difference, wilson
 from dsdyn.stages import evaluate
 
 RESULTS = Path(__file__).parent / "results" / "latency_study"
@@ -101,16 +101,6 @@ def rate(rows: list[dict], **where) -> dict:
         "wilson_95": [low, high],
         "first_stage": sum(r["milestone"] for r in sel) / max(1, len(sel)),
     }
-
-
-def paired_difference(a: list[dict], b: list[dict], delay: int) -> dict:
-    """Mean of success(a) - success(b) over the same (task, seed) at `delay`, with a normal 95% interval."""
-    key = {(r["task"], r["seed"]): r["success"] for r in b if r["delay"] == delay}
-    diffs = [float(r["success"]) - float(key[(r["task"], r["seed"])]) for r in a if r["delay"] == delay]
-    n = len(diffs)
-    mean = sum(diffs) / n
-    sd = (sum((d - mean) ** 2 for d in diffs) / max(1, n - 1)) ** 0.5
-    return {"mean": mean, "ci95": [mean - 1.96 * sd / n**0.5, mean + 1.96 * sd / n**0.5], "pairs": n}
 
 
 def learning_curve(folder: Path) -> dict:

@@ -11,7 +11,7 @@ from dsdyn.cli import app
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
 from dsdyn.io.plots import method_style, pyplot, save_figure
-from dsdyn.io.reports import wilson, write_report
+from dsdyn.io.reports import paired_difference, wilson, write_report
 from dsdyn.runtime.methods import METHODS
 from dsdyn.stages import evaluate
 
@@ -22,6 +22,24 @@ def test_wilson_interval_known_values():
     low, high = wilson(5, 10)
     assert low == pytest.approx(0.2366, abs=1e-3) and high == pytest.approx(0.7634, abs=1e-3)
     assert wilson(0, 20)[0] == 0 and wilson(20, 20)[1] == 1
+
+
+def test_paired_difference_compares_only_the_episodes_both_evaluations_ran():
+    """Same (task, seed, delay) only: an extra episode on one side is left out, a delay filter
+    applies, and two evaluations with nothing in common are refused rather than compared."""
+
+    def row(seed, success, delay=0, task="rolling_ball"):
+        return {"task": task, "seed": seed, "delay": delay, "success": success}
+
+    new = [row(0, True), row(1, True), row(2, False), row(3, True), row(9, True), row(0, False, delay=2)]
+    old = [row(0, False), row(1, True), row(2, False), row(3, False), row(0, True, delay=2)]
+    at0 = paired_difference(new, old, delay=0)
+    assert at0["pairs"] == 4 and at0["mean"] == pytest.approx(0.5)
+    assert at0["ci95"][0] < 0.5 < at0["ci95"][1]
+    both = paired_difference(new, old)
+    assert both["pairs"] == 5 and both["mean"] == pytest.approx((2 - 1) / 5)
+    with pytest.raises(ValueError, match="not paired"):
+        paired_difference(new, [row(0, True, task="green_ball")])
 
 
 def test_every_method_has_its_own_look_and_the_papers_name(tmp_path):

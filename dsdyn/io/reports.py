@@ -19,6 +19,24 @@ def wilson(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def paired_difference(a: list[dict[str, Any]], b: list[dict[str, Any]], delay: int | None = None) -> dict:
+    """Mean of success(a) - success(b) over the (task, seed) both ran, at `delay` if given, with a
+    normal 95% interval: the comparison of two methods or planners evaluated on the same seeds."""
+    outcome = {(r["task"], r["seed"], r["delay"]): float(r["success"]) for r in b}
+    diffs = [
+        float(r["success"]) - outcome[key]
+        for r in a
+        if (delay is None or r["delay"] == delay) and (key := (r["task"], r["seed"], r["delay"])) in outcome
+    ]
+    if not diffs:
+        raise ValueError("the two evaluations share no (task, seed, delay): they are not paired")
+    n = len(diffs)
+    mean = sum(diffs) / n
+    sd = math.sqrt(sum((d - mean) ** 2 for d in diffs) / max(1, n - 1))
+    half = 1.96 * sd / math.sqrt(n)
+    return {"mean": mean, "ci95": [mean - half, mean + half], "pairs": n}
+
+
 def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
     """Per task and delay: successes, trials, rate, Wilson interval, mean time to success, seeds."""
     out: dict[str, dict[str, dict[str, Any]]] = {}

@@ -1,0 +1,90 @@
+"""Two evaluations of the same seeds, side by side: success and first stage per task, and their paired
+difference (overall and per task) with a 95% interval.
+
+    python benchmarks/compare_evals.py NEW OLD [--out JSON]
+
+NEW and OLD are `dsdyn eval` output folders (or their results.json). Prints a Markdown table; with
+--out, writes the numbers as JSON (for benchmarks/results/).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from dsdyn.io.reports import paired_difference, wilson
+
+
+def episodes(path: Path) -> list[dict]:
+    """The episode rows of an eval folder or of its results.json."""
+    path = path / "results.json" if path.is_dir() else path
+    return json.loads(path.read_text())["episodes"]
+
+
+def rates(rows: list[dict]) -> dict:
+    wins = sum(r["success"] for r in rows)
+    return {
+        "successes": wins,
+        "trials": len(rows),
+        "success": wins / len(rows),
+        "wilson_95": list(wilson(wins, len(rows))),
+        "first_stage": sum(r["milestone"] for r in rows) / len(rows),
+    }
+
+
+def compare(new: list[dict], old: list[dict]) -> dict:
+    tasks = list(dict.fromkeys(r["task"] for r in new))
+    per_task = {}
+    for task in tasks:
+        a, b = [r for r in new if r["task"] == task], [r for r in old if r["task"] == task]
+        per_task[task] = {"new": rates(a), "old": rates(b), "paired": paired_difference(a, b)}
+    return {
+        "new": rates(new),
+        "old": rates(old),
+        "paired": paired_difference(new, old),
+        "per_task": per_task,
+    }
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.0f}"
+
+
+def table(result: dict, names: tuple[str, str]) -> str:
+    lines = [
+        f"| task | {names[0]} success (first stage) | {names[1]} success (first stage) | paired, points |",
+        "|---|---|---|---|",
+    ]
+    rows = list(result["per_task"].items()) + [("all", result)]
+    for task, r in rows:
+        d = r["paired"]
+        lines.append(
+            f"| {task} | {pct(r['new']['success'])} ({pct(r['new']['first_stage'])}) "
+            f"| {pct(r['old']['success'])} ({pct(r['old']['first_stage'])}) "
+            f"| {100 * d['mean']:+.1f} [{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}] |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("new", type=Path)
+    parser.add_argument("old", type=Path)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    result = compare(episodes(args.new), episodes(args.old))
+    result["inputs"] = {"new": str(args.new), "old": str(args.old)}
+    print(table(result, (args.new.name, args.old.name)))
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(result, indent=1) + "\n")
+        tmp.replace(args.out)
+        print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
