@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from dsdyn.io.reports import paired_difference, wilson
+from dsdyn.io.reports import paired_difference, rate
 
 
 def episodes(path: Path) -> list[dict]:
@@ -22,26 +22,15 @@ def episodes(path: Path) -> list[dict]:
     return json.loads(path.read_text())["episodes"]
 
 
-def rates(rows: list[dict]) -> dict:
-    wins = sum(r["success"] for r in rows)
-    return {
-        "successes": wins,
-        "trials": len(rows),
-        "success": wins / len(rows),
-        "wilson_95": list(wilson(wins, len(rows))),
-        "first_stage": sum(r["milestone"] for r in rows) / len(rows),
-    }
-
-
 def compare(new: list[dict], old: list[dict]) -> dict:
     tasks = list(dict.fromkeys(r["task"] for r in new))
     per_task = {}
     for task in tasks:
         a, b = [r for r in new if r["task"] == task], [r for r in old if r["task"] == task]
-        per_task[task] = {"new": rates(a), "old": rates(b), "paired": paired_difference(a, b)}
+        per_task[task] = {"new": rate(a), "old": rate(b), "paired": paired_difference(a, b)}
     return {
-        "new": rates(new),
-        "old": rates(old),
+        "new": rate(new),
+        "old": rate(old),
         "paired": paired_difference(new, old),
         "per_task": per_task,
     }
@@ -75,6 +64,9 @@ def main() -> None:
     parser.add_argument("old", type=Path)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
+    for path in (args.new, args.old):
+        if not (path / "results.json" if path.is_dir() else path).is_file():
+            parser.error(f"{path} holds no results.json: pass a `dsdyn eval` output folder")
     result = compare(episodes(args.new), episodes(args.old))
     result["inputs"] = {"new": str(args.new), "old": str(args.old)}
     print(table(result, (args.new.name, args.old.name)))

@@ -33,12 +33,11 @@ for n in "${noises[@]}"; do
       ;;
     image)
       NOISE=$n RESULTS=benchmarks/results/planner_recipe/base_noise$n benchmarks/planner_recipe.sh "$WORK/image_$n" base
-      mkdir -p "$WORK/eval_$n"
-      cp "$WORK/image_$n/eval_base/results.json" "$WORK/eval_$n/"
       ;;
     *) echo "TRACK is state or image, not $TRACK" >&2; exit 1 ;;
   esac
 done
+evals() { [ "$TRACK" = state ] && echo "$WORK/eval_$1" || echo "$WORK/image_$1/eval_base"; }
 for n in "${noises[@]:1}"; do
-  $PY benchmarks/compare_evals.py "$WORK/eval_$n" "$WORK/eval_${noises[0]}" --out "$RES/compare_$n.json"
+  $PY benchmarks/compare_evals.py "$(evals "$n")" "$(evals "${noises[0]}")" --out "$RES/compare_$n.json"
 done

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from dsdyn.configs.evaluate import EVAL_SEED_BASE, EvalConfig
 from dsdyn.dynbench.tasks import TASKS
-from dsdyn.io.reports import paired_difference, wilson
+from dsdyn.io.reports import paired_difference, rate
 from dsdyn.stages import evaluate
 
 RESULTS = Path(__file__).parent / "results" / "latency_study"
@@ -90,19 +90,6 @@ def cell(
     return [r for r in rows if r["seed"] - EVAL_SEED_BASE < trials]  # the first `trials` seeds of each task
 
 
-def rate(rows: list[dict], **where) -> dict:
-    """Success over the rows matching `where`, with its Wilson interval and first-stage rate."""
-    sel = [r for r in rows if all(r[k] == v for k, v in where.items())]
-    wins = sum(r["success"] for r in sel)
-    low, high = wilson(wins, len(sel))
-    return {
-        "success": wins / max(1, len(sel)),
-        "trials": len(sel),
-        "wilson_95": [low, high],
-        "first_stage": sum(r["milestone"] for r in sel) / max(1, len(sel)),
-    }
-
-
 def learning_curve(folder: Path) -> dict:
     """A refiner run's success against environment steps, its peak and the steps to 90% of it."""
     rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines() if line]
@@ -148,7 +135,10 @@ def main() -> None:
     parser.add_argument("--results", type=Path, default=RESULTS, help="Where the report goes.")
     args = parser.parse_args()
     work, n, m, w = args.work, args.trials, args.extra_trials, args.workers
-    horizons = tuple(int(k) for k in args.horizons.split(","))
+    given = args.horizons.split(",")
+    horizons = tuple(int(k) for k in given if k.isdigit() and 1 <= int(k) <= 8)
+    if len(horizons) != len(given):
+        parser.error(f"--horizons takes execution horizons 1..8 (H), comma-separated, not {args.horizons!r}")
     res = args.results
     start = time.perf_counter()
     if args.rows:

@@ -19,6 +19,19 @@ def wilson(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def rate(rows: list[dict[str, Any]], **where: Any) -> dict:
+    """Success over the rows matching `where`, with its Wilson interval and first-stage rate."""
+    sel = [r for r in rows if all(r[k] == v for k, v in where.items())]
+    wins = sum(r["success"] for r in sel)
+    low, high = wilson(wins, len(sel))
+    return {
+        "success": wins / max(1, len(sel)),
+        "trials": len(sel),
+        "wilson_95": [low, high],
+        "first_stage": sum(r["milestone"] for r in sel) / max(1, len(sel)),
+    }
+
+
 def paired_difference(a: list[dict[str, Any]], b: list[dict[str, Any]], delay: int | None = None) -> dict:
     """Mean of success(a) - success(b) over the (task, seed) both ran, at `delay` if given, with a
     normal 95% interval: the comparison of two methods or planners evaluated on the same seeds."""
