@@ -7,8 +7,9 @@
 # benchmarks/results/planner_recipe/VARIANT/ (HEAD_VARIANT/ for another head; results.json, report.md, metrics.jsonl, curves.png,
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
-#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=<preset, 0.3> RESULTS=<above>
-#   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise)
+#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=<preset, 0.3> KEYPOINTS=<preset> RESULTS=<above>
+#   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
+#   KEYPOINTS the weight of the front keypoints' pixel supervision: train-planner's --keypoint-weight)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, $D, $PY
@@ -36,10 +37,11 @@ clock() {  # clock NAME command...: run it, keep its wall time (printed to the t
 done_ "$WORK/demos" || clock demos $D generate-demos --task all --episodes "$DEMOS" --out "$WORK/demos" \
   "${noise[@]}" --workers "$WORKERS" --resume
 done_ "$WORK/flow" || clock flow $D extract-flow --in "$WORK/demos" --out "$WORK/flow" --workers "$WORKERS" --resume
-steps=()
-[ -n "${STEPS:-}" ] && steps=(--steps "$STEPS")
+train=()  # train-planner's options from the environment
+[ -n "${STEPS:-}" ] && train+=(--steps "$STEPS")
+[ -n "${KEYPOINTS:-}" ] && train+=(--keypoint-weight "$KEYPOINTS")
 done_ "$WORK/planner_$VARIANT" || clock planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
-  --preset cpu --variant "$VARIANT" --head "$HEAD" "${steps[@]}" --cache-dir "$WORK/cache" --resume
+  --preset cpu --variant "$VARIANT" --head "$HEAD" "${train[@]}" --cache-dir "$WORK/cache" --resume
 record_times() {  # timing.json under RES: the stage times of this run (a resumed run keeps the others)
   mkdir -p "$RES"
   local times

@@ -37,6 +37,11 @@ def train_planner(
     position_weight: float | None = typer.Option(
         None, help="Estimate head: weight of the bodies' positions in the perception loss (default: 4)."
     ),
+    keypoint_weight: float | None = typer.Option(
+        None,
+        help="Estimate head: weight of the front keypoints' pixel supervision in the perception loss "
+        "(0: none; default: the preset's).",
+    ),
     batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
     rollout_every: int | None = typer.Option(
@@ -72,6 +77,7 @@ def train_planner(
         steps=steps,
         perception_steps=perception_steps,
         position_weight=position_weight,
+        keypoint_weight=keypoint_weight,
         batch_size=batch_size,
         device=device,
         rollout_every=rollout_every,

@@ -44,6 +44,11 @@ class TrainPlannerConfig:
     equal weights the orientation jitter and velocities, which one frame barely shows, took most of
     the loss and the target's position stayed at 6.4 cm after 2000 steps
     (benchmarks/results/planner_recipe/estimate/)."""
+    keypoint_weight: float = 0.0
+    """Estimate head: weight of the front camera's keypoint supervision in the perception loss (0:
+    none): keypoint `dsdyn.models.locate.SLOTS[task][j]` of the front encoder is pulled onto the pixel
+    where body j of the task is (its privileged position through the fixed camera), smooth L1 in
+    pixels, so the encoder learns where the 2-5 px objects are directly."""
     lr: float = 3e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 100
@@ -86,6 +91,7 @@ LEGACY = {
     "perception_steps": 0,
     "perception_batch": 64,
     "position_weight": 1.0,
+    "keypoint_weight": 0.0,
 }
 """What settings were before they existed (runs made then lack them): no shift, no auxiliary loss."""
 
@@ -269,6 +275,12 @@ def planner_config(
         raise DsdynError("--head estimate needs --perception-steps and its batch of 1 or more")
     if not cfg.position_weight > 0:
         raise DsdynError(f"--position-weight must be positive, not {cfg.position_weight}")
+    if not cfg.keypoint_weight >= 0:
+        raise DsdynError(f"--keypoint-weight must be 0 or more, not {cfg.keypoint_weight}")
+    if cfg.keypoint_weight and head != "estimate":
+        raise DsdynError(
+            "--keypoint-weight trains the estimate head's front keypoints: use it with --head estimate"
+        )
     if cfg.rollout_every < 0 or cfg.rollout_episodes < 1 or cfg.image_shift < 0:
         raise DsdynError("--rollout-every and --image-shift must be 0 or more, --rollout-episodes 1 or more")
     return cfg

@@ -630,17 +630,42 @@ class EstimatingPlanner(FlowMatching):
         object features (B, object_dim), normalised: the robot part as given, the rest estimated."""
         return torch.cat([proprio, self.estimator(torch.cat([features, proprio], dim=1))], dim=1)
 
-    def perception_loss(self, b, position_weight: float = 1.0) -> torch.Tensor:
+    def perception_loss(self, b, position_weight: float = 1.0, keypoint_weight: float = 0.0) -> torch.Tensor:
         """Weighted mean squared error of the estimate against a batch's true (normalised) object
         features, clipped to +-OUTLIER_STD: the tracked bodies' positions weigh `position_weight`,
-        everything else 1."""
-        est = self.estimate(self.encode_images(b.rgb, b.motion), b.objects[:, :PROPRIO_DIM])
+        everything else 1. With `keypoint_weight` (and the batch's `keypoints`), plus that times the
+        front keypoints' distance in pixels to where their bodies are (`keypoint_loss`)."""
+        features = self.encode_images(b.rgb, b.motion)
+        est = self.estimate(features, b.objects[:, :PROPRIO_DIM])
         truth = b.objects[:, PROPRIO_DIM:].clamp(-OUTLIER_STD, OUTLIER_STD)
         err = (est[:, PROPRIO_DIM:] - truth) ** 2  # (B, object_dim - PROPRIO_DIM)
         weight = torch.ones(err.shape[1], device=err.device, dtype=err.dtype)
         bodies = (self.cfg.object_dim - PROPRIO_DIM) // 10  # the context's few values sit after them
         weight[: 10 * bodies].view(bodies, 10)[:, :3] = position_weight
-        return (err * weight).mean() / weight.mean()
+        loss = (err * weight).mean() / weight.mean()
+        if keypoint_weight > 0 and b.keypoints is not None:
+            loss = loss + keypoint_weight * self.keypoint_loss(features, b.keypoints, b.keypoint_mask)
+        return loss
+
+    def front_keypoints(self, features: torch.Tensor) -> torch.Tensor:
+        """Image features (B, F) -> the front camera's keypoints (B, K, 2), x and y in [-1, 1]."""
+        front = self.cfg.cameras.index("front")
+        k, start = self.cfg.keypoints, front * self.rgb_encoders[0].out_dim  # E_rgb's come first
+        return torch.stack([features[:, start : start + k], features[:, start + k : start + 2 * k]], -1)
+
+    def keypoint_loss(self, features: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Smooth L1 distance in pixels (1 px quadratic) of the front keypoints from their labels
+        (B, S, 2) where `mask` (B, S) holds; slots beyond the encoder's keypoints are not trained."""
+        points = self.front_keypoints(features)
+        n = min(points.shape[1], labels.shape[1])
+        mask = mask[:, :n]
+        if not mask.any():
+            return features.new_zeros(())
+        pixels = self.cfg.image_size / 2
+        diff = (points[:, :n] - labels[:, :n]) * pixels
+        return (
+            F.smooth_l1_loss(diff[mask], torch.zeros_like(diff[mask]), beta=1.0, reduction="sum") / mask.sum()
+        )
 
     # --- planning (the state track's MLP) ---------------------------------------------------
     def encode_prefix(

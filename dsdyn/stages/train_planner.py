@@ -48,6 +48,7 @@ from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, ensure_o
 from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.inputs import motion_input, rgb_input
+from dsdyn.models.locate import keypoint_labels
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.policy import PlannerPolicy
@@ -72,6 +73,8 @@ class Batch:
     tasks: list[str]
     aux: torch.Tensor | None = None  # (B, aux_dim) normalised auxiliary targets at the image's step
     objects: torch.Tensor | None = None  # (B, OBJECT_DIM) normalised object features (state track)
+    keypoints: torch.Tensor | None = None  # (B, N_SLOTS, 2) where the bodies are in the front image
+    keypoint_mask: torch.Tensor | None = None  # (B, N_SLOTS) which of them to train
 
 
 def motion_rows(data: PlannerData, m: PlannerConfig, rows: np.ndarray, device) -> torch.Tensor | None:
@@ -130,7 +133,9 @@ class Trainer:
     def wrap_loss(self) -> torch.nn.Module:
         """The loss module; under torchrun one DistributedDataParallel forward, so gradients sync
         (over the parameters that train: the frozen encoders drop out after perception)."""
-        loss = PlannerLoss(self.model, self.cfg.aux_weight, self.cfg.position_weight)
+        loss = PlannerLoss(
+            self.model, self.cfg.aux_weight, self.cfg.position_weight, self.cfg.keypoint_weight
+        )
         if self.world == 1:
             return loss
         return torch.nn.parallel.DistributedDataParallel(
@@ -176,10 +181,19 @@ class Trainer:
                 scale = torch.from_numpy(self.estimate_noise).to(dev)
                 est = est + scale * torch.randn(est.shape, generator=augment, device=dev)
             objects = torch.cat([objects[:, :PROPRIO_DIM], est], dim=1)
+        offsets = None
         if augment is not None and self.cfg.image_shift > 0 and rgb is not None:
             offsets = draw_shifts(rgb.shape[0] * rgb.shape[1], self.cfg.image_shift, augment, dev)
             rgb = shift_images(rgb, offsets, channels_last=False)
             motion = None if motion is None else shift_images(motion, offsets, channels_last=False)
+        keypoints = mask = None
+        if self.cfg.keypoint_weight > 0 and rgb is not None and d.objects is not None:
+            front = None
+            if offsets is not None:
+                front = offsets.view(rgb.shape[0], rgb.shape[1], 2)[:, m.cameras.index("front")].cpu().numpy()
+            tasks = [d.episodes[e]["task"] for e in ep]
+            labels, valid_kp = keypoint_labels(np.asarray(d.objects[rows]), tasks, rgb.shape[-1], front)
+            keypoints, mask = torch.from_numpy(labels).to(dev), torch.from_numpy(valid_kp).to(dev)
         return Batch(
             rgb=rgb,
             motion=motion,
@@ -196,6 +210,8 @@ class Trainer:
                 else None
             ),
             objects=objects,
+            keypoints=keypoints,
+            keypoint_mask=mask,
         )
 
     def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
@@ -387,13 +403,20 @@ class Trainer:
 class PlannerLoss(torch.nn.Module):
     """The flow-matching loss of a batch as one module (what DistributedDataParallel wraps)."""
 
-    def __init__(self, model: FlowMatching, aux_weight: float = 0.0, position_weight: float = 1.0):
+    def __init__(
+        self,
+        model: FlowMatching,
+        aux_weight: float = 0.0,
+        position_weight: float = 1.0,
+        keypoint_weight: float = 0.0,
+    ):
         super().__init__()
         self.model, self.aux_weight, self.position_weight = model, aux_weight, position_weight
+        self.keypoint_weight = keypoint_weight
 
     def forward(self, b: Batch, generator: torch.Generator, perceiving: bool = False) -> torch.Tensor:
         if perceiving:  # the estimate head's first phase: learn to see the objects
-            return self.model.perception_loss(b, self.position_weight)
+            return self.model.perception_loss(b, self.position_weight, self.keypoint_weight)
         prefix, pad = self.model.condition(b)
         loss = self.model.loss(prefix, pad, b.actions, generator)
         if b.aux is not None and self.aux_weight > 0:

@@ -1,0 +1,109 @@
+"""Front-camera keypoint labels: where the tracked bodies are in the image, and the estimate head
+trained to put its keypoints there."""
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from dsdyn.configs.train_planner import planner_config
+from dsdyn.dynbench.env import DynBenchEnv
+from dsdyn.dynbench.render import make_renderer
+from dsdyn.errors import DsdynError
+from dsdyn.io.checkpoints import load_planner
+from dsdyn.models.augment import shift_images
+from dsdyn.models.inputs import observed_objects
+from dsdyn.models.locate import N_SLOTS, SLOTS, keypoint_labels
+from dsdyn.stages import train_planner
+from dsdyn.stages.train_planner import Trainer
+
+
+def _seen(task: str, seed: int, size: int = 64):
+    """A reset scene's object features, and per tracked body its mask in the front camera's image."""
+    env = DynBenchEnv(task, image_size=size)
+    obs, _ = env.reset(seed=seed)
+    renderer = make_renderer(env.model, size, size)
+    renderer.enable_segmentation_rendering()
+    renderer.update_scene(env.sim.data, camera="front", scene_option=env._scene_option)
+    seg = renderer.render()
+    renderer.close()
+    masks = []
+    for name in env.task.tracked:
+        body = env.model.body(name).id
+        geoms = np.flatnonzero(env.model.geom_bodyid == body)
+        masks.append(np.isin(seg[..., 0], geoms) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)))
+    env.close()
+    return observed_objects(obs)[None], masks
+
+
+def _centroid(mask: np.ndarray) -> np.ndarray:
+    ys, xs = np.nonzero(mask)
+    return np.array([xs.mean() + 0.5, ys.mean() + 0.5])
+
+
+@pytest.mark.parametrize("task", ["green_ball", "rolling_ball"])
+def test_a_ball_is_labelled_where_the_front_camera_draws_it(task):
+    objects, masks = _seen(task, seed=3)
+    labels, mask = keypoint_labels(objects, [task], 64)
+    for j, slot in enumerate(SLOTS[task]):
+        assert masks[j].sum() >= 8  # in view
+        pixel = (labels[0, slot] + 1) * 32
+        assert np.linalg.norm(pixel - _centroid(masks[j])) < 1.0  # a sphere's centre is its centroid
+        assert mask[0, slot]
+    others = np.setdiff1d(np.arange(N_SLOTS), SLOTS[task])
+    assert not mask[0, others].any() and not labels[0, others].any()  # another task's slots stay empty
+
+
+def test_a_label_moves_with_the_image_shift():
+    objects, masks = _seen("green_ball", seed=3)
+    offsets = torch.tensor([[3, -2]])  # rows, columns
+    image = torch.from_numpy(masks[0][None, None, ..., None].astype(np.float32))  # (1, 1, S, S, 1)
+    shifted = shift_images(image, offsets)[0, 0, ..., 0].numpy() > 0.5
+    labels, _ = keypoint_labels(objects, ["green_ball"], 64, offsets.numpy())
+    pixel = (labels[0, SLOTS["green_ball"][0]] + 1) * 32
+    assert np.linalg.norm(pixel - _centroid(shifted)) < 1.0
+    assert np.linalg.norm(pixel - _centroid(masks[0])) > 3.0  # it did move
+
+
+def test_a_body_out_of_view_is_not_trained():
+    objects, _ = _seen("green_ball", seed=3)
+    far = objects.copy()
+    far[0, 11:14] += np.array([0.0, 3.0, 0.0], np.float32)  # the green ball 3 m to the side
+    _, mask = keypoint_labels(far, ["green_ball"], 64)
+    green, red = SLOTS["green_ball"]
+    assert not mask[0, green] and mask[0, red]
+
+
+def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_planner_cfg, tmp_path):
+    c = debug_planner_cfg
+    cfg = planner_config(
+        "debug", head="estimate", data=c.data, cache_dir=c.cache_dir, out=tmp_path / "kp",
+        perception_steps=120, perception_batch=16, steps=1, lr=3e-3, val_fraction=0, eval_every=1000,
+        keypoint_weight=1.0,
+    )  # fmt: skip
+
+    def distance(model, trainer) -> float:  # mean pixels from the trained slots' keypoints to their labels
+        rows = np.arange(0, len(trainer.data.state), 7)
+        b = trainer.batch(rows, np.zeros(len(rows), int))
+        with torch.no_grad():
+            points = model.front_keypoints(model.encode_images(b.rgb, b.motion))
+        n = min(points.shape[1], N_SLOTS)
+        d = ((points[:, :n] - b.keypoints[:, :n]) * 32).norm(dim=-1)
+        return float(d[b.keypoint_mask[:, :n]].mean())
+
+    trainer = Trainer(cfg, train_planner._open_data(cfg, 0, 1), 0, 1)
+    before = distance(trainer.model, trainer)
+    out = train_planner.run(cfg)
+    model, _ = load_planner(out)
+    after = distance(model, trainer)
+    assert after < 0.5 * before, (before, after)
+    assert json.loads((out / "config.json").read_text())["keypoint_weight"] == 1.0
+
+
+def test_keypoint_weight_is_for_the_estimate_head():
+    with pytest.raises(DsdynError, match="--keypoint-weight must be 0 or more"):
+        planner_config("debug", head="estimate", keypoint_weight=-1.0)
+    with pytest.raises(DsdynError, match="use it with --head estimate"):
+        planner_config("debug", keypoint_weight=1.0)
