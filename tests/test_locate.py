@@ -94,11 +94,14 @@ def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_pl
         return float(d[b.keypoint_mask[:, :n]].mean())
 
     trainer = Trainer(cfg, train_planner._open_data(cfg, 0, 1), 0, 1)
-    before = distance(trainer.model, trainer)
+    rows = np.arange(len(trainer.data.state))
+    before, target_before = distance(trainer.model, trainer), trainer.keypoint_errors(rows)
     out = train_planner.run(cfg)
-    model, _ = load_planner(out)
-    after = distance(model, trainer)
+    trainer.model, _ = load_planner(out)
+    after, target_after = distance(trainer.model, trainer), trainer.keypoint_errors(rows)
     assert after < 0.5 * before, (before, after)
+    # The moving target's own keypoint, as train-planner reports it while perceiving.
+    assert target_after["target_keypoint_err_px"] < 0.5 * target_before["target_keypoint_err_px"]
     assert json.loads((out / "config.json").read_text())["keypoint_weight"] == 1.0
 
 

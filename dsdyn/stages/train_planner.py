@@ -48,7 +48,7 @@ from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, ensure_o
 from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.inputs import motion_input, rgb_input
-from dsdyn.models.locate import keypoint_labels
+from dsdyn.models.locate import SLOTS, keypoint_labels
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.policy import PlannerPolicy
@@ -290,6 +290,30 @@ class Trainer:
             "estimate_mse": float(((est - true) ** 2).mean()),
         }
 
+    @torch.no_grad()
+    def keypoint_errors(self, rows: np.ndarray) -> dict[str, float]:
+        """With keypoint supervision: how far (pixels, mean over the sorted frames `rows` where the
+        target is in view) the moving target's front keypoint is from where the camera draws it."""
+        if self.cfg.keypoint_weight <= 0 or len(rows) == 0:
+            return {}
+        self.model.eval()
+        b = self.batch(rows, np.zeros(len(rows), int))
+        points = self.model.front_keypoints(self.model.encode_images(b.rgb, b.motion)).cpu().numpy()
+        self.model.train()
+        slot = np.array([SLOTS[t][TASKS[t].tracked.index(TASKS[t].moving)] for t in b.tasks])
+        seen = np.take_along_axis(b.keypoint_mask.cpu().numpy(), slot[:, None], 1)[:, 0]
+        seen &= slot < points.shape[1]
+        if not seen.any():
+            return {}
+        i = np.flatnonzero(seen)
+        err = (points[i, slot[i]] - b.keypoints.cpu().numpy()[i, slot[i]]) * self.mcfg.image_size / 2
+        return {"target_keypoint_err_px": float(np.linalg.norm(err, axis=1).mean())}
+
+    def perception_sample(self) -> np.ndarray:
+        """The held-out frames (sorted, at most 512) that the perception checks measure."""
+        rng = np.random.default_rng([self.cfg.seed, 1_000_005])
+        return np.sort(rng.choice(self.val_rows, min(512, len(self.val_rows)), replace=False))
+
     def freeze_perception(self) -> None:
         """End the perception phase (once): freeze the encoders and the estimator, estimate the
         objects of every frame, and measure how much worse the estimates are on held-out episodes
@@ -311,6 +335,7 @@ class Trainer:
         self.perception_report = {
             **{f"perception_train_{k}": v for k, v in self.perception_errors(train, est[train]).items()},
             **{f"perception_val_{k}": v for k, v in self.perception_errors(val, est[val]).items()},
+            **{f"perception_val_{k}": v for k, v in self.keypoint_errors(self.perception_sample()).items()},
         }
         log.info("perception: %s", self.perception_report)
 
@@ -321,9 +346,9 @@ class Trainer:
         if len(self.val_rows) == 0:
             return dict(self.perception_report)
         if self.perception_steps and step <= self.perception_steps and self.estimates is None:
-            rng = np.random.default_rng([self.cfg.seed, 1_000_005])
-            rows = np.sort(rng.choice(self.val_rows, min(512, len(self.val_rows)), replace=False))
-            return {f"val_{k}": v for k, v in self.perception_errors(rows, self.estimate_rows(rows)).items()}
+            rows = self.perception_sample()
+            errors = {**self.perception_errors(rows, self.estimate_rows(rows)), **self.keypoint_errors(rows)}
+            return {f"val_{k}": v for k, v in errors.items()}
         if self.perception_steps:
             self.freeze_perception()
         self.model.eval()
