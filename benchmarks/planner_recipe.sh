@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The Flow-Planner recipe, resumable: demonstrations (DEMOS per task, DART noise on by default) ->
+# The Flow-Planner recipe, resumable: demonstrations (DEMOS per task, DART noise NOISE) ->
 # optical flow -> the cpu-preset planner of VARIANT (default full; HEAD=estimate by default: perception,
 # then the state planner on its estimates; HEAD=transformer the first design) at WORK/planner_VARIANT -> the
 # planner alone in closed loop (the method eval names for it: dsdyn-no-refiner for full, pi05 for
@@ -7,7 +7,7 @@
 # benchmarks/results/planner_recipe/VARIANT/ (HEAD_VARIANT/ for another head; results.json, report.md, metrics.jsonl, curves.png,
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
-#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=<preset, 0.3> KEYPOINTS=<preset> RESULTS=<above>
+#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> RESULTS=<above>
 #   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
 #   KEYPOINTS the weight of the front keypoints' pixel supervision: train-planner's --keypoint-weight)
 set -euo pipefail
@@ -23,8 +23,7 @@ HEAD=${HEAD:-estimate}
 RES=benchmarks/results/planner_recipe/$VARIANT
 [ "$HEAD" = estimate ] || RES=benchmarks/results/planner_recipe/${HEAD}_$VARIANT
 RES=${RESULTS:-$RES}
-noise=()
-[ -n "${NOISE:-}" ] && noise=(--action-noise "$NOISE")
+NOISE=${NOISE:-0.6}  # more than generate-demos' 0.3: the image planner gains 8.9 points (README)
 declare -A seconds
 clock() {  # clock NAME command...: run it, keep its wall time (printed to the terminal, unlike lib.sh's timed)
   local name=$1 start
@@ -35,7 +34,7 @@ clock() {  # clock NAME command...: run it, keep its wall time (printed to the t
 }
 
 done_ "$WORK/demos" || clock demos $D generate-demos --task all --episodes "$DEMOS" --out "$WORK/demos" \
-  "${noise[@]}" --workers "$WORKERS" --resume
+  --action-noise "$NOISE" --workers "$WORKERS" --resume
 done_ "$WORK/flow" || clock flow $D extract-flow --in "$WORK/demos" --out "$WORK/flow" --workers "$WORKERS" --resume
 train=()  # train-planner's options from the environment
 [ -n "${STEPS:-}" ] && train+=(--steps "$STEPS")

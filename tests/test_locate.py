@@ -20,13 +20,18 @@ from dsdyn.stages import train_planner
 from dsdyn.stages.train_planner import Trainer
 
 
-def _seen(task: str, seed: int, size: int = 64):
-    """A reset scene's object features, and per tracked body its mask in the front camera's image."""
+def _seen(task: str, seed: int, camera: str = "front", near: float | None = None, size: int = 64):
+    """A scene's object features, and per tracked body its mask in `camera`'s image: at reset, or
+    (`near`) once the expert has brought the TCP within that distance of the first body."""
     env = DynBenchEnv(task, image_size=size)
     obs, _ = env.reset(seed=seed)
+    if near is not None:
+        expert = env.expert()
+        while np.linalg.norm(obs["privileged"][:3] - obs["ee_pos"]) > near:
+            obs, *_ = env.step(env.expert_action(expert))
     renderer = make_renderer(env.model, size, size)
     renderer.enable_segmentation_rendering()
-    renderer.update_scene(env.sim.data, camera="front", scene_option=env._scene_option)
+    renderer.update_scene(env.sim.data, camera=camera, scene_option=env._scene_option)
     seg = renderer.render()
     renderer.close()
     masks = []
@@ -49,11 +54,23 @@ def test_a_ball_is_labelled_where_the_front_camera_draws_it(task):
     labels, mask = keypoint_labels(objects, [task], 64)
     for j, slot in enumerate(SLOTS[task]):
         assert masks[j].sum() >= 8  # in view
-        pixel = (labels[0, slot] + 1) * 32
+        pixel = (labels[0, 0, slot] + 1) * 32
         assert np.linalg.norm(pixel - _centroid(masks[j])) < 1.0  # a sphere's centre is its centroid
-        assert mask[0, slot]
+        assert mask[0, 0, slot]
     others = np.setdiff1d(np.arange(N_SLOTS), SLOTS[task])
-    assert not mask[0, others].any() and not labels[0, others].any()  # another task's slots stay empty
+    assert not mask[0, 0, others].any() and not labels[0, 0, others].any()  # another task's slots stay empty
+
+
+def test_the_wrist_camera_labels_follow_the_hand():
+    """Near the grasp the wrist camera sees the ball large: its label, from the hand's pose by forward
+    kinematics of the measured joints, is where the wrist camera draws it."""
+    objects, masks = _seen("rolling_ball", seed=3, camera="wrist", near=0.12)
+    labels, mask = keypoint_labels(objects, ["rolling_ball"], 64, ("front", "wrist"))
+    slot = SLOTS["rolling_ball"][0]
+    assert masks[0].sum() >= 30 and mask[0, 1, slot]  # seen large by the wrist camera
+    pixel = (labels[0, 1, slot] + 1) * 32
+    assert np.linalg.norm(pixel - _centroid(masks[0])) < 2.0
+    assert np.linalg.norm(labels[0, 1, slot] - labels[0, 0, slot]) > 0.1  # not the front camera's
 
 
 def test_a_label_moves_with_the_image_shift():
@@ -61,8 +78,8 @@ def test_a_label_moves_with_the_image_shift():
     offsets = torch.tensor([[3, -2]])  # rows, columns
     image = torch.from_numpy(masks[0][None, None, ..., None].astype(np.float32))  # (1, 1, S, S, 1)
     shifted = shift_images(image, offsets)[0, 0, ..., 0].numpy() > 0.5
-    labels, _ = keypoint_labels(objects, ["green_ball"], 64, offsets.numpy())
-    pixel = (labels[0, SLOTS["green_ball"][0]] + 1) * 32
+    labels, _ = keypoint_labels(objects, ["green_ball"], 64, ("front",), offsets.numpy()[:, None])
+    pixel = (labels[0, 0, SLOTS["green_ball"][0]] + 1) * 32
     assert np.linalg.norm(pixel - _centroid(shifted)) < 1.0
     assert np.linalg.norm(pixel - _centroid(masks[0])) > 3.0  # it did move
 
@@ -73,7 +90,7 @@ def test_a_body_out_of_view_is_not_trained():
     far[0, 11:14] += np.array([0.0, 3.0, 0.0], np.float32)  # the green ball 3 m to the side
     _, mask = keypoint_labels(far, ["green_ball"], 64)
     green, red = SLOTS["green_ball"]
-    assert not mask[0, green] and mask[0, red]
+    assert not mask[0, 0, green] and mask[0, 0, red]
 
 
 def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_planner_cfg, tmp_path):
@@ -81,17 +98,17 @@ def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_pl
     cfg = planner_config(
         "debug", head="estimate", data=c.data, cache_dir=c.cache_dir, out=tmp_path / "kp",
         perception_steps=120, perception_batch=16, steps=1, lr=3e-3, val_fraction=0, eval_every=1000,
-        keypoint_weight=1.0,
+        keypoint_weight=1.0, keypoint_cameras=("front", "wrist"),
     )  # fmt: skip
 
     def distance(model, trainer) -> float:  # mean pixels from the trained slots' keypoints to their labels
         rows = np.arange(0, len(trainer.data.state), 7)
         b = trainer.batch(rows, np.zeros(len(rows), int))
         with torch.no_grad():
-            points = model.front_keypoints(model.encode_images(b.rgb, b.motion))
+            points = model.keypoints(model.encode_images(b.rgb, b.motion), "front")
         n = min(points.shape[1], N_SLOTS)
-        d = ((points[:, :n] - b.keypoints[:, :n]) * 32).norm(dim=-1)
-        return float(d[b.keypoint_mask[:, :n]].mean())
+        d = ((points[:, :n] - b.keypoints[:, 0, :n]) * 32).norm(dim=-1)
+        return float(d[b.keypoint_mask[:, 0, :n]].mean())
 
     trainer = Trainer(cfg, train_planner._open_data(cfg, 0, 1), 0, 1)
     rows = np.arange(len(trainer.data.state))
@@ -102,11 +119,15 @@ def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_pl
     assert after < 0.5 * before, (before, after)
     # The moving target's own keypoint, as train-planner reports it while perceiving.
     assert target_after["target_keypoint_err_px"] < 0.5 * target_before["target_keypoint_err_px"]
+    wrist = "target_wrist_keypoint_err_px"
+    assert target_after[wrist] < 0.7 * target_before[wrist], (target_before, target_after)
     assert json.loads((out / "config.json").read_text())["keypoint_weight"] == 1.0
 
 
 def test_keypoint_weight_is_for_the_estimate_head():
     with pytest.raises(DsdynError, match="--keypoint-weight must be 0 or more"):
         planner_config("debug", head="estimate", keypoint_weight=-1.0)
+    with pytest.raises(DsdynError, match="--keypoint-cameras side: not a camera of the planner"):
+        planner_config("debug", head="estimate", keypoint_cameras=("front", "side"))
     with pytest.raises(DsdynError, match="use it with --head estimate"):
         planner_config("debug", keypoint_weight=1.0)

@@ -42,6 +42,9 @@ def train_planner(
         help="Estimate head: weight of the front keypoints' pixel supervision in the perception loss "
         "(0: none; default: the preset's).",
     ),
+    keypoint_cameras: str | None = typer.Option(
+        None, help="Estimate head: comma-separated cameras whose keypoints are supervised (default: front)."
+    ),
     batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
     rollout_every: int | None = typer.Option(
@@ -78,6 +81,7 @@ def train_planner(
         perception_steps=perception_steps,
         position_weight=position_weight,
         keypoint_weight=keypoint_weight,
+        keypoint_cameras=None if keypoint_cameras is None else tuple(keypoint_cameras.split(",")),
         batch_size=batch_size,
         device=device,
         rollout_every=rollout_every,

@@ -48,7 +48,12 @@ class TrainPlannerConfig:
     """Estimate head: weight of the front camera's keypoint supervision in the perception loss (0:
     none): keypoint `dsdyn.models.locate.SLOTS[task][j]` of the front encoder is pulled onto the pixel
     where body j of the task is (its privileged position through the fixed camera), smooth L1 in
-    pixels, so the encoder learns where the 2-5 px objects are directly."""
+    pixels, so the encoder learns where the 2-5 px objects are directly. The estimate presets use 0.1:
+    on the base planner it brought the held-out target error from 6.97 to 4.09 cm
+    (benchmarks/results/planner_recipe/base_noise0.6_keypoints/)."""
+    keypoint_cameras: tuple[str, ...] = ("front",)
+    """Estimate head: the cameras whose keypoints `keypoint_weight` supervises (the wrist camera's
+    labels come from the hand's pose, by forward kinematics from the measured joints)."""
     lr: float = 3e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 100
@@ -92,6 +97,7 @@ LEGACY = {
     "perception_batch": 64,
     "position_weight": 1.0,
     "keypoint_weight": 0.0,
+    "keypoint_cameras": ["front"],  # as config.json holds it
 }
 """What settings were before they existed (runs made then lack them): no shift, no auxiliary loss."""
 
@@ -198,6 +204,7 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
         model=_estimate_model(),
         perception_steps=3000,
         perception_batch=64,
+        keypoint_weight=0.1,
         steps=12000,
         batch_size=256,
         lr=1e-3,
@@ -211,6 +218,7 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
         model=_estimate_model(conv_width=32, keypoints=32, hidden=512, mlp_layers=4),
         perception_steps=20000,
         perception_batch=256,
+        keypoint_weight=0.1,
         steps=50000,
         batch_size=512,
         warmup_steps=1000,
@@ -277,6 +285,12 @@ def planner_config(
         raise DsdynError(f"--position-weight must be positive, not {cfg.position_weight}")
     if not cfg.keypoint_weight >= 0:
         raise DsdynError(f"--keypoint-weight must be 0 or more, not {cfg.keypoint_weight}")
+    unknown = [c for c in cfg.keypoint_cameras if c not in cfg.model.cameras]
+    if unknown:
+        raise DsdynError(
+            f"--keypoint-cameras {','.join(unknown)}: not a camera of the planner "
+            f"({', '.join(cfg.model.cameras)})"
+        )
     if cfg.keypoint_weight and head != "estimate":
         raise DsdynError(
             "--keypoint-weight trains the estimate head's front keypoints: use it with --head estimate"

@@ -1,9 +1,10 @@
-"""Where the tracked bodies are in the front camera's image: pixel labels that teach the estimate
-head's front-camera keypoints to sit on the objects.
+"""Where the tracked bodies are in the cameras' images: pixel labels that teach the estimate head's
+keypoints to sit on the objects.
 
-The front camera is fixed in the scene, so a body's position (privileged state, known in every
-demonstration) projects to one pixel. Each task's first `PER_TASK` tracked bodies get a keypoint of
-their own (`SLOTS`): keypoint `SLOTS[task][j]` of the front encoder is trained to be where body j of
+The front camera is fixed in the scene and the wrist camera rides on the hand (placed by forward
+kinematics from the measured joints), so a body's position (privileged state, known in every
+demonstration) projects to one pixel in each. Each task's first `PER_TASK` tracked bodies get a keypoint of
+their own (`SLOTS`): keypoint `SLOTS[task][j]` of a camera's encoder is trained to be where body j of
 that task is (a slot per task and body, because one local detector cannot know that the red cube is
 body 0 in one task and body 1 in another). Regressing the object state alone left the keypoints to
 find the 2-5 px objects through an MLP's gradient; with this the image position is learnt directly.
@@ -18,7 +19,7 @@ from functools import cache
 import mujoco
 import numpy as np
 
-from dsdyn.dynbench import scene
+from dsdyn.dynbench.sim import build_model, robot_model
 from dsdyn.dynbench.tasks import TASKS
 from dsdyn.models.planner import PROPRIO_DIM
 
@@ -43,58 +44,83 @@ N_SLOTS = sum(len(s) for s in SLOTS.values())
 
 @dataclass(frozen=True)
 class Camera:
-    """A fixed pinhole camera as MuJoCo places it (looking along its -z, y up)."""
+    """Pinhole cameras as MuJoCo places them (looking along their -z, y up): one pose, or one per row."""
 
-    pos: np.ndarray  # (3,) world position
-    mat: np.ndarray  # (3, 3) columns: the camera's x, y, z axes in the world
+    pos: np.ndarray  # (3,) or (B, 3) world position
+    mat: np.ndarray  # (3, 3) or (B, 3, 3): columns are the camera's x, y, z axes in the world
     fovy: float  # vertical field of view, degrees
 
-    def project(self, points: np.ndarray, size: int) -> np.ndarray:
-        """(..., 3) world points -> (..., 2) pixel coordinates (x right, y down; pixel i spans
-        [i, i + 1)) in a size x size image."""
-        cam = (points - self.pos) @ self.mat
-        depth = np.maximum(-cam[..., 2], 1e-6)
+    def project(self, points: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """(B, 3) world points -> (B, 2) pixel coordinates (x right, y down; pixel i spans [i, i + 1))
+        in a size x size image, and (B,) whether each is in front of the camera."""
+        rel = points - self.pos
+        cam = rel @ self.mat if self.mat.ndim == 2 else np.einsum("bi,bij->bj", rel, self.mat)
+        depth = -cam[:, 2]
         focal = (size / 2) / math.tan(math.radians(self.fovy) / 2)
-        return np.stack([size / 2 + focal * cam[..., 0] / depth, size / 2 - focal * cam[..., 1] / depth], -1)
+        z = np.maximum(depth, 1e-6)
+        pixels = np.stack([size / 2 + focal * cam[:, 0] / z, size / 2 - focal * cam[:, 1] / z], -1)
+        return pixels, depth > 0.01
 
 
 @cache
-def front_camera() -> Camera:
-    """The scene's front camera (the same in every task)."""
-    model = mujoco.MjModel.from_xml_string(scene.world_xml("").replace("{dt}", "0.002"))
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    cam = model.camera("front").id
-    return Camera(
-        data.cam_xpos[cam].copy(), data.cam_xmat[cam].reshape(3, 3).copy(), float(model.cam_fovy[cam])
-    )
+def _scene() -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """The scene without a task's objects: the robot (the default Panda) and the cameras."""
+    model = build_model("", "", robot_model("panda"))
+    return model, mujoco.MjData(model)
+
+
+def camera_poses(camera: str, qpos: np.ndarray) -> Camera:
+    """Where `camera` is for each row of measured joints qpos (B, 7): the front camera is fixed, the
+    wrist camera rides on the hand (placed by forward kinematics)."""
+    model, data = _scene()
+    cam = model.camera(camera).id
+    fovy = float(model.cam_fovy[cam])
+    adr = np.array([model.jnt_qposadr[model.joint(f"joint{i}").id] for i in range(1, 8)])
+    if model.cam_bodyid[cam] == 0:  # on the world body: one pose for every row
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_camlight(model, data)  # camera poses (mj_kinematics leaves them)
+        return Camera(data.cam_xpos[cam].copy(), data.cam_xmat[cam].reshape(3, 3).copy(), fovy)
+    pos, mat = np.zeros((len(qpos), 3)), np.zeros((len(qpos), 3, 3))
+    for i, q in enumerate(qpos):
+        data.qpos[adr] = q
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_camlight(model, data)  # camera poses (mj_kinematics leaves them)
+        pos[i], mat[i] = data.cam_xpos[cam], data.cam_xmat[cam].reshape(3, 3)
+    return Camera(pos, mat, fovy)
 
 
 def keypoint_labels(
-    objects: np.ndarray, tasks: list[str], size: int, offsets: np.ndarray | None = None
+    objects: np.ndarray,
+    tasks: list[str],
+    size: int,
+    cameras: tuple[str, ...] = ("front",),
+    offsets: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Front-camera keypoint targets of a batch.
+    """Keypoint targets of a batch in each camera.
 
     objects: (B, OBJECT_DIM) raw object features (`dsdyn.models.inputs.object_features`); tasks: each
-    row's task; offsets: (B, 2) the (row, column) pixel shift each front image got from
-    `dsdyn.models.augment.shift_images` (or None). Returns labels (B, N_SLOTS, 2), x and y in [-1, 1]
-    as the encoders' spatial softmax measures them, and mask (B, N_SLOTS): the task's own slots whose
-    body is inside the image.
+    row's task; offsets: (B, len(cameras), 2) the (row, column) pixel shift each image got from
+    `dsdyn.models.augment.shift_images` (or None). Returns labels (B, len(cameras), N_SLOTS, 2), x and
+    y in [-1, 1] as the encoders' spatial softmax measures them, and mask (B, len(cameras), N_SLOTS):
+    the task's own slots whose body is in the camera's view.
     """
     b = len(tasks)
-    labels = np.zeros((b, N_SLOTS, 2), np.float32)
-    mask = np.zeros((b, N_SLOTS), bool)
-    tcp = objects[:, PROPRIO_DIM - 3 : PROPRIO_DIM]
-    for j in range(PER_TASK):
-        rows = np.array([i for i, t in enumerate(tasks) if len(SLOTS[t]) > j], int)
-        if len(rows) == 0:
-            continue
-        start = PROPRIO_DIM + 10 * j
-        world = objects[rows, start : start + 3] + tcp[rows]
-        pix = front_camera().project(world.astype(np.float64), size)
-        if offsets is not None:  # shift_images moved what was at pixel p + offset to p
-            pix = pix - offsets[rows][:, ::-1]
-        slot = np.array([SLOTS[tasks[i]][j] for i in rows])
-        labels[rows, slot] = 2 * pix / size - 1
-        mask[rows, slot] = (np.abs(labels[rows, slot]) <= 1).all(-1)
+    labels = np.zeros((b, len(cameras), N_SLOTS, 2), np.float32)
+    mask = np.zeros((b, len(cameras), N_SLOTS), bool)
+    tcp = objects[:, PROPRIO_DIM - 3 : PROPRIO_DIM].astype(np.float64)
+    for c, name in enumerate(cameras):
+        camera = camera_poses(name, objects[:, :7].astype(np.float64))
+        for j in range(PER_TASK):
+            rows = np.array([i for i, t in enumerate(tasks) if len(SLOTS[t]) > j], int)
+            if len(rows) == 0:
+                continue
+            start = PROPRIO_DIM + 10 * j
+            world = objects[rows, start : start + 3] + tcp[rows]
+            pose = camera if camera.pos.ndim == 1 else Camera(camera.pos[rows], camera.mat[rows], camera.fovy)
+            pix, ahead = pose.project(world, size)
+            if offsets is not None:  # shift_images moved what was at pixel p + offset to p
+                pix = pix - offsets[rows, c][:, ::-1]
+            slot = np.array([SLOTS[tasks[i]][j] for i in rows])
+            labels[rows, c, slot] = 2 * pix / size - 1
+            mask[rows, c, slot] = (np.abs(labels[rows, c, slot]) <= 1).all(-1) & ahead
     return labels, mask

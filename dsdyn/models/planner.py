@@ -647,22 +647,21 @@ class EstimatingPlanner(FlowMatching):
             loss = loss + keypoint_weight * self.keypoint_loss(features, b.keypoints, b.keypoint_mask)
         return loss
 
-    def front_keypoints(self, features: torch.Tensor) -> torch.Tensor:
-        """Image features (B, F) -> the front camera's keypoints (B, K, 2), x and y in [-1, 1]."""
-        front = self.cfg.cameras.index("front")
-        k, start = self.cfg.keypoints, front * self.rgb_encoders[0].out_dim  # E_rgb's come first
+    def keypoints(self, features: torch.Tensor, camera: str = "front") -> torch.Tensor:
+        """Image features (B, F) -> a camera's E_rgb keypoints (B, K, 2), x and y in [-1, 1]."""
+        k, start = self.cfg.keypoints, self.cfg.cameras.index(camera) * self.rgb_encoders[0].out_dim
         return torch.stack([features[:, start : start + k], features[:, start + k : start + 2 * k]], -1)
 
     def keypoint_loss(self, features: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Smooth L1 distance in pixels (1 px quadratic) of the front keypoints from their labels
-        (B, S, 2) where `mask` (B, S) holds; slots beyond the encoder's keypoints are not trained."""
-        points = self.front_keypoints(features)
-        n = min(points.shape[1], labels.shape[1])
-        mask = mask[:, :n]
+        """Smooth L1 distance in pixels (1 px quadratic) of the E_rgb keypoints from their labels
+        (B, cameras, S, 2) where `mask` (B, cameras, S) holds, the cameras in the config's order;
+        slots beyond the encoder's keypoints are not trained."""
+        points = torch.stack([self.keypoints(features, c) for c in self.cfg.cameras], 1)
+        n = min(points.shape[2], labels.shape[2])
+        mask = mask[:, :, :n]
         if not mask.any():
             return features.new_zeros(())
-        pixels = self.cfg.image_size / 2
-        diff = (points[:, :n] - labels[:, :n]) * pixels
+        diff = (points[:, :, :n] - labels[:, :, :n]) * (self.cfg.image_size / 2)
         return (
             F.smooth_l1_loss(diff[mask], torch.zeros_like(diff[mask]), beta=1.0, reduction="sum") / mask.sum()
         )

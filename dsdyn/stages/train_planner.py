@@ -188,12 +188,13 @@ class Trainer:
             motion = None if motion is None else shift_images(motion, offsets, channels_last=False)
         keypoints = mask = None
         if self.cfg.keypoint_weight > 0 and rgb is not None and d.objects is not None:
-            front = None
-            if offsets is not None:
-                front = offsets.view(rgb.shape[0], rgb.shape[1], 2)[:, m.cameras.index("front")].cpu().numpy()
+            shifts = None if offsets is None else offsets.view(*rgb.shape[:2], 2).cpu().numpy()
             tasks = [d.episodes[e]["task"] for e in ep]
-            labels, valid_kp = keypoint_labels(np.asarray(d.objects[rows]), tasks, rgb.shape[-1], front)
-            keypoints, mask = torch.from_numpy(labels).to(dev), torch.from_numpy(valid_kp).to(dev)
+            labels, seen = keypoint_labels(
+                np.asarray(d.objects[rows]), tasks, rgb.shape[-1], m.cameras, shifts
+            )
+            seen[:, [c not in self.cfg.keypoint_cameras for c in m.cameras]] = False  # not supervised
+            keypoints, mask = torch.from_numpy(labels).to(dev), torch.from_numpy(seen).to(dev)
         return Batch(
             rgb=rgb,
             motion=motion,
@@ -293,21 +294,30 @@ class Trainer:
     @torch.no_grad()
     def keypoint_errors(self, rows: np.ndarray) -> dict[str, float]:
         """With keypoint supervision: how far (pixels, mean over the sorted frames `rows` where the
-        target is in view) the moving target's front keypoint is from where the camera draws it."""
+        target is in view) the moving target's keypoint is from where each supervised camera draws it."""
         if self.cfg.keypoint_weight <= 0 or len(rows) == 0:
             return {}
         self.model.eval()
         b = self.batch(rows, np.zeros(len(rows), int))
-        points = self.model.front_keypoints(self.model.encode_images(b.rgb, b.motion)).cpu().numpy()
+        features = self.model.encode_images(b.rgb, b.motion)
         self.model.train()
         slot = np.array([SLOTS[t][TASKS[t].tracked.index(TASKS[t].moving)] for t in b.tasks])
-        seen = np.take_along_axis(b.keypoint_mask.cpu().numpy(), slot[:, None], 1)[:, 0]
-        seen &= slot < points.shape[1]
-        if not seen.any():
-            return {}
-        i = np.flatnonzero(seen)
-        err = (points[i, slot[i]] - b.keypoints.cpu().numpy()[i, slot[i]]) * self.mcfg.image_size / 2
-        return {"target_keypoint_err_px": float(np.linalg.norm(err, axis=1).mean())}
+        out = {}
+        for c, camera in enumerate(self.mcfg.cameras):
+            if camera not in self.cfg.keypoint_cameras:
+                continue
+            points = self.model.keypoints(features, camera).cpu().numpy()
+            seen = np.take_along_axis(b.keypoint_mask[:, c].cpu().numpy(), slot[:, None], 1)[:, 0]
+            i = np.flatnonzero(seen & (slot < points.shape[1]))
+            if len(i):
+                err = (
+                    (points[i, slot[i]] - b.keypoints[:, c].cpu().numpy()[i, slot[i]])
+                    * self.mcfg.image_size
+                    / 2
+                )
+                name = "target_keypoint_err_px" if camera == "front" else f"target_{camera}_keypoint_err_px"
+                out[name] = float(np.linalg.norm(err, axis=1).mean())
+        return out
 
     def perception_sample(self) -> np.ndarray:
         """The held-out frames (sorted, at most 512) that the perception checks measure."""
