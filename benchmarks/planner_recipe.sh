@@ -7,9 +7,10 @@
 # benchmarks/results/planner_recipe/VARIANT/ (HEAD_VARIANT/ for another head; results.json, report.md, metrics.jsonl, curves.png,
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
-#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> RESULTS=<above>
+#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> KEYPOINT_CAMERAS=front
+#   RESULTS=<above>
 #   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
-#   KEYPOINTS the weight of the front keypoints' pixel supervision: train-planner's --keypoint-weight)
+#   KEYPOINTS and KEYPOINT_CAMERAS train-planner's --keypoint-weight and --keypoint-cameras)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, $D, $PY
@@ -39,6 +40,7 @@ done_ "$WORK/flow" || clock flow $D extract-flow --in "$WORK/demos" --out "$WORK
 train=()  # train-planner's options from the environment
 [ -n "${STEPS:-}" ] && train+=(--steps "$STEPS")
 [ -n "${KEYPOINTS:-}" ] && train+=(--keypoint-weight "$KEYPOINTS")
+[ -n "${KEYPOINT_CAMERAS:-}" ] && train+=(--keypoint-cameras "$KEYPOINT_CAMERAS")
 done_ "$WORK/planner_$VARIANT" || clock planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
   --preset cpu --variant "$VARIANT" --head "$HEAD" "${train[@]}" --cache-dir "$WORK/cache" --resume
 record_times() {  # timing.json under RES: the stage times of this run (a resumed run keeps the others)
