@@ -98,7 +98,7 @@ def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_pl
     cfg = planner_config(
         "debug", head="estimate", data=c.data, cache_dir=c.cache_dir, out=tmp_path / "kp",
         perception_steps=120, perception_batch=16, steps=1, lr=3e-3, val_fraction=0, eval_every=1000,
-        keypoint_weight=1.0, keypoint_cameras=("front", "wrist"),
+        keypoint_weight=1.0, keypoint_cameras=("front", "wrist"), geometry=True,
     )  # fmt: skip
 
     def distance(model, trainer) -> float:  # mean pixels from the trained slots' keypoints to their labels
@@ -113,6 +113,8 @@ def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_pl
     trainer = Trainer(cfg, train_planner._open_data(cfg, 0, 1), 0, 1)
     rows = np.arange(len(trainer.data.state))
     before, target_before = distance(trainer.model, trainer), trainer.keypoint_errors(rows)
+    heights = trainer.model.slot_height.clone()  # conveyor_pick's cube, dynamic_drop's cube and container
+    assert (heights[:3] != 0).all() and heights[3] == 0  # dynamic_stack is not in the data
     out = train_planner.run(cfg)
     trainer.model, _ = load_planner(out)
     after, target_after = distance(trainer.model, trainer), trainer.keypoint_errors(rows)
@@ -122,6 +124,8 @@ def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_pl
     wrist = "target_wrist_keypoint_err_px"
     assert target_after[wrist] < 0.7 * target_before[wrist], (target_before, target_after)
     assert json.loads((out / "config.json").read_text())["keypoint_weight"] == 1.0
+    # The geometric slots' camera and heights travel with the checkpoint.
+    assert trainer.model.camera_focal.item() > 1 and torch.equal(trainer.model.slot_height, heights)
 
 
 def test_keypoint_weight_is_for_the_estimate_head():
@@ -131,3 +135,36 @@ def test_keypoint_weight_is_for_the_estimate_head():
         planner_config("debug", head="estimate", keypoint_cameras=("front", "side"))
     with pytest.raises(DsdynError, match="use it with --head estimate"):
         planner_config("debug", keypoint_weight=1.0)
+
+
+def test_a_keypoint_on_its_body_and_plane_gives_the_body_back():
+    """The geometric slots invert the labels: a front keypoint where the camera draws the body, cut
+    with the plane at its height, is the body's world position."""
+    from dsdyn.models.inputs import OBJECT_DIM
+    from dsdyn.models.locate import fit_geometry
+    from dsdyn.models.planner import PlannerConfig, build_planner
+
+    cfg = PlannerConfig(
+        head="estimate",
+        variant="base",
+        object_dim=OBJECT_DIM,
+        conv_width=8,
+        keypoints=16,
+        geometric_slots=N_SLOTS,
+        aux_dim=0,
+    )
+    model = build_planner(cfg)
+    objects, _ = _seen("green_ball", seed=3)
+    fit_geometry(model, objects, ["green_ball"])  # one frame: its heights are the slots' heights
+    labels, _ = keypoint_labels(objects, ["green_ball"], cfg.image_size)
+    features = torch.zeros(1, 2 * model.rgb_encoders[0].out_dim)
+    features[0, : cfg.keypoints][:N_SLOTS] = torch.from_numpy(labels[0, 0, :, 0])
+    features[0, cfg.keypoints : 2 * cfg.keypoints][:N_SLOTS] = torch.from_numpy(labels[0, 0, :, 1])
+    points = model.plane_points(features)[0].numpy()
+    for j, slot in enumerate(SLOTS["green_ball"]):
+        world = objects[0, 11 + 10 * j : 14 + 10 * j] + objects[0, 8:11]
+        assert np.abs(points[slot] - world).max() < 1e-3
+    assert model.estimate(features, torch.zeros(1, 11)).shape == (1, OBJECT_DIM)
+    with pytest.raises(DsdynError, match="--geometry reads the estimate head"):
+        planner_config("debug", geometry=True)
+    assert planner_config("debug", head="estimate", geometry=True).model.geometric_slots == 4  # its keypoints

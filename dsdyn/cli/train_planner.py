@@ -45,6 +45,12 @@ def train_planner(
     keypoint_cameras: str | None = typer.Option(
         None, help="Estimate head: comma-separated cameras whose keypoints are supervised (default: front)."
     ),
+    geometry: bool | None = typer.Option(
+        None,
+        "--geometry/--no-geometry",
+        help="Estimate head: the estimator also reads each located front keypoint as a point on its "
+        "body's plane, through the fixed camera (default: the preset's).",
+    ),
     batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
     rollout_every: int | None = typer.Option(
@@ -75,6 +81,7 @@ def train_planner(
         encoder,
         inputs,
         head,
+        geometry=geometry,
         data=tuple(data),
         out=out,
         steps=steps,

@@ -8,6 +8,7 @@ from pathlib import Path
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
 from dsdyn.models.inputs import OBJECT_DIM
+from dsdyn.models.locate import N_SLOTS
 from dsdyn.models.planner import (
     ENCODERS,
     HEADS,
@@ -240,6 +241,7 @@ def planner_config(
     encoder: str | None = None,
     inputs: str = "images",
     head: str = "transformer",
+    geometry: bool | None = None,
     **overrides,
 ) -> TrainPlannerConfig:
     """A preset with a variant applied (no-future and base turn the time shift off), an image encoder
@@ -274,6 +276,12 @@ def planner_config(
         max_shift=0 if variant in NO_TIME_SHIFT else base.model.max_shift,
         encoder=encoder or base.model.encoder,
     )
+    if geometry is not None:
+        if head != "estimate":
+            raise DsdynError(
+                "--geometry reads the estimate head's front keypoints: use it with --head estimate"
+            )
+        model = replace(model, geometric_slots=min(N_SLOTS, model.keypoints) if geometry else 0)
     cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
     if inputs == "state" and cfg.image_shift:
         raise DsdynError("--image-shift is for image planners; a planner on state sees no images")

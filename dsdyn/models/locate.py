@@ -124,3 +124,33 @@ def keypoint_labels(
             labels[rows, c, slot] = 2 * pix / size - 1
             mask[rows, c, slot] = (np.abs(labels[rows, c, slot]) <= 1).all(-1) & ahead
     return labels, mask
+
+
+def slot_heights(objects: np.ndarray, tasks: list[str]) -> np.ndarray:
+    """(N_SLOTS,) the median world height (m) of each slot's body over frames `objects` (raw object
+    features) of tasks `tasks` (0 for a slot whose task is not among them)."""
+    heights = np.zeros(N_SLOTS, np.float32)
+    tasks_arr = np.asarray(tasks)
+    for task, slots in SLOTS.items():
+        rows = np.flatnonzero(tasks_arr == task)
+        for j, slot in enumerate(slots):
+            if len(rows):
+                start = PROPRIO_DIM + 10 * j
+                heights[slot] = np.median(objects[rows, start + 2] + objects[rows, PROPRIO_DIM - 1])
+    return heights
+
+
+def fit_geometry(model, objects: np.ndarray, tasks: list[str]) -> None:
+    """Give an estimating planner with `geometric_slots` the front camera and its slots' heights."""
+    import torch  # only here: the labels above are numpy
+
+    g = model.cfg.geometric_slots
+    if g > N_SLOTS:
+        raise ValueError(f"geometric_slots ({g}) cannot exceed the located bodies ({N_SLOTS})")
+    cam = camera_poses("front", np.zeros((1, 7)))
+    focal = (model.cfg.image_size / 2) / math.tan(math.radians(cam.fovy) / 2)
+    like = model.camera_pos
+    model.camera_pos.copy_(torch.as_tensor(cam.pos, dtype=like.dtype))
+    model.camera_mat.copy_(torch.as_tensor(cam.mat, dtype=like.dtype))
+    model.camera_focal.fill_(focal)
+    model.slot_height.copy_(torch.as_tensor(slot_heights(objects, tasks)[:g], dtype=like.dtype))

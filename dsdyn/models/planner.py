@@ -122,6 +122,12 @@ class PlannerConfig:
     in demonstrations), so the image encoders learn where the target is; nothing acts on it."""
     object_dim: int = 0
     """state, estimate head: length of the object features (see `dsdyn.models.inputs.object_features`)."""
+    geometric_slots: int = 0
+    """estimate head: the first this many front keypoints (trained onto bodies, see
+    `dsdyn.models.locate`) are also read through the fixed front camera: each one's ray cut with the
+    horizontal plane at its body's typical height gives a world point that the estimator reads beside
+    the image features (0: none). Measured (benchmarks/keypoint_geometry.py): a supervised keypoint
+    with the true height locates the target to 0.3-0.6 cm where the estimator's MLP is 2.4-4 cm off."""
     hidden: int = 256
     """state, estimate head: width of the MLPs."""
     mlp_layers: int = 3
@@ -597,8 +603,16 @@ class EstimatingPlanner(FlowMatching):
         streams = 2 if self.motion_encoders is not None else 1
         features = streams * sum(e.out_dim for e in self.rgb_encoders)
         h = cfg.hidden
-        self.estimator = mlp([features + PROPRIO_DIM, h, h, cfg.object_dim - PROPRIO_DIM])
+        g = cfg.geometric_slots
+        if g > cfg.keypoints:
+            raise ValueError(f"geometric_slots ({g}) cannot exceed the keypoints per image ({cfg.keypoints})")
+        self.estimator = mlp([features + PROPRIO_DIM + 3 * g, h, h, cfg.object_dim - PROPRIO_DIM])
         self.planner = StatePlanner(cfg)
+        # The front camera and each slot's plane height: set by the trainer, saved with the weights.
+        self.register_buffer("camera_pos", torch.zeros(3))
+        self.register_buffer("camera_mat", torch.eye(3))
+        self.register_buffer("camera_focal", torch.ones(()))
+        self.register_buffer("slot_height", torch.zeros(g))
 
     def perception(self) -> list[nn.Module]:
         """The modules of the perception phase (the encoders and the estimator)."""
@@ -625,10 +639,28 @@ class EstimatingPlanner(FlowMatching):
         """rgb (B, C, 3, H, W) in [0, 1], motion (B, C, M, H, W) or None -> image features (B, F)."""
         return self.join_tokens(self.encode_rgb(rgb), self.encode_motion(motion))
 
+    def plane_points(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, F) image features -> (B, geometric_slots, 3): where each geometric slot's front keypoint
+        ray meets the plane at the slot's height (world, metres)."""
+        points = self.keypoints(features, "front")[:, : self.cfg.geometric_slots]  # x, y in [-1, 1]
+        half = self.cfg.image_size / 2
+        local = torch.stack(
+            [points[..., 0] * half / self.camera_focal, -points[..., 1] * half / self.camera_focal], -1
+        )
+        local = torch.cat([local, -torch.ones_like(local[..., :1])], -1)
+        direction = local @ self.camera_mat.T  # camera axes -> world
+        # Rays in view point down; clamp so a stray keypoint cannot send the point to infinity.
+        t = (self.slot_height - self.camera_pos[2]) / direction[..., 2].clamp(max=-0.05)
+        return self.camera_pos + t.clamp(0.0, 5.0)[..., None] * direction
+
     def estimate(self, features: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """Image features (B, F) and the normalised measured robot state (B, PROPRIO_DIM) -> the
         object features (B, object_dim), normalised: the robot part as given, the rest estimated."""
-        return torch.cat([proprio, self.estimator(torch.cat([features, proprio], dim=1))], dim=1)
+        inputs = [features, proprio]
+        if self.cfg.geometric_slots:  # about the workspace's centre, in units of 30 cm
+            centre = features.new_tensor([0.5, 0.0, 0.1])
+            inputs.append(((self.plane_points(features) - centre) / 0.3).flatten(1))
+        return torch.cat([proprio, self.estimator(torch.cat(inputs, dim=1))], dim=1)
 
     def perception_loss(self, b, position_weight: float = 1.0, keypoint_weight: float = 0.0) -> torch.Tensor:
         """Weighted mean squared error of the estimate against a batch's true (normalised) object

@@ -48,7 +48,7 @@ from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, ensure_o
 from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.inputs import motion_input, rgb_input
-from dsdyn.models.locate import SLOTS, keypoint_labels
+from dsdyn.models.locate import SLOTS, fit_geometry, keypoint_labels
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.policy import PlannerPolicy
@@ -127,6 +127,9 @@ class Trainer:
             self.aux_mean, self.aux_std = train_aux.mean(0), train_aux.std(0) + 1e-6
         torch.manual_seed(cfg.seed)  # the same initial weights on every process
         self.model = build_planner(self.mcfg).to(self.device)
+        if self.mcfg.geometric_slots:  # the camera and the bodies' heights its plane points need
+            tasks = [data.episodes[e]["task"] for e in data.episode[train]]
+            fit_geometry(self.model, np.asarray(objects), tasks)
         self.loss = self.wrap_loss()
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
