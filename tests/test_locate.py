@@ -165,6 +165,9 @@ def test_a_keypoint_on_its_body_and_plane_gives_the_body_back():
         world = objects[0, 11 + 10 * j : 14 + 10 * j] + objects[0, 8:11]
         assert np.abs(points[slot] - world).max() < 1e-3
     assert model.estimate(features, torch.zeros(1, 11)).shape == (1, OBJECT_DIM)
+    # Without geometric slots the weights are what they were before them (older checkpoints load).
+    plain = build_planner(PlannerConfig(**{**cfg.__dict__, "geometric_slots": 0})).state_dict()
+    assert not any(k.startswith(("camera_", "slot_height")) for k in plain)
     with pytest.raises(DsdynError, match="--geometry reads the estimate head"):
         planner_config("debug", geometry=True)
     assert planner_config("debug", head="estimate", geometry=True).model.geometric_slots == 4  # its keypoints

@@ -608,11 +608,11 @@ class EstimatingPlanner(FlowMatching):
             raise ValueError(f"geometric_slots ({g}) cannot exceed the keypoints per image ({cfg.keypoints})")
         self.estimator = mlp([features + PROPRIO_DIM + 3 * g, h, h, cfg.object_dim - PROPRIO_DIM])
         self.planner = StatePlanner(cfg)
-        # The front camera and each slot's plane height: set by the trainer, saved with the weights.
-        self.register_buffer("camera_pos", torch.zeros(3))
-        self.register_buffer("camera_mat", torch.eye(3))
-        self.register_buffer("camera_focal", torch.ones(()))
-        self.register_buffer("slot_height", torch.zeros(g))
+        if g:  # the front camera and each slot's plane height: set by the trainer, saved with the weights
+            self.register_buffer("camera_pos", torch.zeros(3))
+            self.register_buffer("camera_mat", torch.eye(3))
+            self.register_buffer("camera_focal", torch.ones(()))
+            self.register_buffer("slot_height", torch.zeros(g))
 
     def perception(self) -> list[nn.Module]:
         """The modules of the perception phase (the encoders and the estimator)."""
