@@ -73,13 +73,17 @@ def main() -> None:
     model.eval()
     run = json.loads((args.planner / "config.json").read_text())
     folder = build_cache(
-        tuple(Path(d) for d in run["data"]), model.cfg.cameras, Path(run["cache_dir"]),
-        run["include_failed"], model.cfg.flow_max_speed,
+        tuple(Path(d) for d in run["data"]),
+        model.cfg.cameras,
+        Path(run["cache_dir"]),
+        run["include_failed"],
+        model.cfg.flow_max_speed,
     )
     data = PlannerData.open(folder)
     train_eps, val_eps = data.split(run["val_fraction"], run["seed"])
     rng = np.random.default_rng(0)
     per_task = {}
+
     def frames(ids, task):
         rows = np.concatenate([data.frames_of(np.array([i]))[:: args.stride] for i in ids])
         y = np.concatenate([target_offsets(data.episodes[i]["file"], task)[:: args.stride] for i in ids])

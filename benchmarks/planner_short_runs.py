@@ -32,9 +32,20 @@ def main() -> None:
     args = parser.parse_args()
     out = args.work / "short" / args.name
     cfg = planner_config(
-        "cpu", "full", args.encoder, data=(args.work / "flow",), out=out, steps=args.steps,
-        cache_dir=args.work / "cache", overwrite=True, lr=args.lr, eval_every=args.steps // 2,
-        save_every=10**9, rollout_every=0, warmup_steps=50, aux_weight=args.aux_weight,
+        "cpu",
+        "full",
+        args.encoder,
+        data=(args.work / "flow",),
+        out=out,
+        steps=args.steps,
+        cache_dir=args.work / "cache",
+        overwrite=True,
+        lr=args.lr,
+        eval_every=args.steps // 2,
+        save_every=10**9,
+        rollout_every=0,
+        warmup_steps=50,
+        aux_weight=args.aux_weight,
     )
     if args.aux_weight == 0:
         cfg = replace(cfg, model=replace(cfg.model, aux_dim=0))
@@ -43,11 +54,17 @@ def main() -> None:
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     val = [r for r in rows if "val_loss" in r][-1]
     result = {
-        "name": args.name, "encoder": args.encoder, "lr": args.lr, "steps": args.steps,
-        "aux_weight": args.aux_weight, "train_loss": rows[-1]["train_loss"], "val_loss": val["val_loss"],
+        "name": args.name,
+        "encoder": args.encoder,
+        "lr": args.lr,
+        "steps": args.steps,
+        "aux_weight": args.aux_weight,
+        "train_loss": rows[-1]["train_loss"],
+        "val_loss": val["val_loss"],
         "val_joint_mae_rad": val["val_joint_mae_rad"],
         "val_joint_mae_previous_rad": val["val_joint_mae_previous_rad"],
-        "val_target_pos_err_cm": val.get("val_target_pos_err_cm"), "seconds": time.perf_counter() - start,
+        "val_target_pos_err_cm": val.get("val_target_pos_err_cm"),
+        "seconds": time.perf_counter() - start,
     }
     path = Path(__file__).parent / "results" / "planner_recipe" / "short_runs.jsonl"
     path.parent.mkdir(parents=True, exist_ok=True)
