@@ -43,7 +43,8 @@ def train_planner(
         "(0: none; default: the preset's).",
     ),
     keypoint_cameras: str | None = typer.Option(
-        None, help="Estimate head: comma-separated cameras whose keypoints are supervised (default: front)."
+        None,
+        help="Estimate head: comma-separated cameras whose keypoints are supervised (default: the preset's).",
     ),
     geometry: bool | None = typer.Option(
         None,

@@ -54,7 +54,9 @@ class TrainPlannerConfig:
     (benchmarks/results/planner_recipe/base_noise0.6_keypoints/)."""
     keypoint_cameras: tuple[str, ...] = ("front",)
     """Estimate head: the cameras whose keypoints `keypoint_weight` supervises (the wrist camera's
-    labels come from the hand's pose, by forward kinematics from the measured joints)."""
+    labels come from the hand's pose, by forward kinematics from the measured joints). The estimate
+    presets supervise both: 31.3 -> 34.0% on the base planner (paired +2.7, [-1.6, +6.9];
+    benchmarks/results/planner_recipe/base_noise0.6_keypoints_wrist/)."""
     lr: float = 3e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 100
@@ -206,6 +208,7 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
         perception_steps=3000,
         perception_batch=64,
         keypoint_weight=0.1,
+        keypoint_cameras=("front", "wrist"),
         steps=12000,
         batch_size=256,
         lr=1e-3,
@@ -220,6 +223,7 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
         perception_steps=20000,
         perception_batch=256,
         keypoint_weight=0.1,
+        keypoint_cameras=("front", "wrist"),
         steps=50000,
         batch_size=512,
         warmup_steps=1000,
