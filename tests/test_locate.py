@@ -132,7 +132,7 @@ def test_keypoint_weight_is_for_the_estimate_head():
     with pytest.raises(DsdynError, match="--keypoint-weight must be 0 or more"):
         planner_config("debug", head="estimate", keypoint_weight=-1.0)
     with pytest.raises(DsdynError, match="--keypoint-cameras side: not a camera of the planner"):
-        planner_config("debug", head="estimate", keypoint_cameras=("front", "side"))
+        planner_config("debug", head="estimate", keypoint_weight=0.1, keypoint_cameras=("front", "side"))
     with pytest.raises(DsdynError, match="use it with --head estimate"):
         planner_config("debug", keypoint_weight=1.0)
 

@@ -297,7 +297,7 @@ def planner_config(
         raise DsdynError(f"--position-weight must be positive, not {cfg.position_weight}")
     if not cfg.keypoint_weight >= 0:
         raise DsdynError(f"--keypoint-weight must be 0 or more, not {cfg.keypoint_weight}")
-    unknown = [c for c in cfg.keypoint_cameras if c not in cfg.model.cameras]
+    unknown = [c for c in cfg.keypoint_cameras if c not in cfg.model.cameras] if cfg.keypoint_weight else []
     if unknown:
         raise DsdynError(
             f"--keypoint-cameras {','.join(unknown)}: not a camera of the planner "
