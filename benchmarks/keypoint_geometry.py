@@ -25,7 +25,7 @@ import torch
 import dsdyn
 from dsdyn.dynbench.tasks import TASKS
 from dsdyn.io.checkpoints import load_planner
-from dsdyn.io.planner_data import PlannerData, build_cache
+from dsdyn.io.planner_data import planner_training_data
 from dsdyn.models.inputs import rgb_input
 from dsdyn.models.locate import SLOTS, camera_poses, keypoint_labels
 from dsdyn.models.planner import PROPRIO_DIM
@@ -55,17 +55,11 @@ def main() -> None:
     args = parser.parse_args()
     model, normalizer = load_planner(args.planner)
     model.eval()
-    run = json.loads((args.planner / "config.json").read_text())
-    if not model.cfg.estimates_objects or not run.get("keypoint_weight"):
+    if not model.cfg.estimates_objects:
         raise SystemExit(f"{args.planner}: not an estimate-head planner trained with --keypoint-weight")
-    folder = build_cache(
-        tuple(Path(d) for d in run["data"]),
-        model.cfg.cameras,
-        Path(run["cache_dir"]),
-        run["include_failed"],
-        model.cfg.flow_max_speed,
-    )
-    data = PlannerData.open(folder, objects=True)
+    data, run = planner_training_data(args.planner, model.cfg, objects=True)
+    if not run.get("keypoint_weight"):
+        raise SystemExit(f"{args.planner}: not an estimate-head planner trained with --keypoint-weight")
     train_eps, val_eps = data.split(run["val_fraction"], run["seed"])
     rng = np.random.default_rng(0)
     val = data.frames_of(np.asarray(val_eps))

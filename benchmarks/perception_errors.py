@@ -25,7 +25,7 @@ import dsdyn
 from dsdyn.dynbench.spec import CONTROL_DT
 from dsdyn.dynbench.tasks import TASKS
 from dsdyn.io.checkpoints import load_planner
-from dsdyn.io.planner_data import PlannerData, build_cache
+from dsdyn.io.planner_data import PlannerData, planner_training_data
 from dsdyn.models.inputs import rgb_input
 from dsdyn.models.planner import PROPRIO_DIM
 from dsdyn.stages.train_planner import motion_rows
@@ -87,15 +87,7 @@ def main() -> None:
     model.eval()
     if not model.cfg.estimates_objects:
         raise SystemExit(f"{args.planner}: not an estimate-head planner (train one with --head estimate)")
-    run = json.loads((args.planner / "config.json").read_text())
-    folder = build_cache(
-        tuple(Path(d) for d in run["data"]),
-        model.cfg.cameras,
-        Path(run["cache_dir"]),
-        run["include_failed"],
-        model.cfg.flow_max_speed,
-    )
-    data = PlannerData.open(folder, objects=True)
+    data, run = planner_training_data(args.planner, model.cfg, objects=True)
     _, val_eps = data.split(run["val_fraction"], run["seed"])
     dt = args.every * CONTROL_DT
     per_task: dict[str, dict] = {}

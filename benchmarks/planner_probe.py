@@ -21,7 +21,7 @@ import torch
 import dsdyn
 from dsdyn.io.checkpoints import load_planner
 from dsdyn.io.episodes import read_episode
-from dsdyn.io.planner_data import PlannerData, build_cache, target_state
+from dsdyn.io.planner_data import PlannerData, planner_training_data, target_state
 from dsdyn.models.inputs import rgb_input
 from dsdyn.stages.train_planner import motion_rows
 
@@ -71,15 +71,7 @@ def main() -> None:
     torch.manual_seed(0)
     model, _ = load_planner(args.planner)
     model.eval()
-    run = json.loads((args.planner / "config.json").read_text())
-    folder = build_cache(
-        tuple(Path(d) for d in run["data"]),
-        model.cfg.cameras,
-        Path(run["cache_dir"]),
-        run["include_failed"],
-        model.cfg.flow_max_speed,
-    )
-    data = PlannerData.open(folder)
+    data, run = planner_training_data(args.planner, model.cfg)
     train_eps, val_eps = data.split(run["val_fraction"], run["seed"])
     rng = np.random.default_rng(0)
     per_task = {}

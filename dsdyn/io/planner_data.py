@@ -329,3 +329,18 @@ def shift_indices(
     chunk = state_step[:, None] + np.arange(horizon)[None]
     valid = chunk < length[:, None]
     return state_step, np.minimum(chunk, (length - 1)[:, None]), valid
+
+
+def planner_training_data(planner: Path, cfg, objects: bool = False) -> tuple[PlannerData, dict]:
+    """The training data of a trained planner (its cache, rebuilt if gone) and its run's settings
+    (config.json: data, split, seed): what the analyses under benchmarks/ read a checkpoint against.
+    `cfg` is the planner's model config (cameras, flow speed)."""
+    run = json.loads((Path(planner) / "config.json").read_text())
+    folder = build_cache(
+        tuple(Path(d) for d in run["data"]),
+        cfg.cameras,
+        Path(run["cache_dir"]),
+        run["include_failed"],
+        cfg.flow_max_speed,
+    )
+    return PlannerData.open(folder, objects=objects), run
