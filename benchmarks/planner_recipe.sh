@@ -8,9 +8,9 @@
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
 #   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> KEYPOINT_CAMERAS=<preset: front,wrist>
-#   GEOMETRY=0 RESULTS=<above>
+#   GEOMETRY=<preset: none> RESULTS=<above>
 #   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
-#   KEYPOINTS, KEYPOINT_CAMERAS and GEOMETRY=1 train-planner's --keypoint-weight, --keypoint-cameras, --geometry)
+#   KEYPOINTS, KEYPOINT_CAMERAS and GEOMETRY (none, features, prior) train-planner's --keypoint-weight, --keypoint-cameras, --geometry)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, $D, $PY
@@ -41,7 +41,7 @@ train=()  # train-planner's options from the environment
 [ -n "${STEPS:-}" ] && train+=(--steps "$STEPS")
 [ -n "${KEYPOINTS:-}" ] && train+=(--keypoint-weight "$KEYPOINTS")
 [ -n "${KEYPOINT_CAMERAS:-}" ] && train+=(--keypoint-cameras "$KEYPOINT_CAMERAS")
-[ "${GEOMETRY:-}" = 1 ] && train+=(--geometry)
+[ -n "${GEOMETRY:-}" ] && train+=(--geometry "$GEOMETRY")
 done_ "$WORK/planner_$VARIANT" || clock planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
   --preset cpu --variant "$VARIANT" --head "$HEAD" "${train[@]}" --cache-dir "$WORK/cache" --resume
 record_times() {  # timing.json under RES: the stage times of this run (a resumed run keeps the others)

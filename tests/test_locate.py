@@ -98,7 +98,7 @@ def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_pl
     cfg = planner_config(
         "debug", head="estimate", data=c.data, cache_dir=c.cache_dir, out=tmp_path / "kp",
         perception_steps=120, perception_batch=16, steps=1, lr=3e-3, val_fraction=0, eval_every=1000,
-        keypoint_weight=1.0, keypoint_cameras=("front", "wrist"), geometry=True,
+        keypoint_weight=1.0, keypoint_cameras=("front", "wrist"), geometry="prior",
     )  # fmt: skip
 
     def distance(model, trainer) -> float:  # mean pixels from the trained slots' keypoints to their labels
@@ -126,6 +126,14 @@ def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_pl
     assert json.loads((out / "config.json").read_text())["keypoint_weight"] == 1.0
     # The geometric slots' camera and heights travel with the checkpoint.
     assert trainer.model.camera_focal.item() > 1 and torch.equal(trainer.model.slot_height, heights)
+    # The prior's choice of slot is trained onto each task's own: right on (almost) every frame.
+    b = trainer.batch(rows, np.zeros(len(rows), int))
+    with torch.no_grad():
+        features = trainer.model.encode_images(b.rgb, b.motion)
+        chosen = trainer.model.select(features, b.objects[:, :11]).argmax(-1)
+    keep = b.slots >= 0
+    assert keep.sum() > len(rows) and (chosen[keep] == b.slots[keep]).float().mean() > 0.95
+    assert torch.equal(trainer.model.objects_mean, torch.as_tensor(trainer.normalizer.objects_mean))
 
 
 def test_keypoint_weight_is_for_the_estimate_head():
@@ -169,5 +177,50 @@ def test_a_keypoint_on_its_body_and_plane_gives_the_body_back():
     plain = build_planner(PlannerConfig(**{**cfg.__dict__, "geometric_slots": 0})).state_dict()
     assert not any(k.startswith(("camera_", "slot_height")) for k in plain)
     with pytest.raises(DsdynError, match="--geometry reads the estimate head"):
-        planner_config("debug", geometry=True)
-    assert planner_config("debug", head="estimate", geometry=True).model.geometric_slots == 4  # its keypoints
+        planner_config("debug", geometry="features")
+    features = planner_config("debug", head="estimate", geometry="features").model
+    assert features.geometric_slots == 4 and features.geometric_prior == 0  # the debug preset's keypoints
+
+
+def test_the_geometric_prior_is_the_chosen_plane_point_relative_to_the_tcp():
+    """With the estimator's correction at zero and the slot choice sure, a body's estimated position
+    (normalised, relative to the TCP) is its slot's plane point minus the TCP."""
+    from dsdyn.models.inputs import OBJECT_DIM
+    from dsdyn.models.locate import fit_geometry, slot_targets
+    from dsdyn.models.normalizer import Normalizer
+    from dsdyn.models.planner import PlannerConfig, build_planner
+
+    cfg = PlannerConfig(
+        head="estimate", variant="base", object_dim=OBJECT_DIM, conv_width=8, keypoints=16,
+        geometric_slots=N_SLOTS, geometric_prior=2, aux_dim=0,
+    )  # fmt: skip
+    model = build_planner(cfg)
+    objects, _ = _seen("green_ball", seed=3)
+    rng = np.random.default_rng(0)
+    norm = Normalizer(
+        np.zeros(8), np.ones(8), np.zeros(8), np.ones(8),
+        rng.normal(size=OBJECT_DIM).astype(np.float32), rng.uniform(0.5, 2, OBJECT_DIM).astype(np.float32),
+    )  # fmt: skip
+    fit_geometry(model, objects, ["green_ball"], norm)
+    labels, _ = keypoint_labels(objects, ["green_ball"], cfg.image_size)
+    features = torch.zeros(1, 2 * model.rgb_encoders[0].out_dim)
+    features[0, : cfg.keypoints][:N_SLOTS] = torch.from_numpy(labels[0, 0, :, 0])
+    features[0, cfg.keypoints : 2 * cfg.keypoints][:N_SLOTS] = torch.from_numpy(labels[0, 0, :, 1])
+    slots = slot_targets(["green_ball"], 2, N_SLOTS)[0]
+    assert list(slots) == list(SLOTS["green_ball"])
+    with torch.no_grad():
+        model.estimator[-1].weight.zero_()
+        model.estimator[-1].bias.zero_()
+        model.selector[-1].weight.zero_()
+        model.selector[-1].bias.zero_()
+        model.selector[-1].bias.view(2, N_SLOTS)[[0, 1], slots] = 50.0
+    proprio = norm.objects(torch.from_numpy(objects))[:, :11]
+    est = model.estimate(features, proprio)[0].detach().numpy() * norm.objects_std + norm.objects_mean
+    for j in range(2):
+        at = slice(11 + 10 * j, 14 + 10 * j)
+        assert np.abs(est[at] - objects[0, at]).max() < 1e-3
+    with pytest.raises(ValueError, match="needs geometric_slots"):
+        build_planner(PlannerConfig(**{**cfg.__dict__, "geometric_slots": 0}))
+    assert planner_config("debug", head="estimate", geometry="prior").model.geometric_prior == 2
+    with pytest.raises(DsdynError, match="unknown geometry 'plane'"):
+        planner_config("debug", head="estimate", geometry="plane")

@@ -8,7 +8,7 @@ from pathlib import Path
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
 from dsdyn.models.inputs import OBJECT_DIM
-from dsdyn.models.locate import N_SLOTS
+from dsdyn.models.locate import N_SLOTS, PER_TASK
 from dsdyn.models.planner import (
     ENCODERS,
     HEADS,
@@ -239,13 +239,18 @@ the cpu preset's numbers: perception as benchmarks/perception_encoders.py measur
 the state track's cpu preset)."""
 
 
+GEOMETRIES = ("none", "features", "prior")
+"""train-planner --geometry (estimate head): none; the front keypoints' plane points as the estimator's
+features; or as its prior for the first bodies' positions, the MLP adding a correction."""
+
+
 def planner_config(
     preset: str,
     variant: str = "full",
     encoder: str | None = None,
     inputs: str = "images",
     head: str = "transformer",
-    geometry: bool | None = None,
+    geometry: str | None = None,
     **overrides,
 ) -> TrainPlannerConfig:
     """A preset with a variant applied (no-future and base turn the time shift off), an image encoder
@@ -281,11 +286,13 @@ def planner_config(
         encoder=encoder or base.model.encoder,
     )
     if geometry is not None:
-        if head != "estimate":
+        lookup(dict.fromkeys(GEOMETRIES), geometry, "geometry")
+        if head != "estimate" and geometry != "none":
             raise DsdynError(
                 "--geometry reads the estimate head's front keypoints: use it with --head estimate"
             )
-        model = replace(model, geometric_slots=min(N_SLOTS, model.keypoints) if geometry else 0)
+        slots = min(N_SLOTS, model.keypoints) if geometry != "none" else 0
+        model = replace(model, geometric_slots=slots, geometric_prior=PER_TASK if geometry == "prior" else 0)
     cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
     if inputs == "state" and cfg.image_shift:
         raise DsdynError("--image-shift is for image planners; a planner on state sees no images")

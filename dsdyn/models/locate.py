@@ -140,8 +140,19 @@ def slot_heights(objects: np.ndarray, tasks: list[str]) -> np.ndarray:
     return heights
 
 
-def fit_geometry(model, objects: np.ndarray, tasks: list[str]) -> None:
-    """Give an estimating planner with `geometric_slots` the front camera and its slots' heights."""
+def slot_targets(tasks: list[str], bodies: int, slots: int) -> np.ndarray:
+    """(B, bodies) int64: the slot of each row's first `bodies` tracked bodies, -1 where its task has
+    no slot for that body (or the slot is beyond the planner's first `slots`)."""
+    out = np.full((len(tasks), bodies), -1, np.int64)
+    for i, task in enumerate(tasks):
+        for j, slot in enumerate(SLOTS[task][:bodies]):
+            out[i, j] = slot if slot < slots else -1
+    return out
+
+
+def fit_geometry(model, objects: np.ndarray, tasks: list[str], normalizer=None) -> None:
+    """Give an estimating planner with `geometric_slots` the front camera and its slots' heights (and,
+    with a geometric prior, the object features' statistics from `normalizer`)."""
     import torch  # only here: the labels above are numpy
 
     g = model.cfg.geometric_slots
@@ -154,3 +165,8 @@ def fit_geometry(model, objects: np.ndarray, tasks: list[str]) -> None:
     model.camera_mat.copy_(torch.as_tensor(cam.mat, dtype=like.dtype))
     model.camera_focal.fill_(focal)
     model.slot_height.copy_(torch.as_tensor(slot_heights(objects, tasks)[:g], dtype=like.dtype))
+    if model.cfg.geometric_prior:
+        if normalizer is None or normalizer.objects_mean is None:
+            raise ValueError("a geometric prior needs the object features' normaliser")
+        model.objects_mean.copy_(torch.as_tensor(normalizer.objects_mean, dtype=like.dtype))
+        model.objects_std.copy_(torch.as_tensor(normalizer.objects_std, dtype=like.dtype))

@@ -128,6 +128,12 @@ class PlannerConfig:
     horizontal plane at its body's typical height gives a world point that the estimator reads beside
     the image features (0: none). Measured (benchmarks/keypoint_geometry.py): a supervised keypoint
     with the true height locates the target to 0.3-0.6 cm where the estimator's MLP is 2.4-4 cm off."""
+    geometric_prior: int = 0
+    """estimate head with `geometric_slots`: the first this many tracked bodies' positions are built
+    from the plane points instead of being read off them by the MLP: a learned choice of slot (which
+    keypoint is body j in this scene, trained onto the task's slot), that point minus the TCP, plus the
+    estimator's output as a correction (height off the plane, a body held in the hand). 0: the MLP
+    estimates every position (the plane points only as inputs)."""
     hidden: int = 256
     """state, estimate head: width of the MLPs."""
     mlp_layers: int = 3
@@ -613,10 +619,20 @@ class EstimatingPlanner(FlowMatching):
             self.register_buffer("camera_mat", torch.eye(3))
             self.register_buffer("camera_focal", torch.ones(()))
             self.register_buffer("slot_height", torch.zeros(g))
+        p = cfg.geometric_prior
+        if p and not g:
+            raise ValueError("geometric_prior builds on the plane points: it needs geometric_slots")
+        if p > (cfg.object_dim - PROPRIO_DIM) // 10:
+            raise ValueError(f"geometric_prior ({p}) cannot exceed the tracked bodies of the object features")
+        self.selector = mlp([features + PROPRIO_DIM, h, p * g]) if p else None
+        if p:  # the object features' statistics, to build normalised positions from world points
+            self.register_buffer("objects_mean", torch.zeros(cfg.object_dim))
+            self.register_buffer("objects_std", torch.ones(cfg.object_dim))
 
     def perception(self) -> list[nn.Module]:
         """The modules of the perception phase (the encoders and the estimator)."""
-        return [m for m in (self.rgb_encoders, self.motion_encoders, self.estimator) if m is not None]
+        modules = (self.rgb_encoders, self.motion_encoders, self.estimator, self.selector)
+        return [m for m in modules if m is not None]
 
     # --- perception ------------------------------------------------------------------------
     def encode_rgb(self, rgb: torch.Tensor) -> torch.Tensor:
@@ -653,30 +669,70 @@ class EstimatingPlanner(FlowMatching):
         t = (self.slot_height - self.camera_pos[2]) / direction[..., 2].clamp(max=-0.05)
         return self.camera_pos + t.clamp(0.0, 5.0)[..., None] * direction
 
+    def select(self, features: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """(B, geometric_prior, geometric_slots) logits: which slot's plane point is each body."""
+        logits = self.selector(torch.cat([features, proprio], dim=1))
+        return logits.view(len(features), self.cfg.geometric_prior, self.cfg.geometric_slots)
+
+    def prior_positions(
+        self, points: torch.Tensor, logits: torch.Tensor, proprio: torch.Tensor
+    ) -> torch.Tensor:
+        """(B, geometric_prior * 3) normalised positions relative to the TCP of the first bodies: the
+        chosen slots' plane points (B, g, 3 world) minus the measured TCP."""
+        mean, std = self.objects_mean, self.objects_std
+        robot = slice(PROPRIO_DIM - 3, PROPRIO_DIM)  # the TCP, last of the measured robot state
+        tcp = proprio[:, robot] * std[robot] + mean[robot]
+        world = torch.einsum("bjs,bsk->bjk", logits.softmax(-1), points)
+        bodies = torch.arange(self.cfg.geometric_prior, device=points.device)
+        at = (PROPRIO_DIM + 10 * bodies)[:, None] + torch.arange(3, device=points.device)  # their x, y, z
+        return ((world - tcp[:, None] - mean[at]) / std[at]).flatten(1)
+
     def estimate(self, features: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """Image features (B, F) and the normalised measured robot state (B, PROPRIO_DIM) -> the
         object features (B, object_dim), normalised: the robot part as given, the rest estimated."""
+        return torch.cat([proprio, self._estimate(features, proprio)[0]], dim=1)
+
+    def _estimate(
+        self, features: torch.Tensor, proprio: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The estimated part (B, object_dim - PROPRIO_DIM) and, with a geometric prior, the slot logits."""
         inputs = [features, proprio]
-        if self.cfg.geometric_slots:  # about the workspace's centre, in units of 30 cm
-            centre = features.new_tensor([0.5, 0.0, 0.1])
-            inputs.append(((self.plane_points(features) - centre) / 0.3).flatten(1))
-        return torch.cat([proprio, self.estimator(torch.cat(inputs, dim=1))], dim=1)
+        if not self.cfg.geometric_slots:
+            return self.estimator(torch.cat(inputs, dim=1)), None
+        points = self.plane_points(features)
+        centre = features.new_tensor([0.5, 0.0, 0.1])  # about the workspace's centre, in units of 30 cm
+        inputs.append(((points - centre) / 0.3).flatten(1))
+        out = self.estimator(torch.cat(inputs, dim=1))
+        if not self.cfg.geometric_prior:
+            return out, None
+        logits = self.select(features, proprio)
+        prior = self.prior_positions(points, logits, proprio).view(len(out), -1, 3)
+        bodies = out[:, : 10 * self.cfg.geometric_prior].view(len(out), -1, 10)
+        bodies = torch.cat([bodies[..., :3] + prior, bodies[..., 3:]], -1)  # the MLP corrects the point
+        return torch.cat([bodies.flatten(1), out[:, 10 * self.cfg.geometric_prior :]], 1), logits
 
     def perception_loss(self, b, position_weight: float = 1.0, keypoint_weight: float = 0.0) -> torch.Tensor:
         """Weighted mean squared error of the estimate against a batch's true (normalised) object
         features, clipped to +-OUTLIER_STD: the tracked bodies' positions weigh `position_weight`,
         everything else 1. With `keypoint_weight` (and the batch's `keypoints`), plus that times the
-        front keypoints' distance in pixels to where their bodies are (`keypoint_loss`)."""
+        front keypoints' distance in pixels to where their bodies are (`keypoint_loss`). With a
+        geometric prior, plus the cross-entropy of its slot choice against the batch's `slots`."""
         features = self.encode_images(b.rgb, b.motion)
-        est = self.estimate(features, b.objects[:, :PROPRIO_DIM])
+        est, logits = self._estimate(features, b.objects[:, :PROPRIO_DIM])
         truth = b.objects[:, PROPRIO_DIM:].clamp(-OUTLIER_STD, OUTLIER_STD)
-        err = (est[:, PROPRIO_DIM:] - truth) ** 2  # (B, object_dim - PROPRIO_DIM)
+        err = (est - truth) ** 2  # (B, object_dim - PROPRIO_DIM)
         weight = torch.ones(err.shape[1], device=err.device, dtype=err.dtype)
         bodies = (self.cfg.object_dim - PROPRIO_DIM) // 10  # the context's few values sit after them
         weight[: 10 * bodies].view(bodies, 10)[:, :3] = position_weight
         loss = (err * weight).mean() / weight.mean()
         if keypoint_weight > 0 and b.keypoints is not None:
             loss = loss + keypoint_weight * self.keypoint_loss(features, b.keypoints, b.keypoint_mask)
+        if logits is not None:
+            if b.slots is None:
+                raise ValueError("a planner with a geometric prior trains on batches naming each body's slot")
+            keep = b.slots >= 0  # (B, geometric_prior): bodies the task has a slot for
+            if keep.any():
+                loss = loss + F.cross_entropy(logits[keep], b.slots[keep])
         return loss
 
     def keypoints(self, features: torch.Tensor, camera: str = "front") -> torch.Tensor:

@@ -48,7 +48,7 @@ from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, ensure_o
 from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.inputs import motion_input, rgb_input
-from dsdyn.models.locate import SLOTS, fit_geometry, keypoint_labels
+from dsdyn.models.locate import SLOTS, fit_geometry, keypoint_labels, slot_targets
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.policy import PlannerPolicy
@@ -75,6 +75,7 @@ class Batch:
     objects: torch.Tensor | None = None  # (B, OBJECT_DIM) normalised object features (state track)
     keypoints: torch.Tensor | None = None  # (B, N_SLOTS, 2) where the bodies are in the front image
     keypoint_mask: torch.Tensor | None = None  # (B, N_SLOTS) which of them to train
+    slots: torch.Tensor | None = None  # (B, geometric_prior) each first body's slot (-1: none)
 
 
 def motion_rows(data: PlannerData, m: PlannerConfig, rows: np.ndarray, device) -> torch.Tensor | None:
@@ -129,7 +130,7 @@ class Trainer:
         self.model = build_planner(self.mcfg).to(self.device)
         if self.mcfg.geometric_slots:  # the camera and the bodies' heights its plane points need
             tasks = [data.episodes[e]["task"] for e in data.episode[train]]
-            fit_geometry(self.model, np.asarray(objects), tasks)
+            fit_geometry(self.model, np.asarray(objects), tasks, self.normalizer)
         self.loss = self.wrap_loss()
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
@@ -189,10 +190,10 @@ class Trainer:
             offsets = draw_shifts(rgb.shape[0] * rgb.shape[1], self.cfg.image_shift, augment, dev)
             rgb = shift_images(rgb, offsets, channels_last=False)
             motion = None if motion is None else shift_images(motion, offsets, channels_last=False)
+        tasks = [d.episodes[e]["task"] for e in ep]
         keypoints = mask = None
         if self.cfg.keypoint_weight > 0 and rgb is not None and d.objects is not None:
             shifts = None if offsets is None else offsets.view(*rgb.shape[:2], 2).cpu().numpy()
-            tasks = [d.episodes[e]["task"] for e in ep]
             labels, seen = keypoint_labels(
                 np.asarray(d.objects[rows]), tasks, rgb.shape[-1], m.cameras, shifts
             )
@@ -207,7 +208,7 @@ class Trainer:
             actions=self.normalizer.action(torch.from_numpy(raw).to(dev)),
             raw_actions=raw,
             valid=valid,
-            tasks=[d.episodes[e]["task"] for e in ep],
+            tasks=tasks,
             aux=(
                 torch.from_numpy((d.aux[rows] - self.aux_mean) / self.aux_std).to(dev)
                 if self.mcfg.aux_dim
@@ -216,6 +217,11 @@ class Trainer:
             objects=objects,
             keypoints=keypoints,
             keypoint_mask=mask,
+            slots=(
+                torch.from_numpy(slot_targets(tasks, m.geometric_prior, m.geometric_slots)).to(dev)
+                if m.geometric_prior
+                else None
+            ),
         )
 
     def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
