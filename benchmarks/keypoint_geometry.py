@@ -9,7 +9,9 @@ with the horizontal plane at the target's height: the true height (an oracle: wh
 cannot give), and the median height of the task's target over the training frames (no oracle). The
 error of each (cm, the target's position; where the target is in view) sits beside the estimator's,
 per task, over all in-view frames and within 15 cm of the TCP. If geometry from the keypoint beats the
-estimator, the MLP that reads the keypoints is what loses the precision.
+estimator, the MLP that reads the keypoints is what loses the precision. Also: the estimator's error on
+every frame (in view or not; mean and median), and for a planner whose wrist keypoints are supervised,
+the same geometry through the wrist camera (placed by forward kinematics of the measured joints).
 """
 
 from __future__ import annotations
@@ -27,22 +29,26 @@ from dsdyn.dynbench.tasks import TASKS
 from dsdyn.io.checkpoints import load_planner
 from dsdyn.io.planner_data import planner_training_data
 from dsdyn.models.inputs import rgb_input
-from dsdyn.models.locate import SLOTS, camera_poses, keypoint_labels
+from dsdyn.models.locate import SLOTS, Camera, camera_poses, keypoint_labels
 from dsdyn.models.planner import PROPRIO_DIM
 from dsdyn.stages.train_planner import motion_rows
 
 NEAR = 0.15
+KINDS = ("estimator", "oracle", "median", "near", "wrist_oracle", "wrist_median", "wrist_near")
 
 
-def ray_to_plane(pixels: np.ndarray, height: np.ndarray, size: int) -> np.ndarray:
-    """(N, 2) front-camera pixels and (N,) world heights -> (N, 3) world points where the rays meet them."""
-    cam = camera_poses("front", np.zeros((1, 7)))
+def ray_to_plane(pixels: np.ndarray, height: np.ndarray, size: int, cam: Camera | None = None) -> np.ndarray:
+    """(N, 2) pixels of `cam` (default: the fixed front camera; one pose or one per row) and (N,) world
+    heights -> (N, 3) world points where the rays meet them (NaN where a ray does not go down to it)."""
+    cam = cam or camera_poses("front", np.zeros((1, 7)))
     focal = (size / 2) / math.tan(math.radians(cam.fovy) / 2)
     local = np.stack(
         [(pixels[:, 0] - size / 2) / focal, -(pixels[:, 1] - size / 2) / focal, -np.ones(len(pixels))], -1
     )
-    direction = local @ cam.mat.T  # camera axes -> world
-    t = (height - cam.pos[2]) / direction[:, 2]
+    # camera axes -> world
+    direction = local @ cam.mat.T if cam.mat.ndim == 2 else np.einsum("bij,bj->bi", cam.mat, local)
+    t = (height - cam.pos[..., 2]) / direction[:, 2]
+    t = np.where(t > 0, t, np.nan)
     return cam.pos + t[:, None] * direction
 
 
@@ -84,6 +90,7 @@ def main() -> None:
         for t in np.unique(tasks_train)
     }
     per_task: dict[str, dict[str, list]] = {}
+    wrist = "wrist" in run.get("keypoint_cameras", ["front"])  # its keypoints are trained onto the bodies
     for i in range(0, len(rows), 256):
         r = rows[i : i + 256]
         objects = np.array(data.objects[r])
@@ -94,46 +101,79 @@ def main() -> None:
         est = (
             est * torch.from_numpy(normalizer.objects_std) + torch.from_numpy(normalizer.objects_mean)
         ).numpy()
-        points = model.keypoints(features, "front").numpy()
-        labels, seen = keypoint_labels(objects, tasks, size)
+        cameras = ("front", "wrist") if wrist else ("front",)
+        labels, seen = keypoint_labels(objects, tasks, size, cameras)
         slot = np.array([SLOTS[t][TASKS[t].tracked.index(TASKS[t].moving)] for t in tasks])
-        pixels = (points[np.arange(len(r)), slot] + 1) * size / 2
         truth = target_world(objects, tasks)
-        in_view = seen[np.arange(len(r)), 0, slot]
-        oracle = ray_to_plane(pixels, truth[:, 2], size)
-        median = ray_to_plane(pixels, np.array([median_z[t] for t in tasks]), size)
+        heights = np.array([median_z[t] for t in tasks])
+        located = {}  # per camera: the keypoint's ray cut at the true height and at the median height
+        for c, name in enumerate(cameras):
+            pixels = (model.keypoints(features, name).numpy()[np.arange(len(r)), slot] + 1) * size / 2
+            pose = camera_poses(name, objects[:, :7].astype(np.float64))
+            located[name] = (
+                seen[np.arange(len(r)), c, slot],
+                ray_to_plane(pixels, truth[:, 2], size, pose),
+                ray_to_plane(pixels, heights, size, pose),
+            )
         estimated = target_world(est, tasks)
         near = np.linalg.norm(truth - objects[:, PROPRIO_DIM - 3 : PROPRIO_DIM], axis=1) < NEAR
         for j, t in enumerate(tasks):
-            if not in_view[j]:
+            acc = per_task.setdefault(t, {k: [] for k in ("all", "all_near", *KINDS)})
+            acc["all"].append(np.linalg.norm(estimated[j] - truth[j]))  # every frame, in view or not
+            acc["all_near"].append(bool(near[j]))
+            if not located["front"][0][j]:
                 continue
-            acc = per_task.setdefault(t, {"estimator": [], "oracle": [], "median": [], "near": []})
+            _, oracle, median = located["front"]
             acc["estimator"].append(np.linalg.norm(estimated[j] - truth[j]))
             acc["oracle"].append(np.linalg.norm(oracle[j] - truth[j]))
             acc["median"].append(np.linalg.norm(median[j] - truth[j]))
             acc["near"].append(bool(near[j]))
+        if wrist:
+            in_view, oracle, median = located["wrist"]
+            for j, t in enumerate(tasks):
+                if in_view[j] and np.isfinite(median[j]).all():
+                    acc = per_task[t]
+                    acc["wrist_oracle"].append(np.linalg.norm(oracle[j] - truth[j]))
+                    acc["wrist_median"].append(np.linalg.norm(median[j] - truth[j]))
+                    acc["wrist_near"].append(bool(near[j]))
 
-    def cm(values: list, mask: np.ndarray | None = None) -> float | None:
+    def cm(values: list, mask: np.ndarray | None = None, stat=np.mean) -> float | None:
         v = np.asarray(values)
         v = v if mask is None else v[mask]
-        return round(float(v.mean() * 100), 2) if len(v) else None
+        return round(float(stat(v) * 100), 2) if len(v) else None
 
     table = {}
+    names = ("all", "estimator", "oracle", "median", "wrist_oracle", "wrist_median")
     for t, acc in per_task.items():
         near = np.asarray(acc["near"])
-        table[t] = {"frames": len(near), "frames_near": int(near.sum())}
-        for name in ("estimator", "oracle", "median"):
+        table[t] = {"frames": len(acc["all"]), "frames_front_view": len(near), "frames_near": int(near.sum())}
+        for name in names:
+            mask = {"all": "all_near", "wrist_oracle": "wrist_near", "wrist_median": "wrist_near"}.get(
+                name, "near"
+            )
+            mask = np.asarray(acc[mask], bool)
             table[t][f"{name}_cm"] = cm(acc[name])
-            table[t][f"{name}_near_cm"] = cm(acc[name], near)
+            table[t][f"{name}_median_cm"] = cm(acc[name], stat=np.median)
+            table[t][f"{name}_near_cm"] = cm(acc[name], mask)
         print(
-            f"{t:15s} in view {len(near):5d} | estimator {table[t]['estimator_cm']} cm "
+            f"{t:15s} every frame: estimator {table[t]['all_cm']} cm (median {table[t]['all_median_cm']}) | "
+            f"in front view {len(near):5d}: estimator {table[t]['estimator_cm']} "
             f"(near {table[t]['estimator_near_cm']}) | keypoint + true height {table[t]['oracle_cm']} "
             f"(near {table[t]['oracle_near_cm']}) | keypoint + median height {table[t]['median_cm']} "
             f"(near {table[t]['median_near_cm']})"
+            + (
+                f" | wrist keypoint + median height {table[t]['wrist_median_cm']} "
+                f"(near {table[t]['wrist_median_near_cm']})"
+                if wrist
+                else ""
+            )
         )
     summary = {
-        name: round(float(np.mean([row[f"{name}_cm"] for row in table.values()])), 2)
-        for name in ("estimator", "oracle", "median")
+        name: round(
+            float(np.mean([row[f"{name}_cm"] for row in table.values() if row[f"{name}_cm"] is not None])), 2
+        )
+        for name in names
+        if any(row[f"{name}_cm"] is not None for row in table.values())
     }
     print("mean over tasks (cm):", summary)
     result = {

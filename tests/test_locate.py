@@ -98,7 +98,7 @@ def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_pl
     cfg = planner_config(
         "debug", head="estimate", data=c.data, cache_dir=c.cache_dir, out=tmp_path / "kp",
         perception_steps=120, perception_batch=16, steps=1, lr=3e-3, val_fraction=0, eval_every=1000,
-        keypoint_weight=1.0, keypoint_cameras=("front", "wrist"), geometry="prior",
+        keypoint_weight=1.0, keypoint_cameras=("front", "wrist"), geometry="prior-wrist",
     )  # fmt: skip
 
     def distance(model, trainer) -> float:  # mean pixels from the trained slots' keypoints to their labels
@@ -130,7 +130,7 @@ def test_keypoint_supervision_pulls_the_front_keypoints_onto_the_bodies(debug_pl
     b = trainer.batch(rows, np.zeros(len(rows), int))
     with torch.no_grad():
         features = trainer.model.encode_images(b.rgb, b.motion)
-        chosen = trainer.model.select(features, b.objects[:, :11]).argmax(-1)
+        chosen = trainer.model.slot_logits(trainer.model.select(features, b.objects[:, :11])).argmax(-1)
     keep = b.slots >= 0
     assert keep.sum() > len(rows) and (chosen[keep] == b.slots[keep]).float().mean() > 0.95
     assert torch.equal(trainer.model.objects_mean, torch.as_tensor(trainer.normalizer.objects_mean))
@@ -224,3 +224,45 @@ def test_the_geometric_prior_is_the_chosen_plane_point_relative_to_the_tcp():
     assert planner_config("debug", head="estimate", geometry="prior").model.geometric_prior == 2
     with pytest.raises(DsdynError, match="unknown geometry 'plane'"):
         planner_config("debug", head="estimate", geometry="plane")
+
+
+def test_a_wrist_keypoint_on_its_body_gives_the_body_back_through_forward_kinematics():
+    """Near the grasp: the wrist camera, placed by the planner's own forward kinematics of the
+    measured joints, turns a keypoint where MuJoCo draws the body back into the body's position."""
+    from dsdyn.models.inputs import OBJECT_DIM
+    from dsdyn.models.locate import fit_geometry
+    from dsdyn.models.normalizer import Normalizer
+    from dsdyn.models.planner import PlannerConfig, build_planner
+
+    cfg = PlannerConfig(
+        head="estimate", variant="base", object_dim=OBJECT_DIM, conv_width=8, keypoints=16,
+        geometric_slots=N_SLOTS, geometric_prior=2, geometric_wrist=True, aux_dim=0,
+    )  # fmt: skip
+    model = build_planner(cfg)
+    objects, _ = _seen("conveyor_pick", seed=1, near=0.12)
+    rng = np.random.default_rng(1)
+    norm = Normalizer(
+        np.zeros(8), np.ones(8), np.zeros(8), np.ones(8),
+        rng.normal(size=OBJECT_DIM).astype(np.float32), rng.uniform(0.5, 2, OBJECT_DIM).astype(np.float32),
+    )  # fmt: skip
+    fit_geometry(model, objects, ["conveyor_pick"], norm)
+    labels, seen = keypoint_labels(objects, ["conveyor_pick"], cfg.image_size, ("front", "wrist"))
+    slot = SLOTS["conveyor_pick"][0]
+    assert seen[0, 1, slot]  # the cube is in the wrist camera's view
+    features = torch.zeros(1, 2 * model.rgb_encoders[0].out_dim)
+    per = model.rgb_encoders[0].out_dim
+    for c in range(2):
+        features[0, c * per : c * per + N_SLOTS] = torch.from_numpy(labels[0, c, :, 0])
+        features[0, c * per + cfg.keypoints : c * per + cfg.keypoints + N_SLOTS] = torch.from_numpy(
+            labels[0, c, :, 1]
+        )
+    proprio = norm.objects(torch.from_numpy(objects))[:, :11]
+    points = model.plane_points(features, proprio)[0].detach().numpy()
+    world = objects[0, 11:14] + objects[0, 8:11]
+    assert points.shape == (2 * N_SLOTS, 3)
+    assert np.abs(points[slot] - world).max() < 2e-3  # the front camera's
+    assert np.abs(points[N_SLOTS + slot] - world).max() < 2e-3  # the wrist camera's, through FK
+    assert model.estimate(features, proprio).shape == (1, OBJECT_DIM)
+    with pytest.raises(ValueError, match="needs geometric_slots and a wrist camera"):
+        build_planner(PlannerConfig(**{**cfg.__dict__, "cameras": ("front",)}))
+    assert planner_config("debug", head="estimate", geometry="prior-wrist").model.geometric_wrist

@@ -50,8 +50,8 @@ def train_planner(
         None,
         help="Estimate head: none; features (the estimator also reads each located front keypoint as a "
         "point on its body's plane, through the fixed camera); prior (those points, chosen per body and "
-        "minus the TCP, are the first bodies' positions, the estimator adds a correction). Default: the "
-        "preset's.",
+        "minus the TCP, are the first bodies' positions, the estimator adds a correction); prior-wrist "
+        "(the wrist keypoints' points too, the camera placed by forward kinematics). Default: the preset's.",
     ),
     batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),

@@ -239,9 +239,10 @@ the cpu preset's numbers: perception as benchmarks/perception_encoders.py measur
 the state track's cpu preset)."""
 
 
-GEOMETRIES = ("none", "features", "prior")
+GEOMETRIES = ("none", "features", "prior", "prior-wrist")
 """train-planner --geometry (estimate head): none; the front keypoints' plane points as the estimator's
-features; or as its prior for the first bodies' positions, the MLP adding a correction."""
+features; or as its prior for the first bodies' positions, the MLP adding a correction; or that with the
+wrist keypoints' plane points too (the camera placed by forward kinematics)."""
 
 
 def planner_config(
@@ -292,7 +293,12 @@ def planner_config(
                 "--geometry reads the estimate head's front keypoints: use it with --head estimate"
             )
         slots = min(N_SLOTS, model.keypoints) if geometry != "none" else 0
-        model = replace(model, geometric_slots=slots, geometric_prior=PER_TASK if geometry == "prior" else 0)
+        if geometry == "prior-wrist" and "wrist" not in model.cameras:
+            raise DsdynError("--geometry prior-wrist reads the wrist camera: the planner has none")
+        prior = PER_TASK if geometry.startswith("prior") else 0
+        model = replace(
+            model, geometric_slots=slots, geometric_prior=prior, geometric_wrist=geometry == "prior-wrist"
+        )
     cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
     if inputs == "state" and cfg.image_shift:
         raise DsdynError("--image-shift is for image planners; a planner on state sees no images")

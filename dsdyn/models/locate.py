@@ -140,6 +140,17 @@ def slot_heights(objects: np.ndarray, tasks: list[str]) -> np.ndarray:
     return heights
 
 
+def wrist_in_tcp() -> tuple[np.ndarray, np.ndarray, float]:
+    """The wrist camera in the TCP's frame: its position (3,), its axes as columns (3, 3) and fovy."""
+    model, data = _scene()
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_camlight(model, data)
+    cam, tcp = model.camera("wrist").id, model.site("tcp").id
+    rot = data.site_xmat[tcp].reshape(3, 3)
+    offset = rot.T @ (data.cam_xpos[cam] - data.site_xpos[tcp])
+    return offset, rot.T @ data.cam_xmat[cam].reshape(3, 3), float(model.cam_fovy[cam])
+
+
 def slot_targets(tasks: list[str], bodies: int, slots: int) -> np.ndarray:
     """(B, bodies) int64: the slot of each row's first `bodies` tracked bodies, -1 where its task has
     no slot for that body (or the slot is beyond the planner's first `slots`)."""
@@ -152,7 +163,8 @@ def slot_targets(tasks: list[str], bodies: int, slots: int) -> np.ndarray:
 
 def fit_geometry(model, objects: np.ndarray, tasks: list[str], normalizer=None) -> None:
     """Give an estimating planner with `geometric_slots` the front camera and its slots' heights (and,
-    with a geometric prior, the object features' statistics from `normalizer`)."""
+    with a geometric prior or wrist, the wrist camera on the hand and the object features' statistics
+    from `normalizer`)."""
     import torch  # only here: the labels above are numpy
 
     g = model.cfg.geometric_slots
@@ -165,8 +177,13 @@ def fit_geometry(model, objects: np.ndarray, tasks: list[str], normalizer=None) 
     model.camera_mat.copy_(torch.as_tensor(cam.mat, dtype=like.dtype))
     model.camera_focal.fill_(focal)
     model.slot_height.copy_(torch.as_tensor(slot_heights(objects, tasks)[:g], dtype=like.dtype))
-    if model.cfg.geometric_prior:
+    if model.cfg.geometric_wrist:
+        offset, axes, fovy = wrist_in_tcp()
+        model.wrist_pos.copy_(torch.as_tensor(offset, dtype=like.dtype))
+        model.wrist_mat.copy_(torch.as_tensor(axes, dtype=like.dtype))
+        model.wrist_focal.fill_((model.cfg.image_size / 2) / math.tan(math.radians(fovy) / 2))
+    if model.cfg.geometric_prior or model.cfg.geometric_wrist:
         if normalizer is None or normalizer.objects_mean is None:
-            raise ValueError("a geometric prior needs the object features' normaliser")
+            raise ValueError("a geometric prior or wrist needs the object features' normaliser")
         model.objects_mean.copy_(torch.as_tensor(normalizer.objects_mean, dtype=like.dtype))
         model.objects_std.copy_(torch.as_tensor(normalizer.objects_std, dtype=like.dtype))

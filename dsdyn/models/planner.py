@@ -17,6 +17,7 @@ the actions still buffered.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -134,6 +135,10 @@ class PlannerConfig:
     keypoint is body j in this scene, trained onto the task's slot), that point minus the TCP, plus the
     estimator's output as a correction (height off the plane, a body held in the hand). 0: the MLP
     estimates every position (the plane points only as inputs)."""
+    geometric_wrist: bool = False
+    """estimate head with `geometric_slots`: the wrist camera's keypoints give plane points too, through
+    the camera where forward kinematics of the measured joints puts it (it sees the target near the
+    grasp, where the arm hides it from the front camera); the prior chooses among both cameras' points."""
     hidden: int = 256
     """state, estimate head: width of the MLPs."""
     mlp_layers: int = 3
@@ -612,20 +617,27 @@ class EstimatingPlanner(FlowMatching):
         g = cfg.geometric_slots
         if g > cfg.keypoints:
             raise ValueError(f"geometric_slots ({g}) cannot exceed the keypoints per image ({cfg.keypoints})")
-        self.estimator = mlp([features + PROPRIO_DIM + 3 * g, h, h, cfg.object_dim - PROPRIO_DIM])
+        if cfg.geometric_wrist and (not g or "wrist" not in cfg.cameras):
+            raise ValueError("geometric_wrist needs geometric_slots and a wrist camera")
+        points = g * (2 if cfg.geometric_wrist else 1)  # plane points: the front camera's, then the wrist's
+        self.estimator = mlp([features + PROPRIO_DIM + 3 * points, h, h, cfg.object_dim - PROPRIO_DIM])
         self.planner = StatePlanner(cfg)
         if g:  # the front camera and each slot's plane height: set by the trainer, saved with the weights
             self.register_buffer("camera_pos", torch.zeros(3))
             self.register_buffer("camera_mat", torch.eye(3))
             self.register_buffer("camera_focal", torch.ones(()))
             self.register_buffer("slot_height", torch.zeros(g))
+        if cfg.geometric_wrist:  # the wrist camera in the TCP's frame (position, axes as columns)
+            self.register_buffer("wrist_pos", torch.zeros(3))
+            self.register_buffer("wrist_mat", torch.eye(3))
+            self.register_buffer("wrist_focal", torch.ones(()))
         p = cfg.geometric_prior
         if p and not g:
             raise ValueError("geometric_prior builds on the plane points: it needs geometric_slots")
         if p > (cfg.object_dim - PROPRIO_DIM) // 10:
             raise ValueError(f"geometric_prior ({p}) cannot exceed the tracked bodies of the object features")
-        self.selector = mlp([features + PROPRIO_DIM, h, p * g]) if p else None
-        if p:  # the object features' statistics, to build normalised positions from world points
+        self.selector = mlp([features + PROPRIO_DIM, h, p * points]) if p else None
+        if p or cfg.geometric_wrist:  # the object features' statistics: world points <-> normalised
             self.register_buffer("objects_mean", torch.zeros(cfg.object_dim))
             self.register_buffer("objects_std", torch.ones(cfg.object_dim))
 
@@ -655,24 +667,48 @@ class EstimatingPlanner(FlowMatching):
         """rgb (B, C, 3, H, W) in [0, 1], motion (B, C, M, H, W) or None -> image features (B, F)."""
         return self.join_tokens(self.encode_rgb(rgb), self.encode_motion(motion))
 
-    def plane_points(self, features: torch.Tensor) -> torch.Tensor:
+    def plane_points(self, features: torch.Tensor, proprio: torch.Tensor | None = None) -> torch.Tensor:
         """(B, F) image features -> (B, geometric_slots, 3): where each geometric slot's front keypoint
-        ray meets the plane at the slot's height (world, metres)."""
-        points = self.keypoints(features, "front")[:, : self.cfg.geometric_slots]  # x, y in [-1, 1]
-        half = self.cfg.image_size / 2
-        local = torch.stack(
-            [points[..., 0] * half / self.camera_focal, -points[..., 1] * half / self.camera_focal], -1
+        ray meets the plane at the slot's height (world, metres); with `geometric_wrist` (and the
+        normalised measured robot state `proprio`), then the wrist keypoints' (B, 2 * geometric_slots, 3)."""
+        front = self._cut(
+            self.keypoints(features, "front"), self.camera_pos, self.camera_mat, self.camera_focal
         )
+        if not self.cfg.geometric_wrist:
+            return front
+        if proprio is None:
+            raise ValueError("the wrist camera's plane points need the measured robot state")
+        q = proprio[:, :7] * self.objects_std[:7] + self.objects_mean[:7]
+        tcp, rot = _panda_kinematics(q.device).tcp(q)
+        pos = tcp + rot @ self.wrist_pos
+        mat = rot @ self.wrist_mat
+        wrist = self._cut(self.keypoints(features, "wrist"), pos[:, None], mat[:, None], self.wrist_focal)
+        return torch.cat([front, wrist], dim=1)
+
+    def _cut(
+        self, keypoints: torch.Tensor, pos: torch.Tensor, mat: torch.Tensor, focal: torch.Tensor
+    ) -> torch.Tensor:
+        """Keypoints (B, K, 2) of a camera at pos (3 or B, 1, 3), axes mat (3, 3 or B, 1, 3, 3) -> (B, g, 3)
+        world points where the geometric slots' rays meet their planes."""
+        points = keypoints[:, : self.cfg.geometric_slots]  # x, y in [-1, 1]
+        half = self.cfg.image_size / 2
+        local = torch.stack([points[..., 0] * half / focal, -points[..., 1] * half / focal], -1)
         local = torch.cat([local, -torch.ones_like(local[..., :1])], -1)
-        direction = local @ self.camera_mat.T  # camera axes -> world
+        direction = (mat @ local[..., None])[..., 0]  # camera axes -> world
         # Rays in view point down; clamp so a stray keypoint cannot send the point to infinity.
-        t = (self.slot_height - self.camera_pos[2]) / direction[..., 2].clamp(max=-0.05)
-        return self.camera_pos + t.clamp(0.0, 5.0)[..., None] * direction
+        t = (self.slot_height - pos[..., 2]) / direction[..., 2].clamp(max=-0.05)
+        return pos + t.clamp(0.0, 5.0)[..., None] * direction
 
     def select(self, features: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
-        """(B, geometric_prior, geometric_slots) logits: which slot's plane point is each body."""
+        """(B, geometric_prior, points) logits: which plane point is each body (with `geometric_wrist`
+        the front camera's slots, then the wrist camera's)."""
         logits = self.selector(torch.cat([features, proprio], dim=1))
-        return logits.view(len(features), self.cfg.geometric_prior, self.cfg.geometric_slots)
+        return logits.view(len(features), self.cfg.geometric_prior, -1)
+
+    def slot_logits(self, logits: torch.Tensor) -> torch.Tensor:
+        """(B, geometric_prior, points) choice logits -> (B, geometric_prior, geometric_slots): which
+        slot, whichever camera sees it (the camera is left to the position loss)."""
+        return logits.unflatten(-1, (-1, self.cfg.geometric_slots)).logsumexp(-2)
 
     def prior_positions(
         self, points: torch.Tensor, logits: torch.Tensor, proprio: torch.Tensor
@@ -699,7 +735,7 @@ class EstimatingPlanner(FlowMatching):
         inputs = [features, proprio]
         if not self.cfg.geometric_slots:
             return self.estimator(torch.cat(inputs, dim=1)), None
-        points = self.plane_points(features)
+        points = self.plane_points(features, proprio)
         centre = features.new_tensor([0.5, 0.0, 0.1])  # about the workspace's centre, in units of 30 cm
         inputs.append(((points - centre) / 0.3).flatten(1))
         out = self.estimator(torch.cat(inputs, dim=1))
@@ -732,7 +768,7 @@ class EstimatingPlanner(FlowMatching):
                 raise ValueError("a planner with a geometric prior trains on batches naming each body's slot")
             keep = b.slots >= 0  # (B, geometric_prior): bodies the task has a slot for
             if keep.any():
-                loss = loss + F.cross_entropy(logits[keep], b.slots[keep])
+                loss = loss + F.cross_entropy(self.slot_logits(logits)[keep], b.slots[keep])
         return loss
 
     def keypoints(self, features: torch.Tensor, camera: str = "front") -> torch.Tensor:
@@ -769,6 +805,14 @@ class EstimatingPlanner(FlowMatching):
         self, x_t: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
     ) -> torch.Tensor:
         return self.planner.velocity(x_t, t, prefix, pad)
+
+
+@functools.cache
+def _panda_kinematics(device: torch.device):
+    """Forward kinematics of the Panda's TCP (see `dsdyn.runtime.rollout`), built once per device."""
+    from dsdyn.runtime.rollout import PandaKinematics  # pytorch-kinematics: only planners that need it
+
+    return PandaKinematics(device=str(device))
 
 
 def build_planner(cfg: PlannerConfig) -> FlowMatching:
