@@ -196,6 +196,10 @@ def _estimate_model(**fields) -> PlannerConfig:
     return PlannerConfig(head="estimate", object_dim=OBJECT_DIM, horizon=8, max_shift=4, aux_dim=0, **fields)
 
 
+GEOMETRIC_PRIOR = {"geometric_slots": N_SLOTS, "geometric_prior": PER_TASK}
+"""The estimate presets' --geometry prior: measured on the base planner 35.3% -> 47.1% success against
+--geometry features (paired +11.3 points [+6.9, +15.8], README)."""
+
 ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
     "debug": replace(
         PLANNER_PRESETS["debug"],
@@ -204,7 +208,7 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
         perception_batch=8,
     ),
     "cpu": TrainPlannerConfig(
-        model=_estimate_model(),
+        model=_estimate_model(**GEOMETRIC_PRIOR),
         perception_steps=3000,
         perception_batch=64,
         keypoint_weight=0.1,
@@ -219,7 +223,7 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
         rollout_episodes=3,
     ),
     "paper": TrainPlannerConfig(
-        model=_estimate_model(conv_width=32, keypoints=32, hidden=512, mlp_layers=4),
+        model=_estimate_model(conv_width=32, keypoints=32, hidden=512, mlp_layers=4, **GEOMETRIC_PRIOR),
         perception_steps=20000,
         perception_batch=256,
         keypoint_weight=0.1,
