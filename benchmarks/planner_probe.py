@@ -1,5 +1,6 @@
 """Linear probe: how well the target's position relative to the TCP can be read from what the
-planner sees (its image tokens), per task, in cm, on held-out episodes.
+planner sees (its image tokens; for the estimate head its image features and the estimate of the
+objects it plans from), per task, in cm, on held-out episodes.
 
     python benchmarks/planner_probe.py WORK/planner_full [--episodes 40] [--out FILE.json]
 
@@ -23,6 +24,7 @@ from dsdyn.io.checkpoints import load_planner
 from dsdyn.io.episodes import read_episode
 from dsdyn.io.planner_data import PlannerData, planner_training_data, target_state
 from dsdyn.models.inputs import rgb_input
+from dsdyn.models.planner import PROPRIO_DIM
 from dsdyn.stages.train_planner import motion_rows
 
 PENALTIES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
@@ -35,13 +37,18 @@ def target_offsets(path: str, task: str) -> np.ndarray:
 
 
 @torch.no_grad()
-def features(model, data: PlannerData, rows: np.ndarray) -> np.ndarray:
-    """The planner's image tokens of each frame, flattened: (N, tokens * dim)."""
+def features(model, data: PlannerData, rows: np.ndarray, normalizer=None) -> np.ndarray:
+    """The planner's image tokens of each frame, flattened: (N, tokens * dim); for a planner that
+    estimates the objects (`normalizer` given), its image features and the estimate it plans from."""
     out = []
     for i in range(0, len(rows), 256):
         r = np.sort(rows[i : i + 256])
         rgb = rgb_input(torch.from_numpy(np.array(data.rgb[r])))
-        out.append(model.encode_images(rgb, motion_rows(data, model.cfg, r, "cpu")).flatten(1).numpy())
+        x = model.encode_images(rgb, motion_rows(data, model.cfg, r, "cpu")).flatten(1)
+        if normalizer is not None:
+            proprio = normalizer.objects(torch.from_numpy(np.array(data.objects[r])))[:, :PROPRIO_DIM]
+            x = torch.cat([x, model.estimate(x, proprio)[:, PROPRIO_DIM:]], dim=1)
+        out.append(x.numpy())
     return np.concatenate(out)
 
 
@@ -69,9 +76,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "planner_probe.json")
     args = parser.parse_args()
     torch.manual_seed(0)
-    model, _ = load_planner(args.planner)
+    model, normalizer = load_planner(args.planner)
     model.eval()
-    data, run = planner_training_data(args.planner, model.cfg)
+    estimates = model.cfg.estimates_objects
+    data, run = planner_training_data(args.planner, model.cfg, objects=estimates)
     train_eps, val_eps = data.split(run["val_fraction"], run["seed"])
     rng = np.random.default_rng(0)
     per_task = {}
@@ -79,7 +87,7 @@ def main() -> None:
     def frames(ids, task):
         rows = np.concatenate([data.frames_of(np.array([i]))[:: args.stride] for i in ids])
         y = np.concatenate([target_offsets(data.episodes[i]["file"], task)[:: args.stride] for i in ids])
-        return features(model, data, rows), y
+        return features(model, data, rows, normalizer if estimates else None), y
 
     for task in data.tasks:
         fit_eps = rng.permutation([i for i in train_eps if data.episodes[i]["task"] == task])[: args.episodes]
@@ -111,7 +119,7 @@ def main() -> None:
         "planner": str(args.planner),
         "encoder": model.cfg.encoder,
         "variant": model.cfg.variant,
-        "features": "image tokens, flattened",
+        "features": "image features and the estimate" if estimates else "image tokens, flattened",
         "mean_probe_cm": float(np.mean([r["probe_cm"] for r in per_task.values()])),
         "per_task": per_task,
     }

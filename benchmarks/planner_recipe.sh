@@ -8,9 +8,10 @@
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
 #   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> KEYPOINT_CAMERAS=<preset: front,wrist>
-#   GEOMETRY=<preset: none> RESULTS=<above>
+#   GEOMETRY=<preset: prior> TASK_NOISE=<none, e.g. mobile_pour=0.3> RESULTS=<above>
 #   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
-#   KEYPOINTS, KEYPOINT_CAMERAS and GEOMETRY (none, features, prior) train-planner's --keypoint-weight, --keypoint-cameras, --geometry)
+#   TASK_NOISE per-task exceptions to it (generate-demos --task-noise),
+#   KEYPOINTS, KEYPOINT_CAMERAS and GEOMETRY (none, features, prior, prior-wrist) train-planner's --keypoint-weight, --keypoint-cameras, --geometry)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, $D, $PY
@@ -35,7 +36,7 @@ clock() {  # clock NAME command...: run it, keep its wall time (printed to the t
 }
 
 done_ "$WORK/demos" || clock demos $D generate-demos --task all --episodes "$DEMOS" --out "$WORK/demos" \
-  --action-noise "$NOISE" --workers "$WORKERS" --resume
+  --action-noise "$NOISE" ${TASK_NOISE:+--task-noise "$TASK_NOISE"} --workers "$WORKERS" --resume
 done_ "$WORK/flow" || clock flow $D extract-flow --in "$WORK/demos" --out "$WORK/flow" --workers "$WORKERS" --resume
 train=()  # train-planner's options from the environment
 [ -n "${STEPS:-}" ] && train+=(--steps "$STEPS")

@@ -144,3 +144,23 @@ def test_noise_injection_records_the_clean_expert_action(tmp_path):
     assert ep.meta["action_noise"] == 0.3 and ep.success
     with pytest.raises(DsdynError, match="action-noise"):
         generate_demos.run(replace(CFG, out=tmp_path / "bad", action_noise=2.0))
+
+
+def test_task_noise_sets_one_task_apart(tiny_dataset, tmp_path):
+    """--task-noise gives a task its own DART noise: its episodes are the same as a recording at that
+    noise, the others keep --action-noise; a bad pair is refused before any work."""
+    tasks = CFG.tasks
+    mixed = tmp_path / "mixed"
+    generate_demos.run(replace(CFG, out=mixed, task_noise=((tasks[0], 0.0),)))
+    plain = generate_demos.run(replace(CFG, out=tmp_path / "plain", tasks=(tasks[0],), action_noise=0.0))
+    hashes, reference = _hashes(mixed), _hashes(tiny_dataset)
+    ours = {k: v for k, v in hashes.items() if k.startswith(tasks[0])}
+    assert ours == _hashes(plain) and ours != {k: v for k, v in reference.items() if k.startswith(tasks[0])}
+    assert {k: v for k, v in hashes.items() if not k.startswith(tasks[0])} == {
+        k: v for k, v in reference.items() if not k.startswith(tasks[0])
+    }
+    with pytest.raises(DsdynError, match="unknown task in --task-noise 'nope'"):
+        generate_demos.run(replace(CFG, out=tmp_path / "a", task_noise=(("nope", 0.1),)))
+    with pytest.raises(DsdynError, match="--task-noise .*in \\[0, 1\\]"):
+        generate_demos.run(replace(CFG, out=tmp_path / "b", task_noise=((tasks[0], 1.5),)))
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

@@ -30,6 +30,10 @@ def generate_demos(
     action_noise: float | None = typer.Option(
         None, help="DART noise on executed joint deltas (fraction of bound)."
     ),
+    task_noise: str = typer.Option(
+        "",
+        help="Per-task exceptions to --action-noise, e.g. mobile_pour=0.3,dynamic_stack=0.3.",
+    ),
     policy: Path | None = typer.Option(
         None,
         help="DAgger: a planner checkpoint that drives the arm while the expert labels every step.",
@@ -59,6 +63,7 @@ def generate_demos(
         overwrite=overwrite,
         resume=resume,
         action_noise=action_noise,
+        task_noise=_task_noise(task_noise),
         policy=policy,
         method=method,
         execute=execute,
@@ -66,6 +71,24 @@ def generate_demos(
     )
     path = stage.run(cfg)
     typer.echo(f"wrote {path}  (inspect: dsdyn info {path}; view: open any .mcap in Foxglove)")
+
+
+def _task_noise(text: str) -> tuple[tuple[str, float], ...] | None:
+    """'task=noise,...' -> pairs (None for an empty option: the preset's)."""
+    from dsdyn.errors import DsdynError
+
+    if not text.strip():
+        return None
+    pairs = []
+    for item in text.split(","):
+        task, _, value = item.partition("=")
+        try:
+            pairs.append((task.strip(), float(value)))
+        except ValueError:
+            raise DsdynError(
+                f"--task-noise takes task=noise pairs separated by commas, not {item!r}"
+            ) from None
+    return tuple(pairs)
 
 
 def _cameras(text: str) -> tuple[str, ...]:

@@ -28,6 +28,9 @@ class GenerateDemosConfig:
     """Noise injection (DART): the executed joint deltas get Gaussian noise of this fraction of their
     bound, while the expert's clean action is what is recorded, so demos show recoveries (0: none).
     An MLP on object state went from 40% to 75% success on conveyor_pick with 0.3."""
+    task_noise: tuple[tuple[str, float], ...] = ()
+    """Per-task exceptions to `action_noise`, (task, noise) pairs: 0.6 helped the image planner on the
+    picks and rolling objects and cost it mobile_pour (README), so a recording can mix them."""
     policy: Path | None = None
     """DAgger (Ross et al., 2011): a planner checkpoint that drives the arm, as `method` runs it at
     delay 0, while the expert labels every step; the states the policy visits become demonstrations
@@ -44,10 +47,14 @@ class GenerateDemosConfig:
     overwrite: bool = False
     resume: bool = False
 
+    def noise_of(self, task: str) -> float:
+        """The DART noise of `task`'s episodes."""
+        return dict(self.task_noise).get(task, self.action_noise)
+
 
 RUN_OPTIONS = ("workers", "overwrite", "resume", "out")
 """Fields that change how a run goes, not what it makes (they may differ on --resume)."""
-LEGACY = {"action_noise": 0.0}
+LEGACY = {"action_noise": 0.0, "task_noise": []}
 """What settings were before they existed (folders made then lack them): no noise injection."""
 
 DEMO_PRESETS: dict[str, GenerateDemosConfig] = {

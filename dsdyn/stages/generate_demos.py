@@ -15,7 +15,7 @@ import dsdyn
 from dsdyn.configs.generate_demos import LEGACY, RUN_OPTIONS, GenerateDemosConfig
 from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.env import DynBenchEnv
-from dsdyn.dynbench.tasks import resolve_tasks
+from dsdyn.dynbench.tasks import TASKS, resolve_tasks
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
     begin_output,
@@ -176,7 +176,7 @@ def _work(args: tuple[Job, str, GenerateDemosConfig]) -> dict[str, Any]:
             agent = PlannerAgent(METHODS[cfg.method], policy, delay=0, execute=max(cfg.execute, 1))
             _worker_drivers[key] = Driver(agent, cfg.method, cfg.beta)
         driver = _worker_drivers[key]
-    return record_episode(env, job, Path(out) / job.file, cfg.image_format, cfg.action_noise, driver)
+    return record_episode(env, job, Path(out) / job.file, cfg.image_format, cfg.noise_of(job.task), driver)
 
 
 def check_policy(cfg: GenerateDemosConfig) -> GenerateDemosConfig:
@@ -217,6 +217,10 @@ def run(cfg: GenerateDemosConfig) -> Path:
         raise DsdynError(f"--image-size must be between 16 and 1024 pixels, not {cfg.image_size}")
     if not 0 <= cfg.action_noise <= 1:
         raise DsdynError(f"--action-noise is a fraction of the bound in [0, 1], not {cfg.action_noise}")
+    for task, noise in cfg.task_noise:
+        lookup(TASKS, task, "task in --task-noise")
+        if not 0 <= noise <= 1:
+            raise DsdynError(f"--task-noise {task}={noise}: the noise is a fraction of the bound in [0, 1]")
     if cfg.image_format not in ("png", "jpeg"):
         raise DsdynError(f"--image-format must be png or jpeg, not {cfg.image_format!r}")
     cfg = check_policy(cfg)
