@@ -219,6 +219,17 @@ def test_the_geometric_prior_is_the_chosen_plane_point_relative_to_the_tcp():
     for j in range(2):
         at = slice(11 + 10 * j, 14 + 10 * j)
         assert np.abs(est[at] - objects[0, at]).max() < 1e-3
+    # A correction moves the positions; without it (geometric_correction False) they are the prior's.
+    with torch.no_grad():
+        model.estimator[-1].bias.fill_(1.0)
+    moved = model.estimate(features, proprio)[0].detach().numpy() * norm.objects_std + norm.objects_mean
+    model.cfg = PlannerConfig(**{**cfg.__dict__, "geometric_correction": False})
+    prior = model.estimate(features, proprio)[0].detach().numpy() * norm.objects_std + norm.objects_mean
+    assert np.abs(moved[11:14] - objects[0, 11:14]).max() > 0.1
+    assert (
+        np.abs(prior[11:14] - objects[0, 11:14]).max() < 1e-3
+        and np.abs(prior[21:24] - objects[0, 21:24]).max() < 1e-3
+    )
     with pytest.raises(ValueError, match="needs geometric_slots"):
         build_planner(PlannerConfig(**{**cfg.__dict__, "geometric_slots": 0}))
     assert planner_config("debug", head="estimate", geometry="prior").model.geometric_prior == 2

@@ -135,6 +135,9 @@ class PlannerConfig:
     keypoint is body j in this scene, trained onto the task's slot), that point minus the TCP, plus the
     estimator's output as a correction (height off the plane, a body held in the hand). 0: the MLP
     estimates every position (the plane points only as inputs)."""
+    geometric_correction: bool = True
+    """estimate head with `geometric_prior`: the estimator's output is added to the prior's positions
+    (False: the chosen plane points alone, e.g. to measure what the correction adds)."""
     geometric_wrist: bool = False
     """estimate head with `geometric_slots`: the wrist camera's keypoints give plane points too, through
     the camera where forward kinematics of the measured joints puts it (it sees the target near the
@@ -744,7 +747,8 @@ class EstimatingPlanner(FlowMatching):
         logits = self.select(features, proprio)
         prior = self.prior_positions(points, logits, proprio).view(len(out), -1, 3)
         bodies = out[:, : 10 * self.cfg.geometric_prior].view(len(out), -1, 10)
-        bodies = torch.cat([bodies[..., :3] + prior, bodies[..., 3:]], -1)  # the MLP corrects the point
+        position = bodies[..., :3] + prior if self.cfg.geometric_correction else prior  # the MLP corrects it
+        bodies = torch.cat([position, bodies[..., 3:]], -1)
         return torch.cat([bodies.flatten(1), out[:, 10 * self.cfg.geometric_prior :]], 1), logits
 
     def perception_loss(self, b, position_weight: float = 1.0, keypoint_weight: float = 0.0) -> torch.Tensor:
