@@ -8,7 +8,7 @@
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
 #   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> KEYPOINT_CAMERAS=<preset: front,wrist>
-#   GEOMETRY=<preset: prior> TASK_NOISE=<none, e.g. mobile_pour=0.3> RESULTS=<above>
+#   GEOMETRY=<preset: prior-wrist> TASK_NOISE=<none, e.g. mobile_pour=0.3> RESULTS=<above>
 #   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
 #   TASK_NOISE per-task exceptions to it (generate-demos --task-noise),
 #   KEYPOINTS, KEYPOINT_CAMERAS and GEOMETRY (none, features, prior, prior-wrist) train-planner's --keypoint-weight, --keypoint-cameras, --geometry)

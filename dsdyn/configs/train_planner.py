@@ -196,9 +196,10 @@ def _estimate_model(**fields) -> PlannerConfig:
     return PlannerConfig(head="estimate", object_dim=OBJECT_DIM, horizon=8, max_shift=4, aux_dim=0, **fields)
 
 
-GEOMETRIC_PRIOR = {"geometric_slots": N_SLOTS, "geometric_prior": PER_TASK}
-"""The estimate presets' --geometry prior: measured on the base planner 35.3% -> 47.1% success against
---geometry features (paired +11.3 points [+6.9, +15.8], README)."""
+GEOMETRIC_PRIOR = {"geometric_slots": N_SLOTS, "geometric_prior": PER_TASK, "geometric_wrist": True}
+"""The estimate presets' --geometry prior-wrist. Measured on the base planner (README): --geometry features
+35.3%, prior 46.7% (paired +11.3 points [+6.9, +15.8]), prior-wrist 48.7% and 80% first stage (+2.0
+[-2.7, +6.7] against prior)."""
 
 ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
     "debug": replace(
