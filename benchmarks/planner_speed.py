@@ -6,7 +6,7 @@ For the estimate head, both phases are timed (perception at its batch, then plan
 estimates). Training is measured through the real Trainer (memory-mapped batches, polar images, loss,
 AdamW) on a small recorded dataset; inference through PlannerPolicy.infer, the path the runtime uses.
 Goals for the cpu preset on 2 cores: a training step at batch 64 in at most 100 ms, a whole chunk in at most
-30 ms. Saves benchmarks/results/planner_speed.json.
+30 ms. Saves benchmarks/results/planner_speed.json (or --out).
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ def main() -> None:
     parser.add_argument("--presets", default="debug,cpu")
     parser.add_argument("--variants", default="full,no-flow")
     parser.add_argument("--heads", default="transformer,estimate")
+    parser.add_argument("--out", type=Path, default=RESULTS / "planner_speed.json")
     args = parser.parse_args()
     rows: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -103,8 +104,8 @@ def main() -> None:
                 f"{cfg.model.flow_steps})",
                 flush=True,
             )
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    out = RESULTS / "planner_speed.json"
+    out = args.out
+    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(
         json.dumps(
             {"dsdyn": dsdyn.__version__, "torch_threads": torch.get_num_threads(), "results": rows}, indent=2
