@@ -122,3 +122,13 @@ def test_a_delay_list_with_an_empty_item_is_refused(tmp_path):
     )
     assert "--delay takes comma-separated integers, not '0,,2'" in str(result.exception)
     assert not (tmp_path / "e").exists()
+
+
+def test_a_malformed_task_noise_is_refused_in_one_line(tmp_path):
+    out = tmp_path / "demos"
+    result = runner.invoke(app, ["generate-demos", "--out", str(out), "--task-noise", "mobile_pour"])
+    assert result.exit_code != 0
+    assert "--task-noise takes task=noise pairs separated by commas, not 'mobile_pour'" in str(
+        result.exception
+    )
+    assert not out.exists()

@@ -48,6 +48,29 @@ def _centroid(mask: np.ndarray) -> np.ndarray:
     return np.array([xs.mean() + 0.5, ys.mean() + 0.5])
 
 
+def _object_normalizer(seed: int):
+    """A normaliser whose object statistics are random (so a test sees them applied)."""
+    from dsdyn.models.inputs import OBJECT_DIM
+    from dsdyn.models.normalizer import Normalizer
+
+    rng = np.random.default_rng(seed)
+    mean, std = rng.normal(size=OBJECT_DIM), rng.uniform(0.5, 2, OBJECT_DIM)
+    return Normalizer(
+        np.zeros(8), np.ones(8), np.zeros(8), np.ones(8), mean.astype(np.float32), std.astype(np.float32)
+    )
+
+
+def _features_at(model, labels: np.ndarray) -> torch.Tensor:
+    """Image features (1, F) whose keypoints of each labelled camera (labels (1, cameras, N_SLOTS, 2))
+    sit on the labels; everything else zero."""
+    per, k = model.rgb_encoders[0].out_dim, model.cfg.keypoints
+    features = torch.zeros(1, len(model.rgb_encoders) * per)
+    for c in range(labels.shape[1]):
+        features[0, c * per : c * per + N_SLOTS] = torch.from_numpy(labels[0, c, :, 0])
+        features[0, c * per + k : c * per + k + N_SLOTS] = torch.from_numpy(labels[0, c, :, 1])
+    return features
+
+
 @pytest.mark.parametrize("task", ["green_ball", "rolling_ball"])
 def test_a_ball_is_labelled_where_the_front_camera_draws_it(task):
     objects, masks = _seen(task, seed=3)
@@ -165,9 +188,7 @@ def test_a_keypoint_on_its_body_and_plane_gives_the_body_back():
     objects, _ = _seen("green_ball", seed=3)
     fit_geometry(model, objects, ["green_ball"])  # one frame: its heights are the slots' heights
     labels, _ = keypoint_labels(objects, ["green_ball"], cfg.image_size)
-    features = torch.zeros(1, 2 * model.rgb_encoders[0].out_dim)
-    features[0, : cfg.keypoints][:N_SLOTS] = torch.from_numpy(labels[0, 0, :, 0])
-    features[0, cfg.keypoints : 2 * cfg.keypoints][:N_SLOTS] = torch.from_numpy(labels[0, 0, :, 1])
+    features = _features_at(model, labels)
     points = model.plane_points(features)[0].numpy()
     for j, slot in enumerate(SLOTS["green_ball"]):
         world = objects[0, 11 + 10 * j : 14 + 10 * j] + objects[0, 8:11]
@@ -187,7 +208,6 @@ def test_the_geometric_prior_is_the_chosen_plane_point_relative_to_the_tcp():
     (normalised, relative to the TCP) is its slot's plane point minus the TCP."""
     from dsdyn.models.inputs import OBJECT_DIM
     from dsdyn.models.locate import fit_geometry, slot_targets
-    from dsdyn.models.normalizer import Normalizer
     from dsdyn.models.planner import PlannerConfig, build_planner
 
     cfg = PlannerConfig(
@@ -196,16 +216,10 @@ def test_the_geometric_prior_is_the_chosen_plane_point_relative_to_the_tcp():
     )  # fmt: skip
     model = build_planner(cfg)
     objects, _ = _seen("green_ball", seed=3)
-    rng = np.random.default_rng(0)
-    norm = Normalizer(
-        np.zeros(8), np.ones(8), np.zeros(8), np.ones(8),
-        rng.normal(size=OBJECT_DIM).astype(np.float32), rng.uniform(0.5, 2, OBJECT_DIM).astype(np.float32),
-    )  # fmt: skip
+    norm = _object_normalizer(seed=0)
     fit_geometry(model, objects, ["green_ball"], norm)
     labels, _ = keypoint_labels(objects, ["green_ball"], cfg.image_size)
-    features = torch.zeros(1, 2 * model.rgb_encoders[0].out_dim)
-    features[0, : cfg.keypoints][:N_SLOTS] = torch.from_numpy(labels[0, 0, :, 0])
-    features[0, cfg.keypoints : 2 * cfg.keypoints][:N_SLOTS] = torch.from_numpy(labels[0, 0, :, 1])
+    features = _features_at(model, labels)
     slots = slot_targets(["green_ball"], 2, N_SLOTS)[0]
     assert list(slots) == list(SLOTS["green_ball"])
     with torch.no_grad():
@@ -242,7 +256,6 @@ def test_a_wrist_keypoint_on_its_body_gives_the_body_back_through_forward_kinema
     measured joints, turns a keypoint where MuJoCo draws the body back into the body's position."""
     from dsdyn.models.inputs import OBJECT_DIM
     from dsdyn.models.locate import fit_geometry
-    from dsdyn.models.normalizer import Normalizer
     from dsdyn.models.planner import PlannerConfig, build_planner
 
     cfg = PlannerConfig(
@@ -251,22 +264,12 @@ def test_a_wrist_keypoint_on_its_body_gives_the_body_back_through_forward_kinema
     )  # fmt: skip
     model = build_planner(cfg)
     objects, _ = _seen("conveyor_pick", seed=1, near=0.12)
-    rng = np.random.default_rng(1)
-    norm = Normalizer(
-        np.zeros(8), np.ones(8), np.zeros(8), np.ones(8),
-        rng.normal(size=OBJECT_DIM).astype(np.float32), rng.uniform(0.5, 2, OBJECT_DIM).astype(np.float32),
-    )  # fmt: skip
+    norm = _object_normalizer(seed=1)
     fit_geometry(model, objects, ["conveyor_pick"], norm)
     labels, seen = keypoint_labels(objects, ["conveyor_pick"], cfg.image_size, ("front", "wrist"))
     slot = SLOTS["conveyor_pick"][0]
     assert seen[0, 1, slot]  # the cube is in the wrist camera's view
-    features = torch.zeros(1, 2 * model.rgb_encoders[0].out_dim)
-    per = model.rgb_encoders[0].out_dim
-    for c in range(2):
-        features[0, c * per : c * per + N_SLOTS] = torch.from_numpy(labels[0, c, :, 0])
-        features[0, c * per + cfg.keypoints : c * per + cfg.keypoints + N_SLOTS] = torch.from_numpy(
-            labels[0, c, :, 1]
-        )
+    features = _features_at(model, labels)
     proprio = norm.objects(torch.from_numpy(objects))[:, :11]
     points = model.plane_points(features, proprio)[0].detach().numpy()
     world = objects[0, 11:14] + objects[0, 8:11]
