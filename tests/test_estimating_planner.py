@@ -172,3 +172,34 @@ def test_perception_loss_clips_outlying_targets(est_cfg):
 
     assert loss_with(OUTLIER_STD) == pytest.approx(loss_with(500.0))
     assert loss_with(OUTLIER_STD / 2) < loss_with(OUTLIER_STD)
+
+
+@pytest.mark.parametrize("geometry", ["none", "prior"])
+def test_with_motion_velocity_the_motion_stream_moves_only_the_velocities(est_cfg, geometry):
+    """--motion-velocity: another flow image changes the bodies' estimated velocities and nothing
+    else, and the velocities train the motion encoders but not E_rgb; without it the flow moves the
+    positions too."""
+    torch.manual_seed(0)
+    base = planner_config("debug", head="estimate", geometry=geometry).model
+    mv = build_planner(replace(base, motion_velocity=True))
+    rgb = torch.rand(2, len(base.cameras), 3, base.image_size, base.image_size)
+    motion = torch.rand(2, len(base.cameras), base.motion_channels, base.image_size, base.image_size)
+    proprio = torch.randn(2, PROPRIO_DIM)
+    bodies = (base.object_dim - PROPRIO_DIM) // 10
+
+    def estimate(model, flow):
+        return model.estimate(model.encode_images(rgb, flow), proprio)[:, PROPRIO_DIM:]
+
+    moved = (estimate(mv, motion) - estimate(mv, 1 - motion)).abs() > 0
+    velocity = torch.zeros_like(moved[0])
+    velocity[: 10 * bodies].view(bodies, 10)[:, 7:] = True
+    assert moved[:, velocity].all() and not moved[:, ~velocity].any()
+    plain = build_planner(base)
+    positions = ~velocity
+    assert ((estimate(plain, motion) - estimate(plain, 1 - motion)).abs() > 0)[:, positions].any()
+
+    estimate(mv, motion)[:, velocity].sum().backward()
+    assert all(p.grad is None or not p.grad.any() for p in mv.rgb_encoders.parameters())
+    assert any(p.grad is not None and p.grad.any() for p in mv.motion_encoders.parameters())
+    with pytest.raises(DsdynError, match="--motion-velocity"):
+        planner_config("debug", "no-flow", head="estimate", motion_velocity=True)

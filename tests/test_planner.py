@@ -206,6 +206,7 @@ def test_training_batches_take_state_and_chunk_from_the_shifted_step(debug_plann
     ep = data.episodes[0]
     rows = np.array([ep["start"] + 3, ep["start"] + ep["length"] - 2])
     batch = trainer.batch(rows, np.array([2, 2]))
+    assert batch.shift.tolist() == [2, 1]  # what the state is ahead of the images, cut at the end
     want_state = data.state[ep["start"] + 5]
     assert torch.allclose(batch.state[0], trainer.normalizer.state(torch.from_numpy(np.array(want_state))))
     assert np.array_equal(

@@ -21,6 +21,8 @@ from dsdyn.io.checkpoints import load_planner
 from dsdyn.models.inputs import MAX_TRACKED, OBJECT_DIM, object_features, observed_objects
 from dsdyn.models.planner import PlannerConfig
 from dsdyn.models.policy import PlannerPolicy
+from dsdyn.runtime.agent import planner_call
+from dsdyn.runtime.methods import METHODS
 from dsdyn.stages import evaluate, generate_demos, train_planner, train_refiner
 
 TASKS_USED = ("conveyor_pick", "conveyor_sort")
@@ -127,6 +129,35 @@ def test_state_planner_acts_on_an_env_observation_and_follows_rtc(state_planner)
     a = policy.infer(obs)["actions"]
     policy.generator.manual_seed(0)
     assert not np.allclose(a, policy.infer(other)["actions"])
+
+
+def test_a_planner_told_its_shift_reads_the_steps_the_runtime_rolled_its_state_through(
+    state_demos, state_planner, tmp_path
+):
+    cfg = planner_config(
+        "debug", "full", inputs="state", shift_input=True, data=(state_demos,), out=tmp_path / "p", steps=6
+    )
+    told = PlannerPolicy(*load_planner(train_planner.run(cfg)))
+    assert told.model.cfg.shift_input
+    obs, _ = DynBenchEnv("conveyor_pick", cameras=()).reset(seed=0)
+    pending = np.full((3, 8), 0.01, np.float32)
+    rolled = planner_call(METHODS["dsdyn-no-refiner"], obs, pending, 3, 3)["obs"]
+    assert rolled["shift"] == 3 and "shift" not in planner_call(METHODS["pi05"], obs, pending, 3, 3)["obs"]
+
+    def chunk(policy, shift):
+        policy.generator.manual_seed(0)
+        return policy.infer(dict(rolled, shift=shift))["actions"]
+
+    assert not np.allclose(chunk(told, 0), chunk(told, 3))
+    untold = PlannerPolicy(*load_planner(state_planner))  # trained without it: the shift is not read
+    np.testing.assert_array_equal(chunk(untold, 0), chunk(untold, 3))
+    assert told.check_obs(rolled)["shift"] == 3
+    with pytest.raises(ValueError, match="shift must be a whole number"):
+        told.check_obs(dict(rolled, shift=-1))
+    with pytest.raises(DsdynError, match="--shift-input"):
+        planner_config("debug", "base", inputs="state", shift_input=True)
+    with pytest.raises(DsdynError, match="--shift-input"):
+        planner_config("debug", "full", shift_input=True)  # the transformer head
 
 
 def test_a_state_planner_refuses_image_only_observations_and_the_reverse(state_planner, debug_planner):

@@ -53,6 +53,18 @@ def train_planner(
         "minus the TCP, are the first bodies' positions, the estimator adds a correction); prior-wrist "
         "(the wrist keypoints' points too, the camera placed by forward kinematics). Default: the preset's.",
     ),
+    shift_input: bool | None = typer.Option(
+        None,
+        "--shift-input/--no-shift-input",
+        help="Time-shift variants on state or with --head estimate: the planner is also told the shift, "
+        "the steps its state was rolled forward through (default: the preset's).",
+    ),
+    motion_velocity: bool | None = typer.Option(
+        None,
+        "--motion-velocity/--no-motion-velocity",
+        help="Estimate head with a motion stream: E_motion feeds only the bodies' velocities (their own "
+        "MLP); positions and the slot choice come from E_rgb alone (default: the preset's).",
+    ),
     batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
     rollout_every: int | None = typer.Option(
@@ -84,6 +96,8 @@ def train_planner(
         inputs,
         head,
         geometry=geometry,
+        shift_input=shift_input,
+        motion_velocity=motion_velocity,
         data=tuple(data),
         out=out,
         steps=steps,

@@ -257,11 +257,14 @@ def planner_config(
     inputs: str = "images",
     head: str = "transformer",
     geometry: str | None = None,
+    shift_input: bool | None = None,
+    motion_velocity: bool | None = None,
     **overrides,
 ) -> TrainPlannerConfig:
     """A preset with a variant applied (no-future and base turn the time shift off), an image encoder
-    and overrides (None ignored); `inputs="state"` takes the state track's presets, `head="estimate"`
-    the estimating planner's."""
+        and overrides (None ignored); `inputs="state"` takes the state track's presets, `head="estimate"`
+        the estimating planner's; `shift_input` tells a time-shift planner its shift, `motion_velocity` keeps
+    the estimate head's motion stream to the velocities (None: the preset's)."""
     if variant not in VARIANTS:
         lookup(dict.fromkeys(VARIANTS), variant, "planner variant")
     if encoder is not None and encoder not in ENCODERS:
@@ -303,6 +306,20 @@ def planner_config(
         prior = PER_TASK if geometry.startswith("prior") else 0
         model = replace(
             model, geometric_slots=slots, geometric_prior=prior, geometric_wrist=geometry == "prior-wrist"
+        )
+    if shift_input is not None:
+        model = replace(model, shift_input=shift_input)
+    if model.shift_input and (model.max_shift == 0 or (inputs == "images" and head != "estimate")):
+        raise DsdynError(
+            "--shift-input tells a planner trained with time shift its shift: a variant with one "
+            f"(not {variant}), on state or with --head estimate"
+        )
+    if motion_velocity is not None:
+        model = replace(model, motion_velocity=motion_velocity)
+    if model.motion_velocity and (head != "estimate" or VARIANTS[variant].motion == "none"):
+        raise DsdynError(
+            "--motion-velocity routes the estimate head's motion stream to the velocities: use it with "
+            f"--head estimate and a variant with a motion stream (not {variant})"
         )
     cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
     if inputs == "state" and cfg.image_shift:

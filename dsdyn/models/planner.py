@@ -117,6 +117,11 @@ class PlannerConfig:
     """Euler steps from noise to actions at inference."""
     max_shift: int = 4
     """Largest time shift D of the future-state augmentation (0: none)."""
+    shift_input: bool = False
+    """state, estimate head, trained with time shift: the planner is also told the shift d, the
+    actions its state was rolled forward through (training: the sample's shift; at run time: the
+    pending actions the scheme rolled through, 0 without roll-forward). Without it a robot at rest
+    looks the same at every d while the objects have moved on, so the planner averages over d."""
     aux_dim: int = 6
     """Outputs of the auxiliary head (0: none). While training, a learned prefix token is regressed
     onto the moving target's position relative to the TCP and its velocity (privileged state, known
@@ -142,6 +147,12 @@ class PlannerConfig:
     """estimate head with `geometric_slots`: the wrist camera's keypoints give plane points too, through
     the camera where forward kinematics of the measured joints puts it (it sees the target near the
     grasp, where the arm hides it from the front camera); the prior chooses among both cameras' points."""
+    motion_velocity: bool = False
+    """estimate head with a motion stream: E_motion's features feed only the bodies' velocities, through
+    their own MLP (beside E_rgb's features, not trained through them); positions, orientations, the
+    slot choice and the context come from E_rgb alone. Measured with one estimator reading both
+    streams: the front keypoints 1.35 px off on held-out episodes against 1.14 without a motion
+    stream, the target 3.6 cm off against 2.6."""
     hidden: int = 256
     """state, estimate head: width of the MLPs."""
     mlp_layers: int = 3
@@ -429,6 +440,8 @@ class FlowPlanner(FlowMatching):
 
     def __init__(self, cfg: PlannerConfig):
         super().__init__()
+        if cfg.shift_input:
+            raise ValueError("shift_input is for the state and estimate heads, not the transformer")
         self.cfg = cfg
         d, n_cam = cfg.dim, len(cfg.cameras)
         self.rgb_encoder = image_encoder(cfg, 3)
@@ -555,25 +568,35 @@ class StatePlanner(FlowMatching):
         self.cfg = cfg
         d, h, chunk = cfg.dim, cfg.hidden, cfg.horizon * cfg.action_dim
         self.text_embed = nn.Embedding(cfg.vocab_size, d)
-        self.encoder = mlp([cfg.state_dim + cfg.object_dim + d, h, h])
+        self.encoder = mlp([cfg.state_dim + cfg.object_dim + d + int(cfg.shift_input), h, h])
         self.condition_in = nn.Linear(h, h)
         self.chunk_in = nn.Linear(chunk, h, bias=False)
         self.time_in = nn.Linear(d, h, bias=False)
         self.net = nn.Sequential(nn.LayerNorm(h), nn.GELU(), mlp([h] * cfg.mlp_layers + [chunk]))
 
     def encode_prefix(
-        self, objects: torch.Tensor, state: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor
+        self,
+        objects: torch.Tensor,
+        state: torch.Tensor,
+        text: torch.Tensor,
+        text_mask: torch.Tensor,
+        shift: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The conditioning vector's share of the velocity MLP's first layer as a one-token prefix
-        (B, 1, hidden), and its (empty) padding mask."""
+        (B, 1, hidden), and its (empty) padding mask. `shift` (B,): the steps the state was rolled
+        forward through, read with `shift_input` (None: 0)."""
         mask = text_mask.to(state.dtype)[..., None]
         words = (self.text_embed(text) * mask).sum(1) / mask.sum(1).clamp_min(1.0)
-        cond = self.condition_in(self.encoder(torch.cat([state, objects, words], dim=-1)))
+        inputs = [state, objects, words]
+        if self.cfg.shift_input:
+            shift = state.new_zeros(len(state)) if shift is None else shift.to(state)
+            inputs.append(shift[:, None] / max(1, self.cfg.max_shift))
+        cond = self.condition_in(self.encoder(torch.cat(inputs, dim=-1)))
         return cond[:, None], torch.zeros(state.shape[0], 1, dtype=torch.bool, device=state.device)
 
     def condition(self, b) -> tuple[torch.Tensor, torch.Tensor]:
-        """The encoded prefix of a batch with objects, state, text and text_mask."""
-        return self.encode_prefix(b.objects, b.state, b.text, b.text_mask)
+        """The encoded prefix of a batch with objects, state, shift, text and text_mask."""
+        return self.encode_prefix(b.objects, b.state, b.text, b.text_mask, b.shift)
 
     def velocity(
         self, x_t: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
@@ -614,9 +637,17 @@ class EstimatingPlanner(FlowMatching):
             if cfg.motion_channels
             else None
         )
-        streams = 2 if self.motion_encoders is not None else 1
-        features = streams * sum(e.out_dim for e in self.rgb_encoders)
+        self.rgb_dim = sum(e.out_dim for e in self.rgb_encoders)
+        features = self.rgb_dim * (2 if self.motion_encoders is not None else 1)
+        if cfg.motion_velocity and self.motion_encoders is None:
+            raise ValueError("motion_velocity needs a variant with a motion stream")
         h = cfg.hidden
+        bodies = (cfg.object_dim - PROPRIO_DIM) // 10
+        # What reads the motion stream: the velocity MLP alone, or the estimator and the selector.
+        self.velocity_estimator = (
+            mlp([features + PROPRIO_DIM, h, h, 3 * bodies]) if cfg.motion_velocity else None
+        )
+        features = self.rgb_dim if cfg.motion_velocity else features
         g = cfg.geometric_slots
         if g > cfg.keypoints:
             raise ValueError(f"geometric_slots ({g}) cannot exceed the keypoints per image ({cfg.keypoints})")
@@ -646,7 +677,13 @@ class EstimatingPlanner(FlowMatching):
 
     def perception(self) -> list[nn.Module]:
         """The modules of the perception phase (the encoders and the estimator)."""
-        modules = (self.rgb_encoders, self.motion_encoders, self.estimator, self.selector)
+        modules = (
+            self.rgb_encoders,
+            self.motion_encoders,
+            self.estimator,
+            self.selector,
+            self.velocity_estimator,
+        )
         return [m for m in modules if m is not None]
 
     # --- perception ------------------------------------------------------------------------
@@ -735,6 +772,19 @@ class EstimatingPlanner(FlowMatching):
         self, features: torch.Tensor, proprio: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The estimated part (B, object_dim - PROPRIO_DIM) and, with a geometric prior, the slot logits."""
+        if self.velocity_estimator is None:
+            return self._estimate_from(features, proprio)
+        rgb = features[:, : self.rgb_dim]
+        out, logits = self._estimate_from(rgb, proprio)
+        motion = torch.cat([rgb.detach(), features[:, self.rgb_dim :], proprio], dim=1)
+        bodies = out[:, : self.velocity_estimator[-1].out_features // 3 * 10].unflatten(1, (-1, 10))
+        bodies = torch.cat([bodies[..., :7], self.velocity_estimator(motion).unflatten(1, (-1, 3))], -1)
+        return torch.cat([bodies.flatten(1), out[:, bodies.shape[1] * 10 :]], 1), logits
+
+    def _estimate_from(
+        self, features: torch.Tensor, proprio: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """`_estimate` from the features the estimator and the selector read."""
         inputs = [features, proprio]
         if not self.cfg.geometric_slots:
             return self.estimator(torch.cat(inputs, dim=1)), None
@@ -796,14 +846,19 @@ class EstimatingPlanner(FlowMatching):
 
     # --- planning (the state track's MLP) ---------------------------------------------------
     def encode_prefix(
-        self, objects: torch.Tensor, state: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor
+        self,
+        objects: torch.Tensor,
+        state: torch.Tensor,
+        text: torch.Tensor,
+        text_mask: torch.Tensor,
+        shift: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The planner's conditioning from (estimated) object features; see `StatePlanner`."""
-        return self.planner.encode_prefix(objects, state, text, text_mask)
+        return self.planner.encode_prefix(objects, state, text, text_mask, shift)
 
     def condition(self, b) -> tuple[torch.Tensor, torch.Tensor]:
         """The encoded prefix of a batch whose `objects` hold the estimates."""
-        return self.encode_prefix(b.objects, b.state, b.text, b.text_mask)
+        return self.encode_prefix(b.objects, b.state, b.text, b.text_mask, b.shift)
 
     def velocity(
         self, x_t: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor

@@ -118,6 +118,11 @@ class PlannerPolicy:
         if not isinstance(obs.get("instruction"), str):
             raise ValueError("instruction must be a string")
         out["instruction"] = obs["instruction"]
+        if "shift" in obs:  # the steps the state was rolled forward through (see PlannerInputs.for_planner)
+            shift = array(obs["shift"], (), "shift")
+            if shift.dtype.kind not in "iu" or shift < 0:
+                raise ValueError(f"shift must be a whole number of steps >= 0, got {shift}")
+            out["shift"] = int(shift)
         if cfg.inputs == "state" or cfg.estimates_objects:
             (observed_objects if cfg.inputs == "state" else measured_robot)(obs)  # names what is missing
             for key, shape in (("qpos", (7,)), ("gripper", (1,)), ("ee_pos", (3,))):
@@ -198,10 +203,14 @@ class PlannerPolicy:
             state = np.concatenate([obs["qtarget"], obs["gripper_cmd"]]).astype(np.float32)
             state = self.normalizer.state(torch.as_tensor(state, device=dev)[None])
             ids, mask = self._tokens(obs["instruction"])
+            # The steps the state was rolled forward through, for a planner told its time shift.
+            shift = (torch.tensor([float(obs.get("shift", 0))], device=dev),) if cfg.shift_input else ()
         if cfg.inputs == "state":
             with self._clock(timing, "prefix"):
                 objects = torch.as_tensor(observed_objects(obs), device=dev)[None]
-                prefix, pad = self.model.encode_prefix(self.normalizer.objects(objects), state, ids, mask)
+                prefix, pad = self.model.encode_prefix(
+                    self.normalizer.objects(objects), state, ids, mask, *shift
+                )
         else:
             features = self._image_features(obs, timing)
             with self._clock(timing, "prefix"):
@@ -210,7 +219,7 @@ class PlannerPolicy:
                     robot[0, :PROPRIO_DIM] = torch.as_tensor(measured_robot(obs), device=dev)
                     proprio = self.normalizer.objects(robot)[:, :PROPRIO_DIM]
                     features = self.model.estimate(features, proprio)
-                prefix, pad = self.model.encode_prefix(features, state, ids, mask)
+                prefix, pad = self.model.encode_prefix(features, state, ids, mask, *shift)
         noise = torch.randn((1, cfg.horizon, cfg.action_dim), generator=self.generator, device=dev)
         steps: list[float] = []
         last = [time.perf_counter()]

@@ -64,8 +64,11 @@ class PlannerInputs:
 
     @staticmethod
     def for_planner(obs: dict, pending: np.ndarray | None) -> dict:
-        """`obs` with its commanded state rolled forward through `pending` (n, 8), when given."""
+        """`obs` with its commanded state rolled forward through `pending` (n, 8), when given, and
+        `shift`, the n steps it was rolled through (a planner trained with `shift_input` reads it)."""
         if pending is None or not len(pending):
             return obs
         q, gripper = roll_forward(obs["qtarget"], float(obs["gripper_cmd"][0]), pending)
-        return dict(obs, qtarget=q.astype(np.float32), gripper_cmd=np.array([gripper], np.float32))
+        return dict(
+            obs, qtarget=q.astype(np.float32), gripper_cmd=np.array([gripper], np.float32), shift=len(pending)
+        )

@@ -76,6 +76,7 @@ class Batch:
     keypoints: torch.Tensor | None = None  # (B, N_SLOTS, 2) where the bodies are in the front image
     keypoint_mask: torch.Tensor | None = None  # (B, N_SLOTS) which of them to train
     slots: torch.Tensor | None = None  # (B, geometric_prior) each first body's slot (-1: none)
+    shift: torch.Tensor | None = None  # (B,) steps from the images' frame to the state's (time shift)
 
 
 def motion_rows(data: PlannerData, m: PlannerConfig, rows: np.ndarray, device) -> torch.Tensor | None:
@@ -222,6 +223,7 @@ class Trainer:
                 if m.geometric_prior
                 else None
             ),
+            shift=torch.from_numpy(state_step - step).to(dev),  # the drawn shift, cut at the episode's end
         )
 
     def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
