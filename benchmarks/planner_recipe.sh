@@ -9,7 +9,7 @@
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
 #   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> KEYPOINT_CAMERAS=<preset: front,wrist>
 #   GEOMETRY=<preset: prior-wrist> TASK_NOISE=<none, e.g. mobile_pour=0.3> SHIFT_INPUT=<0; 1: --shift-input>
-#   MOTION_VELOCITY=<0; 1: --motion-velocity> RESULTS=<above>
+#   MOTION_VELOCITY=<0; 1: --motion-velocity> PERCEPTION_FROM=<none: a planner whose perception to plan on> RESULTS=<above>
 #   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
 #   TASK_NOISE per-task exceptions to it (generate-demos --task-noise),
 #   KEYPOINTS, KEYPOINT_CAMERAS and GEOMETRY (none, features, prior, prior-wrist) train-planner's --keypoint-weight, --keypoint-cameras, --geometry)
@@ -46,6 +46,7 @@ train=()  # train-planner's options from the environment
 [ -n "${GEOMETRY:-}" ] && train+=(--geometry "$GEOMETRY")
 [ "${SHIFT_INPUT:-0}" = 1 ] && train+=(--shift-input)
 [ "${MOTION_VELOCITY:-0}" = 1 ] && train+=(--motion-velocity)
+[ -n "${PERCEPTION_FROM:-}" ] && train+=(--perception-from "$PERCEPTION_FROM")
 done_ "$WORK/planner_$VARIANT" || clock planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
   --preset cpu --variant "$VARIANT" --head "$HEAD" "${train[@]}" --cache-dir "$WORK/cache" --resume
 record_times() {  # timing.json under RES: the stage times of this run (a resumed run keeps the others)

@@ -203,3 +203,35 @@ def test_with_motion_velocity_the_motion_stream_moves_only_the_velocities(est_cf
     assert any(p.grad is not None and p.grad.any() for p in mv.motion_encoders.parameters())
     with pytest.raises(DsdynError, match="--motion-velocity"):
         planner_config("debug", "no-flow", head="estimate", motion_velocity=True)
+
+
+def test_perception_from_plans_on_another_runs_frozen_perception(est_cfg, tmp_path):
+    """--perception-from: a run with another time shift takes a finished run's perception as it is,
+    trains only its own planner (no perception steps), records the checkpoint, and refuses one that
+    perceives differently before writing anything."""
+    cfg = replace(est_cfg, perception_steps=10, steps=5, eval_every=5)
+    first = train_planner.run(replace(cfg, out=tmp_path / "first"))
+    other = planner_config(
+        "debug", "no-future", head="estimate", data=cfg.data, cache_dir=cfg.cache_dir, steps=5, eval_every=5
+    )
+    second = train_planner.run(replace(other, out=tmp_path / "second", perception_from=first))
+    (seen_a, plan_a), (seen_b, plan_b) = _split(_state(first)), _split(_state(second))
+    assert seen_a.keys() == seen_b.keys() and all(torch.equal(seen_a[k], seen_b[k]) for k in seen_a)
+    assert not all(torch.equal(plan_a[k], plan_b[k]) for k in plan_a)
+    assert load_planner(second)[0].cfg.max_shift == 0
+    rows = [json.loads(line) for line in (second / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["step"] == 5 and all("val_target_pos_err_cm" not in r for r in rows)
+    manifest = json.loads((second / "manifest.json").read_text())
+    assert "perception_val_target_pos_err_cm" in manifest["final"]
+    assert manifest["inputs"][-1]["kind"] == "perception"
+
+    wider = replace(other, model=replace(other.model, keypoints=other.model.keypoints * 2))
+    no_flow = planner_config("debug", "no-flow", head="estimate", data=cfg.data, cache_dir=cfg.cache_dir)
+    for bad, match in (
+        (wider, "perceives differently .keypoints differ"),
+        (no_flow, "the motion stream"),
+        (replace(other, init=first), "--perception-from and --init"),
+    ):
+        with pytest.raises(DsdynError, match=match):
+            train_planner.run(replace(bad, out=tmp_path / "bad", perception_from=first))
+        assert not (tmp_path / "bad").exists()

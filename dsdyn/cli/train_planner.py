@@ -81,6 +81,11 @@ def train_planner(
         help="Start from the weights of this planner checkpoint (same preset, variant and head), e.g. "
         "more perception steps on top of a finished run.",
     ),
+    perception_from: Path | None = typer.Option(
+        D.perception_from,
+        help="Estimate head: plan on the perception of this planner checkpoint (trained on the same data; "
+        "its variant may differ in the time shift only) and train the planner alone.",
+    ),
     seed: int = typer.Option(D.seed),
     cache_dir: Path = typer.Option(D.cache_dir, help="Where decoded training arrays are kept."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
@@ -111,6 +116,7 @@ def train_planner(
         rollout_episodes=rollout_episodes,
         image_shift=image_shift,
         init=init,
+        perception_from=perception_from,
         seed=seed,
         cache_dir=cache_dir,
         overwrite=overwrite,

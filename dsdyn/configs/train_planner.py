@@ -82,6 +82,11 @@ class TrainPlannerConfig:
     init: Path | None = None
     """Start from the weights (and normaliser) of this planner checkpoint instead of random ones: the
     same model (head, variant, sizes), for example more perception steps on top of a finished run."""
+    perception_from: Path | None = None
+    """Estimate head: take the perception (encoders, estimator, their buffers, and the normaliser) of this
+    planner checkpoint, trained on the same demonstrations, and train the planner alone on its
+    estimates (no perception steps): what changes only the planning (time shift, its input) is then
+    measured on one perception, in a fraction of the time."""
     seed: int = 0
     device: str = "cpu"
     cache_dir: Path = Path("data/cache")
@@ -101,6 +106,7 @@ LEGACY = {
     "position_weight": 1.0,
     "keypoint_weight": 0.0,
     "keypoint_cameras": ["front"],  # as config.json holds it
+    "perception_from": None,
 }
 """What settings were before they existed (runs made then lack them): no shift, no auxiliary loss."""
 

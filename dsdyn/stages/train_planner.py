@@ -117,7 +117,9 @@ class Trainer:
         objects = data.objects[train] if data.objects is not None else None
         self.normalizer = Normalizer.fit(data.state[train], data.action[train], objects)
         # The estimate head first learns to see (perception), then plans from frozen estimates.
-        self.perception_steps = cfg.perception_steps if self.mcfg.estimates_objects else 0
+        # Perception taken from another run (`perception_from`) is frozen from the first step.
+        trains_perception = self.mcfg.estimates_objects and cfg.perception_from is None
+        self.perception_steps = cfg.perception_steps if trains_perception else 0
         self.total_steps = self.perception_steps + cfg.steps
         self.estimates: np.ndarray | None = None  # (N, object_dim - PROPRIO_DIM) normalised
         self.estimate_noise: np.ndarray | None = None
@@ -252,7 +254,7 @@ class Trainer:
     def update_step(self, step: int) -> float:
         """One optimiser step of the flow-matching loss (or, first, of perception); returns the loss."""
         perceiving = self.perceiving(step)
-        if self.perception_steps and not perceiving:
+        if self.mcfg.estimates_objects and not perceiving:
             self.freeze_perception()
         rows, shift, gen = self.draw(step)
         batch = self.batch(rows, shift, augment=gen, images=self.estimates is None)
@@ -370,7 +372,7 @@ class Trainer:
             rows = self.perception_sample()
             errors = {**self.perception_errors(rows, self.estimate_rows(rows)), **self.keypoint_errors(rows)}
             return {f"val_{k}": v for k, v in errors.items()}
-        if self.perception_steps:
+        if self.mcfg.estimates_objects:
             self.freeze_perception()
         self.model.eval()
         rng = np.random.default_rng([self.cfg.seed, 1_000_003])
@@ -552,7 +554,9 @@ def run(cfg: TrainPlannerConfig) -> Path:
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise DsdynError("--device cuda asked for, but torch sees no GPU; use --device cpu")
     settings = config_dict(cfg)
-    init = _init_from(cfg) if cfg.init is not None else None  # refused before anything is written
+    # Both refused before anything is written.
+    perception = _perception_from(cfg) if cfg.perception_from is not None else None
+    init = _init_from(cfg) if cfg.init is not None else None
     if rank == 0:
         begin_output(out, cfg, run_options=RUN_OPTIONS, what="training", legacy=LEGACY)  # writes settings
     data = _open_data(cfg, rank, world)
@@ -561,6 +565,11 @@ def run(cfg: TrainPlannerConfig) -> Path:
         trainer.model.load_state_dict(init[0].state_dict())
         trainer.normalizer = init[1]
         log.info("starting from the weights of %s", cfg.init)
+    if perception is not None:
+        model, trainer.normalizer = perception
+        seen = {k: v for k, v in model.state_dict().items() if not k.startswith("planner.")}
+        trainer.model.load_state_dict(seen, strict=False)
+        log.info("planning on the perception of %s", cfg.perception_from)
     start_step = 0
     if cfg.resume and (out / "resume" / "state.json").exists():
         if not (out / "resume" / "weights.safetensors").is_file():  # a resume state from before it held them
@@ -587,7 +596,8 @@ def run(cfg: TrainPlannerConfig) -> Path:
                 {"path": str(Path(d).resolve()), "manifest_sha256": sha256_file(Path(d) / MANIFEST)}
                 for d in cfg.data
             ]
-            + _init_input(cfg.init),
+            + _init_input(cfg.init)
+            + ([] if cfg.perception_from is None else [planner_record(cfg.perception_from, "perception")]),
             world_size=world,
             final=metrics,
             outputs={f: sha256_file(out / "model" / f) for f in FILES},
@@ -608,6 +618,30 @@ def _init_from(cfg: TrainPlannerConfig) -> tuple[FlowMatching, Normalizer]:
         raise DsdynError(
             f"--init {cfg.init}: that planner is another model ({', '.join(differ)} differ); "
             "start from a checkpoint trained with the same --preset, --variant and --head"
+        )
+    return model, normalizer
+
+
+PLANNING_FIELDS = ("variant", "max_shift", "shift_input")
+"""Model fields that only the planning phase reads: `perception_from` may take a checkpoint that
+differs in them (its variant with the same motion stream)."""
+
+
+def _perception_from(cfg: TrainPlannerConfig) -> tuple[FlowMatching, Normalizer]:
+    """`--perception-from`: a planner checkpoint whose perception this run's model can take."""
+    if not cfg.model.estimates_objects:
+        raise DsdynError("--perception-from takes an estimate head's perception: use it with --head estimate")
+    if cfg.init is not None:
+        raise DsdynError("--perception-from and --init both give the starting weights: use one")
+    model, normalizer = load_planner(Path(cfg.perception_from))
+    mine, theirs = config_dict(cfg.model), config_dict(model.cfg)
+    differ = sorted(k for k in mine if k not in PLANNING_FIELDS and mine[k] != theirs.get(k))
+    if VARIANTS[cfg.model.variant].motion != VARIANTS[model.cfg.variant].motion:
+        differ.insert(0, "the motion stream")
+    if differ:
+        raise DsdynError(
+            f"--perception-from {cfg.perception_from}: that planner perceives differently "
+            f"({', '.join(differ)} differ); take one trained with the same --preset, --head and perception options"
         )
     return model, normalizer
 
