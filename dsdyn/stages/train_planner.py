@@ -641,7 +641,8 @@ def _perception_from(cfg: TrainPlannerConfig) -> tuple[FlowMatching, Normalizer]
     if differ:
         raise DsdynError(
             f"--perception-from {cfg.perception_from}: that planner perceives differently "
-            f"({', '.join(differ)} differ); take one trained with the same --preset, --head and perception options"
+            f"({', '.join(differ)} differ); take one trained with the same --preset, --head and "
+            "perception options"
         )
     return model, normalizer
 
