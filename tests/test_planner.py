@@ -375,6 +375,36 @@ def test_a_kill_during_the_model_swap_is_named_and_resume_restores_it(debug_plan
     assert not [p.name for p in out.iterdir() if p.name.endswith((".old", ".tmp"))]
 
 
+def test_a_run_older_than_a_model_setting_resumes_as_it_was_made(debug_planner_cfg, tmp_path):
+    """A run whose config.json predates a model field (here `shift_input`) resumes under that field's
+    default, the behaviour it was trained with, and not under another value."""
+    from dsdyn.configs.train_planner import LEGACY, RUN_OPTIONS
+    from dsdyn.errors import DsdynError
+    from dsdyn.io.artifacts import begin_output
+
+    out = tmp_path / "run"
+
+    def begin(cfg):
+        begin_output(out, cfg, run_options=RUN_OPTIONS, what="training", legacy=LEGACY)
+
+    begin(replace(debug_planner_cfg, out=out))
+    config = json.loads((out / "config.json").read_text())
+    del config["model"]["shift_input"]
+    (out / "config.json").write_text(json.dumps(config))
+    with pytest.raises(DsdynError, match="different settings .model"):
+        begin(
+            replace(
+                debug_planner_cfg,
+                out=out,
+                resume=True,
+                model=replace(debug_planner_cfg.model, shift_input=True),
+            )
+        )
+    (out / "config.json").write_text(json.dumps(config))
+    begin(replace(debug_planner_cfg, out=out, resume=True))
+    assert json.loads((out / "config.json").read_text())["model"]["shift_input"] is False
+
+
 def test_existing_output_is_refused(debug_planner_cfg, tmp_path):
     out = tmp_path / "exists"
     out.mkdir()

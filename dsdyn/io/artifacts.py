@@ -192,8 +192,14 @@ def config_dict(cfg: Any) -> dict[str, Any]:
 
 
 def _defaults(cfg: Any) -> dict[str, Any]:
-    """The JSON form of a config dataclass's default values (fields without one are left out)."""
-    found = {f.name: f.default for f in dataclasses.fields(cfg) if f.default is not dataclasses.MISSING}
+    """The JSON form of a config dataclass's default values, a nested config's (a planner's model)
+    included (fields without one are left out)."""
+    found = {}
+    for f in dataclasses.fields(cfg):
+        if f.default is not dataclasses.MISSING:
+            found[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            found[f.name] = f.default_factory()
     return json.loads(json.dumps(found, default=_jsonable))
 
 
@@ -207,12 +213,16 @@ def check_resumable(
 ) -> None:
     """On --resume, the settings that shape the artifact must match those it was started with. A
     setting the folder's config.json lacks (it was made before the setting existed) counts as its
-    value in `defaults`."""
+    value in `defaults`, in a nested config too."""
     path = Path(out) / CONFIG
     if not path.exists():
         return
     stored = {RENAMED.get(k, k): v for k, v in json.loads(path.read_text()).items()}
-    before = {**(defaults or {}), **stored}
+    defaults = defaults or {}
+    before = {**defaults, **stored}
+    for k, v in stored.items():  # a nested config (the model) older than some of its fields
+        if isinstance(v, dict) and isinstance(defaults.get(k), dict):
+            before[k] = {**defaults[k], **v}
     before = {k: v for k, v in before.items() if k not in ignore}
     now = {k: v for k, v in cfg.items() if k not in ignore}
     changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
