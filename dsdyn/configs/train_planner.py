@@ -313,15 +313,22 @@ def planner_config(
         model = replace(
             model, geometric_slots=slots, geometric_prior=prior, geometric_wrist=geometry == "prior-wrist"
         )
-    if shift_input is not None:
-        model = replace(model, shift_input=shift_input)
+    # A preset's shift input and motion routing apply where the variant has a time shift / motion
+    # stream; asked for explicitly where it has none, they are refused below.
+    model = replace(
+        model,
+        shift_input=model.shift_input and model.max_shift > 0 if shift_input is None else shift_input,
+        motion_velocity=(
+            model.motion_velocity and VARIANTS[variant].motion != "none"
+            if motion_velocity is None
+            else motion_velocity
+        ),
+    )
     if model.shift_input and (model.max_shift == 0 or (inputs == "images" and head != "estimate")):
         raise DsdynError(
             "--shift-input tells a planner trained with time shift its shift: a variant with one "
             f"(not {variant}), on state or with --head estimate"
         )
-    if motion_velocity is not None:
-        model = replace(model, motion_velocity=motion_velocity)
     if model.motion_velocity and (head != "estimate" or VARIANTS[variant].motion == "none"):
         raise DsdynError(
             "--motion-velocity routes the estimate head's motion stream to the velocities: use it with "
