@@ -224,6 +224,7 @@ def test_perception_from_plans_on_another_runs_frozen_perception(est_cfg, tmp_pa
     manifest = json.loads((second / "manifest.json").read_text())
     assert "perception_val_target_pos_err_cm" in manifest["final"]
     assert manifest["inputs"][-1]["kind"] == "perception"
+    assert demo_seeds(second) == demo_seeds(first) and demo_seeds(first)  # eval keeps off their seeds
 
     wider = replace(other, model=replace(other.model, keypoints=other.model.keypoints * 2))
     no_flow = planner_config("debug", "no-flow", head="estimate", data=cfg.data, cache_dir=cfg.cache_dir)

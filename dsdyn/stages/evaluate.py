@@ -139,11 +139,12 @@ def check_refiner(cfg: EvalConfig, method: Method) -> None:
 
 def demo_seeds(planner: Path) -> dict[str, set[int]]:
     """Seeds of the demonstrations a planner was trained on, per task (from its run manifest; a run
-    started from another checkpoint with --init counts that one's demonstrations too)."""
+    started from another checkpoint with --init or on another's perception counts that one's
+    demonstrations too)."""
     run = json.loads((planner_folder(planner).parent / MANIFEST).read_text())
     seeds: dict[str, set[int]] = {}
     for inp in run["inputs"]:
-        if inp.get("kind") == "init":
+        if inp.get("kind") in ("init", "perception"):
             for task, more in demo_seeds(Path(inp["path"])).items():
                 seeds.setdefault(task, set()).update(more)
             continue
