@@ -207,6 +207,12 @@ GEOMETRIC_PRIOR = {"geometric_slots": N_SLOTS, "geometric_prior": PER_TASK, "geo
 35.3%, prior 46.7% (paired +11.3 points [+6.9, +15.8]), prior-wrist 48.7% and 80% first stage (+2.0
 [-2.7, +6.7] against prior)."""
 
+FUTURE_AND_MOTION = {"shift_input": True, "motion_velocity": True}
+"""The estimate presets' --shift-input and --motion-velocity (each where the variant has a time shift /
+a motion stream). Measured (README): on state the shift input recovers 5.3 of the time shift's 10.4 points
+at delay 0; on images the full planner with both reaches 39.6% against 27.8% with one estimator reading
+both streams and no shift input (paired +11.8 points [+7.1, +16.5], `benchmarks/results/planner_recipe/full/`)."""
+
 ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
     "debug": replace(
         PLANNER_PRESETS["debug"],
@@ -215,7 +221,7 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
         perception_batch=8,
     ),
     "cpu": TrainPlannerConfig(
-        model=_estimate_model(**GEOMETRIC_PRIOR),
+        model=_estimate_model(**GEOMETRIC_PRIOR, **FUTURE_AND_MOTION),
         perception_steps=3000,
         perception_batch=64,
         keypoint_weight=0.1,
@@ -230,7 +236,9 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
         rollout_episodes=3,
     ),
     "paper": TrainPlannerConfig(
-        model=_estimate_model(conv_width=32, keypoints=32, hidden=512, mlp_layers=4, **GEOMETRIC_PRIOR),
+        model=_estimate_model(
+            conv_width=32, keypoints=32, hidden=512, mlp_layers=4, **GEOMETRIC_PRIOR, **FUTURE_AND_MOTION
+        ),
         perception_steps=20000,
         perception_batch=256,
         keypoint_weight=0.1,
