@@ -211,7 +211,8 @@ FUTURE_AND_MOTION = {"shift_input": True, "motion_velocity": True}
 """The estimate presets' --shift-input and --motion-velocity (each where the variant has a time shift /
 a motion stream). Measured (README): on state the shift input recovers 5.3 of the time shift's 10.4 points
 at delay 0; on images the full planner with both reaches 39.6% against 27.8% with one estimator reading
-both streams and no shift input (paired +11.8 points [+7.1, +16.5], `benchmarks/results/planner_recipe/full/`)."""
+both streams and no shift input (paired +11.8 points [+7.1, +16.5],
+`benchmarks/results/planner_recipe/full/`)."""
 
 ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
     "debug": replace(
@@ -276,8 +277,8 @@ def planner_config(
     **overrides,
 ) -> TrainPlannerConfig:
     """A preset with a variant applied (no-future and base turn the time shift off), an image encoder
-        and overrides (None ignored); `inputs="state"` takes the state track's presets, `head="estimate"`
-        the estimating planner's; `shift_input` tells a time-shift planner its shift, `motion_velocity` keeps
+    and overrides (None ignored); `inputs="state"` takes the state track's presets, `head="estimate"`
+    the estimating planner's; `shift_input` tells a time-shift planner its shift, `motion_velocity` keeps
     the estimate head's motion stream to the velocities (None: the preset's)."""
     if variant not in VARIANTS:
         lookup(dict.fromkeys(VARIANTS), variant, "planner variant")

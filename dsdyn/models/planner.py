@@ -777,9 +777,10 @@ class EstimatingPlanner(FlowMatching):
         rgb = features[:, : self.rgb_dim]
         out, logits = self._estimate_from(rgb, proprio)
         motion = torch.cat([rgb.detach(), features[:, self.rgb_dim :], proprio], dim=1)
-        bodies = out[:, : self.velocity_estimator[-1].out_features // 3 * 10].unflatten(1, (-1, 10))
-        bodies = torch.cat([bodies[..., :7], self.velocity_estimator(motion).unflatten(1, (-1, 3))], -1)
-        return torch.cat([bodies.flatten(1), out[:, bodies.shape[1] * 10 :]], 1), logits
+        n = (self.cfg.object_dim - PROPRIO_DIM) // 10  # tracked bodies: (position, quaternion, velocity)
+        bodies = out[:, : 10 * n].unflatten(1, (n, 10))
+        bodies = torch.cat([bodies[..., :7], self.velocity_estimator(motion).unflatten(1, (n, 3))], -1)
+        return torch.cat([bodies.flatten(1), out[:, 10 * n :]], 1), logits
 
     def _estimate_from(
         self, features: torch.Tensor, proprio: torch.Tensor
