@@ -15,7 +15,11 @@
 # (round_control/).
 # With LONGER=N (image track), the last round's planner then continues (--init) with N more perception
 # steps on the same data (round_longer/): is the perception on the planner's own states undertrained?
-#   (ROUNDS=1 BETA=0.5 DEMOS=100 TRIALS=50 WORKERS=2 PERCEPTION=1500 LONGER=0 from the environment)
+# With PLANNING_ONLY=1 (image track), each round's planner plans on planner_0's frozen perception
+# (--perception-from) instead of continuing it: the planner learns to act on its own estimates of its own
+# states, at about a quarter of the cost.
+#   (ROUNDS=1 BETA=0.5 DEMOS=100 TRIALS=50 WORKERS=2 PERCEPTION=1500 LONGER=0 PLANNING_ONLY=0 CONTROL=1
+#   RESULTS=benchmarks/results/dagger/TRACK from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:?usage: benchmarks/dagger.sh WORK state|image}
@@ -26,7 +30,7 @@ DEMOS=${DEMOS:-100}
 TRIALS=${TRIALS:-50}
 WORKERS=${WORKERS:-2}
 PERCEPTION=${PERCEPTION:-1500}
-RES=benchmarks/results/dagger/$TRACK
+RES=${RESULTS:-benchmarks/results/dagger/$TRACK}
 mkdir -p "$WORK" "$RES"
 TIMES=$WORK/timing_$TRACK.jsonl
 source benchmarks/lib.sh
@@ -76,9 +80,11 @@ for r in $(seq 1 "$ROUNDS"); do
     done_ "$WORK/flow_dagger_$r" || timed "flow_$r" $D extract-flow --in "$WORK/dagger_$r" \
       --out "$WORK/flow_dagger_$r" --workers "$WORKERS" --resume
     data+=(--data "$WORK/flow_dagger_$r")
+    start=(--init "$WORK/planner_$prev" --perception-steps "$PERCEPTION")
+    [ "${PLANNING_ONLY:-0}" = 1 ] && start=(--perception-from "$WORK/planner_0")
     done_ "$WORK/planner_$r" || timed "planner_$r" $D train-planner "${data[@]}" \
-      --out "$WORK/planner_$r" --preset cpu --head estimate --init "$WORK/planner_$prev" \
-      --perception-steps "$PERCEPTION" --cache-dir "$WORK/cache" --rollout-every 0 --resume
+      --out "$WORK/planner_$r" --preset cpu --head estimate "${start[@]}" \
+      --cache-dir "$WORK/cache" --rollout-every 0 --resume
     # (--rollout-every 0: closed-loop checks while training only log, and cost minutes each here)
   fi
   evaluate "$r"

@@ -8,8 +8,9 @@
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
 #   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> KEYPOINT_CAMERAS=<preset: front,wrist>
-#   GEOMETRY=<preset: prior-wrist> TASK_NOISE=<none, e.g. mobile_pour=0.3> SHIFT_INPUT=<0; 1: --shift-input>
-#   MOTION_VELOCITY=<0; 1: --motion-velocity> PERCEPTION_FROM=<none: a planner whose perception to plan on> RESULTS=<above>
+#   GEOMETRY=<preset: prior-wrist> TASK_NOISE=<the placements at 0.3; empty: none> SHIFT_INPUT=<0; 1: --shift-input>
+#   MOTION_VELOCITY=<0; 1: --motion-velocity> PERCEPTION_FROM=<none: a planner whose perception to plan on>
+#   ZERO_SHIFT=<none: --zero-shift, the share of samples at shift 0> RESULTS=<above>
 #   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
 #   TASK_NOISE per-task exceptions to it (generate-demos --task-noise),
 #   KEYPOINTS, KEYPOINT_CAMERAS and GEOMETRY (none, features, prior, prior-wrist) train-planner's --keypoint-weight, --keypoint-cameras, --geometry)
@@ -27,6 +28,9 @@ RES=benchmarks/results/planner_recipe/$VARIANT
 [ "$HEAD" = estimate ] || RES=benchmarks/results/planner_recipe/${HEAD}_$VARIANT
 RES=${RESULTS:-$RES}
 NOISE=${NOISE:-0.6}  # more than generate-demos' 0.3: the image planner gains 8.9 points (README)
+# ... except on the precise placements, where the expert fails half its noise-0.6 episodes (and only
+# successes are trained on): at 0.3 there the full planner gains 18.2 points (README).
+TASK_NOISE=${TASK_NOISE-dynamic_stack=0.3,mobile_pour=0.3,conveyor_sort=0.3,moving_insert=0.3}
 declare -A seconds
 clock() {  # clock NAME command...: run it, keep its wall time (printed to the terminal, unlike lib.sh's timed)
   local name=$1 start
@@ -47,6 +51,7 @@ train=()  # train-planner's options from the environment
 [ "${SHIFT_INPUT:-0}" = 1 ] && train+=(--shift-input)
 [ "${MOTION_VELOCITY:-0}" = 1 ] && train+=(--motion-velocity)
 [ -n "${PERCEPTION_FROM:-}" ] && train+=(--perception-from "$PERCEPTION_FROM")
+[ -n "${ZERO_SHIFT:-}" ] && train+=(--zero-shift "$ZERO_SHIFT")
 done_ "$WORK/planner_$VARIANT" || clock planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
   --preset cpu --variant "$VARIANT" --head "$HEAD" "${train[@]}" --cache-dir "$WORK/cache" --resume
 record_times() {  # timing.json under RES: the stage times of this run (a resumed run keeps the others)

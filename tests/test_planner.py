@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 import torch
 
+from dsdyn.configs.train_planner import planner_config
 from dsdyn.dynbench.tasks import TASKS
+from dsdyn.errors import DsdynError
 from dsdyn.io.checkpoints import CheckpointError, load_planner, save_planner
 from dsdyn.io.episodes import read_episode
 from dsdyn.io.planner_data import PlannerData, build_cache, shift_indices
@@ -220,6 +222,26 @@ def test_training_batches_take_state_and_chunk_from_the_shifted_step(debug_plann
     assert torch.equal(
         batch.rgb[0], torch.from_numpy(np.array(data.rgb[rows[0]])).permute(0, 3, 1, 2).float() / 255
     )
+
+
+def test_zero_shift_sets_the_share_of_samples_drawn_unshifted(debug_planner_cfg):
+    cfg = debug_planner_cfg
+    folder = build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
+    data = PlannerData.open(folder, aux=True)
+
+    def shifts(**overrides):
+        trainer = Trainer(replace(cfg, batch_size=512, **overrides), data, 0, 1)
+        return np.concatenate([trainer.draw(step)[1] for step in range(10)])
+
+    top = cfg.model.max_shift
+    uniform, half, never = shifts(), shifts(zero_shift=0.5), shifts(zero_shift=0.0)
+    assert set(uniform) == set(range(top + 1)) and abs((uniform == 0).mean() - 1 / (top + 1)) < 0.03
+    assert abs((half == 0).mean() - 0.5) < 0.03 and set(half[half > 0]) == set(range(1, top + 1))
+    assert (never > 0).all() and (shifts(zero_shift=1.0) == 0).all()
+    with pytest.raises(DsdynError, match="--zero-shift"):
+        planner_config("debug", "base", zero_shift=0.5)  # no time shift to weight
+    with pytest.raises(DsdynError, match="--zero-shift"):
+        planner_config("debug", "full", zero_shift=1.5)
 
 
 def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):

@@ -86,6 +86,11 @@ def train_planner(
         help="Estimate head: plan on the perception of this planner checkpoint (trained on the same data; "
         "its variant may differ in the time shift only) and train the planner alone.",
     ),
+    zero_shift: float | None = typer.Option(
+        D.zero_shift,
+        help="Time-shift variants: the share of planning samples drawn at shift 0, the rest over "
+        "1..max shift (default: uniform over 0..max shift).",
+    ),
     seed: int = typer.Option(D.seed),
     cache_dir: Path = typer.Option(D.cache_dir, help="Where decoded training arrays are kept."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
@@ -117,6 +122,7 @@ def train_planner(
         image_shift=image_shift,
         init=init,
         perception_from=perception_from,
+        zero_shift=zero_shift,
         seed=seed,
         cache_dir=cache_dir,
         overwrite=overwrite,

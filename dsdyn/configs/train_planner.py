@@ -87,6 +87,10 @@ class TrainPlannerConfig:
     planner checkpoint, trained on the same demonstrations, and train the planner alone on its
     estimates (no perception steps): what changes only the planning (time shift, its input) is then
     measured on one perception, in a fraction of the time."""
+    zero_shift: float | None = None
+    """Time-shift variants: the share of planning samples drawn at shift 0 (the rest uniform over
+    1..max_shift); None: uniform over 0..max_shift, the paper's augmentation (a fifth at 0 with
+    max_shift 4). More at 0 is more data for the synchronous case, less for the others."""
     seed: int = 0
     device: str = "cpu"
     cache_dir: Path = Path("data/cache")
@@ -107,6 +111,7 @@ LEGACY = {
     "keypoint_weight": 0.0,
     "keypoint_cameras": ["front"],  # as config.json holds it
     "perception_from": None,
+    "zero_shift": None,
 }
 """What settings were before they existed (runs made then lack them): no shift, no auxiliary loss."""
 
@@ -212,7 +217,7 @@ FUTURE_AND_MOTION = {"shift_input": True, "motion_velocity": True}
 a motion stream). Measured (README): on state the shift input recovers 5.3 of the time shift's 10.4 points
 at delay 0; on images the full planner with both reaches 39.6% against 27.8% with one estimator reading
 both streams and no shift input (paired +11.8 points [+7.1, +16.5],
-`benchmarks/results/planner_recipe/full/`)."""
+`benchmarks/results/planner_recipe/full_noise0.6/`)."""
 
 ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
     "debug": replace(
@@ -363,6 +368,11 @@ def planner_config(
     if cfg.keypoint_weight and head != "estimate":
         raise DsdynError(
             "--keypoint-weight trains the estimate head's front keypoints: use it with --head estimate"
+        )
+    if cfg.zero_shift is not None and (cfg.model.max_shift == 0 or not 0 <= cfg.zero_shift <= 1):
+        raise DsdynError(
+            f"--zero-shift is the share of samples drawn at shift 0, between 0 and 1, for a variant with "
+            f"a time shift (not {cfg.zero_shift} for {variant})"
         )
     if cfg.rollout_every < 0 or cfg.rollout_episodes < 1 or cfg.image_shift < 0:
         raise DsdynError("--rollout-every and --image-shift must be 0 or more, --rollout-episodes 1 or more")
