@@ -10,7 +10,8 @@
 #   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> KEYPOINT_CAMERAS=<preset: front,wrist>
 #   GEOMETRY=<preset: prior-wrist> TASK_NOISE=<the placements at 0.3; empty: none> SHIFT_INPUT=<0; 1: --shift-input>
 #   MOTION_VELOCITY=<0; 1: --motion-velocity> PERCEPTION_FROM=<none: a planner whose perception to plan on>
-#   ZERO_SHIFT=<none: --zero-shift, the share of samples at shift 0> RESULTS=<above>
+#   ZERO_SHIFT=<none: --zero-shift, the share of samples at shift 0> ESTIMATE_NOISE=<1: --estimate-noise>
+#   PERCEPTION_STEPS=<preset> RESULTS=<above>
 #   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
 #   TASK_NOISE per-task exceptions to it (generate-demos --task-noise),
 #   KEYPOINTS, KEYPOINT_CAMERAS and GEOMETRY (none, features, prior, prior-wrist) train-planner's --keypoint-weight, --keypoint-cameras, --geometry)
@@ -52,6 +53,8 @@ train=()  # train-planner's options from the environment
 [ "${MOTION_VELOCITY:-0}" = 1 ] && train+=(--motion-velocity)
 [ -n "${PERCEPTION_FROM:-}" ] && train+=(--perception-from "$PERCEPTION_FROM")
 [ -n "${ZERO_SHIFT:-}" ] && train+=(--zero-shift "$ZERO_SHIFT")
+[ -n "${ESTIMATE_NOISE:-}" ] && train+=(--estimate-noise "$ESTIMATE_NOISE")
+[ -n "${PERCEPTION_STEPS:-}" ] && train+=(--perception-steps "$PERCEPTION_STEPS")
 done_ "$WORK/planner_$VARIANT" || clock planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
   --preset cpu --variant "$VARIANT" --head "$HEAD" "${train[@]}" --cache-dir "$WORK/cache" --resume
 record_times() {  # timing.json under RES: the stage times of this run (a resumed run keeps the others)

@@ -100,6 +100,25 @@ def test_a_kill_in_the_planning_phase_resumes_to_the_same_weights(est_cfg, tmp_p
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_the_planner_trains_on_its_estimates_with_the_noise_asked_for(est_cfg):
+    def planned_objects(scale):
+        cfg = replace(est_cfg, estimate_noise=scale)
+        trainer = Trainer(cfg, train_planner._open_data(cfg, 0, 1), 0, 1)
+        trainer.freeze_perception()
+        rows = np.sort(trainer.train_rows[:16])
+        gen = torch.Generator().manual_seed(0)
+        objects = trainer.batch(rows, np.zeros(len(rows), int), augment=gen, images=False).objects
+        return objects[:, PROPRIO_DIM:].numpy(), trainer.estimates[rows], trainer.estimate_noise
+
+    clean, est, gap = planned_objects(0.0)
+    np.testing.assert_array_equal(clean, est)  # the estimates as they are
+    noisy, _, _ = planned_objects(2.0)
+    spread = (noisy - est).std(0)
+    assert gap.max() > 0 and np.allclose(spread[gap > 0] / gap[gap > 0], 2.0, rtol=0.6)
+    with pytest.raises(DsdynError, match="--estimate-noise"):
+        planner_config("debug", head="estimate", estimate_noise=-1.0)
+
+
 def test_the_policy_estimates_from_images_and_needs_the_measured_robot_state(est_cfg, tmp_path):
     out = train_planner.run(replace(est_cfg, perception_steps=2, steps=2, eval_every=2, out=tmp_path / "p"))
     policy = PlannerPolicy(*load_planner(out))

@@ -86,6 +86,11 @@ def train_planner(
         help="Estimate head: plan on the perception of this planner checkpoint (trained on the same data; "
         "its variant may differ in the time shift only) and train the planner alone.",
     ),
+    estimate_noise: float = typer.Option(
+        D.estimate_noise,
+        help="Estimate head: noise on the frozen estimates the planner trains on, in units of their "
+        "held-out minus training error (0: none).",
+    ),
     zero_shift: float | None = typer.Option(
         D.zero_shift,
         help="Time-shift variants: the share of planning samples drawn at shift 0, the rest over "
@@ -122,6 +127,7 @@ def train_planner(
         image_shift=image_shift,
         init=init,
         perception_from=perception_from,
+        estimate_noise=estimate_noise,
         zero_shift=zero_shift,
         seed=seed,
         cache_dir=cache_dir,

@@ -87,6 +87,10 @@ class TrainPlannerConfig:
     planner checkpoint, trained on the same demonstrations, and train the planner alone on its
     estimates (no perception steps): what changes only the planning (time shift, its input) is then
     measured on one perception, in a fraction of the time."""
+    estimate_noise: float = 1.0
+    """Estimate head: the planner trains on its frozen perception's estimates plus Gaussian noise of
+    this many times the per-dimension gap between their held-out and training errors (so they are as
+    wrong as on episodes perception never saw); 0: the estimates as they are."""
     zero_shift: float | None = None
     """Time-shift variants: the share of planning samples drawn at shift 0 (the rest uniform over
     1..max_shift); None: uniform over 0..max_shift, the paper's augmentation (a fifth at 0 with
@@ -112,6 +116,7 @@ LEGACY = {
     "keypoint_cameras": ["front"],  # as config.json holds it
     "perception_from": None,
     "zero_shift": None,
+    "estimate_noise": 1.0,
 }
 """What settings were before they existed (runs made then lack them): no shift, no auxiliary loss."""
 
@@ -369,6 +374,8 @@ def planner_config(
         raise DsdynError(
             "--keypoint-weight trains the estimate head's front keypoints: use it with --head estimate"
         )
+    if not cfg.estimate_noise >= 0:
+        raise DsdynError(f"--estimate-noise must be 0 or more, not {cfg.estimate_noise}")
     if cfg.zero_shift is not None and (cfg.model.max_shift == 0 or not 0 <= cfg.zero_shift <= 1):
         raise DsdynError(
             f"--zero-shift is the share of samples drawn at shift 0, between 0 and 1, for a variant with "

@@ -184,8 +184,8 @@ class Trainer:
             objects = self.normalizer.objects(torch.from_numpy(d.objects[rows]).to(dev))
         if self.estimates is not None:
             est = torch.from_numpy(self.estimates[rows]).to(dev)
-            if augment is not None:
-                scale = torch.from_numpy(self.estimate_noise).to(dev)
+            if augment is not None and self.cfg.estimate_noise > 0:
+                scale = self.cfg.estimate_noise * torch.from_numpy(self.estimate_noise).to(dev)
                 est = est + scale * torch.randn(est.shape, generator=augment, device=dev)
             objects = torch.cat([objects[:, :PROPRIO_DIM], est], dim=1)
         offsets = None
@@ -358,6 +358,13 @@ class Trainer:
         val_var = residual[val].var(0) if len(val) else residual[train].var(0)
         self.estimate_noise = np.sqrt(np.maximum(val_var - residual[train].var(0), 0.0)).astype(np.float32)
         self.estimates = est.astype(np.float32)
+        log.info(
+            "estimate noise for the planner (held-out minus training error, normalised): mean %.3f, "
+            "max %.3f, times %g",
+            self.estimate_noise.mean(),
+            self.estimate_noise.max(),
+            self.cfg.estimate_noise,
+        )
         self.perception_report = {
             **{f"perception_train_{k}": v for k, v in self.perception_errors(train, est[train]).items()},
             **{f"perception_val_{k}": v for k, v in self.perception_errors(val, est[val]).items()},
