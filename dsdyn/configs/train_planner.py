@@ -87,10 +87,11 @@ class TrainPlannerConfig:
     planner checkpoint, trained on the same demonstrations, and train the planner alone on its
     estimates (no perception steps): what changes only the planning (time shift, its input) is then
     measured on one perception, in a fraction of the time."""
-    estimate_noise: float = 1.0
+    estimate_noise: float = 0.0
     """Estimate head: the planner trains on its frozen perception's estimates plus Gaussian noise of
     this many times the per-dimension gap between their held-out and training errors (so they are as
-    wrong as on episodes perception never saw); 0: the estimates as they are."""
+    wrong as on episodes perception never saw); 0: the estimates as they are. 1 (the runs before it was
+    a setting) costs the full planner 12.4 points, 61.3% -> 48.9% (README)."""
     zero_shift: float | None = None
     """Time-shift variants: the share of planning samples drawn at shift 0 (the rest uniform over
     1..max_shift); None: uniform over 0..max_shift, the paper's augmentation (a fifth at 0 with
