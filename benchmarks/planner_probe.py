@@ -39,16 +39,18 @@ def target_offsets(path: str, task: str) -> np.ndarray:
 @torch.no_grad()
 def features(model, data: PlannerData, rows: np.ndarray, normalizer=None) -> np.ndarray:
     """The planner's image tokens of each frame, flattened: (N, tokens * dim); for a planner that
-    estimates the objects (`normalizer` given), its image features and the estimate it plans from."""
+    estimates the objects (`normalizer` given), its image features and the object state it plans from
+    (the measured robot state, which holds the TCP the target is measured from, and the estimate)."""
     out = []
     for i in range(0, len(rows), 256):
-        r = np.sort(rows[i : i + 256])
+        order = np.argsort(rows[i : i + 256])  # sorted reads from the memory map, rows kept in order
+        r = rows[i : i + 256][order]
         rgb = rgb_input(torch.from_numpy(np.array(data.rgb[r])))
         x = model.encode_images(rgb, motion_rows(data, model.cfg, r, "cpu")).flatten(1)
         if normalizer is not None:
             proprio = normalizer.objects(torch.from_numpy(np.array(data.objects[r])))[:, :PROPRIO_DIM]
-            x = torch.cat([x, model.estimate(x, proprio)[:, PROPRIO_DIM:]], dim=1)
-        out.append(x.numpy())
+            x = torch.cat([x, model.estimate(x, proprio)], dim=1)
+        out.append(x.numpy()[np.argsort(order)])
     return np.concatenate(out)
 
 
@@ -119,7 +121,7 @@ def main() -> None:
         "planner": str(args.planner),
         "encoder": model.cfg.encoder,
         "variant": model.cfg.variant,
-        "features": "image features and the estimate" if estimates else "image tokens, flattened",
+        "features": "image features, measured robot state and estimate" if estimates else "image tokens, flattened",
         "mean_probe_cm": float(np.mean([r["probe_cm"] for r in per_task.values()])),
         "per_task": per_task,
     }
