@@ -121,7 +121,9 @@ def main() -> None:
         "planner": str(args.planner),
         "encoder": model.cfg.encoder,
         "variant": model.cfg.variant,
-        "features": "image features, measured robot state and estimate" if estimates else "image tokens, flattened",
+        "features": (
+            "image features, measured robot state and estimate" if estimates else "image tokens, flattened"
+        ),
         "mean_probe_cm": float(np.mean([r["probe_cm"] for r in per_task.values()])),
         "per_task": per_task,
     }
