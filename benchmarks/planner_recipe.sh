@@ -10,7 +10,7 @@
 #   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> KEYPOINT_CAMERAS=<preset: front,wrist>
 #   GEOMETRY=<preset: prior-wrist> TASK_NOISE=<the placements at 0.3; empty: none> SHIFT_INPUT=<0; 1: --shift-input>
 #   MOTION_VELOCITY=<0; 1: --motion-velocity> PERCEPTION_FROM=<none: a planner whose perception to plan on>
-#   ZERO_SHIFT=<none: --zero-shift, the share of samples at shift 0> ESTIMATE_NOISE=<1: --estimate-noise>
+#   ZERO_SHIFT=<none: --zero-shift, the share of samples at shift 0> ESTIMATE_NOISE=<preset: 0; --estimate-noise>
 #   PERCEPTION_STEPS=<preset> RESULTS=<above>
 #   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
 #   TASK_NOISE per-task exceptions to it (generate-demos --task-noise),

@@ -119,7 +119,8 @@ LEGACY = {
     "zero_shift": None,
     "estimate_noise": 1.0,
 }
-"""What settings were before they existed (runs made then lack them): no shift, no auxiliary loss."""
+"""What settings were before they existed (runs made then lack them): no shift, no auxiliary loss, the
+planner's estimates noised."""
 
 _DEBUG_MODEL = PlannerConfig(
     conv_width=8,

@@ -237,7 +237,7 @@ class Trainer:
         rows = rng.choice(self.train_rows, per_rank, replace=len(self.train_rows) < per_rank)
         # Perception sees each frame with its own state: the time shift is the planner's business.
         shift = rng.integers(0, 1 if perceiving else self.mcfg.max_shift + 1, per_rank)
-        if not perceiving and self.cfg.zero_shift is not None:
+        if not perceiving and self.cfg.zero_shift is not None:  # (draw above kept: same stream)
             later = rng.integers(1, self.mcfg.max_shift + 1, per_rank)
             shift = np.where(rng.random(per_rank) < self.cfg.zero_shift, 0, later)
         gen = torch.Generator(device=self.device).manual_seed(int(rng.integers(2**62)))
