@@ -1,67 +1,85 @@
 #!/usr/bin/env bash
-# The eval issue's table: every method of `dsdyn eval --list-methods`, every task, delays 0..4, horizon
-# K = 5, EPISODES trials per task and delay (10: 50 per task; the expert 5 x EPISODES at delay 0).
-# Planners: the cpu preset of benchmarks/planner_recipe.sh (100 noisy demos per task), one per variant,
-# trained here when missing. Refiners: one RL and one SFT refiner over all nine tasks on the
-# full planner (REFINER_STEPS environment steps, SFT_STEPS gradient steps, trained at delay 2).
-# Every stage resumes, so the script can be rerun after a kill; finished rows are kept.
-#   benchmarks/eval_table.sh [WORK=data/bench_planner]
-#   (EPISODES, WORKERS, REFINER_STEPS, SFT_STEPS from the environment)
+# The DynBench table issue's run: every method of `dsdyn eval --list-methods` on every task at delays
+# 0..4 (horizon K = 5, EPISODES trials per task and delay on the same seeds for every method: paired),
+# the RL and SFT Res-Refiners over all nine tasks on the full planner with their learning curves, the
+# motion stream under degraded camera images at delay 2 (ROBUST_METHODS x the paper's conditions), and
+# the summary (benchmarks/dynbench_table.py: paired differences, robustness table and plot, residual
+# saturation, the paper's numbers). Every stage resumes, so the script can be rerun after a kill.
+#   benchmarks/eval_table.sh [PLANNERS=data/bench_planner]
+#   (EPISODES=10 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future no-flow base
+#    direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-flow dsdyn-frame-stack" ROBUST_EPISODES=EPISODES
+#    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment)
+# Planners: the cpu preset of benchmarks/planner_recipe.sh, trained in WORK when missing. The variants
+# that differ from another only in planning share its perception (--perception-from): no-future plans
+# on full's, base on no-flow's (the same motion stream, so the ablation compares planning alone). A
+# method whose planner variant is left out of VARIANTS is left out of the table (a cheaper setting).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source benchmarks/lib.sh  # done_, $D, $PY
-WORK=${1:-data/bench_planner}
+source benchmarks/lib.sh  # done_, timed, $D, $PY
+PLANNERS=${1:-data/bench_planner}  # the recipe's work folder: demos, flow, cache, planner_VARIANT
 EPISODES=${EPISODES:-10}
 WORKERS=${WORKERS:-2}
-REFINER_STEPS=${REFINER_STEPS:-4000}
+REFINER_STEPS=${REFINER_STEPS:-8000}
 SFT_STEPS=${SFT_STEPS:-2000}
-OUT=data/eval_table
-RES=benchmarks/results/eval_table
-ARGS=(--tasks all --episodes "$EPISODES" --delay 0,1,2,3,4 --execute 5 --workers "$WORKERS" --resume)
+VARIANTS=${VARIANTS:-full no-future no-flow base direct-flow frame-stack}
+ROBUST_METHODS=${ROBUST_METHODS:-dsdyn dsdyn-no-flow dsdyn-frame-stack}
+ROBUST_EPISODES=${ROBUST_EPISODES:-$EPISODES}
+OUT=${OUT:-data/eval_table}
+RES=${RES:-benchmarks/results/eval_table}
+mkdir -p "$OUT" "$RES"
+TIMES=$OUT/timing.jsonl  # lib.sh's timed: one line per stage run, {"stage", "seconds"} ...
+WORK=$OUT                # ... and the stage's log at $WORK/NAME.log
 
-for variant in base no-flow full no-future direct-flow frame-stack; do
-  EVAL=0 WORKERS="$WORKERS" benchmarks/planner_recipe.sh "$WORK" "$variant"
-done
-REFINE=(--planner "$WORK/planner_full" --task all --demos "$WORK/demos" --delay 2 --execute 5 --eval-every 2000
-        --eval-episodes 2)
-done_ "$OUT/refiner_rl" || $D train-refiner "${REFINE[@]}" --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
-done_ "$OUT/refiner_sft" || $D train-refiner "${REFINE[@]}" --mode sft --sft-steps "$SFT_STEPS" --out "$OUT/refiner_sft" \
-  --resume
-
-planner_for() {  # the planner variant each method needs (dsdyn eval --list-methods)
+perception_of() {  # the variant whose perception a variant plans on (none: its own)
   case "$1" in
-    pi05|naive|dynamicvla|rtc) echo base;;
-    vlash|dsdyn-no-flow) echo no-flow;;
-    dsdyn|dsdyn-no-refiner|refiner-sft) echo full;;
-    *) echo "${1#dsdyn-}";;
+    no-future) echo full;;
+    base) echo no-flow;;
   esac
 }
-$D eval --method expert --tasks all --episodes $((EPISODES * 5)) --delay 0 --workers "$WORKERS" --out $OUT/expert --resume
-runs=(expert pi05 naive dynamicvla rtc vlash dsdyn refiner-sft dsdyn-no-refiner dsdyn-no-future dsdyn-direct-flow
-      dsdyn-frame-stack dsdyn-no-flow)
-for m in "${runs[@]:1}"; do
-  extra=()
-  [ "$m" = dsdyn ] && extra=(--refiner "$OUT/refiner_rl")
-  [ "$m" = refiner-sft ] && extra=(--refiner "$OUT/refiner_sft")
-  $D eval --method "$m" --planner "$WORK/planner_$(planner_for "$m")" "${extra[@]}" "${ARGS[@]}" --out "$OUT/$m"
+for variant in $VARIANTS; do
+  src=$(perception_of "$variant")
+  done_ "$PLANNERS/planner_$variant" && continue
+  timed "planner_$variant" env EVAL=0 WORKERS="$WORKERS" PERCEPTION_FROM="${src:+$PLANNERS/planner_$src}" \
+    benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
 done
-$D eval report "${runs[@]/#/$OUT/}" --out "$RES"
-for m in "${runs[@]}"; do
-  .venv/bin/python -c "import json,sys; r=json.load(open('$OUT/$m/results.json')); r.pop('episodes'); json.dump(r, sys.stdout, indent=1)" \
-    > "$RES/$m.json"
+
+REFINE=(--planner "$PLANNERS/planner_full" --task all --demos "$PLANNERS/demos" --delay 2 --execute 5
+        --eval-every 2000 --eval-episodes 2)
+done_ "$OUT/refiner_rl" || timed refiner_rl $D train-refiner "${REFINE[@]}" --env-steps "$REFINER_STEPS" \
+  --out "$OUT/refiner_rl" --resume
+done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --mode sft --sft-steps "$SFT_STEPS" \
+  --eval-every 1000 --out "$OUT/refiner_sft" --resume
+
+planner_for() {  # the planner variant a method needs (dsdyn eval --list-methods)
+  $PY -c "from dsdyn.runtime.methods import METHODS; print(METHODS['$1'].variant)"
+}
+evaluate() {  # evaluate METHOD NAME [eval options...]: one eval run at $OUT/NAME, when its planner exists
+  local method=$1 name=$2 variant extra=()
+  shift 2
+  variant=$(planner_for "$method")
+  [[ " $VARIANTS " == *" $variant "* ]] || { echo "skipped $name: planner variant $variant not in VARIANTS"; return; }
+  [ "$method" = dsdyn ] && extra=(--refiner "$OUT/refiner_rl")
+  [ "$method" = refiner-sft ] && extra=(--refiner "$OUT/refiner_sft")
+  done_ "$OUT/$name" || timed "eval_${name//\//_}" $D eval --method "$method" --planner "$PLANNERS/planner_$variant" \
+    "${extra[@]}" --tasks all --execute 5 --workers "$WORKERS" --out "$OUT/$name" --resume "$@"
+}
+done_ "$OUT/expert" || timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) --delay 0 \
+  --workers "$WORKERS" --out "$OUT/expert" --resume
+methods=(pi05 naive dynamicvla rtc vlash dsdyn refiner-sft dsdyn-no-refiner dsdyn-no-future dsdyn-direct-flow
+         dsdyn-frame-stack dsdyn-no-flow)
+for m in "${methods[@]}"; do
+  evaluate "$m" "$m" --episodes "$EPISODES" --delay 0,1,2,3,4
 done
-.venv/bin/python - "$OUT" "$RES" <<'PY'
-import json, sys
-from pathlib import Path
-out, res = Path(sys.argv[1]), Path(sys.argv[2])
-runs = {}
-for mode in ("rl", "sft"):
-    manifest = json.loads((out / f"refiner_{mode}/manifest.json").read_text())
-    runs[mode] = {
-        "command": manifest["command"],
-        "final": manifest["final"],
-        "timing": manifest["timing"],
-        "curve": [json.loads(line) for line in (out / f"refiner_{mode}/metrics.jsonl").read_text().splitlines()],
-    }
-(res / "refiners.json").write_text(json.dumps(runs, indent=1) + "\n")
-PY
+CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
+for m in $ROBUST_METHODS; do
+  for c in "${CONDITIONS[@]}"; do
+    evaluate "$m" "robust/$m/$c" --episodes "$ROBUST_EPISODES" --delay 2 --perturb "$c"
+  done
+done
+
+table=("$OUT/expert")
+for m in "${methods[@]}"; do [ -f "$OUT/$m/manifest.json" ] && table+=("$OUT/$m"); done
+$D eval report "${table[@]}" --out "$RES/report" --overwrite
+$PY benchmarks/refiner_curves.py "$RES" "$OUT/refiner_rl" "$OUT/refiner_sft"
+$PY benchmarks/dynbench_table.py "$OUT" "$RES"
+cp "$TIMES" "$RES/timing.jsonl"

@@ -14,6 +14,7 @@ from dsdyn.io.checkpoints import CheckpointError, load_refiner
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
 from dsdyn.models.refiner import Refiner, SpatialEmbedding
 from dsdyn.models.rlpd import Batch, Learner, RLPDConfig, random_shift, sft_loss
+from dsdyn.runtime.agent import residual_shares
 from dsdyn.stages import evaluate, train_refiner
 
 DEBUG = REFINER_PRESETS["debug"].model
@@ -337,10 +338,21 @@ def test_eval_applies_the_refiner_and_checks_it(debug_refiner, debug_planner, tm
     res = evaluate.run(replace(base, out=tmp_path / "e", record_rerun=1))
     cell = json.loads((res / "results.json").read_text())["summary"]["conveyor_pick"]["1"]
     assert 0.0 <= cell["residual_under_80"] <= cell["residual_under_95"] <= 1.0
-    assert "## Residuals" in (res / "report.md").read_text()
+    assert len(cell["residual_saturated"]) == 8 and all(0.0 <= x <= 1.0 for x in cell["residual_saturated"])
+    report = (res / "report.md").read_text()
+    assert "## Residuals" in report and "| dsdyn | conveyor_pick |" in report
     with pytest.raises(DsdynError, match="needs --refiner"):
         evaluate.run(replace(base, refiner=None, out=tmp_path / "f"))
     with pytest.raises(DsdynError, match="needs a sft refiner"):
         evaluate.run(replace(base, method="refiner-sft", out=tmp_path / "g"))
     with pytest.raises(DsdynError, match="runs no refiner"):
         evaluate.run(replace(base, method="dsdyn-no-refiner", out=tmp_path / "h"))
+
+
+def test_residual_shares_count_saturation_per_dimension():
+    bound = np.full(8, 0.1, np.float32)
+    calm, j3_pinned = np.zeros(8, np.float32), np.zeros(8, np.float32)
+    j3_pinned[2] = -0.1  # at its bound, on the negative side
+    shares = residual_shares([calm, calm, j3_pinned, np.full(8, 0.085, np.float32)], bound)
+    assert shares["residual_saturated"] == [0.0, 0.0, 0.25, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert shares["residual_under_95"] == 0.75 and shares["residual_under_80"] == 0.5

@@ -74,6 +74,10 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]
                 shares = [r[key] for r in cell if key in r]
                 if shares:
                     out[task][str(delay)][key] = sum(shares) / len(shares)
+            if saturated := [r["residual_saturated"] for r in cell if "residual_saturated" in r]:
+                out[task][str(delay)]["residual_saturated"] = [
+                    sum(s) / len(saturated) for s in zip(*saturated)
+                ]
     return out
 
 
@@ -109,6 +113,7 @@ def write_report(results: list[dict[str, Any]], out: Path) -> None:
     lines += ["", "Success rate (successes/trials); 95% Wilson intervals and seeds are in results.json."]
     lines += _milestone_table(results, tasks, delays)
     lines += _residual_table(results, tasks, delays)
+    lines += _saturation_table(results, tasks, delays)
     lines.append("")
     (out / "report.md").write_text("\n".join(lines))
     _plots(results, tasks, delays, out)
@@ -171,6 +176,35 @@ def _residual_table(results: list[dict[str, Any]], tasks: list[str], delays: lis
         "",
         "| method | < 80% | < 95% |",
         "|---|---|---|",
+        *rows,
+    ]
+
+
+def _saturation_table(results: list[dict[str, Any]], tasks: list[str], delays: list[int]) -> list[str]:
+    """Per task and residual dimension (7 joints, gripper), the share of steps at 95% of the bound or
+    more (mean over delays), for methods with a refiner."""
+    rows = []
+    for r in results:
+        for t in tasks:
+            cells = [
+                c["residual_saturated"]
+                for d in delays
+                if "residual_saturated" in (c := r["summary"].get(t, {}).get(str(d), {}))
+            ]
+            if cells:
+                shares = [sum(s) / len(cells) for s in zip(*cells)]
+                rows.append(f"| {r['method']} | {t} | " + " | ".join(f"{x:.1%}" for x in shares) + " |")
+    if not rows:
+        return []
+    return [
+        "",
+        "## Residual saturation per dimension",
+        "",
+        "Share of steps where the residual reaches 95% of its bound or more, per dimension",
+        "(mean over delays).",
+        "",
+        "| method | task | j1 | j2 | j3 | j4 | j5 | j6 | j7 | gripper |",
+        "|---|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
 

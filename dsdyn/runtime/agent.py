@@ -81,11 +81,14 @@ def planner_call(method: Method, obs: dict, pending: np.ndarray, delay: int, exe
 
 
 def residual_shares(residuals: list[np.ndarray], bound: np.ndarray) -> dict[str, float]:
-    """Share of steps whose residual stays under 80% and 95% of its bound in every dimension."""
+    """Share of steps whose residual stays under 80% and 95% of its bound in every dimension, and per
+    dimension (7 joints, gripper) the share of steps at 95% of its bound or more (saturated)."""
     if not residuals:
         return {}
-    worst = (np.abs(np.stack(residuals)) / bound).max(1)
+    used = np.abs(np.stack(residuals)) / bound
+    worst = used.max(1)
     return {
         "residual_under_80": float((worst < 0.8).mean()),
         "residual_under_95": float((worst < 0.95).mean()),
+        "residual_saturated": [float(x) for x in (used >= 0.95).mean(0)],
     }

@@ -1,0 +1,292 @@
+"""The DynBench table's summary, from the eval runs of benchmarks/eval_table.sh (nothing typed in by hand):
+
+- per method, success per delay and over the sweep (Wilson), first stage, next to the paper's average;
+- paired differences on the same seeds: every method against dsdyn-no-refiner over the sweep, and the
+  refiners (dsdyn, refiner-sft) against dsdyn-no-refiner at each delay;
+- the motion stream under degraded images at delay 2: success per condition and its paired difference
+  against the clean run (the table's delay-2 cells, the same seeds), and a plot;
+- the refiners' residual saturation per dimension on dynamic_stack and mobile_pour;
+- wall time per stage (timing.jsonl).
+
+    python benchmarks/dynbench_table.py OUT RES
+
+OUT is eval_table.sh's folder (METHOD/results.json, robust/METHOD/CONDITION/results.json, timing.jsonl);
+writes RES/summary.json, RES/summary.md, RES/robustness.png and RES/methods/METHOD.json (each results.json
+without its episode rows).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from dsdyn.io.plots import method_style, pyplot, save_figure
+from dsdyn.io.reports import paired_difference, rate
+from dsdyn.runtime.methods import METHODS
+
+PAPER = {  # the paper's DynBench average success (%), per method of ours that stands for its row
+    "pi05": 9.7,
+    "rtc": 19.4,
+    "vlash": 27.1,
+    "dynamicvla": 34.3,
+    "dsdyn-no-flow": 35.3,
+    "dsdyn-no-refiner": 42.7,
+    "dsdyn-no-future": 42.7,
+    "dsdyn": 48.4,
+}
+PAPER_ROBUSTNESS = {"clean": 48.5, "blink": 40.5}  # the paper's DSDyn under degraded flow (%)
+REFERENCE = "dsdyn-no-refiner"
+SATURATION_TASKS = ("dynamic_stack", "mobile_pour")
+DIMENSIONS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "gripper")
+
+
+def load(path: Path) -> dict | None:
+    path = path / "results.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def points(d: dict) -> str:
+    return f"{100 * d['mean']:+.1f} [{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}]"
+
+
+def spearman(a: list[float], b: list[float]) -> float:
+    """Rank correlation (average ranks for ties)."""
+
+    def ranks(x: list[float]) -> list[float]:
+        order = sorted(range(len(x)), key=lambda i: x[i])
+        r = [0.0] * len(x)
+        i = 0
+        while i < len(x):
+            j = i
+            while j + 1 < len(x) and x[order[j + 1]] == x[order[i]]:
+                j += 1
+            for k in range(i, j + 1):
+                r[order[k]] = (i + j) / 2
+            i = j + 1
+        return r
+
+    ra, rb = ranks(a), ranks(b)
+    ma, mb = sum(ra) / len(ra), sum(rb) / len(rb)
+    cov = sum((x - ma) * (y - mb) for x, y in zip(ra, rb))
+    var = (sum((x - ma) ** 2 for x in ra) * sum((y - mb) ** 2 for y in rb)) ** 0.5
+    return cov / var if var else float("nan")
+
+
+def main_table(runs: dict[str, dict]) -> dict:
+    ref = runs.get(REFERENCE)
+    table = {}
+    for name, r in runs.items():
+        rows = r["episodes"]
+        delays = sorted({e["delay"] for e in rows})
+        entry = {
+            "label": METHODS[name].label,
+            "sweep": rate(rows),
+            "per_delay": {str(d): rate(rows, delay=d) for d in delays},
+            "per_task": {t: rate(rows, task=t) for t in dict.fromkeys(e["task"] for e in rows)},
+            "paper_average": PAPER.get(name),
+        }
+        if ref is not None and name != REFERENCE and name != "expert":
+            entry["paired_vs_" + REFERENCE] = paired_difference(rows, ref["episodes"])
+        table[name] = entry
+    return table
+
+
+def refiner_gain(runs: dict[str, dict]) -> dict:
+    """dsdyn and refiner-sft minus dsdyn-no-refiner, per delay and over the sweep (paired)."""
+    ref = runs.get(REFERENCE)
+    out = {}
+    for name in ("dsdyn", "refiner-sft"):
+        if name not in runs or ref is None:
+            continue
+        rows = runs[name]["episodes"]
+        out[name] = {
+            str(d): paired_difference(rows, ref["episodes"], d) for d in sorted({e["delay"] for e in rows})
+        }
+        out[name]["sweep"] = paired_difference(rows, ref["episodes"])
+    if "dsdyn" in runs and "refiner-sft" in runs:
+        out["dsdyn_minus_refiner-sft"] = paired_difference(
+            runs["dsdyn"]["episodes"], runs["refiner-sft"]["episodes"]
+        )
+    return out
+
+
+def robustness(out: Path, runs: dict[str, dict]) -> dict:
+    """Per method under robust/: success per condition at delay 2, paired against its clean cells."""
+    result = {}
+    for folder in sorted((out / "robust").glob("*")) if (out / "robust").is_dir() else []:
+        method = folder.name
+        if method not in runs:
+            continue
+        clean = [e for e in runs[method]["episodes"] if e["delay"] == 2]
+        conditions = {"clean": {**rate(clean)}}
+        for cond in sorted(folder.iterdir()):
+            if (r := load(cond)) is None:
+                continue
+            rows = r["episodes"]
+            conditions[cond.name] = {**rate(rows), "paired_vs_clean": paired_difference(rows, clean, 2)}
+        result[method] = conditions
+    return result
+
+
+def saturation(runs: dict[str, dict]) -> dict:
+    """Per refiner method and task, the share of steps at 95% of the bound or more, per dimension."""
+    result = {}
+    for name, r in runs.items():
+        for task in SATURATION_TASKS:
+            cells = [c for c in r["summary"].get(task, {}).values() if "residual_saturated" in c]
+            if cells:
+                shares = [sum(s) / len(cells) for s in zip(*(c["residual_saturated"] for c in cells))]
+                result.setdefault(name, {})[task] = dict(zip(DIMENSIONS, shares))
+    return result
+
+
+def timing(out: Path) -> dict:
+    path = out / "timing.jsonl"
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line] if path.is_file() else []
+    stages: dict[str, int] = {}
+    for row in rows:
+        stages[row["stage"]] = stages.get(row["stage"], 0) + row["seconds"]
+    return {"stages_s": stages, "total_s": sum(stages.values())}
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.1f}"
+
+
+def markdown(s: dict) -> str:
+    lines = [
+        "# DynBench table: summary",
+        "",
+        "Written by benchmarks/dynbench_table.py from the eval runs.",
+        "",
+    ]
+    delays = sorted({d for m in s["table"].values() for d in m["per_delay"]}, key=int)
+    lines += [
+        "| method | paper avg | ours, sweep [95% Wilson] | first stage | "
+        + " | ".join(f"d={d}" for d in delays)
+        + f" | paired vs {REFERENCE}, points |",
+        "|---|---|---|---|" + "---|" * len(delays) + "---|",
+    ]
+    for name, m in s["table"].items():
+        sweep = m["sweep"]
+        paired = m.get("paired_vs_" + REFERENCE)
+        lines.append(
+            f"| {m['label']} (`{name}`) | {m['paper_average'] if m['paper_average'] is not None else '-'} "
+            f"| {pct(sweep['success'])} [{pct(sweep['wilson_95'][0])}, {pct(sweep['wilson_95'][1])}] "
+            f"(n={sweep['trials']}) | {pct(sweep['first_stage'])} | "
+            + " | ".join(pct(m["per_delay"][d]["success"]) if d in m["per_delay"] else "-" for d in delays)
+            + f" | {points(paired) if paired else '-'} |"
+        )
+    if "rank_correlation" in s:
+        rc = s["rank_correlation"]
+        lines += [
+            "",
+            f"Spearman rank correlation with the paper's averages over {rc['methods']}: {rc['rho']:.2f}.",
+        ]
+    if s["refiner_gain"]:
+        lines += ["", f"## Refiners against {REFERENCE} (paired, points, 95% interval)", ""]
+        keys = [k for k in next(iter(s["refiner_gain"].values())) if k != "sweep"]
+        lines += [
+            "| refiner | " + " | ".join(f"d={k}" for k in keys) + " | sweep |",
+            "|---|" + "---|" * (len(keys) + 1),
+        ]
+        for name, g in s["refiner_gain"].items():
+            if name.startswith("dsdyn_minus"):
+                continue
+            lines.append(
+                f"| {name} | " + " | ".join(points(g[k]) for k in keys) + f" | {points(g['sweep'])} |"
+            )
+        if "dsdyn_minus_refiner-sft" in s["refiner_gain"]:
+            lines += [
+                "",
+                f"RL minus SFT over the sweep: {points(s['refiner_gain']['dsdyn_minus_refiner-sft'])}.",
+            ]
+    if s["robustness"]:
+        conds = list(dict.fromkeys(c for m in s["robustness"].values() for c in m))
+        lines += ["", "## The motion stream under degraded images, delay 2 (success %; paired vs clean)", ""]
+        lines += ["| method | " + " | ".join(conds) + " |", "|---|" + "---|" * len(conds)]
+        for name, m in s["robustness"].items():
+            cells = []
+            for c in conds:
+                if c not in m:
+                    cells.append("-")
+                    continue
+                extra = (
+                    f" ({100 * m[c]['paired_vs_clean']['mean']:+.0f})" if "paired_vs_clean" in m[c] else ""
+                )
+                cells.append(f"{pct(m[c]['success'])}{extra}")
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines += [
+            "",
+            f"The paper's DSDyn: {PAPER_ROBUSTNESS['clean']}% clean, "
+            f"{PAPER_ROBUSTNESS['blink']}% under blinking light.",
+        ]
+    if s["saturation"]:
+        lines += ["", "## Residual saturation (share of steps at 95% of the 10% bound or more)", ""]
+        lines += [
+            "| method | task | " + " | ".join(DIMENSIONS) + " |",
+            "|---|---|" + "---|" * len(DIMENSIONS),
+        ]
+        for name, tasks in s["saturation"].items():
+            for task, dims in tasks.items():
+                lines.append(
+                    f"| {name} | {task} | " + " | ".join(f"{100 * dims[k]:.1f}%" for k in DIMENSIONS) + " |"
+                )
+    t = s["timing"]
+    lines += ["", f"## Wall time of this run's stages: {t['total_s'] / 3600:.2f} h", ""]
+    lines += [f"- {k}: {v / 60:.1f} min" for k, v in sorted(t["stages_s"].items(), key=lambda kv: -kv[1])]
+    return "\n".join(lines) + "\n"
+
+
+def robustness_plot(rob: dict, png: Path) -> None:
+    plt = pyplot()
+    conds = list(dict.fromkeys(c for m in rob.values() for c in m))
+    fig, ax = plt.subplots(figsize=(max(5, 0.9 * len(conds)), 3.5))
+    width = 0.8 / max(1, len(rob))
+    for k, (name, m) in enumerate(rob.items()):
+        style = method_style(name)
+        x = [i + k * width for i, c in enumerate(conds) if c in m]
+        ax.bar(
+            x, [m[c]["success"] for c in conds if c in m], width, color=style["color"], label=style["label"]
+        )
+    ax.set_xticks(
+        [i + 0.4 - width / 2 for i in range(len(conds))], conds, rotation=30, ha="right", fontsize=8
+    )
+    ax.set(ylabel="success rate (delay 2, all tasks)", ylim=(0, 1.02))
+    ax.legend(fontsize=7)
+    save_figure(fig, png)
+
+
+def main() -> None:
+    out, res = Path(sys.argv[1]), Path(sys.argv[2])
+    runs = {name: r for name in METHODS if (r := load(out / name)) is not None}
+    summary = {
+        "table": main_table(runs),
+        "refiner_gain": refiner_gain(runs),
+        "robustness": robustness(out, runs),
+        "saturation": saturation(runs),
+        "timing": timing(out),
+    }
+    ours = [n for n in PAPER if n in runs]
+    if len(ours) >= 3:
+        summary["rank_correlation"] = {
+            "methods": len(ours),
+            "rho": spearman(
+                [PAPER[n] for n in ours], [summary["table"][n]["sweep"]["success"] for n in ours]
+            ),
+        }
+    (res / "methods").mkdir(parents=True, exist_ok=True)
+    for name, r in runs.items():
+        (res / "methods" / f"{name}.json").write_text(
+            json.dumps({k: v for k, v in r.items() if k != "episodes"}, indent=1) + "\n"
+        )
+    (res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (res / "summary.md").write_text(markdown(summary))
+    if summary["robustness"]:
+        robustness_plot(summary["robustness"], res / "robustness.png")
+    print(markdown(summary))
+
+
+if __name__ == "__main__":
+    main()
