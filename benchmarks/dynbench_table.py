@@ -37,6 +37,7 @@ PAPER = {  # the paper's DynBench average success (%), per method of ours that s
 }
 PAPER_ROBUSTNESS = {"clean": 48.5, "blink": 40.5}  # the paper's DSDyn under degraded flow (%)
 REFERENCE = "dsdyn-no-refiner"
+NO_FLOW = "dsdyn-no-flow"
 SATURATION_TASKS = ("dynamic_stack", "mobile_pour")
 DIMENSIONS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "gripper")
 
@@ -111,21 +112,34 @@ def refiner_gain(runs: dict[str, dict]) -> dict:
     return out
 
 
-def robustness(out: Path, runs: dict[str, dict]) -> dict:
-    """Per method under robust/: success per condition at delay 2, paired against its clean cells."""
-    result = {}
+def robust_episodes(out: Path, runs: dict[str, dict]) -> dict[str, dict[str, list[dict]]]:
+    """{method: {condition: its delay-2 episodes}} for each method under OUT/robust/, "clean" being the
+    table's own delay-2 cells (the same seeds)."""
+    found: dict[str, dict[str, list[dict]]] = {}
     for folder in sorted((out / "robust").glob("*")) if (out / "robust").is_dir() else []:
-        method = folder.name
-        if method not in runs:
+        if folder.name not in runs:
             continue
-        clean = [e for e in runs[method]["episodes"] if e["delay"] == 2]
-        conditions = {"clean": {**rate(clean)}}
+        found[folder.name] = {"clean": [e for e in runs[folder.name]["episodes"] if e["delay"] == 2]}
         for cond in sorted(folder.iterdir()):
-            if (r := load(cond)) is None:
-                continue
-            rows = r["episodes"]
-            conditions[cond.name] = {**rate(rows), "paired_vs_clean": paired_difference(rows, clean, 2)}
-        result[method] = conditions
+            if (r := load(cond)) is not None:
+                found[folder.name][cond.name] = r["episodes"]
+    return found
+
+
+def robustness(out: Path, runs: dict[str, dict]) -> dict:
+    """Per method and condition at delay 2: success, paired against the method's clean cells and against
+    the no-flow planner under the same condition."""
+    episodes = robust_episodes(out, runs)
+    result = {}
+    for method, conditions in episodes.items():
+        result[method] = {}
+        for cond, rows in conditions.items():
+            cell = rate(rows)
+            if cond != "clean":
+                cell["paired_vs_clean"] = paired_difference(rows, conditions["clean"])
+            if method != NO_FLOW and cond in episodes.get(NO_FLOW, {}):
+                cell["paired_vs_" + NO_FLOW] = paired_difference(rows, episodes[NO_FLOW][cond])
+            result[method][cond] = cell
     return result
 
 
@@ -139,6 +153,23 @@ def saturation(runs: dict[str, dict]) -> dict:
                 shares = [sum(s) / len(cells) for s in zip(*(c["residual_saturated"] for c in cells))]
                 result.setdefault(name, {})[task] = dict(zip(DIMENSIONS, shares))
     return result
+
+
+def cheaper(runs: dict[str, dict]) -> dict:
+    """Would a cheaper sweep rank the methods the same? Spearman correlation between the methods' sweep
+    success and their success on a subset of the same episodes: delays 0, 2, 4 only, or half the seeds."""
+    names = [n for n in runs if n != "expert"]
+    full = [rate(runs[n]["episodes"])["success"] for n in names]
+    subsets = {
+        "delays 0, 2, 4": lambda e: e["delay"] in (0, 2, 4),
+        "half the seeds": lambda e: e["seed"] % 2 == 0,
+    }
+    out = {}
+    for label, keep in subsets.items():
+        part = [rate([e for e in runs[n]["episodes"] if keep(e)])["success"] for n in names]
+        share = len([e for e in runs[names[0]]["episodes"] if keep(e)]) / len(runs[names[0]]["episodes"])
+        out[label] = {"rho": spearman(full, part), "share_of_episodes": share, "methods": len(names)}
+    return out
 
 
 def timing(out: Path) -> dict:
@@ -217,6 +248,17 @@ def markdown(s: dict) -> str:
                 )
                 cells.append(f"{pct(m[c]['success'])}{extra}")
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        key = "paired_vs_" + NO_FLOW
+        if any(key in cell for m in s["robustness"].values() for cell in m.values()):
+            lines += ["", f"Paired against {NO_FLOW} under the same condition (points, 95% interval):", ""]
+            lines += ["| method | " + " | ".join(conds) + " |", "|---|" + "---|" * len(conds)]
+            for name, m in s["robustness"].items():
+                if name != NO_FLOW:
+                    lines.append(
+                        f"| {name} | "
+                        + " | ".join(points(m[c][key]) if key in m.get(c, {}) else "-" for c in conds)
+                        + " |"
+                    )
         lines += [
             "",
             f"The paper's DSDyn: {PAPER_ROBUSTNESS['clean']}% clean, "
@@ -233,6 +275,13 @@ def markdown(s: dict) -> str:
                 lines.append(
                     f"| {name} | {task} | " + " | ".join(f"{100 * dims[k]:.1f}%" for k in DIMENSIONS) + " |"
                 )
+    if s.get("cheaper"):
+        lines += ["", "## Cheaper sweeps on the same episodes (rank correlation with the full sweep)", ""]
+        lines += [
+            f"- {k}: {v['share_of_episodes']:.0%} of the episodes, "
+            f"Spearman {v['rho']:.2f} over {v['methods']} methods"
+            for k, v in s["cheaper"].items()
+        ]
     t = s["timing"]
     lines += ["", f"## Wall time of this run's stages: {t['total_s'] / 3600:.2f} h", ""]
     lines += [f"- {k}: {v / 60:.1f} min" for k, v in sorted(t["stages_s"].items(), key=lambda kv: -kv[1])]
@@ -268,6 +317,8 @@ def main() -> None:
         "saturation": saturation(runs),
         "timing": timing(out),
     }
+    if len([n for n in runs if n != "expert"]) >= 3:
+        summary["cheaper"] = cheaper(runs)
     ours = [n for n in PAPER if n in runs]
     if len(ours) >= 3:
         summary["rank_correlation"] = {

@@ -9,7 +9,8 @@
 #   (EPISODES=10 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future no-flow base
 #    direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-flow dsdyn-frame-stack" ROBUST_EPISODES=EPISODES
 #    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment)
-# Planners: the cpu preset of benchmarks/planner_recipe.sh, trained in WORK when missing. The variants
+# Planners: the cpu preset of benchmarks/planner_recipe.sh, trained in PLANNERS when missing (their stage
+# times and final metrics under RES/planners/VARIANT/). The variants
 # that differ from another only in planning share its perception (--perception-from): no-future plans
 # on full's, base on no-flow's (the same motion stream, so the ablation compares planning alone). A
 # method whose planner variant is left out of VARIANTS is left out of the table (a cheaper setting).
@@ -40,7 +41,7 @@ for variant in $VARIANTS; do
   src=$(perception_of "$variant")
   done_ "$PLANNERS/planner_$variant" && continue
   timed "planner_$variant" env EVAL=0 WORKERS="$WORKERS" PERCEPTION_FROM="${src:+$PLANNERS/planner_$src}" \
-    benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
+    RESULTS="$RES/planners/$variant" benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
 done
 
 REFINE=(--planner "$PLANNERS/planner_full" --task all --demos "$PLANNERS/demos" --delay 2 --execute 5
@@ -79,7 +80,7 @@ done
 
 table=("$OUT/expert")
 for m in "${methods[@]}"; do [ -f "$OUT/$m/manifest.json" ] && table+=("$OUT/$m"); done
-$D eval report "${table[@]}" --out "$RES/report" --overwrite
+$D eval report "${table[@]}" --out "$RES/report"
 $PY benchmarks/refiner_curves.py "$RES" "$OUT/refiner_rl" "$OUT/refiner_sft"
 $PY benchmarks/dynbench_table.py "$OUT" "$RES"
 cp "$TIMES" "$RES/timing.jsonl"
