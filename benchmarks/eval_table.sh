@@ -7,7 +7,8 @@
 # saturation, the paper's numbers). Every stage resumes, so the script can be rerun after a kill.
 #   benchmarks/eval_table.sh [PLANNERS=data/bench_planner]
 #   (EPISODES=10 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future no-flow base
-#    direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-flow dsdyn-frame-stack" ROBUST_EPISODES=EPISODES
+#    direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner dsdyn-no-flow
+#    dsdyn-frame-stack" ROBUST_EPISODES=EPISODES
 #    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment)
 # Planners: the cpu preset of benchmarks/planner_recipe.sh, trained in PLANNERS when missing (their stage
 # times and final metrics under RES/planners/VARIANT/). The variants
@@ -23,7 +24,7 @@ WORKERS=${WORKERS:-2}
 REFINER_STEPS=${REFINER_STEPS:-8000}
 SFT_STEPS=${SFT_STEPS:-2000}
 VARIANTS=${VARIANTS:-full no-future no-flow base direct-flow frame-stack}
-ROBUST_METHODS=${ROBUST_METHODS:-dsdyn dsdyn-no-flow dsdyn-frame-stack}
+ROBUST_METHODS=${ROBUST_METHODS:-dsdyn dsdyn-no-refiner dsdyn-no-flow dsdyn-frame-stack}
 ROBUST_EPISODES=${ROBUST_EPISODES:-$EPISODES}
 OUT=${OUT:-data/eval_table}
 RES=${RES:-benchmarks/results/eval_table}
