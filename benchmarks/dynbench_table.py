@@ -12,7 +12,7 @@
 
 OUT is eval_table.sh's folder (METHOD/results.json, robust/METHOD/CONDITION/results.json, timing.jsonl);
 writes RES/summary.json, RES/summary.md, RES/robustness.png and RES/methods/METHOD.json (each results.json
-without its episode rows).
+with its episode rows cut to their paired key and outcome, so that a later run can be paired with it).
 """
 
 from __future__ import annotations
@@ -45,6 +45,15 @@ DIMENSIONS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "gripper")
 def load(path: Path) -> dict | None:
     path = path / "results.json"
     return json.loads(path.read_text()) if path.is_file() else None
+
+
+OUTCOME_COLUMNS = ("task", "seed", "delay", "success", "milestone")
+
+
+def outcomes(episodes: list[dict]) -> dict:
+    """The episodes' paired keys and results, one short row each: what a later run needs to pair with
+    this one on the same seeds (dict(zip(columns, row)) is an episode row again)."""
+    return {"columns": list(OUTCOME_COLUMNS), "rows": [[e[c] for c in OUTCOME_COLUMNS] for e in episodes]}
 
 
 def points(d: dict) -> str:
@@ -329,9 +338,9 @@ def main() -> None:
         }
     (res / "methods").mkdir(parents=True, exist_ok=True)
     for name, r in runs.items():
-        (res / "methods" / f"{name}.json").write_text(
-            json.dumps({k: v for k, v in r.items() if k != "episodes"}, indent=1) + "\n"
-        )
+        compact = {k: v for k, v in r.items() if k != "episodes"}
+        compact["outcomes"] = outcomes(r["episodes"])
+        (res / "methods" / f"{name}.json").write_text(json.dumps(compact, indent=1) + "\n")
     (res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (res / "summary.md").write_text(markdown(summary))
     if summary["robustness"]:

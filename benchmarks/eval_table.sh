@@ -32,6 +32,7 @@ mkdir -p "$OUT" "$RES"
 TIMES=$OUT/timing.jsonl  # lib.sh's timed: one line per stage run, {"stage", "seconds"} ...
 WORK=$OUT                # ... and the stage's log at $WORK/NAME.log
 
+has_variant() { [[ " $VARIANTS " == *" $1 "* ]]; }
 perception_of() {  # the variant whose perception a variant plans on (none: its own)
   case "$1" in
     no-future) echo full;;
@@ -47,10 +48,12 @@ done
 
 REFINE=(--planner "$PLANNERS/planner_full" --task all --demos "$PLANNERS/demos" --delay 2 --execute 5
         --eval-every 2000 --eval-episodes 2)
-done_ "$OUT/refiner_rl" || timed refiner_rl $D train-refiner "${REFINE[@]}" --env-steps "$REFINER_STEPS" \
-  --out "$OUT/refiner_rl" --resume
-done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --mode sft --sft-steps "$SFT_STEPS" \
-  --eval-every 1000 --out "$OUT/refiner_sft" --resume
+if has_variant full; then  # the refiners sit on the full planner: a run without it has none
+  done_ "$OUT/refiner_rl" || timed refiner_rl $D train-refiner "${REFINE[@]}" --env-steps "$REFINER_STEPS" \
+    --out "$OUT/refiner_rl" --resume
+  done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --mode sft \
+    --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
+fi
 
 planner_for() {  # the planner variant a method needs (dsdyn eval --list-methods)
   $PY -c "from dsdyn.runtime.methods import METHODS; print(METHODS['$1'].variant)"
@@ -59,7 +62,7 @@ evaluate() {  # evaluate METHOD NAME [eval options...]: one eval run at $OUT/NAM
   local method=$1 name=$2 variant extra=()
   shift 2
   variant=$(planner_for "$method")
-  [[ " $VARIANTS " == *" $variant "* ]] || { echo "skipped $name: planner variant $variant not in VARIANTS"; return; }
+  has_variant "$variant" || { echo "skipped $name: planner variant $variant not in VARIANTS"; return; }
   [ "$method" = dsdyn ] && extra=(--refiner "$OUT/refiner_rl")
   [ "$method" = refiner-sft ] && extra=(--refiner "$OUT/refiner_sft")
   done_ "$OUT/$name" || timed "eval_${name//\//_}" $D eval --method "$method" --planner "$PLANNERS/planner_$variant" \
@@ -82,6 +85,6 @@ done
 table=("$OUT/expert")
 for m in "${methods[@]}"; do [ -f "$OUT/$m/manifest.json" ] && table+=("$OUT/$m"); done
 $D eval report "${table[@]}" --out "$RES/report"
-$PY benchmarks/refiner_curves.py "$RES" "$OUT/refiner_rl" "$OUT/refiner_sft"
+has_variant full && $PY benchmarks/refiner_curves.py "$RES" "$OUT/refiner_rl" "$OUT/refiner_sft"
 $PY benchmarks/dynbench_table.py "$OUT" "$RES"
 cp "$TIMES" "$RES/timing.jsonl"

@@ -1,0 +1,63 @@
+"""benchmarks/dynbench_table.py on a made-up eval folder: paired differences, robustness, and the compact
+outcome rows that let a later run pair with a committed one."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from dsdyn.io.reports import paired_difference
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def table():
+    spec = importlib.util.spec_from_file_location("dynbench_table", ROOT / "benchmarks" / "dynbench_table.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def episodes(successes: dict[tuple[str, int, int], bool]) -> list[dict]:
+    return [
+        {"task": t, "seed": s, "delay": d, "success": ok, "milestone": ok}
+        for (t, s, d), ok in successes.items()
+    ]
+
+
+def write_run(folder: Path, rows: list[dict]) -> None:
+    folder.mkdir(parents=True)
+    (folder / "results.json").write_text(json.dumps({"summary": {}, "episodes": rows}))
+
+
+def test_summary_pairs_methods_and_keeps_outcomes(table, tmp_path, monkeypatch):
+    keys = [(t, s, d) for t in ("conveyor_pick", "rolling_can") for s in range(4) for d in (0, 2)]
+    ref = {k: k[1] % 2 == 0 for k in keys}  # half succeed
+    better = {k: ok or k[2] == 2 for k, ok in ref.items()}  # and every delay-2 episode too
+    blink = {k: False for k in keys if k[2] == 2}
+    out, res = tmp_path / "out", tmp_path / "res"
+    write_run(out / "dsdyn-no-refiner", episodes(ref))
+    write_run(out / "dsdyn-no-flow", episodes(better))
+    write_run(out / "robust" / "dsdyn-no-flow" / "blink", episodes(blink))
+    monkeypatch.setattr(sys, "argv", ["dynbench_table.py", str(out), str(res)])
+    table.main()
+
+    summary = json.loads((res / "summary.json").read_text())
+    paired = summary["table"]["dsdyn-no-flow"]["paired_vs_dsdyn-no-refiner"]
+    assert paired["pairs"] == len(keys)
+    assert paired["mean"] == pytest.approx(4 / 16)  # 4 delay-2 failures of the reference become successes
+    assert summary["table"]["dsdyn-no-refiner"]["sweep"]["success"] == pytest.approx(0.5)
+    rob = summary["robustness"]["dsdyn-no-flow"]
+    assert rob["clean"]["success"] == pytest.approx(1.0)
+    assert rob["blink"]["paired_vs_clean"]["mean"] == pytest.approx(-1.0)
+
+    compact = json.loads((res / "methods" / "dsdyn-no-flow.json").read_text())
+    assert "episodes" not in compact
+    cols = compact["outcomes"]["columns"]
+    rows = [dict(zip(cols, row)) for row in compact["outcomes"]["rows"]]
+    assert paired_difference(rows, episodes(ref)) == paired
