@@ -3,8 +3,9 @@
 # 0..4 (horizon K = 5, EPISODES trials per task and delay on the same seeds for every method: paired),
 # the RL and SFT Res-Refiners over all nine tasks on the full planner (when full is among VARIANTS) with
 # their learning curves, the motion stream under degraded camera images at delay 2 (ROBUST_METHODS x the
-# paper's conditions), and the summary (benchmarks/dynbench_table.py: paired differences, robustness table and plot, residual
-# saturation, the paper's numbers). Every stage resumes, so the script can be rerun after a kill.
+# paper's conditions), and the summary (benchmarks/dynbench_table.py: paired differences, robustness
+# table and plot, residual saturation, the paper's numbers). Every stage resumes, so the script can be
+# rerun after a kill.
 #   benchmarks/eval_table.sh [PLANNERS=data/bench_planner]
 #   (EPISODES=10 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future no-flow base
 #    direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner dsdyn-no-flow
