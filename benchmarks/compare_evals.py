@@ -1,5 +1,5 @@
 """Two evaluations of the same seeds, side by side: success and first stage per task, and their paired
-difference (overall and per task) with a 95% interval.
+difference (overall, per task and per delay) with a 95% interval.
 
     python benchmarks/compare_evals.py NEW OLD [--out JSON]
 
@@ -28,11 +28,13 @@ def compare(new: list[dict], old: list[dict]) -> dict:
     for task in tasks:
         a, b = [r for r in new if r["task"] == task], [r for r in old if r["task"] == task]
         per_task[task] = {"new": rate(a), "old": rate(b), "paired": paired_difference(a, b)}
+    delays = sorted({r["delay"] for r in new})
     return {
         "new": rate(new),
         "old": rate(old),
         "paired": paired_difference(new, old),
         "per_task": per_task,
+        "per_delay": {str(d): paired_difference(new, old, delay=d) for d in delays},
     }
 
 
@@ -53,7 +55,11 @@ def table(result: dict, names: tuple[str, str]) -> str:
             f"| {pct(r['old']['success'])} ({pct(r['old']['first_stage'])}) "
             f"| {100 * d['mean']:+.1f} [{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}] |"
         )
-    return "\n".join(lines)
+    per_delay = ", ".join(
+        f"d={d} {100 * p['mean']:+.1f} [{100 * p['ci95'][0]:+.1f}, {100 * p['ci95'][1]:+.1f}]"
+        for d, p in result["per_delay"].items()
+    )
+    return "\n".join(lines) + f"\n\npaired by delay: {per_delay}"
 
 
 def main() -> None:

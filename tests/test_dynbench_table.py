@@ -61,3 +61,17 @@ def test_summary_pairs_methods_and_keeps_outcomes(table, tmp_path, monkeypatch):
     cols = compact["outcomes"]["columns"]
     rows = [dict(zip(cols, row)) for row in compact["outcomes"]["rows"]]
     assert paired_difference(rows, episodes(ref)) == paired
+
+
+def test_compare_evals_pairs_per_task_and_per_delay():
+    spec = importlib.util.spec_from_file_location("compare_evals", ROOT / "benchmarks" / "compare_evals.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    keys = [(t, s, d) for t in ("conveyor_pick", "rolling_can") for s in range(4) for d in (0, 2)]
+    old = episodes({k: False for k in keys})
+    new = episodes({k: k[2] == 2 or k[0] == "rolling_can" for k in keys})  # wins at d=2, and on rolling_can
+    result = module.compare(new, old)
+    assert result["per_delay"]["0"]["mean"] == 0.5 and result["per_delay"]["2"]["mean"] == 1.0
+    assert result["per_delay"]["2"]["pairs"] == 8 and result["paired"]["mean"] == 0.75
+    assert result["per_task"]["rolling_can"]["paired"]["mean"] == 1.0
+    assert "d=0 +50.0" in module.table(result, ("new", "old"))

@@ -218,6 +218,33 @@ def test_rlpd_finds_the_best_action_of_a_known_bandit():
     assert before > 0.5 and start_error() < 0.25
 
 
+def test_bc_anchor_pulls_the_actor_to_the_offline_labels_only_with_a_weight(monkeypatch):
+    """With a critic that ignores u, only the anchor can move the deterministic action to the labels;
+    online rows carry no label and leave it where it is."""
+
+    def fit(bc_weight: float, offline: torch.Tensor) -> float:
+        torch.manual_seed(0)
+        model = Refiner(replace(DEBUG, hidden=64))
+        learner = Learner(
+            model, RLPDConfig(lr=3e-3, init_temperature=1e-4, bc_weight=bc_weight), torch.device("cpu")
+        )
+        monkeypatch.setattr(model.critic, "forward", lambda f, p, u: (0 * u).sum(-1).expand(2, -1) + 2.0)
+        b = _batch(16)
+        b.u, b.offline = torch.tanh(b.planned), offline
+        feats = model.encoder(b.images, b.state).detach()
+        for _ in range(150):
+            info = learner.update_actor(b, feats, torch.Generator().manual_seed(1))
+        assert (info["bc"] > 0) == (bc_weight > 0 and bool(offline.any()))
+        error = (model.actor.mode(feats, b.planned) - b.u)[offline | ~offline.any()]
+        return float(error.detach().abs().mean())
+
+    everything = torch.ones(16, dtype=torch.bool)
+    start = float((torch.tanh(_batch(16).planned)).abs().mean())  # the actor starts at u = 0
+    assert fit(0.4, everything) < 0.25 * start
+    assert fit(0.0, everything) > 0.8 * start
+    assert fit(0.4, torch.zeros(16, dtype=torch.bool)) > 0.8 * start
+
+
 # --- the stage -----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def debug_refiner(debug_planner, tiny_dataset, tmp_path_factory):
@@ -305,6 +332,38 @@ def test_sft_and_scratch_modes_run(debug_refiner, tmp_path):
     )
     model, trained_with = load_refiner(scratch)
     assert model.cfg.mode == "scratch" and trained_with["planner_sha256"] is None
+
+
+def test_rl_can_start_from_an_sft_refiner_of_the_same_planner(debug_refiner, tmp_path):
+    _, cfg = debug_refiner
+    sft = train_refiner.run(
+        replace(cfg, mode="sft", model=replace(cfg.model, mode="sft"), out=tmp_path / "s", eval_episodes=0)
+    )
+    # Updates start after the run: the RL checkpoint holds the sft weights.
+    rl = train_refiner.run(
+        replace(cfg, init_from=sft, learning_starts=10_000, eval_episodes=0, out=tmp_path / "r")
+    )
+    a, b = load_refiner(sft)[0].state_dict(), load_refiner(rl)[0].state_dict()
+    assert load_refiner(rl)[0].cfg.mode == "rl" and all(torch.equal(a[k], b[k]) for k in a)
+    fresh = Refiner(cfg.model).state_dict()
+    assert not torch.equal(fresh["actor.mean.weight"], b["actor.mean.weight"])
+    manifest = json.loads((rl / "manifest.json").read_text())
+    assert (
+        manifest["inputs"]["init_from_sha256"]
+        == json.loads((sft / "manifest.json").read_text())["outputs"]["model.safetensors"]
+    )
+    with pytest.raises(DsdynError, match="not for --mode sft"):
+        train_refiner.run(
+            replace(cfg, mode="sft", model=replace(cfg.model, mode="sft"), init_from=sft, out=tmp_path / "x")
+        )
+    with pytest.raises(DsdynError, match="differs from this refiner in hidden"):
+        train_refiner.run(
+            replace(cfg, model=replace(cfg.model, hidden=16), init_from=sft, out=tmp_path / "y")
+        )
+    with pytest.raises(DsdynError, match="--bc-weight must be at least 0"):
+        refiner_config("debug", bc_weight=-1.0)
+    assert refiner_config("debug", bc_weight=0.4).rlpd.bc_weight == 0.4
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 
 def test_bad_inputs_are_clear_errors(debug_refiner, tmp_path):

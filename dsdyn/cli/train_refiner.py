@@ -26,6 +26,12 @@ def train_refiner(
     method: str | None = typer.Option(
         None, help="Eval method the planner runs as while the refiner acts (default dsdyn-no-refiner)."
     ),
+    init_from: Path | None = typer.Option(
+        None, help="rl: start from this refiner's weights (an sft refiner on the same planner)."
+    ),
+    bc_weight: float | None = typer.Option(
+        None, help="rl: weight of a BC anchor on the demonstrations, relative to Q (0: plain RLPD)."
+    ),
     env_steps: int | None = typer.Option(None, help="Online environment steps (default: the preset's)."),
     sft_steps: int | None = typer.Option(None, help="Gradient steps in sft mode (default: the preset's)."),
     delay: int | None = typer.Option(None, help="Simulated planner latency in control steps (default 2)."),
@@ -52,7 +58,9 @@ def train_refiner(
         preset,
         mode,
         inputs,
+        bc_weight=bc_weight,
         planner=planner,
+        init_from=init_from,
         tasks=tuple(task.split(",")),
         demos=demos,
         out=out,

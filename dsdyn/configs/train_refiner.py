@@ -31,6 +31,9 @@ class TrainRefinerConfig:
     out: Path = Path("artifacts/refiner/run")
     mode: str = "rl"
     """rl (RLPD residual), sft (supervised on residual labels) or scratch (RL without a planner)."""
+    init_from: Path | None = None
+    """rl only: a refiner (a train-refiner output on the same planner, same preset) whose weights start
+    this run, e.g. an sft refiner, so RL fine-tunes what supervision learnt (None: a new refiner)."""
     method: str = "dsdyn-no-refiner"
     """How the planner is executed while the refiner acts (an eval method without a refiner)."""
     model: RefinerConfig = field(default_factory=RefinerConfig)
@@ -104,9 +107,11 @@ REFINER_PRESETS: dict[str, TrainRefinerConfig] = {
 }
 
 
-def refiner_config(preset: str, mode: str = "rl", inputs: str = "images", **overrides) -> TrainRefinerConfig:
+def refiner_config(
+    preset: str, mode: str = "rl", inputs: str = "images", bc_weight: float | None = None, **overrides
+) -> TrainRefinerConfig:
     """A preset with the mode and inputs applied (on state: no cameras, the object features after
-    the proprioception, a wider state encoder) and overrides (None ignored)."""
+    the proprioception, a wider state encoder), RLPD's bc_weight and overrides (None ignored)."""
     if mode not in MODES:
         lookup(dict.fromkeys(MODES), mode, "refiner mode")
     if inputs not in ("images", "state"):
@@ -121,9 +126,13 @@ def refiner_config(preset: str, mode: str = "rl", inputs: str = "images", **over
         )
         batch = min(batch, 128)
     cfg = replace(base, mode=mode, model=model, batch_size=batch)
+    if bc_weight is not None:
+        cfg = replace(cfg, rlpd=replace(cfg.rlpd, bc_weight=bc_weight))
     cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     if cfg.env_steps < 1 or cfg.sft_steps < 1 or cfg.batch_size < 2:
         raise DsdynError("--env-steps and --sft-steps must be positive, --batch-size at least 2")
+    if cfg.rlpd.bc_weight < 0:
+        raise DsdynError(f"--bc-weight must be at least 0, not {cfg.rlpd.bc_weight}")
     if not 0.0 <= cfg.offline_ratio <= 1.0:
         raise DsdynError(f"--offline-ratio must be in [0, 1], not {cfg.offline_ratio}")
     return cfg

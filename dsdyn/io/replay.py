@@ -108,7 +108,9 @@ def sample_mixed(
     offline: ReplayBuffer, online: ReplayBuffer | None, rng: np.random.Generator, n: int, offline_ratio: float
 ) -> dict[str, np.ndarray]:
     """RLPD's symmetric sampling: round(n * offline_ratio) transitions from the demonstrations, the
-    rest from online experience (all offline while there is none yet)."""
+    rest from online experience (all offline while there is none yet); `offline` marks the first."""
     n_off = n if online is None or len(online) == 0 else round(n * offline_ratio)
     parts = [buf.sample(rng, k) for buf, k in ((offline, n_off), (online, n - n_off)) if k > 0]
-    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    batch = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    batch["offline"] = np.arange(n) < n_off
+    return batch

@@ -6,6 +6,9 @@ Critic: y = r + discount * (1 - done) * (min over a random `num_min_qs` of the t
 Q'(s', u') - alpha * log pi(u' | s')), u' ~ pi(s'); loss = mean over the ensemble of (Q(s, u) - y)^2.
 Actor: minimise alpha * log pi(u | s) - mean over the ensemble of Q(s, u), u ~ pi(s).
 Temperature: minimise -alpha * (log pi(u | s) + target_entropy), target_entropy = -|A| / 2.
+With bc_weight > 0 the actor loss also pulls the deterministic action towards the demonstrations'
+residual labels on the batch's offline half (TD3+BC's anchor, scaled by mean |Q| so the weight does
+not depend on the size of the returns): + bc_weight * mean|Q| * |tanh(mean(s)) - u_demo|^2.
 The actor reads detached encoder features; the target critic (with its encoder) is a Polyak average.
 """
 
@@ -35,6 +38,9 @@ class RLPDConfig:
     target_entropy_scale: float = 0.5
     """target_entropy = -scale * action_dim."""
     backup_entropy: bool = True
+    bc_weight: float = 0.0
+    """Weight of the behaviour-cloning anchor on the offline half, relative to the Q term (TD3+BC's
+    1 / alpha, 0.4 there; 0: plain RLPD)."""
 
 
 @dataclass
@@ -50,6 +56,7 @@ class Batch:
     next_images: torch.Tensor
     next_state: torch.Tensor
     next_planned: torch.Tensor
+    offline: torch.Tensor | None = None  # (B,) bool, True for rows drawn from the demonstrations
 
 
 class Learner:
@@ -109,6 +116,8 @@ class Learner:
         u, log_prob = self.model.actor.sample(feats, b.planned, generator)
         q = self.model.critic(feats, b.planned, u).mean(0)
         actor_loss = (self.alpha * log_prob - q).mean()
+        bc = self.bc_term(b, feats, q)
+        actor_loss = actor_loss + bc
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
@@ -121,7 +130,17 @@ class Learner:
             "actor_loss": float(actor_loss.detach()),
             "alpha": float(self.alpha),
             "entropy": float(-log_prob.detach().mean()),
+            "bc": float(bc.detach()),
         }
+
+    def bc_term(self, b: Batch, feats: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        """bc_weight * mean|Q| * the squared error of the deterministic action against the labels of
+        the batch's offline rows (0 without a weight or offline rows)."""
+        if self.cfg.bc_weight == 0.0 or b.offline is None or not bool(b.offline.any()):
+            return torch.zeros((), device=feats.device)
+        rows = b.offline
+        u = self.model.actor.mode(feats[rows], b.planned[rows])
+        return self.cfg.bc_weight * q.detach().abs().mean() * F.mse_loss(u, b.u[rows])
 
     def update(self, batches: list[Batch], generator: torch.Generator) -> dict[str, float]:
         """One RLPD step: a critic update per batch (utd_ratio of them), then one actor update."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,14 @@ from dsdyn.io.artifacts import (
     sha256_file,
     write_manifest,
 )
-from dsdyn.io.checkpoints import REFINER_FILES, atomic_dir, load_planner, planner_folder, save_refiner
+from dsdyn.io.checkpoints import (
+    REFINER_FILES,
+    atomic_dir,
+    load_planner,
+    load_refiner,
+    planner_folder,
+    save_refiner,
+)
 from dsdyn.io.episodes import Episode, iter_episodes, load_dataset_manifest
 from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
@@ -136,11 +143,13 @@ def _agent(cfg: TrainRefinerConfig, policy: PlannerPolicy, refiner: RefinerPolic
 class RefinerRun:
     """Model, learner, buffers, generators and counters of one training run."""
 
-    def __init__(self, cfg: TrainRefinerConfig, policy: PlannerPolicy | None):
+    def __init__(self, cfg: TrainRefinerConfig, policy: PlannerPolicy | None, init: dict | None = None):
         self.cfg, self.policy = cfg, policy
         self.device = torch.device(cfg.device)
         torch.manual_seed(cfg.seed)
         self.model = Refiner(cfg.model).to(self.device)
+        if init is not None:  # --init-from: before the learner copies the target critic
+            self.model.load_state_dict(init)
         self.learner = Learner(self.model, cfg.rlpd, self.device)
         self.rng = np.random.default_rng([cfg.seed, 11])
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed + 13)
@@ -318,17 +327,19 @@ def run(cfg: TrainRefinerConfig) -> Path:
     """Train a refiner; returns the output folder (the checkpoint is `<out>/model`)."""
     cfg = _normalise(cfg)
     out = Path(cfg.out)
-    policy = _planner_policy(cfg)  # a wrong planner fails before the output folder is touched
+    policy = _planner_policy(cfg)  # a wrong planner or init fails before the output folder is touched
+    planner_sha = sha256_file(planner_folder(cfg.planner) / "model.safetensors") if policy else None
+    init = _initial_weights(cfg, planner_sha)
     settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="refiner training")
     trained_with = {
         "planner": str(cfg.planner) if policy else None,
-        "planner_sha256": sha256_file(planner_folder(cfg.planner) / "model.safetensors") if policy else None,
+        "planner_sha256": planner_sha,
         "method": cfg.method if policy else None,
         "delay": cfg.delay,
         "execute": cfg.execute,
         "tasks": list(cfg.tasks),
     }
-    run_ = RefinerRun(cfg, policy)
+    run_ = RefinerRun(cfg, policy, init)
     if cfg.resume and (out / "resume" / "state.json").exists():
         run_.load(out / "resume")
         key = "updates" if cfg.mode == "sft" else "env_steps"  # what the run's progress is counted in
@@ -350,6 +361,9 @@ def run(cfg: TrainRefinerConfig) -> Path:
     inputs = {
         "demos_manifest_sha256": sha256_file(Path(cfg.demos) / MANIFEST),
         "planner_sha256": trained_with["planner_sha256"],
+        "init_from_sha256": sha256_file(planner_folder(cfg.init_from) / "model.safetensors")
+        if cfg.init_from
+        else None,
     }
     outputs = {f: sha256_file(out / "model" / f) for f in REFINER_FILES}
     write_manifest(
@@ -458,6 +472,28 @@ def _planner_policy(cfg: TrainRefinerConfig) -> PlannerPolicy | None:
             f"--execute {cfg.execute} exceeds the planner's chunk of {model.cfg.horizon} actions"
         )
     return PlannerPolicy(model, normalizer, device=cfg.device, seed=cfg.seed)
+
+
+def _initial_weights(cfg: TrainRefinerConfig, planner_sha: str | None) -> dict | None:
+    """The weights of --init-from, checked to be a refiner of this run's shape on this run's planner."""
+    if cfg.init_from is None:
+        return None
+    if cfg.mode != "rl":
+        raise DsdynError(f"--init-from starts an rl run from another refiner; not for --mode {cfg.mode}")
+    model, trained_with = load_refiner(cfg.init_from)
+    theirs, mine = asdict(model.cfg), asdict(cfg.model)
+    differ = sorted(k for k in mine if k != "mode" and theirs.get(k) != mine[k])
+    if differ:
+        raise DsdynError(
+            f"--init-from {cfg.init_from} differs from this refiner in {', '.join(differ)}; "
+            "train it with the same --preset and --inputs"
+        )
+    if trained_with.get("planner_sha256") != planner_sha:
+        raise DsdynError(
+            f"--init-from {cfg.init_from} was trained on another planner than {cfg.planner}; "
+            "train it on this one first"
+        )
+    return model.state_dict()
 
 
 def _normalise(cfg: TrainRefinerConfig) -> TrainRefinerConfig:

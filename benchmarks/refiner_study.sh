@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# Does a Res-Refiner earn its place (the DynBench table issue, item 2)? On one full planner (the cpu
+# preset of benchmarks/planner_recipe.sh), one refiner over all nine tasks at delay 2 for each of:
+#   sft     supervised on the demonstrations' residual labels (expert minus planner)
+#   sft-rl  RLPD started from the sft refiner (--init-from) with a BC anchor (--bc-weight BC_WEIGHT)
+#   sft-rl-nobc  the same without the anchor
+#   rl      plain RLPD from a zero residual (the table's dsdyn)
+# each evaluated like the table (delays 0..4, EPISODES a task and delay, the same seeds as the planner
+# alone), then paired against the planner alone and, for the runs started from sft, against sft
+# (benchmarks/compare_evals.py: overall, per task, per delay), and the learning curves
+# (benchmarks/refiner_curves.py). Every stage resumes.
+#   benchmarks/refiner_study.sh [PLANNERS=data/bench_planner]
+#   (EPISODES=10 WORKERS=2 RL_STEPS=8000 SFT_STEPS=2000 BC_WEIGHT=0.4 RUNS="sft-rl rl"
+#    OUT=data/refiner_study RES=benchmarks/results/refiner_study from the environment)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source benchmarks/lib.sh  # done_, timed, $D, $PY
+PLANNERS=${1:-data/bench_planner}
+EPISODES=${EPISODES:-10}
+WORKERS=${WORKERS:-2}
+RL_STEPS=${RL_STEPS:-8000}
+SFT_STEPS=${SFT_STEPS:-2000}
+BC_WEIGHT=${BC_WEIGHT:-0.4}
+RUNS=${RUNS:-sft-rl rl}
+OUT=${OUT:-data/refiner_study}
+RES=${RES:-benchmarks/results/refiner_study}
+mkdir -p "$OUT/eval" "$RES"
+TIMES=$OUT/timing.jsonl
+WORK=$OUT
+PLANNER=$PLANNERS/planner_full
+
+done_ "$PLANNER" || timed planner_full env EVAL=0 WORKERS="$WORKERS" RESULTS="$RES/planner" \
+  benchmarks/planner_recipe.sh "$PLANNERS" full
+REFINE=(--planner "$PLANNER" --task all --demos "$PLANNERS/demos" --delay 2 --execute 5
+        --eval-every 2000 --eval-episodes 2)
+evaluate() {  # evaluate NAME METHOD [eval options...]: the table's sweep at $OUT/eval/NAME
+  local name=$1 method=$2
+  shift 2
+  done_ "$OUT/eval/$name" || timed "eval_$name" $D eval --method "$method" --planner "$PLANNER" "$@" \
+    --tasks all --episodes "$EPISODES" --delay 0,1,2,3,4 --execute 5 --workers "$WORKERS" \
+    --out "$OUT/eval/$name" --resume
+}
+compare() {  # compare NEW OLD: the paired difference, as Markdown and JSON under $RES
+  $PY benchmarks/compare_evals.py "$OUT/eval/$1" "$OUT/eval/$2" --out "$RES/$1_vs_$2.json" \
+    > "$RES/$1_vs_$2.md"
+}
+
+done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --mode sft \
+  --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
+evaluate no-refiner dsdyn-no-refiner
+evaluate sft refiner-sft --refiner "$OUT/refiner_sft"
+compare sft no-refiner
+refiners=("$OUT/refiner_sft")
+for run in $RUNS; do
+  case $run in
+    sft-rl) start=(--init-from "$OUT/refiner_sft" --bc-weight "$BC_WEIGHT");;
+    sft-rl-nobc) start=(--init-from "$OUT/refiner_sft" --bc-weight 0);;
+    rl) start=();;
+    *) echo "unknown run $run: sft-rl, sft-rl-nobc or rl" >&2; exit 2;;
+  esac
+  done_ "$OUT/refiner_$run" || timed "refiner_$run" $D train-refiner "${REFINE[@]}" "${start[@]}" \
+    --env-steps "$RL_STEPS" --out "$OUT/refiner_$run" --resume
+  evaluate "$run" dsdyn --refiner "$OUT/refiner_$run"
+  compare "$run" no-refiner
+  [ "$run" = rl ] || compare "$run" sft
+  refiners+=("$OUT/refiner_$run")
+  $PY benchmarks/refiner_curves.py "$RES" "${refiners[@]}"
+done
+$D eval report "$OUT"/eval/* --out "$RES/report"
+cp "$TIMES" "$RES/timing.jsonl"
