@@ -27,7 +27,7 @@ quickstart: $(STAMP)
 	$(DSDYN) eval --method dsdyn --planner artifacts/quickstart/planner --refiner artifacts/quickstart/refiner \
 		--tasks conveyor_pick,rolling_ball --episodes 2 --delay 0,2 --out artifacts/quickstart/eval/dsdyn --overwrite
 	$(DSDYN) eval report artifacts/quickstart/eval/no-refiner artifacts/quickstart/eval/dsdyn \
-		--out artifacts/quickstart/eval/report
+		--out artifacts/quickstart/eval/report --overwrite
 	$(DSDYN) profile --planner artifacts/quickstart/planner --refiner artifacts/quickstart/refiner --iters 100 \
 		--out artifacts/quickstart/profile --overwrite
 	$(DSDYN) deploy run --planner artifacts/quickstart/planner --refiner artifacts/quickstart/refiner \

@@ -17,7 +17,7 @@ done
   --execute 5 --workers 2 --out $OUT/dsdyn --overwrite
 .venv/bin/dsdyn eval --method expert --tasks $TASKS --episodes 10 --delay 0 --out $OUT/expert --overwrite
 .venv/bin/dsdyn eval report $OUT/expert $OUT/pi05 $OUT/naive $OUT/dynamicvla $OUT/rtc $OUT/dsdyn \
-  --out benchmarks/results/eval_preliminary
+  --out benchmarks/results/eval_preliminary --overwrite
 for m in expert pi05 naive dynamicvla rtc dsdyn; do
   python3 -c "import json,sys; r=json.load(open('$OUT/$m/results.json')); r.pop('episodes'); json.dump(r, sys.stdout, indent=1)" \
     > benchmarks/results/eval_preliminary/$m.json

@@ -66,11 +66,12 @@ evaluate() {  # evaluate METHOD NAME [eval options...]: one eval run at $OUT/NAM
   has_variant "$variant" || { echo "skipped $name: planner variant $variant not in VARIANTS"; return; }
   [ "$method" = dsdyn ] && extra=(--refiner "$OUT/refiner_rl")
   [ "$method" = refiner-sft ] && extra=(--refiner "$OUT/refiner_sft")
-  done_ "$OUT/$name" || timed "eval_${name//\//_}" $D eval --method "$method" --planner "$PLANNERS/planner_$variant" \
-    "${extra[@]}" --tasks all --execute 5 --workers "$WORKERS" --out "$OUT/$name" --resume "$@"
+  done_ "$OUT/$name" || timed "eval_${name//\//_}" $D eval --method "$method" \
+    --planner "$PLANNERS/planner_$variant" "${extra[@]}" --tasks all --execute 5 --workers "$WORKERS" \
+    --out "$OUT/$name" --resume "$@"
 }
-done_ "$OUT/expert" || timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) --delay 0 \
-  --workers "$WORKERS" --out "$OUT/expert" --resume
+done_ "$OUT/expert" || timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) \
+  --delay 0 --workers "$WORKERS" --out "$OUT/expert" --resume
 methods=(pi05 naive dynamicvla rtc vlash dsdyn refiner-sft dsdyn-no-refiner dsdyn-no-future dsdyn-direct-flow
          dsdyn-frame-stack dsdyn-no-flow)
 for m in "${methods[@]}"; do
@@ -85,7 +86,7 @@ done
 
 table=("$OUT/expert")
 for m in "${methods[@]}"; do [ -f "$OUT/$m/manifest.json" ] && table+=("$OUT/$m"); done
-$D eval report "${table[@]}" --out "$RES/report"
+$D eval report "${table[@]}" --out "$RES/report" --overwrite
 has_variant full && $PY benchmarks/refiner_curves.py "$RES" "$OUT/refiner_rl" "$OUT/refiner_sft"
 $PY benchmarks/dynbench_table.py "$OUT" "$RES"
 cp "$TIMES" "$RES/timing.jsonl"

@@ -25,7 +25,7 @@ $D eval --method dsdyn --refiner "$OUT/rl" "${EVAL[@]}" --out "$OUT/eval_dsdyn" 
 $D eval --method refiner-sft --refiner "$OUT/sft" "${EVAL[@]}" --out "$OUT/eval_sft" --resume
 done_ "$OUT/scratch" || $D train-refiner "${COMMON[@]}" --mode scratch --env-steps "${SCRATCH_STEPS:-$STEPS}" \
   --out "$OUT/scratch" --resume
-$D eval report "$OUT/eval_no_refiner" "$OUT/eval_dsdyn" "$OUT/eval_sft" --out "$RES"
+$D eval report "$OUT/eval_no_refiner" "$OUT/eval_dsdyn" "$OUT/eval_sft" --out "$RES" --overwrite
 .venv/bin/python benchmarks/refiner_curves.py "$RES" "$OUT/rl" "$OUT/scratch" "$OUT/sft"
 for m in no_refiner dsdyn sft; do
   .venv/bin/python -c "import json,sys; r=json.load(open('$OUT/eval_$m/results.json')); r.pop('episodes'); json.dump(r, sys.stdout, indent=1)" \

@@ -66,5 +66,5 @@ for run in $RUNS; do
   refiners+=("$OUT/refiner_$run")
   $PY benchmarks/refiner_curves.py "$RES" "${refiners[@]}"
 done
-$D eval report "$OUT"/eval/* --out "$RES/report"
+$D eval report "$OUT"/eval/* --out "$RES/report" --overwrite
 cp "$TIMES" "$RES/timing.jsonl"

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 from dsdyn.cli import app
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
+from dsdyn.io.artifacts import sha256_file
 from dsdyn.io.plots import method_style, pyplot, save_figure
 from dsdyn.io.reports import paired_difference, wilson, write_report
 from dsdyn.runtime.methods import METHODS
@@ -196,12 +197,27 @@ def test_cli_lists_methods_and_combines_reports(tmp_path):
             ],
         )
         assert result.exit_code == 0, result.output
-    result = runner.invoke(
-        app, ["eval", "report", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "combined")]
-    )
+    combine = [
+        "eval",
+        "report",
+        str(tmp_path / "a"),
+        str(tmp_path / "b"),
+        "--out",
+        str(tmp_path / "combined"),
+    ]
+    result = runner.invoke(app, combine)
     assert result.exit_code == 0, result.output
     report = (tmp_path / "combined/report.md").read_text()
     assert report.split("## First stage")[0].count("| expert |") == 4 and "## Delay 1" in report
+    manifest = json.loads((tmp_path / "combined/manifest.json").read_text())
+    assert manifest["schema"] == "dsdyn.eval-report/1" and len(manifest["inputs"]) == 2
+    assert manifest["inputs"][str(tmp_path / "a")] == sha256_file(tmp_path / "a/results.json")
+    result = runner.invoke(app, combine[:3] + ["--out", str(tmp_path / "combined")])
+    assert isinstance(result.exception, DsdynError) and "pass --overwrite" in str(result.exception)
+    assert (tmp_path / "combined/report.md").read_text() == report  # refused: the old report is whole
+    result = runner.invoke(app, combine[:3] + ["--out", str(tmp_path / "combined"), "--overwrite"])
+    assert result.exit_code == 0 and "| expert |" in (tmp_path / "combined/report.md").read_text()
+    assert len(json.loads((tmp_path / "combined/manifest.json").read_text())["inputs"]) == 1
 
 
 def test_bad_delays_and_perturbations_are_refused(tmp_path):

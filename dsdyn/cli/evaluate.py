@@ -97,8 +97,11 @@ def evaluate(
 def report(
     runs: list[Path] = typer.Argument(..., help="Eval output folders to combine."),
     out: Path = typer.Option(Path("artifacts/eval/report"), help="Where the combined report goes."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing report folder."),
 ) -> None:
     """Combine several eval runs into one report (methods as rows)."""
+    from dsdyn.io.artifacts import CONFIG, OutputExists, sha256_file, write_json_atomic, write_manifest
+    from dsdyn.io.checkpoints import atomic_dir
     from dsdyn.io.reports import write_report
 
     results = []
@@ -107,8 +110,14 @@ def report(
         if not path.is_file():
             raise DsdynError(f"{run}: no results.json (not an eval run, or it did not finish)")
         results.append(json.loads(path.read_text()))
-    out.mkdir(parents=True, exist_ok=True)
-    write_report(results, out)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise OutputExists(f"{out} already exists; pass --overwrite to replace the report there")
+    settings = {"runs": [str(r) for r in runs]}
+    with atomic_dir(out) as tmp:  # the old report stays whole until the new one is
+        write_report(results, tmp)
+        write_json_atomic(tmp / CONFIG, settings)
+        inputs = {str(r): sha256_file(r / "results.json") for r in runs}
+        write_manifest(tmp, "dsdyn.eval-report/1", "eval report", settings, None, inputs=inputs)
     typer.echo(f"wrote {out}/report.md and plots")
 
 

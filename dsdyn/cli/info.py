@@ -67,6 +67,7 @@ RUNS = {
     "dsdyn.planner-run/1": "a planner (train-planner): eval, profile, deploy and train-refiner read it",
     "dsdyn.refiner-run/1": "a refiner (train-refiner): read by eval and deploy --refiner",
     "dsdyn.eval-run/1": "an evaluation (eval): results.json, report.md; `dsdyn eval report` combines runs",
+    "dsdyn.eval-report/1": "a combined report (eval report): report.md and plots over several eval runs",
     "dsdyn.profile-run/1": "a latency profile (profile): profile.json, profile.md",
 }
 
