@@ -245,6 +245,27 @@ def test_bc_anchor_pulls_the_actor_to_the_offline_labels_only_with_a_weight(monk
     assert fit(0.4, torch.zeros(16, dtype=torch.bool)) > 0.8 * start
 
 
+def test_a_frozen_encoder_stays_as_it_started_while_the_critic_learns():
+    torch.manual_seed(0)
+    model = Refiner(DEBUG)
+    learner = Learner(model, RLPDConfig(freeze_encoder=True), torch.device("cpu"))
+    encoder = {k: v.clone() for k, v in model.encoder.state_dict().items()}
+    critic = {k: v.clone() for k, v in model.critic.state_dict().items()}
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        learner.update([_batch(8, reward=torch.ones(8))], gen)
+    assert all(torch.equal(encoder[k], v) for k, v in model.encoder.state_dict().items())
+    assert all(torch.equal(encoder[k], v) for k, v in learner.target.encoder.state_dict().items())
+    assert any(not torch.equal(critic[k], v) for k, v in model.critic.state_dict().items())
+    same = Refiner(DEBUG)
+    same.encoder.load_state_dict(encoder)
+    moving = Learner(same, RLPDConfig(), torch.device("cpu"))  # the same start, not frozen: it moves
+    moving.update([_batch(8, reward=torch.ones(8))], gen)
+    assert any(not torch.equal(encoder[k], v) for k, v in moving.model.encoder.state_dict().items())
+    with pytest.raises(DsdynError, match="--freeze-encoder is for rl runs"):
+        refiner_config("debug", mode="sft", freeze_encoder=True)
+
+
 # --- the stage -----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def debug_refiner(debug_planner, tiny_dataset, tmp_path_factory):

@@ -32,6 +32,9 @@ def train_refiner(
     bc_weight: float | None = typer.Option(
         None, help="rl: weight of a BC anchor on the demonstrations, relative to Q (0: plain RLPD)."
     ),
+    freeze_encoder: bool = typer.Option(
+        False, "--freeze-encoder", help="rl: keep the encoder as it starts (e.g. the sft refiner's)."
+    ),
     env_steps: int | None = typer.Option(None, help="Online environment steps (default: the preset's)."),
     sft_steps: int | None = typer.Option(None, help="Gradient steps in sft mode (default: the preset's)."),
     delay: int | None = typer.Option(None, help="Simulated planner latency in control steps (default 2)."),
@@ -59,6 +62,7 @@ def train_refiner(
         mode,
         inputs,
         bc_weight=bc_weight,
+        freeze_encoder=freeze_encoder or None,
         planner=planner,
         init_from=init_from,
         tasks=tuple(task.split(",")),

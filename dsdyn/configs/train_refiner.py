@@ -108,10 +108,16 @@ REFINER_PRESETS: dict[str, TrainRefinerConfig] = {
 
 
 def refiner_config(
-    preset: str, mode: str = "rl", inputs: str = "images", bc_weight: float | None = None, **overrides
+    preset: str,
+    mode: str = "rl",
+    inputs: str = "images",
+    bc_weight: float | None = None,
+    freeze_encoder: bool | None = None,
+    **overrides,
 ) -> TrainRefinerConfig:
     """A preset with the mode and inputs applied (on state: no cameras, the object features after
-    the proprioception, a wider state encoder), RLPD's bc_weight and overrides (None ignored)."""
+    the proprioception, a wider state encoder), RLPD's bc_weight and freeze_encoder, and overrides
+    (None ignored)."""
     if mode not in MODES:
         lookup(dict.fromkeys(MODES), mode, "refiner mode")
     if inputs not in ("images", "state"):
@@ -126,8 +132,10 @@ def refiner_config(
         )
         batch = min(batch, 128)
     cfg = replace(base, mode=mode, model=model, batch_size=batch)
-    if bc_weight is not None:
-        cfg = replace(cfg, rlpd=replace(cfg.rlpd, bc_weight=bc_weight))
+    rlpd = {k: v for k, v in (("bc_weight", bc_weight), ("freeze_encoder", freeze_encoder)) if v is not None}
+    cfg = replace(cfg, rlpd=replace(cfg.rlpd, **rlpd))
+    if cfg.rlpd.freeze_encoder and mode == "sft":
+        raise DsdynError("--freeze-encoder is for rl runs (sft trains the encoder through its loss)")
     cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     if cfg.env_steps < 1 or cfg.sft_steps < 1 or cfg.batch_size < 2:
         raise DsdynError("--env-steps and --sft-steps must be positive, --batch-size at least 2")

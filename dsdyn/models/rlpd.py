@@ -41,6 +41,9 @@ class RLPDConfig:
     bc_weight: float = 0.0
     """Weight of the behaviour-cloning anchor on the offline half, relative to the Q term (TD3+BC's
     1 / alpha, 0.4 there; 0: plain RLPD)."""
+    freeze_encoder: bool = False
+    """Keep the encoder as it starts (from an sft refiner: the features its actor was fitted on);
+    the critic then trains its MLP only."""
 
 
 @dataclass
@@ -70,7 +73,10 @@ class Learner:
         self.log_alpha = torch.tensor(float(torch.log(torch.tensor(cfg.init_temperature))), device=device)
         self.log_alpha.requires_grad_(True)
         self.target_entropy = -cfg.target_entropy_scale * model.cfg.action_dim
-        critic_params = list(model.encoder.parameters()) + list(model.critic.parameters())
+        if cfg.freeze_encoder:
+            model.encoder.requires_grad_(False)
+        encoder_params = [] if cfg.freeze_encoder else list(model.encoder.parameters())
+        critic_params = encoder_params + list(model.critic.parameters())
         self.critic_opt = torch.optim.Adam(critic_params, lr=cfg.lr)
         self.actor_opt = torch.optim.Adam(model.actor.parameters(), lr=cfg.lr)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
@@ -105,7 +111,7 @@ class Learner:
         self.critic_opt.step()
         with torch.no_grad():
             for p, tp in zip(self.model.encoder.parameters(), self.target.encoder.parameters()):
-                tp.lerp_(p, self.cfg.tau)
+                tp.lerp_(p, self.cfg.tau)  # (a frozen encoder and its target stay equal)
             for p, tp in zip(self.model.critic.parameters(), self.target.critic.parameters()):
                 tp.lerp_(p, self.cfg.tau)
         return {"critic_loss": float(loss.detach()), "q": float(q.detach().mean())}, feats.detach()
