@@ -4,13 +4,16 @@
 #   sft     supervised on the demonstrations' residual labels (expert minus planner)
 #   sft-rl  RLPD started from the sft refiner (--init-from) with a BC anchor (--bc-weight BC_WEIGHT)
 #   sft-rl-nobc  the same without the anchor
+#   sft-rl-frozen  sft-rl with the sft encoder frozen (--freeze-encoder: the critic's loss would otherwise
+#           move the features the sft actor was fitted on)
 #   rl      plain RLPD from a zero residual (the table's dsdyn)
 # each evaluated like the table (delays 0..4, EPISODES a task and delay, the same seeds as the planner
 # alone), then paired against the planner alone and, for the runs started from sft, against sft
-# (benchmarks/compare_evals.py: overall, per task, per delay), and the learning curves
-# (benchmarks/refiner_curves.py). Every stage resumes.
+# (benchmarks/compare_evals.py: overall, per task, per delay), how far those moved from sft
+# (benchmarks/refiner_drift.py), and the learning curves (benchmarks/refiner_curves.py). Every stage
+# resumes.
 #   benchmarks/refiner_study.sh [PLANNERS=data/bench_planner]
-#   (EPISODES=10 WORKERS=2 RL_STEPS=8000 SFT_STEPS=2000 BC_WEIGHT=0.4 RUNS="sft-rl rl"
+#   (EPISODES=10 WORKERS=2 RL_STEPS=8000 SFT_STEPS=2000 BC_WEIGHT=0.4 RUNS="sft-rl sft-rl-frozen rl"
 #    OUT=data/refiner_study RES=benchmarks/results/refiner_study from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,7 +24,7 @@ WORKERS=${WORKERS:-2}
 RL_STEPS=${RL_STEPS:-8000}
 SFT_STEPS=${SFT_STEPS:-2000}
 BC_WEIGHT=${BC_WEIGHT:-0.4}
-RUNS=${RUNS:-sft-rl rl}
+RUNS=${RUNS:-sft-rl sft-rl-frozen rl}
 OUT=${OUT:-data/refiner_study}
 RES=${RES:-benchmarks/results/refiner_study}
 mkdir -p "$OUT/eval" "$RES"
@@ -55,14 +58,18 @@ for run in $RUNS; do
   case $run in
     sft-rl) start=(--init-from "$OUT/refiner_sft" --bc-weight "$BC_WEIGHT");;
     sft-rl-nobc) start=(--init-from "$OUT/refiner_sft" --bc-weight 0);;
+    sft-rl-frozen) start=(--init-from "$OUT/refiner_sft" --bc-weight "$BC_WEIGHT" --freeze-encoder);;
     rl) start=();;
-    *) echo "unknown run $run: sft-rl, sft-rl-nobc or rl" >&2; exit 2;;
+    *) echo "unknown run $run: sft-rl, sft-rl-nobc, sft-rl-frozen or rl" >&2; exit 2;;
   esac
   done_ "$OUT/refiner_$run" || timed "refiner_$run" $D train-refiner "${REFINE[@]}" "${start[@]}" \
     --env-steps "$RL_STEPS" --out "$OUT/refiner_$run" --resume
   evaluate "$run" dsdyn --refiner "$OUT/refiner_$run"
   compare "$run" no-refiner
-  [ "$run" = rl ] || compare "$run" sft
+  if [ "$run" != rl ]; then  # started from sft: paired against it, and how far it moved from it
+    compare "$run" sft
+    $PY benchmarks/refiner_drift.py "$OUT/refiner_sft" "$OUT/refiner_$run" --out "$RES/drift_$run.json"
+  fi
   refiners+=("$OUT/refiner_$run")
   $PY benchmarks/refiner_curves.py "$RES" "${refiners[@]}"
 done
