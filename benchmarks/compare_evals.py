@@ -1,10 +1,11 @@
 """Two evaluations of the same seeds, side by side: success and first stage per task, and their paired
 difference (overall, per task and per delay) with a 95% interval.
 
-    python benchmarks/compare_evals.py NEW OLD [--out JSON]
+    python benchmarks/compare_evals.py NEW OLD [--out JSON] [--md MARKDOWN]
 
 NEW and OLD are `dsdyn eval` output folders (or their results.json). Prints a Markdown table; with
---out, writes the numbers as JSON (for benchmarks/results/).
+--out, writes the numbers as JSON (for benchmarks/results/), with --md the table (each file written
+whole or not at all).
 """
 
 from __future__ import annotations
@@ -69,19 +70,22 @@ def main() -> None:
     parser.add_argument("new", type=Path)
     parser.add_argument("old", type=Path)
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--md", type=Path, default=None)
     args = parser.parse_args()
     for path in (args.new, args.old):
         if not (path / "results.json" if path.is_dir() else path).is_file():
             parser.error(f"{path} holds no results.json: pass a `dsdyn eval` output folder")
     result = compare(episodes(args.new), episodes(args.old))
     result["inputs"] = {"new": str(args.new), "old": str(args.old)}
-    print(table(result, (args.new.name, args.old.name)))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(result, indent=1) + "\n")
-        tmp.replace(args.out)
-        print(f"wrote {args.out}")
+    text = table(result, (args.new.name, args.old.name))
+    print(text)
+    for path, content in ((args.out, json.dumps(result, indent=1)), (args.md, text)):
+        if path:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text(content + "\n")
+            tmp.replace(path)
+            print(f"wrote {path}")
 
 
 if __name__ == "__main__":
