@@ -45,7 +45,7 @@ evaluate() {  # evaluate NAME METHOD [eval options...]: the table's sweep at $OU
 }
 compare() {  # compare NEW OLD: the paired difference, as Markdown and JSON under $RES
   $PY benchmarks/compare_evals.py "$OUT/eval/$1" "$OUT/eval/$2" --out "$RES/$1_vs_$2.json" \
-    > "$RES/$1_vs_$2.md"
+    --md "$RES/$1_vs_$2.md"
 }
 
 done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --mode sft \
