@@ -14,6 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
+from dsdyn.io.artifacts import atomic_path, write_json_atomic
 from dsdyn.io.reports import paired_difference, rate
 
 
@@ -79,13 +80,13 @@ def main() -> None:
     result["inputs"] = {"new": str(args.new), "old": str(args.old)}
     text = table(result, (args.new.name, args.old.name))
     print(text)
-    for path, content in ((args.out, json.dumps(result, indent=1)), (args.md, text)):
-        if path:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(path.name + ".tmp")
-            tmp.write_text(content + "\n")
-            tmp.replace(path)
-            print(f"wrote {path}")
+    if args.out:
+        write_json_atomic(args.out, result)
+        print(f"wrote {args.out}")
+    if args.md:
+        with atomic_path(args.md) as tmp:
+            tmp.write_text(text + "\n")
+        print(f"wrote {args.md}")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dsdyn.io.artifacts import write_json_atomic
 from dsdyn.io.checkpoints import load_refiner
 
 
@@ -60,9 +61,7 @@ def main() -> None:
     result = drift(args.start, args.run, args.rows)
     print(json.dumps(result, indent=1))
     if args.out:
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(result, indent=1) + "\n")
-        tmp.replace(args.out)
+        write_json_atomic(args.out, result)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """The Res-Refiner: networks, RLPD pieces, the replay buffer, train-refiner and eval with a refiner."""
 
 import json
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -395,6 +396,13 @@ def test_rl_can_start_from_an_sft_refiner_of_the_same_planner(debug_refiner, tmp
         train_refiner.run(
             replace(cfg, mode="sft", model=replace(cfg.model, mode="sft"), init_from=sft, out=tmp_path / "x")
         )
+    other_planner = tmp_path / "other"  # the sft checkpoint as if trained on another planner
+    shutil.copytree(sft / "model", other_planner)
+    config = json.loads((other_planner / "config.json").read_text())
+    config["trained_with"]["planner_sha256"] = "0" * 64
+    (other_planner / "config.json").write_text(json.dumps(config))
+    with pytest.raises(DsdynError, match="was trained on another planner"):
+        train_refiner.run(replace(cfg, init_from=other_planner, out=tmp_path / "z"))
     with pytest.raises(DsdynError, match="differs from this refiner in hidden"):
         train_refiner.run(
             replace(cfg, model=replace(cfg.model, hidden=16), init_from=sft, out=tmp_path / "y")
@@ -402,7 +410,7 @@ def test_rl_can_start_from_an_sft_refiner_of_the_same_planner(debug_refiner, tmp
     with pytest.raises(DsdynError, match="--bc-weight must be at least 0"):
         refiner_config("debug", bc_weight=-1.0)
     assert refiner_config("debug", bc_weight=0.4).rlpd.bc_weight == 0.4
-    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    assert not any((tmp_path / name).exists() for name in ("x", "y", "z"))
 
 
 def test_bad_inputs_are_clear_errors(debug_refiner, tmp_path):
