@@ -12,7 +12,7 @@ from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import sha256_file
 from dsdyn.io.plots import method_style, pyplot, save_figure
-from dsdyn.io.reports import paired_difference, wilson, write_report
+from dsdyn.io.reports import paired_difference, row_labels, wilson, write_report
 from dsdyn.runtime.methods import METHODS
 from dsdyn.stages import evaluate
 
@@ -97,6 +97,24 @@ def test_the_expert_reaches_every_tasks_milestone_and_the_report_counts_it(tmp_p
     write_report([older, results], tmp_path)
     table = (tmp_path / "report.md").read_text().split("## First stage reached")[1]
     assert "| expert |" in table and "| older |" not in table
+
+
+def test_report_rows_of_one_method_are_named_by_what_sets_them_apart(tmp_path):
+    """Two dsdyn runs on one planner with different refiners are rows named by their refiners'
+    folders; a method that comes once keeps its name."""
+    cell = {"successes": 1, "trials": 2, "success_rate": 0.5, "wilson_95": [0.1, 0.9], "seeds": [0, 1]}
+    base = {"description": "d", "planner": "p/planner_full", "perturb": None, "summary": {"t": {"0": cell}}}
+    runs = [
+        base | {"method": "dsdyn", "refiner": "x/refiner_rl"},
+        base | {"method": "dsdyn", "refiner": "x/refiner_sft-rl"},
+        base | {"method": "dsdyn-no-refiner", "refiner": None},
+    ]
+    labels = row_labels(runs)
+    assert labels == ["dsdyn (refiner refiner_rl)", "dsdyn (refiner refiner_sft-rl)", "dsdyn-no-refiner"]
+    write_report(runs, tmp_path)
+    report = (tmp_path / "report.md").read_text()
+    assert all(f"| {label} | 50% (1/2) | 50% |" in report for label in labels)
+    assert (tmp_path / "success_per_task.png").stat().st_size > 1000
 
 
 def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_path):
@@ -208,7 +226,8 @@ def test_cli_lists_methods_and_combines_reports(tmp_path):
     result = runner.invoke(app, combine)
     assert result.exit_code == 0, result.output
     report = (tmp_path / "combined/report.md").read_text()
-    assert report.split("## First stage")[0].count("| expert |") == 4 and "## Delay 1" in report
+    tables = report.split("## First stage")[0]  # two runs of one method, nothing set apart: by place
+    assert tables.count("| expert #1 |") == tables.count("| expert #2 |") == 2 and "## Delay 1" in report
     manifest = json.loads((tmp_path / "combined/manifest.json").read_text())
     assert manifest["schema"] == "dsdyn.eval-report/1" and len(manifest["inputs"]) == 2
     assert manifest["inputs"][str(tmp_path / "a")] == sha256_file(tmp_path / "a/results.json")
@@ -216,7 +235,7 @@ def test_cli_lists_methods_and_combines_reports(tmp_path):
     assert isinstance(result.exception, DsdynError) and "pass --overwrite" in str(result.exception)
     assert (tmp_path / "combined/report.md").read_text() == report  # refused: the old report is whole
     result = runner.invoke(app, combine[:3] + ["--out", str(tmp_path / "combined"), "--overwrite"])
-    assert result.exit_code == 0 and "| expert |" in (tmp_path / "combined/report.md").read_text()
+    assert result.exit_code == 0 and "| expert |" in (tmp_path / "combined/report.md").read_text()  # alone
     assert len(json.loads((tmp_path / "combined/manifest.json").read_text())["inputs"]) == 1
 
 

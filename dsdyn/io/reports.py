@@ -81,15 +81,41 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]
     return out
 
 
+_DISTINGUISHING = ("refiner", "planner", "perturb", "speed_scale", "execute")
+"""The settings that tell two runs of one method apart in a report, in the order they are tried."""
+
+
+def row_labels(results: list[dict[str, Any]]) -> list[str]:
+    """Each run's row name: its method, and where a method comes more than once, what sets the run
+    apart (the first of `_DISTINGUISHING` that differs between them: a path by its folder name), or
+    its place among them when nothing does."""
+    labels = []
+    for r in results:
+        same = [o for o in results if o["method"] == r["method"]]
+        if len(same) == 1:
+            labels.append(r["method"])
+            continue
+        key = next((k for k in _DISTINGUISHING if len({str(o.get(k)) for o in same}) > 1), None)
+        if key is None:
+            labels.append(f"{r['method']} #{next(i for i, o in enumerate(same, 1) if o is r)}")
+            continue
+        value = r.get(key)
+        shown = Path(value).name if key in ("refiner", "planner") and value else value
+        labels.append(f"{r['method']} ({key} {shown})")
+    return labels
+
+
 def write_report(results: list[dict[str, Any]], out: Path) -> None:
-    """report.md (per delay: methods as rows, tasks as columns, average) and PNG plots."""
+    """report.md (per delay: methods as rows, tasks as columns, average) and PNG plots. Rows are named
+    by `row_labels`."""
     out = Path(out)
+    results = [r | {"label": label} for r, label in zip(results, row_labels(results))]
     tasks = list(dict.fromkeys(t for r in results for t in r["summary"]))
     delays = sorted({int(d) for r in results for cells in r["summary"].values() for d in cells})
     lines = ["# DynBench evaluation", ""]
     for r in results:
         lines.append(
-            f"- **{r['method']}**: {r['description']} (planner: {r['planner'] or '-'}, "
+            f"- **{r['label']}**: {r['description']} (planner: {r['planner'] or '-'}, "
             + (f"refiner: {r['refiner']}, " if r.get("refiner") else "")
             + f"K {r.get('execute', r.get('horizon')) or 'max(delay, 1)'}, "
             + f"perturbation {r['perturb'] or 'none'}"
@@ -109,7 +135,7 @@ def write_report(results: list[dict[str, Any]], out: Path) -> None:
             cells = [f"{c['success_rate']:.0%} ({c['successes']}/{c['trials']})" if c else "-" for c in rates]
             known = [c["success_rate"] for c in rates if c]
             avg = f"{sum(known) / len(known):.0%}" if known else "-"
-            lines.append(f"| {r['method']} | " + " | ".join(cells) + f" | {avg} |")
+            lines.append(f"| {r['label']} | " + " | ".join(cells) + f" | {avg} |")
     lines += ["", "Success rate (successes/trials); 95% Wilson intervals and seeds are in results.json."]
     lines += _milestone_table(results, tasks, delays)
     lines += _residual_table(results, tasks, delays)
@@ -129,7 +155,7 @@ def _milestone_table(results: list[dict[str, Any]], tasks: list[str], delays: li
             continue
         per_task = [_mean_rate(cells, [(t, d) for d in delays]) for t in tasks]
         per_delay = [_mean_rate(cells, [(t, d) for t in tasks]) for d in delays]
-        rows.append(f"| {r['method']} | " + " | ".join(per_task + per_delay) + " |")
+        rows.append(f"| {r['label']} | " + " | ".join(per_task + per_delay) + " |")
     if not rows:
         return []
     return [
@@ -164,7 +190,7 @@ def _residual_table(results: list[dict[str, Any]], tasks: list[str], delays: lis
         if cells:
             u80 = sum(c["residual_under_80"] for c in cells) / len(cells)
             u95 = sum(c["residual_under_95"] for c in cells) / len(cells)
-            rows.append(f"| {r['method']} | {u80:.1%} | {u95:.1%} |")
+            rows.append(f"| {r['label']} | {u80:.1%} | {u95:.1%} |")
     if not rows:
         return []
     return [
@@ -193,7 +219,7 @@ def _saturation_table(results: list[dict[str, Any]], tasks: list[str], delays: l
             ]
             if cells:
                 shares = [sum(s) / len(cells) for s in zip(*cells)]
-                rows.append(f"| {r['method']} | {t} | " + " | ".join(f"{x:.1%}" for x in shares) + " |")
+                rows.append(f"| {r['label']} | {t} | " + " | ".join(f"{x:.1%}" for x in shares) + " |")
     if not rows:
         return []
     return [
@@ -209,6 +235,14 @@ def _saturation_table(results: list[dict[str, Any]], tasks: list[str], delays: l
     ]
 
 
+def _style(r: dict[str, Any]) -> dict[str, Any]:
+    """The method's plot style; a run set apart from another of its method (`row_labels`) keeps the
+    colour, dashed, under its own label."""
+    if r["label"] == r["method"]:
+        return method_style(r["method"]) | {"linestyle": "-"}
+    return method_style(r["method"]) | {"label": r["label"], "linestyle": "--"}
+
+
 def _plots(results, tasks, delays, out: Path) -> None:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 4))
@@ -217,7 +251,8 @@ def _plots(results, tasks, delays, out: Path) -> None:
         for d in delays:
             cells = [r["summary"][t][str(d)] for t in r["summary"] if str(d) in r["summary"][t]]
             avg.append(sum(c["success_rate"] for c in cells) / len(cells) if cells else float("nan"))
-        ax.plot(delays, avg, "-", **method_style(r["method"]))
+        style = _style(r)
+        ax.plot(delays, avg, style.pop("linestyle"), **style)
     ax.set_xticks(delays)  # delays are whole control steps
     ax.set(
         xlabel="inference delay (control steps)", ylabel="success rate (mean over tasks)", ylim=(-0.02, 1.02)
@@ -232,9 +267,10 @@ def _plots(results, tasks, delays, out: Path) -> None:
         for t in tasks:
             cells = r["summary"].get(t, {})
             rates.append(sum(c["success_rate"] for c in cells.values()) / len(cells) if cells else 0.0)
-        style = method_style(r["method"])
+        style = _style(r)
         x = [i + k * width for i in range(len(tasks))]
-        ax.bar(x, rates, width, color=style["color"], label=style["label"])
+        hatch = "//" if style["linestyle"] == "--" else None
+        ax.bar(x, rates, width, color=style["color"], label=style["label"], hatch=hatch)
     ax.set_xticks(
         [i + 0.4 - width / 2 for i in range(len(tasks))], tasks, rotation=30, ha="right", fontsize=8
     )
