@@ -235,12 +235,19 @@ def _saturation_table(results: list[dict[str, Any]], tasks: list[str], delays: l
     ]
 
 
-def _style(r: dict[str, Any]) -> dict[str, Any]:
-    """The method's plot style; a run set apart from another of its method (`row_labels`) keeps the
-    colour, dashed, under its own label."""
+_DUPLICATE_LINES = ("--", ":", "-.")
+_DUPLICATE_HATCHES = ("//", "..", "xx")
+
+
+def _style(r: dict[str, Any], results: list[dict[str, Any]]) -> dict[str, Any]:
+    """The method's plot style; runs set apart from others of their method (`row_labels`) keep its
+    colour under their own labels, each with its own line style and bar hatch."""
+    style = method_style(r["method"]) | {"linestyle": "-", "hatch": None}
     if r["label"] == r["method"]:
-        return method_style(r["method"]) | {"linestyle": "-"}
-    return method_style(r["method"]) | {"label": r["label"], "linestyle": "--"}
+        return style
+    k = [o["label"] for o in results if o["method"] == r["method"]].index(r["label"])
+    line, hatch = _DUPLICATE_LINES[k % 3], _DUPLICATE_HATCHES[k % 3]
+    return style | {"label": r["label"], "linestyle": line, "hatch": hatch}
 
 
 def _plots(results, tasks, delays, out: Path) -> None:
@@ -251,7 +258,8 @@ def _plots(results, tasks, delays, out: Path) -> None:
         for d in delays:
             cells = [r["summary"][t][str(d)] for t in r["summary"] if str(d) in r["summary"][t]]
             avg.append(sum(c["success_rate"] for c in cells) / len(cells) if cells else float("nan"))
-        style = _style(r)
+        style = _style(r, results)
+        del style["hatch"]
         ax.plot(delays, avg, style.pop("linestyle"), **style)
     ax.set_xticks(delays)  # delays are whole control steps
     ax.set(
@@ -267,10 +275,9 @@ def _plots(results, tasks, delays, out: Path) -> None:
         for t in tasks:
             cells = r["summary"].get(t, {})
             rates.append(sum(c["success_rate"] for c in cells.values()) / len(cells) if cells else 0.0)
-        style = _style(r)
+        style = _style(r, results)
         x = [i + k * width for i in range(len(tasks))]
-        hatch = "//" if style["linestyle"] == "--" else None
-        ax.bar(x, rates, width, color=style["color"], label=style["label"], hatch=hatch)
+        ax.bar(x, rates, width, color=style["color"], label=style["label"], hatch=style["hatch"])
     ax.set_xticks(
         [i + 0.4 - width / 2 for i in range(len(tasks))], tasks, rotation=30, ha="right", fontsize=8
     )
