@@ -16,6 +16,9 @@
 # that differ from another only in planning share its perception (--perception-from): no-future plans
 # on full's, base on no-flow's (the same motion stream, so the ablation compares planning alone). A
 # method whose planner variant is left out of VARIANTS is left out of the table (a cheaper setting).
+# Variants go in VARIANTS' order: each one's planner, then (full) the refiners, then its methods' sweeps
+# and degraded-image runs, then the report and summary of everything so far, before the next planner
+# trains. A run stopped part way so leaves whole rows behind, and a rerun goes on from there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, timed, $D, $PY
@@ -33,60 +36,63 @@ mkdir -p "$OUT" "$RES"
 TIMES=$OUT/timing.jsonl  # lib.sh's timed: one line per stage run, {"stage", "seconds"} ...
 WORK=$OUT                # ... and the stage's log at $WORK/NAME.log
 
-has_variant() { [[ " $VARIANTS " == *" $1 "* ]]; }
 perception_of() {  # the variant whose perception a variant plans on (none: its own)
   case "$1" in
     no-future) echo full;;
     base) echo no-flow;;
   esac
 }
-for variant in $VARIANTS; do
-  src=$(perception_of "$variant")
-  done_ "$PLANNERS/planner_$variant" && continue
-  timed "planner_$variant" env EVAL=0 WORKERS="$WORKERS" PERCEPTION_FROM="${src:+$PLANNERS/planner_$src}" \
-    RESULTS="$RES/planners/$variant" benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
-done
-
-REFINE=(--planner "$PLANNERS/planner_full" --task all --demos "$PLANNERS/demos" --delay 2 --execute 5
-        --eval-every 2000 --eval-episodes 2)
-if has_variant full; then  # the refiners sit on the full planner: a run without it has none
-  done_ "$OUT/refiner_rl" || timed refiner_rl $D train-refiner "${REFINE[@]}" --env-steps "$REFINER_STEPS" \
-    --out "$OUT/refiner_rl" --resume
-  done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --mode sft \
-    --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
-fi
-
 planner_for() {  # the planner variant a method needs (dsdyn eval --list-methods)
   $PY -c "from dsdyn.runtime.methods import METHODS; print(METHODS['$1'].variant)"
 }
-evaluate() {  # evaluate METHOD NAME [eval options...]: one eval run at $OUT/NAME, when its planner exists
-  local method=$1 name=$2 variant extra=()
+evaluate() {  # evaluate METHOD NAME [eval options...]: one eval run at $OUT/NAME
+  local method=$1 name=$2 extra=()
   shift 2
-  variant=$(planner_for "$method")
-  has_variant "$variant" || { echo "skipped $name: planner variant $variant not in VARIANTS"; return; }
   [ "$method" = dsdyn ] && extra=(--refiner "$OUT/refiner_rl")
   [ "$method" = refiner-sft ] && extra=(--refiner "$OUT/refiner_sft")
   done_ "$OUT/$name" || timed "eval_${name//\//_}" $D eval --method "$method" \
-    --planner "$PLANNERS/planner_$variant" "${extra[@]}" --tasks all --execute 5 --workers "$WORKERS" \
-    --out "$OUT/$name" --resume "$@"
+    --planner "$PLANNERS/planner_$(planner_for "$method")" "${extra[@]}" --tasks all --execute 5 \
+    --workers "$WORKERS" --out "$OUT/$name" --resume "$@"
 }
-done_ "$OUT/expert" || timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) \
-  --delay 0 --workers "$WORKERS" --out "$OUT/expert" --resume
+summarise() {  # the report and summary of what is evaluated so far (cheap: rerun after each variant)
+  local table=("$OUT/expert") m
+  for m in "${methods[@]}"; do [ -f "$OUT/$m/manifest.json" ] && table+=("$OUT/$m"); done
+  $D eval report "${table[@]}" --out "$RES/report" --overwrite
+  $PY benchmarks/dynbench_table.py "$OUT" "$RES"
+  cp "$TIMES" "$RES/timing.jsonl"
+}
 methods=(pi05 naive dynamicvla rtc vlash dsdyn refiner-sft dsdyn-no-refiner dsdyn-no-future dsdyn-direct-flow
          dsdyn-frame-stack dsdyn-no-flow)
-for m in "${methods[@]}"; do
-  evaluate "$m" "$m" --episodes "$EPISODES" --delay 0,1,2,3,4
-done
 CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
-for m in $ROBUST_METHODS; do
-  for c in "${CONDITIONS[@]}"; do
-    evaluate "$m" "robust/$m/$c" --episodes "$ROBUST_EPISODES" --delay 2 --perturb "$c"
-  done
-done
+REFINE=(--planner "$PLANNERS/planner_full" --task all --demos "$PLANNERS/demos" --delay 2 --execute 5
+        --eval-every 2000 --eval-episodes 2)
 
-table=("$OUT/expert")
-for m in "${methods[@]}"; do [ -f "$OUT/$m/manifest.json" ] && table+=("$OUT/$m"); done
-$D eval report "${table[@]}" --out "$RES/report" --overwrite
-has_variant full && $PY benchmarks/refiner_curves.py "$RES" "$OUT/refiner_rl" "$OUT/refiner_sft"
-$PY benchmarks/dynbench_table.py "$OUT" "$RES"
-cp "$TIMES" "$RES/timing.jsonl"
+done_ "$OUT/expert" || timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) \
+  --delay 0 --workers "$WORKERS" --out "$OUT/expert" --resume
+for variant in $VARIANTS; do
+  src=$(perception_of "$variant")
+  if [ -n "$src" ] && ! done_ "$PLANNERS/planner_$src"; then
+    echo "planner_$variant plans on planner_$src's perception: put $src before $variant in VARIANTS" >&2
+    exit 1
+  fi
+  done_ "$PLANNERS/planner_$variant" || timed "planner_$variant" env EVAL=0 WORKERS="$WORKERS" \
+    PERCEPTION_FROM="${src:+$PLANNERS/planner_$src}" RESULTS="$RES/planners/$variant" \
+    benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
+  if [ "$variant" = full ]; then  # the refiners sit on the full planner: a run without it has none
+    done_ "$OUT/refiner_rl" || timed refiner_rl $D train-refiner "${REFINE[@]}" --env-steps "$REFINER_STEPS" \
+      --out "$OUT/refiner_rl" --resume
+    done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --mode sft \
+      --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
+    $PY benchmarks/refiner_curves.py "$RES" "$OUT/refiner_rl" "$OUT/refiner_sft"
+  fi
+  for m in "${methods[@]}"; do
+    [ "$(planner_for "$m")" = "$variant" ] && evaluate "$m" "$m" --episodes "$EPISODES" --delay 0,1,2,3,4
+  done
+  for m in $ROBUST_METHODS; do
+    [ "$(planner_for "$m")" = "$variant" ] || continue
+    for c in "${CONDITIONS[@]}"; do
+      evaluate "$m" "robust/$m/$c" --episodes "$ROBUST_EPISODES" --delay 2 --perturb "$c"
+    done
+  done
+  summarise
+done
