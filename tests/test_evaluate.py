@@ -115,6 +115,8 @@ def test_report_rows_of_one_method_are_named_by_what_sets_them_apart(tmp_path):
     report = (tmp_path / "report.md").read_text()
     assert all(f"| {label} | 50% (1/2) | 50% |" in report for label in labels)
     assert (tmp_path / "success_per_task.png").stat().st_size > 1000
+    same_name = [runs[0], runs[1] | {"refiner": "y/refiner_rl"}]
+    assert row_labels(same_name) == ["dsdyn (refiner x/refiner_rl)", "dsdyn (refiner y/refiner_rl)"]
 
 
 def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_path):

@@ -87,8 +87,8 @@ _DISTINGUISHING = ("refiner", "planner", "perturb", "speed_scale", "execute")
 
 def row_labels(results: list[dict[str, Any]]) -> list[str]:
     """Each run's row name: its method, and where a method comes more than once, what sets the run
-    apart (the first of `_DISTINGUISHING` that differs between them: a path by its folder name), or
-    its place among them when nothing does."""
+    apart (the first of `_DISTINGUISHING` that differs between them: a path by its folder name, or
+    whole where two folders share a name), or its place among them when nothing does."""
     labels = []
     for r in results:
         same = [o for o in results if o["method"] == r["method"]]
@@ -100,8 +100,10 @@ def row_labels(results: list[dict[str, Any]]) -> list[str]:
             labels.append(f"{r['method']} #{next(i for i, o in enumerate(same, 1) if o is r)}")
             continue
         value = r.get(key)
-        shown = Path(value).name if key in ("refiner", "planner") and value else value
-        labels.append(f"{r['method']} ({key} {shown})")
+        if key in ("refiner", "planner") and value:  # by its folder's name, unless two share it
+            names = [Path(o[key]).name for o in same if o.get(key)]
+            value = Path(value).name if names.count(Path(value).name) == 1 else value
+        labels.append(f"{r['method']} ({key} {value})")
     return labels
 
 
