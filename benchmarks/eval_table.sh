@@ -42,16 +42,21 @@ perception_of() {  # the variant whose perception a variant plans on (none: its 
     base) echo no-flow;;
   esac
 }
-planner_for() {  # the planner variant a method needs (dsdyn eval --list-methods)
-  $PY -c "from dsdyn.runtime.methods import METHODS; print(METHODS['$1'].variant)"
-}
+declare -A variant_of  # the planner variant each method needs (dsdyn eval --list-methods), read once
+while read -r method variant; do variant_of[$method]=$variant; done \
+  < <($PY -c "from dsdyn.runtime.methods import METHODS; [print(k, v.variant) for k, v in METHODS.items()]")
+for m in $ROBUST_METHODS; do
+  [ -n "${variant_of[$m]:-}" ] && continue
+  echo "unknown method $m in ROBUST_METHODS; see dsdyn eval --list-methods" >&2
+  exit 2
+done
 evaluate() {  # evaluate METHOD NAME [eval options...]: one eval run at $OUT/NAME
   local method=$1 name=$2 extra=()
   shift 2
   [ "$method" = dsdyn ] && extra=(--refiner "$OUT/refiner_rl")
   [ "$method" = refiner-sft ] && extra=(--refiner "$OUT/refiner_sft")
   done_ "$OUT/$name" || timed "eval_${name//\//_}" $D eval --method "$method" \
-    --planner "$PLANNERS/planner_$(planner_for "$method")" "${extra[@]}" --tasks all --execute 5 \
+    --planner "$PLANNERS/planner_${variant_of[$method]}" "${extra[@]}" --tasks all --execute 5 \
     --workers "$WORKERS" --out "$OUT/$name" --resume "$@"
 }
 summarise() {  # the report and summary of what is evaluated so far (cheap: rerun after each variant)
@@ -86,10 +91,10 @@ for variant in $VARIANTS; do
     $PY benchmarks/refiner_curves.py "$RES" "$OUT/refiner_rl" "$OUT/refiner_sft"
   fi
   for m in "${methods[@]}"; do
-    [ "$(planner_for "$m")" = "$variant" ] && evaluate "$m" "$m" --episodes "$EPISODES" --delay 0,1,2,3,4
+    [ "${variant_of[$m]}" = "$variant" ] && evaluate "$m" "$m" --episodes "$EPISODES" --delay 0,1,2,3,4
   done
   for m in $ROBUST_METHODS; do
-    [ "$(planner_for "$m")" = "$variant" ] || continue
+    [ "${variant_of[$m]}" = "$variant" ] || continue
     for c in "${CONDITIONS[@]}"; do
       evaluate "$m" "robust/$m/$c" --episodes "$ROBUST_EPISODES" --delay 2 --perturb "$c"
     done
