@@ -2,7 +2,7 @@
 
 - per method, success per delay and over the sweep (Wilson), first stage, next to the paper's average;
 - paired differences on the same seeds: every method against dsdyn-no-refiner over the sweep, and the
-  refiners (dsdyn, refiner-sft) against dsdyn-no-refiner at each delay;
+  refiners (dsdyn, refiner-sft, dsdyn-no-future-rl) against their planner alone at each delay;
 - the motion stream under degraded images at delay 2: success per condition and its paired difference
   against the clean run (the table's delay-2 cells, the same seeds), and a plot;
 - the refiners' residual saturation per dimension on dynamic_stack and mobile_pour;
@@ -32,11 +32,16 @@ PAPER = {  # the paper's DynBench average success (%), per method of ours that s
     "dynamicvla": 34.3,
     "dsdyn-no-flow": 35.3,
     "dsdyn-no-refiner": 42.7,
-    "dsdyn-no-future": 42.7,
+    "dsdyn-no-future-rl": 42.7,  # the paper's w/o Future keeps the refiner
     "dsdyn": 48.4,
 }
 PAPER_ROBUSTNESS = {"clean": 48.5, "blink": 40.5}  # the paper's DSDyn under degraded flow (%)
 REFERENCE = "dsdyn-no-refiner"
+PLANNER_ALONE = {  # each refiner method, and the same planner without its refiner (paired against it)
+    "dsdyn": REFERENCE,
+    "refiner-sft": REFERENCE,
+    "dsdyn-no-future-rl": "dsdyn-no-future",
+}
 NO_FLOW = "dsdyn-no-flow"
 SATURATION_TASKS = ("dynamic_stack", "mobile_pour")
 DIMENSIONS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "gripper")
@@ -103,17 +108,16 @@ def main_table(runs: dict[str, dict]) -> dict:
 
 
 def refiner_gain(runs: dict[str, dict]) -> dict:
-    """dsdyn and refiner-sft minus dsdyn-no-refiner, per delay and over the sweep (paired)."""
-    ref = runs.get(REFERENCE)
+    """Each refiner method minus its planner alone (PLANNER_ALONE), per delay and over the sweep
+    (paired); and RL minus SFT on the full planner."""
     out = {}
-    for name in ("dsdyn", "refiner-sft"):
-        if name not in runs or ref is None:
+    for name, alone in PLANNER_ALONE.items():
+        if name not in runs or alone not in runs:
             continue
-        rows = runs[name]["episodes"]
-        out[name] = {
-            str(d): paired_difference(rows, ref["episodes"], d) for d in sorted({e["delay"] for e in rows})
-        }
-        out[name]["sweep"] = paired_difference(rows, ref["episodes"])
+        rows, ref = runs[name]["episodes"], runs[alone]["episodes"]
+        out[name] = {"against": alone}
+        out[name] |= {str(d): paired_difference(rows, ref, d) for d in sorted({e["delay"] for e in rows})}
+        out[name]["sweep"] = paired_difference(rows, ref)
     if "dsdyn" in runs and "refiner-sft" in runs:
         out["dsdyn_minus_refiner-sft"] = paired_difference(
             runs["dsdyn"]["episodes"], runs["refiner-sft"]["episodes"]
@@ -225,17 +229,19 @@ def markdown(s: dict) -> str:
             f"Spearman rank correlation with the paper's averages over {rc['methods']}: {rc['rho']:.2f}.",
         ]
     if s["refiner_gain"]:
-        lines += ["", f"## Refiners against {REFERENCE} (paired, points, 95% interval)", ""]
-        keys = [k for k in next(iter(s["refiner_gain"].values())) if k != "sweep"]
+        lines += ["", "## Refiners against their planner alone (paired, points, 95% interval)", ""]
+        keys = [k for k in next(iter(s["refiner_gain"].values())) if k not in ("against", "sweep")]
         lines += [
-            "| refiner | " + " | ".join(f"d={k}" for k in keys) + " | sweep |",
-            "|---|" + "---|" * (len(keys) + 1),
+            "| refiner | against | " + " | ".join(f"d={k}" for k in keys) + " | sweep |",
+            "|---|---|" + "---|" * (len(keys) + 1),
         ]
         for name, g in s["refiner_gain"].items():
             if name.startswith("dsdyn_minus"):
                 continue
             lines.append(
-                f"| {name} | " + " | ".join(points(g[k]) for k in keys) + f" | {points(g['sweep'])} |"
+                f"| {name} | {g['against']} | "
+                + " | ".join(points(g[k]) for k in keys)
+                + f" | {points(g['sweep'])} |"
             )
         if "dsdyn_minus_refiner-sft" in s["refiner_gain"]:
             lines += [

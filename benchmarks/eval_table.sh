@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # The DynBench table issue's run: every method of `dsdyn eval --list-methods` on every task at delays
 # 0..4 (horizon K = 5, EPISODES trials per task and delay on the same seeds for every method: paired),
-# the RL and SFT Res-Refiners over all nine tasks on the full planner (when full is among VARIANTS) with
-# their learning curves, the motion stream under degraded camera images at delay 2 (ROBUST_METHODS x the
-# paper's conditions), and the summary (benchmarks/dynbench_table.py: paired differences, robustness
-# table and plot, residual saturation, the paper's numbers). Every stage resumes, so the script can be
-# rerun after a kill.
+# the RL and SFT Res-Refiners over all nine tasks on the full planner (when full is among VARIANTS) and
+# the RL one on the no-future planner (the paper's w/o Future), with their learning curves, the motion
+# stream under degraded camera images at delay 2 (ROBUST_METHODS x the paper's conditions), and the
+# summary (benchmarks/dynbench_table.py: paired differences, robustness table and plot, residual
+# saturation, the paper's numbers). Every stage resumes, so the script can be rerun after a kill.
 #   benchmarks/eval_table.sh [PLANNERS=data/bench_planner]
 #   (EPISODES=10 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future no-flow base
 #    direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner dsdyn-no-flow
@@ -55,6 +55,7 @@ evaluate() {  # evaluate METHOD NAME [eval options...]: one eval run at $OUT/NAM
   shift 2
   [ "$method" = dsdyn ] && extra=(--refiner "$OUT/refiner_rl")
   [ "$method" = refiner-sft ] && extra=(--refiner "$OUT/refiner_sft")
+  [ "$method" = dsdyn-no-future-rl ] && extra=(--refiner "$OUT/refiner_rl_no-future")
   done_ "$OUT/$name" || timed "eval_${name//\//_}" $D eval --method "$method" \
     --planner "$PLANNERS/planner_${variant_of[$method]}" "${extra[@]}" --tasks all --execute 5 \
     --workers "$WORKERS" --out "$OUT/$name" --resume "$@"
@@ -66,11 +67,15 @@ summarise() {  # the report and summary of what is evaluated so far (cheap: reru
   $PY benchmarks/dynbench_table.py "$OUT" "$RES"
   cp "$TIMES" "$RES/timing.jsonl"
 }
-methods=(pi05 naive dynamicvla rtc vlash dsdyn refiner-sft dsdyn-no-refiner dsdyn-no-future dsdyn-direct-flow
-         dsdyn-frame-stack dsdyn-no-flow)
+methods=(pi05 naive dynamicvla rtc vlash dsdyn refiner-sft dsdyn-no-refiner dsdyn-no-future dsdyn-no-future-rl
+         dsdyn-direct-flow dsdyn-frame-stack dsdyn-no-flow)
 CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
-REFINE=(--planner "$PLANNERS/planner_full" --task all --demos "$PLANNERS/demos" --delay 2 --execute 5
-        --eval-every 2000 --eval-episodes 2)
+REFINE=(--task all --demos "$PLANNERS/demos" --delay 2 --execute 5 --eval-every 2000 --eval-episodes 2)
+curves() {  # the learning curves of the refiners trained so far
+  local runs=() r
+  for r in refiner_rl refiner_sft refiner_rl_no-future; do done_ "$OUT/$r" && runs+=("$OUT/$r"); done
+  $PY benchmarks/refiner_curves.py "$RES" "${runs[@]}"
+}
 
 done_ "$OUT/expert" || timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) \
   --delay 0 --workers "$WORKERS" --out "$OUT/expert" --resume
@@ -83,12 +88,18 @@ for variant in $VARIANTS; do
   done_ "$PLANNERS/planner_$variant" || timed "planner_$variant" env EVAL=0 WORKERS="$WORKERS" \
     PERCEPTION_FROM="${src:+$PLANNERS/planner_$src}" RESULTS="$RES/planners/$variant" \
     benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
-  if [ "$variant" = full ]; then  # the refiners sit on the full planner: a run without it has none
-    done_ "$OUT/refiner_rl" || timed refiner_rl $D train-refiner "${REFINE[@]}" --env-steps "$REFINER_STEPS" \
-      --out "$OUT/refiner_rl" --resume
-    done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --mode sft \
-      --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
-    $PY benchmarks/refiner_curves.py "$RES" "$OUT/refiner_rl" "$OUT/refiner_sft"
+  if [ "$variant" = full ]; then  # dsdyn's refiners sit on the full planner: a run without it has none
+    done_ "$OUT/refiner_rl" || timed refiner_rl $D train-refiner --planner "$PLANNERS/planner_full" \
+      "${REFINE[@]}" --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
+    done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner --planner "$PLANNERS/planner_full" \
+      "${REFINE[@]}" --mode sft --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
+    curves
+  fi
+  if [ "$variant" = no-future ]; then  # the paper's w/o Future: the same RL recipe on this planner
+    done_ "$OUT/refiner_rl_no-future" || timed refiner_rl_no-future $D train-refiner \
+      --planner "$PLANNERS/planner_no-future" --method dsdyn-no-future "${REFINE[@]}" \
+      --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl_no-future" --resume
+    curves
   fi
   for m in "${methods[@]}"; do
     [ "${variant_of[$m]}" = "$variant" ] && evaluate "$m" "$m" --episodes "$EPISODES" --delay 0,1,2,3,4

@@ -3,8 +3,9 @@ Res-Refiner (rows of the paper).
 
 The planner ablations (no-flow, no-future, direct-flow, frame-stack) run without a refiner: each would
 need its own RL run on its own planner, and they isolate the planner's inputs. The one exception,
-dsdyn-no-future-rl, is the paper's "DSDyn w/o Future" of its latency study (a refiner on the planner
-without future-state awareness), which the state track's study trains (benchmarks/latency_study.sh).
+dsdyn-no-future-rl, is the paper's "DSDyn w/o Future" (a refiner on the planner without future-state
+awareness), which the DynBench table (benchmarks/eval_table.sh) and the state track's study
+(benchmarks/latency_study.sh) train.
 """
 
 from __future__ import annotations
