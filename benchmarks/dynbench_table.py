@@ -42,6 +42,10 @@ PLANNER_ALONE = {  # each refiner method, and the same planner without its refin
     "refiner-sft": REFERENCE,
     "dsdyn-no-future-rl": "dsdyn-no-future",
 }
+CONTRASTS = (  # pairs of rows that differ in one part, reported as "A minus B" over the sweep
+    ("dsdyn", "refiner-sft"),  # RL against SFT, on the same planner
+    ("dsdyn", "dsdyn-no-future-rl"),  # future-state awareness, both with an RL refiner (the paper's)
+)
 NO_FLOW = "dsdyn-no-flow"
 SATURATION_TASKS = ("dynamic_stack", "mobile_pour")
 DIMENSIONS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "gripper")
@@ -109,7 +113,7 @@ def main_table(runs: dict[str, dict]) -> dict:
 
 def refiner_gain(runs: dict[str, dict]) -> dict:
     """Each refiner method minus its planner alone (PLANNER_ALONE), per delay and over the sweep
-    (paired); and RL minus SFT on the full planner."""
+    (paired); and the CONTRASTS between refined rows over the sweep ("A_minus_B")."""
     out = {}
     for name, alone in PLANNER_ALONE.items():
         if name not in runs or alone not in runs:
@@ -118,10 +122,9 @@ def refiner_gain(runs: dict[str, dict]) -> dict:
         out[name] = {"against": alone}
         out[name] |= {str(d): paired_difference(rows, ref, d) for d in sorted({e["delay"] for e in rows})}
         out[name]["sweep"] = paired_difference(rows, ref)
-    if "dsdyn" in runs and "refiner-sft" in runs:
-        out["dsdyn_minus_refiner-sft"] = paired_difference(
-            runs["dsdyn"]["episodes"], runs["refiner-sft"]["episodes"]
-        )
+    for a, b in CONTRASTS:
+        if a in runs and b in runs:
+            out[f"{a}_minus_{b}"] = paired_difference(runs[a]["episodes"], runs[b]["episodes"])
     return out
 
 
@@ -228,26 +231,25 @@ def markdown(s: dict) -> str:
             "",
             f"Spearman rank correlation with the paper's averages over {rc['methods']}: {rc['rho']:.2f}.",
         ]
-    if s["refiner_gain"]:
+    contrasts = {f"{a}_minus_{b}": (a, b) for a, b in CONTRASTS}
+    gains = {name: g for name, g in s["refiner_gain"].items() if name not in contrasts}
+    if gains:
         lines += ["", "## Refiners against their planner alone (paired, points, 95% interval)", ""]
-        keys = [k for k in next(iter(s["refiner_gain"].values())) if k not in ("against", "sweep")]
+        keys = [k for k in next(iter(gains.values())) if k not in ("against", "sweep")]
         lines += [
             "| refiner | against | " + " | ".join(f"d={k}" for k in keys) + " | sweep |",
             "|---|---|" + "---|" * (len(keys) + 1),
         ]
-        for name, g in s["refiner_gain"].items():
-            if name.startswith("dsdyn_minus"):
-                continue
+        for name, g in gains.items():
             lines.append(
                 f"| {name} | {g['against']} | "
                 + " | ".join(points(g[k]) for k in keys)
                 + f" | {points(g['sweep'])} |"
             )
-        if "dsdyn_minus_refiner-sft" in s["refiner_gain"]:
-            lines += [
-                "",
-                f"RL minus SFT over the sweep: {points(s['refiner_gain']['dsdyn_minus_refiner-sft'])}.",
-            ]
+    found = {key: ab for key, ab in contrasts.items() if key in s["refiner_gain"]}
+    if found:
+        lines += ["", "Over the sweep (paired, points, 95% interval):", ""]
+        lines += [f"- {a} minus {b}: {points(s['refiner_gain'][key])}" for key, (a, b) in found.items()]
     if s["robustness"]:
         conds = list(dict.fromkeys(c for m in s["robustness"].values() for c in m))
         lines += ["", "## The motion stream under degraded images, delay 2 (success %; paired vs clean)", ""]

@@ -7,8 +7,8 @@
 # summary (benchmarks/dynbench_table.py: paired differences, robustness table and plot, residual
 # saturation, the paper's numbers). Every stage resumes, so the script can be rerun after a kill.
 #   benchmarks/eval_table.sh [PLANNERS=data/bench_planner]
-#   (EPISODES=10 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future no-flow base
-#    direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner dsdyn-no-flow
+#   (EPISODES=10 DELAYS=0,1,2,3,4 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future
+#    no-flow base direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner dsdyn-no-flow
 #    dsdyn-frame-stack" ROBUST_EPISODES=EPISODES
 #    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment)
 # Planners: the cpu preset of benchmarks/planner_recipe.sh, trained in PLANNERS when missing (their stage
@@ -24,6 +24,7 @@ cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, timed, $D, $PY
 PLANNERS=${1:-data/bench_planner}  # the recipe's work folder: demos, flow, cache, planner_VARIANT
 EPISODES=${EPISODES:-10}
+DELAYS=${DELAYS:-0,1,2,3,4}  # the sweep; 0,2,4 ranks the methods as the whole one (README, DynBench results)
 WORKERS=${WORKERS:-2}
 REFINER_STEPS=${REFINER_STEPS:-8000}
 SFT_STEPS=${SFT_STEPS:-2000}
@@ -102,7 +103,7 @@ for variant in $VARIANTS; do
     curves
   fi
   for m in "${methods[@]}"; do
-    [ "${variant_of[$m]}" = "$variant" ] && evaluate "$m" "$m" --episodes "$EPISODES" --delay 0,1,2,3,4
+    [ "${variant_of[$m]}" = "$variant" ] && evaluate "$m" "$m" --episodes "$EPISODES" --delay "$DELAYS"
   done
   for m in $ROBUST_METHODS; do
     [ "${variant_of[$m]}" = "$variant" ] || continue

@@ -45,6 +45,7 @@ def test_summary_pairs_methods_and_keeps_outcomes(table, tmp_path, monkeypatch):
     write_run(out / "dsdyn-no-flow", episodes(better))
     write_run(out / "robust" / "dsdyn-no-flow" / "blink", episodes(blink))
     write_run(out / "dsdyn-no-future", episodes(ref))
+    write_run(out / "dsdyn", episodes(ref))
     write_run(out / "dsdyn-no-future-rl", episodes({k: ok and k[2] == 0 for k, ok in ref.items()}))
     monkeypatch.setattr(sys, "argv", ["dynbench_table.py", str(out), str(res)])
     table.main()
@@ -60,7 +61,10 @@ def test_summary_pairs_methods_and_keeps_outcomes(table, tmp_path, monkeypatch):
     gain = summary["refiner_gain"]["dsdyn-no-future-rl"]  # against its own planner alone
     assert gain["against"] == "dsdyn-no-future"
     assert gain["0"]["mean"] == 0 and gain["2"]["mean"] == pytest.approx(-0.5)  # loses d=2's successes
-    assert "| dsdyn-no-future-rl | dsdyn-no-future |" in (res / "summary.md").read_text()
+    md = (res / "summary.md").read_text()
+    assert "| dsdyn-no-future-rl | dsdyn-no-future |" in md
+    future = summary["refiner_gain"]["dsdyn_minus_dsdyn-no-future-rl"]  # both refined: the paper's ablation
+    assert future["mean"] == pytest.approx(4 / 16) and "- dsdyn minus dsdyn-no-future-rl: +25.0" in md
 
     compact = json.loads((res / "methods" / "dsdyn-no-flow.json").read_text())
     assert "episodes" not in compact
