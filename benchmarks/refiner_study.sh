@@ -6,6 +6,7 @@
 #   sft-rl-nobc  the same without the anchor
 #   sft-rl-frozen  sft-rl with the sft encoder frozen (--freeze-encoder: the critic's loss would otherwise
 #           move the features the sft actor was fitted on)
+#   sft-rl-strong  sft-rl-frozen with a five times stronger anchor (--bc-weight STRONG_BC)
 #   rl      plain RLPD from a zero residual (the table's dsdyn)
 # each evaluated like the table (delays 0..4, EPISODES a task and delay, the same seeds as the planner
 # alone), then paired against the planner alone and, for the runs started from sft, against sft
@@ -13,7 +14,8 @@
 # (benchmarks/refiner_drift.py), and the learning curves (benchmarks/refiner_curves.py). Every stage
 # resumes.
 #   benchmarks/refiner_study.sh [PLANNERS=data/bench_planner]
-#   (EPISODES=10 WORKERS=2 RL_STEPS=8000 SFT_STEPS=2000 BC_WEIGHT=0.4 RUNS="sft-rl sft-rl-frozen rl"
+#   (EPISODES=10 WORKERS=2 RL_STEPS=8000 SFT_STEPS=2000 BC_WEIGHT=0.4 STRONG_BC=2.0
+#    RUNS="sft-rl sft-rl-frozen rl"
 #    OUT=data/refiner_study RES=benchmarks/results/refiner_study from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -24,6 +26,7 @@ WORKERS=${WORKERS:-2}
 RL_STEPS=${RL_STEPS:-8000}
 SFT_STEPS=${SFT_STEPS:-2000}
 BC_WEIGHT=${BC_WEIGHT:-0.4}
+STRONG_BC=${STRONG_BC:-2.0}
 RUNS=${RUNS:-sft-rl sft-rl-frozen rl}
 OUT=${OUT:-data/refiner_study}
 RES=${RES:-benchmarks/results/refiner_study}
@@ -53,14 +56,19 @@ done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --
 evaluate no-refiner dsdyn-no-refiner
 evaluate sft refiner-sft --refiner "$OUT/refiner_sft"
 compare sft no-refiner
-refiners=("$OUT/refiner_sft")
+curves() {  # the learning curves of every refiner trained so far, in RUNS or not
+  local runs=() r
+  for r in "$OUT"/refiner_*/; do done_ "$r" && runs+=("${r%/}"); done
+  $PY benchmarks/refiner_curves.py "$RES" "${runs[@]}"
+}
 for run in $RUNS; do
   case $run in
     sft-rl) start=(--init-from "$OUT/refiner_sft" --bc-weight "$BC_WEIGHT");;
     sft-rl-nobc) start=(--init-from "$OUT/refiner_sft" --bc-weight 0);;
     sft-rl-frozen) start=(--init-from "$OUT/refiner_sft" --bc-weight "$BC_WEIGHT" --freeze-encoder);;
+    sft-rl-strong) start=(--init-from "$OUT/refiner_sft" --bc-weight "$STRONG_BC" --freeze-encoder);;
     rl) start=();;
-    *) echo "unknown run $run: sft-rl, sft-rl-nobc, sft-rl-frozen or rl" >&2; exit 2;;
+    *) echo "unknown run $run: sft-rl, sft-rl-nobc, sft-rl-frozen, sft-rl-strong or rl" >&2; exit 2;;
   esac
   done_ "$OUT/refiner_$run" || timed "refiner_$run" $D train-refiner "${REFINE[@]}" "${start[@]}" \
     --env-steps "$RL_STEPS" --out "$OUT/refiner_$run" --resume
@@ -70,8 +78,7 @@ for run in $RUNS; do
     compare "$run" sft
     $PY benchmarks/refiner_drift.py "$OUT/refiner_sft" "$OUT/refiner_$run" --out "$RES/drift_$run.json"
   fi
-  refiners+=("$OUT/refiner_$run")
-  $PY benchmarks/refiner_curves.py "$RES" "${refiners[@]}"
+  curves
 done
 $D eval report "$OUT"/eval/* --out "$RES/report" --overwrite
 cp "$TIMES" "$RES/timing.jsonl"
