@@ -7,6 +7,7 @@
 #   sft-rl-frozen  sft-rl with the sft encoder frozen (--freeze-encoder: the critic's loss would otherwise
 #           move the features the sft actor was fitted on)
 #   sft-rl-strong  sft-rl-frozen with a five times stronger anchor (--bc-weight STRONG_BC)
+#   sft-rl-strong-seed1  the same, training seed 1 (is its gain over sft the recipe's or the seed's?)
 #   rl      plain RLPD from a zero residual (the table's dsdyn)
 # each evaluated like the table (delays 0..4, EPISODES a task and delay, the same seeds as the planner
 # alone), then paired against the planner alone and, for the runs started from sft, against sft
@@ -67,8 +68,10 @@ for run in $RUNS; do
     sft-rl-nobc) start=(--init-from "$OUT/refiner_sft" --bc-weight 0);;
     sft-rl-frozen) start=(--init-from "$OUT/refiner_sft" --bc-weight "$BC_WEIGHT" --freeze-encoder);;
     sft-rl-strong) start=(--init-from "$OUT/refiner_sft" --bc-weight "$STRONG_BC" --freeze-encoder);;
+    sft-rl-strong-seed1) start=(--init-from "$OUT/refiner_sft" --bc-weight "$STRONG_BC" --freeze-encoder
+                                --seed 1);;
     rl) start=();;
-    *) echo "unknown run $run: sft-rl, sft-rl-nobc, sft-rl-frozen, sft-rl-strong or rl" >&2; exit 2;;
+    *) echo "unknown run $run: sft-rl, sft-rl-nobc, sft-rl-frozen, sft-rl-strong[-seed1] or rl" >&2; exit 2;;
   esac
   done_ "$OUT/refiner_$run" || timed "refiner_$run" $D train-refiner "${REFINE[@]}" "${start[@]}" \
     --env-steps "$RL_STEPS" --out "$OUT/refiner_$run" --resume
