@@ -21,7 +21,7 @@
 # trains. A run stopped part way so leaves whole rows behind, and a rerun goes on from there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source benchmarks/lib.sh  # done_, timed, $D, $PY
+source benchmarks/lib.sh  # done_, timed, refiner_curves, $D, $PY
 PLANNERS=${1:-data/bench_planner}  # the recipe's work folder: demos, flow, cache, planner_VARIANT
 EPISODES=${EPISODES:-10}
 DELAYS=${DELAYS:-0,1,2,3,4}  # the sweep; 0,2,4 ranks the methods as the whole one (README, DynBench results)
@@ -72,11 +72,6 @@ methods=(pi05 naive dynamicvla rtc vlash dsdyn refiner-sft dsdyn-no-refiner dsdy
          dsdyn-direct-flow dsdyn-frame-stack dsdyn-no-flow)
 CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
 REFINE=(--task all --demos "$PLANNERS/demos" --delay 2 --execute 5 --eval-every 2000 --eval-episodes 2)
-curves() {  # the learning curves of the refiners trained so far
-  local runs=() r
-  for r in refiner_rl refiner_sft refiner_rl_no-future; do done_ "$OUT/$r" && runs+=("$OUT/$r"); done
-  $PY benchmarks/refiner_curves.py "$RES" "${runs[@]}"
-}
 
 done_ "$OUT/expert" || timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) \
   --delay 0 --workers "$WORKERS" --out "$OUT/expert" --resume
@@ -94,13 +89,13 @@ for variant in $VARIANTS; do
       "${REFINE[@]}" --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
     done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner --planner "$PLANNERS/planner_full" \
       "${REFINE[@]}" --mode sft --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
-    curves
+    refiner_curves "$OUT" "$RES"
   fi
   if [ "$variant" = no-future ]; then  # the paper's w/o Future: the same RL recipe on this planner
     done_ "$OUT/refiner_rl_no-future" || timed refiner_rl_no-future $D train-refiner \
       --planner "$PLANNERS/planner_no-future" --method dsdyn-no-future "${REFINE[@]}" \
       --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl_no-future" --resume
-    curves
+    refiner_curves "$OUT" "$RES"
   fi
   for m in "${methods[@]}"; do
     [ "${variant_of[$m]}" = "$variant" ] && evaluate "$m" "$m" --episodes "$EPISODES" --delay "$DELAYS"

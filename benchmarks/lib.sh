@@ -2,6 +2,7 @@
 #   done_ DIR            a finished stage: DIR has its manifest (stages write it last)
 #   timed NAME cmd...    run a stage with its log at $WORK/NAME.log; append its wall time to $TIMES
 #                        (a JSON line); on failure, name the log and show its tail
+#   refiner_curves OUT RES  the learning curves of every finished OUT/refiner_* run, into RES
 # shellcheck shell=bash
 [ -x .venv/bin/dsdyn ] || make setup
 D=.venv/bin/dsdyn
@@ -13,4 +14,9 @@ timed() {
   start=$(date +%s)
   "$@" > "$WORK/$name.log" 2>&1 || { echo "$name failed; see $WORK/$name.log" >&2; tail -5 "$WORK/$name.log" >&2; return 1; }
   echo "{\"stage\": \"$name\", \"seconds\": $(($(date +%s) - start))}" >> "$TIMES"
+}
+refiner_curves() {
+  local runs=() r
+  for r in "$1"/refiner_*/; do done_ "$r" && runs+=("${r%/}"); done
+  $PY benchmarks/refiner_curves.py "$2" "${runs[@]}"
 }

@@ -7,7 +7,7 @@
 #   sft-rl-frozen  sft-rl with the sft encoder frozen (--freeze-encoder: the critic's loss would otherwise
 #           move the features the sft actor was fitted on)
 #   sft-rl-strong  sft-rl-frozen with a five times stronger anchor (--bc-weight STRONG_BC)
-#   sft-rl-strong-seed1  the same, training seed 1 (is its gain over sft the recipe's or the seed's?)
+#   RUN-seedN  any of these with training seed N (sft-rl-strong-seed1: is a gain the recipe's or the seed's?)
 #   rl      plain RLPD from a zero residual (the table's dsdyn)
 # each evaluated like the table (delays 0..4, EPISODES a task and delay, the same seeds as the planner
 # alone), then paired against the planner alone and, for the runs started from sft, against sft
@@ -20,7 +20,7 @@
 #    OUT=data/refiner_study RES=benchmarks/results/refiner_study from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source benchmarks/lib.sh  # done_, timed, $D, $PY
+source benchmarks/lib.sh  # done_, timed, refiner_curves, $D, $PY
 PLANNERS=${1:-data/bench_planner}
 EPISODES=${EPISODES:-10}
 WORKERS=${WORKERS:-2}
@@ -57,31 +57,27 @@ done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --
 evaluate no-refiner dsdyn-no-refiner
 evaluate sft refiner-sft --refiner "$OUT/refiner_sft"
 compare sft no-refiner
-curves() {  # the learning curves of every refiner trained so far, in RUNS or not
-  local runs=() r
-  for r in "$OUT"/refiner_*/; do done_ "$r" && runs+=("${r%/}"); done
-  $PY benchmarks/refiner_curves.py "$RES" "${runs[@]}"
-}
 for run in $RUNS; do
-  case $run in
+  seed=0 recipe=$run  # RECIPE-seedN: the recipe with training seed N
+  [[ $run =~ ^(.+)-seed([0-9]+)$ ]] && recipe=${BASH_REMATCH[1]} seed=${BASH_REMATCH[2]}
+  case $recipe in
     sft-rl) start=(--init-from "$OUT/refiner_sft" --bc-weight "$BC_WEIGHT");;
     sft-rl-nobc) start=(--init-from "$OUT/refiner_sft" --bc-weight 0);;
     sft-rl-frozen) start=(--init-from "$OUT/refiner_sft" --bc-weight "$BC_WEIGHT" --freeze-encoder);;
     sft-rl-strong) start=(--init-from "$OUT/refiner_sft" --bc-weight "$STRONG_BC" --freeze-encoder);;
-    sft-rl-strong-seed1) start=(--init-from "$OUT/refiner_sft" --bc-weight "$STRONG_BC" --freeze-encoder
-                                --seed 1);;
     rl) start=();;
-    *) echo "unknown run $run: sft-rl, sft-rl-nobc, sft-rl-frozen, sft-rl-strong[-seed1] or rl" >&2; exit 2;;
+    *) echo "unknown run $run: sft-rl, sft-rl-nobc, sft-rl-frozen, sft-rl-strong or rl (+ -seedN)" >&2
+       exit 2;;
   esac
   done_ "$OUT/refiner_$run" || timed "refiner_$run" $D train-refiner "${REFINE[@]}" "${start[@]}" \
-    --env-steps "$RL_STEPS" --out "$OUT/refiner_$run" --resume
+    --seed "$seed" --env-steps "$RL_STEPS" --out "$OUT/refiner_$run" --resume
   evaluate "$run" dsdyn --refiner "$OUT/refiner_$run"
   compare "$run" no-refiner
-  if [ "$run" != rl ]; then  # started from sft: paired against it, and how far it moved from it
+  if [ "$recipe" != rl ]; then  # started from sft: paired against it, and how far it moved from it
     compare "$run" sft
     $PY benchmarks/refiner_drift.py "$OUT/refiner_sft" "$OUT/refiner_$run" --out "$RES/drift_$run.json"
   fi
-  curves
+  refiner_curves "$OUT" "$RES"  # every refiner trained so far, in RUNS or not
 done
 $D eval report "$OUT"/eval/* --out "$RES/report" --overwrite
 cp "$TIMES" "$RES/timing.jsonl"
