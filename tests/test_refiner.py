@@ -103,7 +103,7 @@ def test_scratch_mode_covers_the_whole_action_range():
     )
 
 
-def _batch(b: int, seed: int = 0, u=None, reward=None, done=None) -> Batch:
+def _batch(b: int, seed: int = 0, u=None, reward=None, discount=None) -> Batch:
     images, state, planned = _inputs(b, seed=seed)
     g = torch.Generator().manual_seed(seed + 1)
     return Batch(
@@ -112,7 +112,7 @@ def _batch(b: int, seed: int = 0, u=None, reward=None, done=None) -> Batch:
         planned=planned,
         u=torch.rand(b, 8, generator=g) * 2 - 1 if u is None else u,
         reward=torch.zeros(b) if reward is None else reward,
-        done=torch.zeros(b) if done is None else done,
+        discount=torch.ones(b) if discount is None else discount,
         next_images=images,
         next_state=state,
         next_planned=planned,
@@ -126,7 +126,7 @@ def test_critic_target_takes_the_min_over_the_chosen_subset(monkeypatch):
     )
     values = torch.tensor([4.0, 1.0, 3.0, 2.0])
     monkeypatch.setattr(learner.target.critic, "forward", lambda f, p, u: values[:, None].expand(4, len(f)))
-    b = _batch(3, reward=torch.tensor([1.0, 0.0, 1.0]), done=torch.tensor([0.0, 0.0, 1.0]))
+    b = _batch(3, reward=torch.tensor([1.0, 0.0, 1.0]), discount=torch.tensor([0.5, 0.5, 0.0]))
     gen = torch.Generator().manual_seed(5)
     y = learner.critic_target(b, gen)
     # Replay the same draws: the actor's sample, then the subset permutation.
@@ -225,10 +225,93 @@ def test_rlpd_finds_the_best_action_of_a_known_bandit():
     before = start_error()
     for _step in range(300):
         u = torch.rand(64, 8, generator=gen) * 2 - 1
-        b = _batch(64, seed=0, u=u, reward=-((u - best) ** 2).sum(1), done=torch.ones(64))
+        b = _batch(64, seed=0, u=u, reward=-((u - best) ** 2).sum(1), discount=torch.zeros(64))
         b.images, b.state, b.planned = (x[:1].expand(64, *x.shape[1:]) for x in (images, state, planned))
         learner.update([b], gen)
     assert before > 0.5 and start_error() < 0.25
+
+
+def test_td3_finds_the_best_action_of_a_known_bandit():
+    """The deterministic actor (TD3) on the same bandit: mu(s) moves to u* with no entropy term."""
+    torch.manual_seed(0)
+    model = Refiner(replace(DEBUG, hidden=64))
+    learner = Learner(model, RLPDConfig(lr=3e-3, algorithm="td3"), torch.device("cpu"))
+    best = torch.tensor([0.6, -0.4, 0.2, 0.0, 0.5, -0.6, 0.3, 0.4])
+    gen = torch.Generator().manual_seed(0)
+    images, state, planned = _inputs(1)
+    for _step in range(300):
+        u = torch.rand(64, 8, generator=gen) * 2 - 1
+        b = _batch(64, seed=0, u=u, reward=-((u - best) ** 2).sum(1), discount=torch.zeros(64))
+        b.images, b.state, b.planned = (x[:1].expand(64, *x.shape[1:]) for x in (images, state, planned))
+        info = learner.update([b], gen)
+    assert "alpha" not in info  # no temperature in td3
+    mu = model.actor.mode(model.encoder(images, state), planned)
+    assert float((mu - best).abs().max().detach()) < 0.25
+
+
+def test_the_actor_waits_for_actor_starts_then_steps_every_policy_frequency():
+    torch.manual_seed(0)
+    model = Refiner(DEBUG)
+    learner = Learner(model, RLPDConfig(actor_starts=3, policy_frequency=2), torch.device("cpu"))
+    gen = torch.Generator().manual_seed(0)
+    stepped = []
+    for _ in range(8):
+        before = [p.detach().clone() for p in model.actor.parameters()]
+        info = learner.update([_batch(8, reward=torch.ones(8))], gen)
+        moved = any(not torch.equal(a, p) for a, p in zip(before, model.actor.parameters()))
+        assert moved == ("actor_loss" in info)
+        stepped.append(moved)
+    assert stepped == [False, False, False, True, False, True, False, True]  # updates 4, 6, 8
+
+
+def test_td3_exploration_noise_is_held_for_its_steps_then_drawn_anew():
+    from dsdyn.models.policy import RefinerPolicy
+
+    torch.manual_seed(0)
+    model = Refiner(refiner_config("debug", "rl", "state").model)
+    obs = {"qpos": np.zeros(7), "qtarget": np.zeros(7), "gripper": np.ones(1), "gripper_cmd": np.ones(1)}
+    obs.update(ee_pos=np.zeros(3), privileged=np.zeros(10), context=np.zeros(0))
+    planned = np.zeros(8, np.float32)
+    mode = RefinerPolicy(model)(obs, planned)
+    policy = RefinerPolicy(model, generator=torch.Generator().manual_seed(3), noise=0.3, hold=4)
+    rows = np.stack([policy(obs, planned) for _ in range(8)])
+    assert np.allclose(rows[:4], rows[0]) and np.allclose(rows[4:], rows[4])  # held for 4 steps
+    assert not np.allclose(rows[0], rows[4]) and not np.allclose(rows[0], mode)  # then drawn anew
+    bound = model.cfg.bound.numpy()
+    assert np.all(np.abs(rows) <= bound + 1e-6)  # noise never leaves the residual's bound
+    assert np.allclose(RefinerPolicy(model)(obs, planned), mode)  # no generator: the mode, every time
+
+
+def test_n_step_transitions_sum_rewards_and_stop_at_episode_ends():
+    """Two episodes in one buffer: one terminates (reward 1 on its last step), one is cut by the time
+    limit; an n-step transition never crosses into the next episode."""
+    buf = ReplayBuffer(16, (0, 1, 1, 3), 1, 8)
+    img, zero = np.zeros((0, 1, 1, 3), np.uint8), np.zeros(8, np.float32)
+
+    def episode(length: int, terminates: bool, first: float) -> None:
+        buf.start(img, np.full(1, first, np.float32), zero)
+        for t in range(length):
+            last = t == length - 1
+            reward = 1.0 if (last and terminates) else 0.0
+            buf.step(zero, reward, last and terminates, img, np.full(1, first + t + 1, np.float32), zero)
+
+    episode(4, True, 0.0)  # rows 0..4, row 4 the terminal observation
+    episode(3, False, 10.0)  # rows 5..8, cut after 3 steps
+    rng = np.random.default_rng(0)
+    rows = buf.sample(rng, 400, n_step=3, discount=0.5)
+    for s0, r, g, s1 in zip(rows["state"][:, 0], rows["reward"], rows["discount"], rows["next_state"][:, 0]):
+        if s0 < 10:  # the terminating episode: rows 0..3
+            steps = min(3, 4 - int(s0))
+            assert s1 == s0 + steps
+            reaches_end = s0 + steps == 4
+            assert r == pytest.approx(0.5 ** (steps - 1) if reaches_end else 0.0)
+            assert g == pytest.approx(0.0 if reaches_end else 0.5**steps)
+        else:  # the cut episode: bootstrapped from where the episode was cut
+            steps = min(3, 13 - int(s0))
+            assert s1 == s0 + steps and r == 0.0 and g == pytest.approx(0.5**steps)
+    assert set(rows["state"][:, 0]) == {0, 1, 2, 3, 10, 11, 12}
+    one = buf.sample(rng, 50)  # one step, no discount: the plain transitions
+    assert np.all(one["next_state"] == one["state"] + 1) and set(one["discount"]) <= {0.0, 1.0}
 
 
 def test_bc_anchor_pulls_the_actor_to_the_offline_labels_only_with_a_weight(monkeypatch):
@@ -407,7 +490,7 @@ def test_rl_can_start_from_an_sft_refiner_of_the_same_planner(debug_refiner, tmp
         train_refiner.run(
             replace(cfg, model=replace(cfg.model, hidden=16), init_from=sft, out=tmp_path / "y")
         )
-    with pytest.raises(DsdynError, match="--bc-weight must be at least 0"):
+    with pytest.raises(DsdynError, match="--bc-weight and --residual-penalty must be at least 0"):
         refiner_config("debug", bc_weight=-1.0)
     assert refiner_config("debug", bc_weight=0.4).rlpd.bc_weight == 0.4
     assert not any((tmp_path / name).exists() for name in ("x", "y", "z"))

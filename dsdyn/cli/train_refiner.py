@@ -35,11 +35,34 @@ def train_refiner(
     freeze_encoder: bool = typer.Option(
         False, "--freeze-encoder", help="rl: keep the encoder as it starts (e.g. the sft refiner's)."
     ),
+    algorithm: str | None = typer.Option(
+        None, help="rl: sac (Gaussian actor) or td3 (deterministic actor, fixed exploration noise)."
+    ),
+    n_step: int | None = typer.Option(None, help="rl: steps per TD target (1: one-step TD)."),
+    residual_penalty: float | None = typer.Option(
+        None, help="rl: pull of the residual towards zero (the planner's action), relative to Q."
+    ),
+    actor_starts: int | None = typer.Option(
+        None, help="rl: updates before the actor's first step (the critic's warm-up)."
+    ),
+    discount: float | None = typer.Option(None, help="rl: the discount of returns."),
+    exploration_noise: float | None = typer.Option(
+        None, help="td3: std of the exploration noise on u (u in (-1, 1) spans the residual bound)."
+    ),
+    exploration_hold: int | None = typer.Option(
+        None, help="td3: steps the exploration noise is held before it is drawn anew."
+    ),
+    expert_labels: bool | None = typer.Option(
+        None,
+        "--expert-labels/--no-expert-labels",
+        help="rl: label online steps with the scripted expert's residual (the BC anchor's targets).",
+    ),
     env_steps: int | None = typer.Option(None, help="Online environment steps (default: the preset's)."),
     sft_steps: int | None = typer.Option(None, help="Gradient steps in sft mode (default: the preset's)."),
     delay: int | None = typer.Option(None, help="Simulated planner latency in control steps (default 2)."),
     execute: int | None = typer.Option(None, help="Execution horizon K (default 5)."),
-    utd_ratio: int | None = typer.Option(None, help="Critic updates per environment step."),
+    utd_ratio: int | None = typer.Option(None, help="Critic updates per update round."),
+    update_every: int | None = typer.Option(None, help="Environment steps per update round."),
     batch_size: int | None = typer.Option(None, help="Batch size (half offline, half online)."),
     max_demos: int | None = typer.Option(None, help="Demonstrations per task used at most."),
     eval_every: int | None = typer.Option(
@@ -63,6 +86,15 @@ def train_refiner(
         inputs,
         bc_weight=bc_weight,
         freeze_encoder=freeze_encoder or None,
+        rlpd={
+            "algorithm": algorithm,
+            "n_step": n_step,
+            "residual_penalty": residual_penalty,
+            "actor_starts": actor_starts,
+            "discount": discount,
+            "exploration_noise": exploration_noise,
+            "exploration_hold": exploration_hold,
+        },
         planner=planner,
         init_from=init_from,
         tasks=tuple(task.split(",")),
@@ -74,8 +106,10 @@ def train_refiner(
         delay=delay,
         execute=execute,
         utd_ratio=utd_ratio,
+        update_every=update_every,
         batch_size=batch_size,
         max_demos=max_demos,
+        expert_labels=expert_labels,
         eval_every=eval_every,
         eval_episodes=eval_episodes,
         episode_steps=episode_steps,

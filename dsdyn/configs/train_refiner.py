@@ -9,7 +9,7 @@ from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
 from dsdyn.models.inputs import OBJECT_DIM
 from dsdyn.models.refiner import MODES, RefinerConfig
-from dsdyn.models.rlpd import RLPDConfig
+from dsdyn.models.rlpd import ALGORITHMS, RLPDConfig
 from dsdyn.registry import lookup
 
 REFINER_SEED_BASE = 2_000_000
@@ -38,6 +38,9 @@ class TrainRefinerConfig:
     """How the planner is executed while the refiner acts (an eval method without a refiner)."""
     model: RefinerConfig = field(default_factory=RefinerConfig)
     rlpd: RLPDConfig = field(default_factory=RLPDConfig)
+    expert_labels: bool = False
+    """rl, scratch: label every online step with the scripted expert's residual at the state reached
+    (DAgger's labels), which rlpd's bc_weight then anchors the actor to beside the demonstrations'."""
     env_steps: int = 5000
     """Online environment steps (rl, scratch)."""
     sft_steps: int = 2000
@@ -50,7 +53,10 @@ class TrainRefinerConfig:
     offline_ratio: float = 0.5
     """Share of each batch drawn from the demonstrations."""
     utd_ratio: int = 1
-    """Critic updates per environment step."""
+    """Critic updates per update round."""
+    update_every: int = 1
+    """Environment steps per update round (above 1, fewer updates than steps: on the CPU an
+    environment step costs a fraction of an update, and a sparse reward wants many episodes)."""
     learning_starts: int = 200
     """Environment steps collected before the first update."""
     episode_steps: int | None = None
@@ -113,11 +119,12 @@ def refiner_config(
     inputs: str = "images",
     bc_weight: float | None = None,
     freeze_encoder: bool | None = None,
+    rlpd: dict | None = None,
     **overrides,
 ) -> TrainRefinerConfig:
     """A preset with the mode and inputs applied (on state: no cameras, the object features after
-    the proprioception, a wider state encoder), RLPD's bc_weight and freeze_encoder, and overrides
-    (None ignored)."""
+    the proprioception, a wider state encoder), RLPD's bc_weight, freeze_encoder and other `rlpd`
+    fields, and overrides (None ignored)."""
     if mode not in MODES:
         lookup(dict.fromkeys(MODES), mode, "refiner mode")
     if inputs not in ("images", "state"):
@@ -132,15 +139,31 @@ def refiner_config(
         )
         batch = min(batch, 128)
     cfg = replace(base, mode=mode, model=model, batch_size=batch)
-    rlpd = {k: v for k, v in (("bc_weight", bc_weight), ("freeze_encoder", freeze_encoder)) if v is not None}
-    cfg = replace(cfg, rlpd=replace(cfg.rlpd, **rlpd))
+    knobs = {**(rlpd or {}), "bc_weight": bc_weight, "freeze_encoder": freeze_encoder}
+    cfg = replace(cfg, rlpd=replace(cfg.rlpd, **{k: v for k, v in knobs.items() if v is not None}))
+    if cfg.rlpd.algorithm not in ALGORITHMS:
+        lookup(dict.fromkeys(ALGORITHMS), cfg.rlpd.algorithm, "algorithm")
+    if (
+        min(cfg.rlpd.n_step, cfg.rlpd.policy_frequency, cfg.rlpd.exploration_hold) < 1
+        or cfg.rlpd.actor_starts < 0
+    ):
+        raise DsdynError(
+            "--n-step, --exploration-hold and the policy frequency must be at least 1, "
+            "--actor-starts at least 0"
+        )
+    if not 0.0 < cfg.rlpd.discount <= 1.0:
+        raise DsdynError(f"--discount must be in (0, 1], not {cfg.rlpd.discount}")
     if cfg.rlpd.freeze_encoder and mode == "sft":
         raise DsdynError("--freeze-encoder is for rl runs (sft trains the encoder through its loss)")
     cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
-    if cfg.env_steps < 1 or cfg.sft_steps < 1 or cfg.batch_size < 2:
-        raise DsdynError("--env-steps and --sft-steps must be positive, --batch-size at least 2")
-    if cfg.rlpd.bc_weight < 0:
-        raise DsdynError(f"--bc-weight must be at least 0, not {cfg.rlpd.bc_weight}")
+    if cfg.env_steps < 1 or cfg.sft_steps < 1 or cfg.batch_size < 2 or cfg.update_every < 1:
+        raise DsdynError(
+            "--env-steps, --sft-steps and --update-every must be positive, --batch-size at least 2"
+        )
+    if cfg.rlpd.bc_weight < 0 or cfg.rlpd.residual_penalty < 0:
+        raise DsdynError("--bc-weight and --residual-penalty must be at least 0")
+    if cfg.expert_labels and mode == "sft":
+        raise DsdynError("--expert-labels labels online steps: for rl or scratch runs, not sft")
     if not 0.0 <= cfg.offline_ratio <= 1.0:
         raise DsdynError(f"--offline-ratio must be in [0, 1], not {cfg.offline_ratio}")
     return cfg

@@ -4,6 +4,8 @@ Row i holds an observation (images at the refiner's size, proprioception, the pl
 that step) and, once the step is taken, the refiner's action u, the reward and the done flag. Row i
 then starts a transition whose next observation is row i + 1 (`valid[i]`). An episode's last row (its
 final observation) starts none. Storing each observation once halves the memory of (s, s') pairs.
+A row may carry an expert's label for u (`label`, NaN where there is none): the demonstrations'
+residual labels, or the scripted expert's residual on a state the refiner itself visited.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import atomic_path
 
-FIELDS = ("images", "state", "planned", "u", "reward", "done", "valid")
+FIELDS = ("images", "state", "planned", "u", "reward", "done", "valid", "label")
 
 
 class ReplayBuffer:
@@ -30,6 +32,7 @@ class ReplayBuffer:
         self.reward = np.zeros(capacity, np.float32)
         self.done = np.zeros(capacity, np.float32)
         self.valid = np.zeros(capacity, bool)
+        self.label = np.full((capacity, action_dim), np.nan, np.float32)
         self.size = 0
         self._open = False  # whether the last row awaits its step
 
@@ -58,30 +61,51 @@ class ReplayBuffer:
         next_images: np.ndarray,
         next_state: np.ndarray,
         next_planned: np.ndarray,
+        label: np.ndarray | None = None,
     ) -> None:
-        """The action taken from the last observation, its outcome and the next observation."""
+        """The action taken from the last observation (and an expert's label for it, if any), its
+        outcome and the next observation."""
         if not self._open:
             raise RuntimeError("step() before start()")
         i = self.size - 1
         self.u[i], self.reward[i], self.done[i], self.valid[i] = u, reward, float(done), True
+        if label is not None:
+            self.label[i] = label
         self._append(next_images, next_state, next_planned)
 
-    def sample(self, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
-        """n transitions drawn uniformly: obs fields, and next_* from the following row."""
+    def sample(
+        self, rng: np.random.Generator, n: int, n_step: int = 1, discount: float = 1.0
+    ) -> dict[str, np.ndarray]:
+        """n transitions drawn uniformly, each of up to `n_step` steps: obs fields from its first row;
+        `reward` the discounted sum of the rewards on the way; next_* from the row it ends at (n_step
+        later, or earlier where the episode ends); `discount` the factor on that row's value,
+        discount ** steps, 0 where the episode terminated on the way."""
         starts = np.flatnonzero(self.valid[: self.size])
         if len(starts) == 0:
             raise DsdynError("the replay buffer holds no transitions yet")
         i = rng.choice(starts, n, replace=True)
+        reward = np.zeros(n, np.float32)
+        factor = np.ones(n, np.float32)
+        end = i.copy()
+        going = np.ones(n, bool)  # still inside the episode, not yet terminated
+        for _ in range(n_step):
+            reward += going * factor * self.reward[end]
+            factor = np.where(going, factor * discount, factor)
+            going &= self.done[end] == 0
+            end = np.where(going | (self.done[end] > 0), end + 1, end)  # a terminal step ends at its row
+            going &= self.valid[end]  # the row reached starts no transition: the episode ended there
+        factor = np.where(self.done[end - 1] > 0, 0.0, factor).astype(np.float32)
         return {
             "images": self.images[i],
             "state": self.state[i],
             "planned": self.planned[i],
             "u": self.u[i],
-            "reward": self.reward[i],
-            "done": self.done[i],
-            "next_images": self.images[i + 1],
-            "next_state": self.state[i + 1],
-            "next_planned": self.planned[i + 1],
+            "label": self.label[i],
+            "reward": reward,
+            "discount": factor,
+            "next_images": self.images[end],
+            "next_state": self.state[end],
+            "next_planned": self.planned[end],
         }
 
     def save(self, path: Path) -> None:
@@ -105,12 +129,21 @@ class ReplayBuffer:
 
 
 def sample_mixed(
-    offline: ReplayBuffer, online: ReplayBuffer | None, rng: np.random.Generator, n: int, offline_ratio: float
+    offline: ReplayBuffer,
+    online: ReplayBuffer | None,
+    rng: np.random.Generator,
+    n: int,
+    offline_ratio: float,
+    n_step: int = 1,
+    discount: float = 1.0,
 ) -> dict[str, np.ndarray]:
     """RLPD's symmetric sampling: round(n * offline_ratio) transitions from the demonstrations, the
-    rest from online experience (all offline while there is none yet); `offline` marks the first."""
+    rest from online experience (all offline while there is none yet); `offline` marks the first.
+    Transitions of `n_step` steps (see `ReplayBuffer.sample`)."""
     n_off = n if online is None or len(online) == 0 else round(n * offline_ratio)
-    parts = [buf.sample(rng, k) for buf, k in ((offline, n_off), (online, n - n_off)) if k > 0]
+    parts = [
+        buf.sample(rng, k, n_step, discount) for buf, k in ((offline, n_off), (online, n - n_off)) if k > 0
+    ]
     batch = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     batch["offline"] = np.arange(n) < n_off
     return batch

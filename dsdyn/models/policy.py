@@ -286,14 +286,25 @@ def refiner_inputs(obs: dict, cfg: RefinerConfig) -> tuple[np.ndarray, np.ndarra
 class RefinerPolicy:
     """A Res-Refiner as a per-step policy: `residual(obs, planned) -> (A,)` in env units, which the
     runtime adds to the planned action. Deterministic (the tanh of the Gaussian's mean) unless given a
-    generator, as train-refiner does to explore; `last` keeps what it saw and chose (a replay row:
-    images, state, planned action, u)."""
+    generator, as train-refiner does to explore: sampling the Gaussian, or with `noise` the mean plus
+    Gaussian noise of that std, drawn anew every `hold` steps (held noise moves the arm somewhere a
+    step's noise averages away); `last` keeps what it saw and chose (a replay row: images, state,
+    planned action, u). Make one per episode (the held noise starts anew)."""
 
-    def __init__(self, model: Refiner, device: str = "cpu", generator: torch.Generator | None = None):
+    def __init__(
+        self,
+        model: Refiner,
+        device: str = "cpu",
+        generator: torch.Generator | None = None,
+        noise: float | None = None,
+        hold: int = 1,
+    ):
         self.model = model.to(device).eval()
         self.cfg = model.cfg
         self.device = torch.device(device)
-        self.generator = generator
+        self.generator, self.noise, self.hold = generator, noise, hold
+        self._drawn: torch.Tensor | None = None
+        self._steps = 0
         self.last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @torch.no_grad()
@@ -307,6 +318,7 @@ class RefinerPolicy:
                 torch.as_tensor(state[None], device=dev),
                 torch.as_tensor(planned[None], device=dev),
                 self.generator,
+                self._exploration(),
             )
         residual = residual[0].cpu().numpy()
         if not np.all(np.isfinite(residual)):
@@ -318,3 +330,13 @@ class RefinerPolicy:
 
     def __call__(self, obs: dict, planned: np.ndarray) -> np.ndarray:
         return self.residual(obs, planned)
+
+    def _exploration(self) -> torch.Tensor | None:
+        """This step's exploration noise (1, A), or None to sample the Gaussian (or act by its mode)."""
+        if self.noise is None or self.generator is None:
+            return None
+        if self._drawn is None or self._steps % self.hold == 0:
+            shape = (1, self.cfg.action_dim)
+            self._drawn = self.noise * torch.randn(shape, generator=self.generator, device=self.device)
+        self._steps += 1
+        return self._drawn

@@ -298,13 +298,16 @@ class Refiner(nn.Module):
         state: torch.Tensor,
         planned: torch.Tensor,
         generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Residual (B, A) in env units and its u in (-1, 1): the policy's mode, or a sample when a
-        generator is given (acting while training)."""
+        """Residual (B, A) in env units and its u in (-1, 1): the policy's mode; with a generator
+        (acting while training) a sample of the Gaussian; with `noise` (B, A) the mode plus that noise,
+        clipped to [-1, 1] (a deterministic actor's exploration)."""
         feats = self.encoder(images, state)
-        u = (
-            self.actor.mode(feats, planned)
-            if generator is None
-            else self.actor.sample(feats, planned, generator)[0]
-        )
+        if noise is not None:
+            u = (self.actor.mode(feats, planned) + noise).clamp(-1.0, 1.0)
+        elif generator is not None:
+            u = self.actor.sample(feats, planned, generator)[0]
+        else:
+            u = self.actor.mode(feats, planned)
         return self.to_action(u), u

@@ -124,9 +124,10 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
             if t == 0:
                 buffer.start(images, state, planned)
             else:
-                buffer.step(prev_u, 0.0, False, images, state, planned)
+                buffer.step(prev_u, 0.0, False, images, state, planned, label=prev_u)
             prev_u = u
-        buffer.step(prev_u, 1.0, True, images, state, np.zeros(8, np.float32))  # the final row repeats
+        final = np.zeros(8, np.float32)
+        buffer.step(prev_u, 1.0, True, images, state, final, label=prev_u)  # the final row repeats
     return buffer
 
 
@@ -184,7 +185,15 @@ class RefinerRun:
     def batch(self) -> Batch:
         """Half offline, half online (offline_ratio), DrQ-shifted, on the device."""
         cfg, dev = self.cfg, self.device
-        raw = sample_mixed(self.offline, self.online, self.rng, cfg.batch_size, cfg.offline_ratio)
+        raw = sample_mixed(
+            self.offline,
+            self.online,
+            self.rng,
+            cfg.batch_size,
+            cfg.offline_ratio,
+            cfg.rlpd.n_step,
+            cfg.rlpd.discount,
+        )
         t = {k: torch.as_tensor(v, device=dev) for k, v in raw.items()}
         for k in ("images", "next_images"):
             t[k] = random_shift(t[k], cfg.drq_pad, self.generator)
@@ -195,10 +204,14 @@ class RefinerRun:
         """One episode; while training, every step goes to the online buffer and triggers updates."""
         env = self.env(task)
         # The same per-step policy as eval and deploy, sampling while training.
-        actor = RefinerPolicy(self.model, self.cfg.device, self.act_generator if train else None)
+        rlpd = self.cfg.rlpd
+        noise = rlpd.exploration_noise if rlpd.algorithm == "td3" else None
+        generator = self.act_generator if train else None
+        actor = RefinerPolicy(self.model, self.cfg.device, generator, noise, rlpd.exploration_hold)
         agent = self.agent(actor)
         obs, _ = env.reset(seed=seed)
         agent.reset(seed)
+        expert = env.expert() if train and self.cfg.expert_labels else None
         residuals: list[np.ndarray] = []
         info: dict[str, float] = {}
         self.model.eval()
@@ -208,6 +221,7 @@ class RefinerRun:
             self.online.start(*actor.last[:3])
         while True:
             u = actor.last[3]
+            label = self.expert_label(env, expert, agent) if expert is not None else None
             if self.policy is not None:
                 residuals.append(agent.last_residual)
             obs, _, terminated, truncated, _ = env.step(action)
@@ -216,12 +230,12 @@ class RefinerRun:
             if terminated:
                 if train:
                     images, state = refiner_inputs(obs, self.model.cfg)
-                    self.online.step(u, 1.0, True, images, state, np.zeros(8, np.float32))
+                    self.online.step(u, 1.0, True, images, state, np.zeros(8, np.float32), label)
                 break
             action = agent.act(env.steps, obs, env.gripper_cmd)  # also the next row's planned action
             if train:
-                self.online.step(u, 0.0, False, *actor.last[:3])
-                if self.env_steps >= self.cfg.learning_starts:
+                self.online.step(u, 0.0, False, *actor.last[:3], label)
+                if self.env_steps >= self.cfg.learning_starts and self.env_steps % self.cfg.update_every == 0:
                     self.seconds["env"] += time.perf_counter() - tick
                     info = self.update()
                     self.model.eval()
@@ -237,6 +251,13 @@ class RefinerRun:
             **residual_shares(residuals, self.bound),
             **info,
         }
+
+    def expert_label(self, env: DynBenchEnv, expert, agent) -> np.ndarray:
+        """The u that would turn this step's planned action into the scripted expert's action at the
+        state reached (clipped to the bound): DAgger's label for the residual."""
+        planned = agent.last_planned if self.policy is not None else np.zeros(8, np.float32)
+        target = torch.as_tensor(env.expert_action(expert) - planned)
+        return self.model.from_action(target).numpy()
 
     def update(self) -> dict[str, float]:
         start = time.perf_counter()
@@ -319,6 +340,7 @@ class RefinerRun:
         if self.online is not None:
             self.online.load(folder / "online.npz")
         self.env_steps, self.updates, self.episodes = state["env_steps"], state["updates"], state["episodes"]
+        self.learner.updates = self.updates  # the actor's schedule (actor_starts, policy_frequency)
         self.seconds.update(state["seconds"])
         self.rng.bit_generator.state = state["rng"]
 

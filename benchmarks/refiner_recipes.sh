@@ -1,0 +1,89 @@
+#!/usr/bin/env bash
+# Refiner recipes on state, ranked on several training seeds (resumable).
+#
+# The latency study's setting: demonstrations without cameras, the time-shift planner on state
+# (WORK/demos, WORK/planner_full: trained here when missing, as benchmarks/latency_study.sh trains
+# them), refiners trained at d = 4, K = 4 over all nine tasks. For each recipe of RECIPES and each
+# training seed of SEEDS: train-refiner -> WORK/refiner_RECIPE-sSEED, then dsdyn eval at d = 4 on the
+# choosing seeds (eval --seed CHOOSE, TRIALS a task), beside the planner alone on the same seeds.
+# With FINAL=RECIPE, that recipe's refiners (and the planner alone) are evaluated at d = 0..4,
+# K = max(d, 1), on the reporting seeds (eval --seed REPORT: never used for choosing).
+# benchmarks/refiner_recipes.py then pairs every run with the planner alone (per seed, and the mean
+# over seeds) and writes benchmarks/results/refiner_recipes/ (summary.json, summary.md).
+#   benchmarks/refiner_recipes.sh [WORK=data/refiner_recipes]
+#   (RECIPES="default" SEEDS="0 1 2" TRIALS=30 FINAL= CHOOSE=0 REPORT=500000 WORKERS=2 DEMOS=200
+#    EVAL_EVERY=2500 EVAL_EPISODES=3 (the training curve's points) RESULTS=benchmarks/results/refiner_recipes
+#    from the environment)
+# A recipe is a name in recipe() below: the train-refiner options it adds to the defaults.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WORK=${1:-data/refiner_recipes}
+RECIPES=${RECIPES:-default}
+SEEDS=${SEEDS:-0 1 2}
+TRIALS=${TRIALS:-30}
+CHOOSE=${CHOOSE:-0}
+REPORT=${REPORT:-500000}
+WORKERS=${WORKERS:-2}
+RESULTS=${RESULTS:-benchmarks/results/refiner_recipes}
+mkdir -p "$WORK/eval"
+TIMES=$WORK/timing.jsonl
+source benchmarks/lib.sh  # done_, timed, $D, $PY
+export OMP_NUM_THREADS=1  # two single-threaded jobs at a time use the two cores best
+
+recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu preset, --inputs state)
+  case $1 in
+    default) echo "" ;;
+    # RLPD as the paper runs it: SAC, one-step TD, 5000 environment steps
+    sac) echo "--algorithm sac --n-step 1 --residual-penalty 0 --actor-starts 0 --discount 0.97 --env-steps 5000" ;;
+    # a deterministic actor (TD3) held near the planner, 3-step returns, the critic warmed up first
+    td3) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
+    # td3 on five times the episodes at the same number of updates (an update every 5 steps)
+    td3-long) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 20000" ;;
+    # td3 without the pull towards the planner's action
+    td3-nopenalty) echo "--algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
+    # td3 with DAgger's labels: the scripted expert's residual on every online step, anchored (bc weight 1)
+    td3-dagger) echo "--algorithm td3 --n-step 3 --actor-starts 0 --discount 0.99 --expert-labels --bc-weight 1 --env-steps 10000" ;;
+    *) echo "refiner_recipes.sh: unknown recipe $1 (see recipe() in the script)" >&2; return 1 ;;
+  esac
+}
+for r in $RECIPES ${FINAL:-}; do recipe "$r" > /dev/null; done  # a wrong name fails before any stage
+
+done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "${DEMOS:-200}" --cameras none \
+  --out "$WORK/demos" --workers "$WORKERS" --resume
+done_ "$WORK/planner_full" || timed planner_full $D train-planner --inputs state --variant full \
+  --data "$WORK/demos" --out "$WORK/planner_full" --resume
+
+train() {  # train NAME SEED
+  local out=$WORK/refiner_$1-s$2
+  # shellcheck disable=SC2046
+  done_ "$out" || timed "refiner_$1-s$2" $D train-refiner --inputs state --planner "$WORK/planner_full" \
+    --task all --demos "$WORK/demos" --out "$out" --delay 4 --execute 4 --seed "$2" --eval-every "${EVAL_EVERY:-2500}" \
+    --eval-episodes "${EVAL_EPISODES:-3}" --resume $(recipe "$1")
+}
+evaluate() {  # evaluate NAME SEEDBASE DELAYS [REFINER]: the planner alone without a refiner
+  local out=$WORK/eval/$1 method=dsdyn-no-refiner refiner=()
+  [ -n "${4:-}" ] && { method=dsdyn; refiner=(--refiner "$4"); }
+  [ -f "$out/results.json" ] || timed "eval_$1" $D eval --method "$method" --planner "$WORK/planner_full" \
+    "${refiner[@]}" --tasks all --episodes "$TRIALS" --delay "$3" --execute 0 --seed "$2" \
+    --workers "$WORKERS" --out "$out" --resume
+}
+
+evaluate planner_choose "$CHOOSE" 4
+for r in $RECIPES; do
+  set -- $SEEDS
+  while [ $# -gt 0 ]; do  # two training runs at a time, one core each
+    train "$r" "$1" &
+    [ $# -gt 1 ] && train "$r" "$2" &
+    wait
+    shift $(($# > 1 ? 2 : 1))
+  done
+  for s in $SEEDS; do evaluate "$r-s$s.choose" "$CHOOSE" 4 "$WORK/refiner_$r-s$s"; done
+done
+if [ -n "${FINAL:-}" ]; then
+  evaluate planner_report "$REPORT" 0,1,2,3,4
+  for s in $SEEDS; do
+    train "$FINAL" "$s"
+    evaluate "$FINAL-s$s.report" "$REPORT" 0,1,2,3,4 "$WORK/refiner_$FINAL-s$s"
+  done
+fi
+$PY benchmarks/refiner_recipes.py "$WORK" --results "$RESULTS"
