@@ -39,6 +39,13 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     td3) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
     # td3 on five times the episodes at the same number of updates (an update every 5 steps)
     td3-long) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 20000" ;;
+    # td3-long exploring with noise held for 10 steps (a third of a second) at 0.5 of the bound
+    td3-held) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 20000 --exploration-hold 10 --exploration-noise 0.5" ;;
+    # td3-held with filtered BC: a successful episode's steps anchor the actor to the u they took
+    td3-filtered) echo "$(recipe td3-held) --success-labels --no-demo-labels --bc-weight 4 --env-steps 60000" ;;
+    # td3 deciding every 5 control steps (each residual held for a sixth of a second; a row per decision),
+    # exploring at 0.5 of the bound per decision, 30000 environment steps
+    td3-act5) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --act-every 5 --exploration-noise 0.5 --env-steps 30000 --eval-every 10000" ;;
     # td3 without the pull towards the planner's action
     td3-nopenalty) echo "--algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
     # td3 with DAgger's labels: the scripted expert's residual on every online step, anchored (bc weight 1)

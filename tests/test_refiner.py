@@ -282,6 +282,42 @@ def test_td3_exploration_noise_is_held_for_its_steps_then_drawn_anew():
     assert np.allclose(RefinerPolicy(model)(obs, planned), mode)  # no generator: the mode, every time
 
 
+def test_a_successful_episode_labels_its_own_steps_and_nothing_else():
+    buf = ReplayBuffer(12, (0, 1, 1, 3), 1, 8)
+    img, zero = np.zeros((0, 1, 1, 3), np.uint8), np.zeros(8, np.float32)
+    for first, length in ((0, 3), (4, 4)):  # rows 0..3 (3 steps), then rows 4..8 (4 steps)
+        buf.start(img, np.zeros(1), zero)
+        for t in range(length):
+            buf.step(np.full(8, 0.1 * (first + t + 1), np.float32), 0.0, False, img, np.zeros(1), zero)
+    buf.label_episode(4)
+    assert np.isnan(buf.label[:4]).all() and np.isnan(buf.label[8]).all()  # the first episode, the final row
+    assert np.allclose(buf.label[4:8], buf.u[4:8])
+    rows = buf.sample(np.random.default_rng(0), 200)
+    labelled = ~np.isnan(rows["label"]).any(1)
+    assert labelled.any() and (~labelled).any() and np.allclose(rows["label"][labelled], rows["u"][labelled])
+
+
+def test_a_refiner_holds_each_decision_for_act_every_steps():
+    from dsdyn.models.policy import RefinerPolicy
+
+    torch.manual_seed(0)
+    model = Refiner(replace(refiner_config("debug", "rl", "state", act_every=3).model))
+    obs = {"qpos": np.zeros(7), "qtarget": np.zeros(7), "gripper": np.ones(1), "gripper_cmd": np.ones(1)}
+    obs.update(ee_pos=np.zeros(3), privileged=np.zeros(10), context=np.zeros(0))
+    policy = RefinerPolicy(model, generator=torch.Generator().manual_seed(0))  # sampling: new u per decision
+    out, decided = [], []
+    for _ in range(6):
+        out.append(policy(obs, np.zeros(8, np.float32)).copy())
+        decided.append(policy.decided)
+    assert decided == [True, False, False, True, False, False]
+    assert np.allclose(out[0], out[2]) and np.allclose(out[3], out[5]) and not np.allclose(out[0], out[3])
+    policy.reset()
+    policy(obs, np.zeros(8, np.float32))
+    assert policy.decided  # an episode starts with a decision
+    with pytest.raises(DsdynError, match="--act-every must be at least 1"):
+        refiner_config("debug", act_every=0)
+
+
 def test_n_step_transitions_sum_rewards_and_stop_at_episode_ends():
     """Two episodes in one buffer: one terminates (reward 1 on its last step), one is cut by the time
     limit; an n-step transition never crosses into the next episode."""
@@ -545,3 +581,4 @@ def test_residual_shares_count_saturation_per_dimension():
     shares = residual_shares([calm, calm, j3_pinned, np.full(8, 0.085, np.float32)], bound)
     assert shares["residual_saturated"] == [0.0, 0.0, 0.25, 0.0, 0.0, 0.0, 0.0, 0.0]
     assert shares["residual_under_95"] == 0.75 and shares["residual_under_80"] == 0.5
+    assert shares["residual_mean"] == pytest.approx((1.0 + 8 * 0.85) / 32)  # mean |r| / bound over all

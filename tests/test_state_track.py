@@ -226,6 +226,57 @@ def test_state_track_end_to_end_eval_and_refiner(state_demos, state_planner, deb
         assert not (tmp_path / folder).exists()
 
 
+def test_a_td3_refiner_with_expert_labels_stores_the_experts_residual_per_step(
+    state_demos, state_planner, tmp_path
+):
+    """--expert-labels: every online row carries the expert's u (finite, inside the bound); the demos'
+    labels stay out of the anchor with --no-demo-labels; two td3 runs of one seed give the same weights."""
+    from dsdyn.io.checkpoints import load_refiner
+    from dsdyn.io.replay import ReplayBuffer
+    from dsdyn.models.refiner import Refiner
+
+    rcfg = refiner_config(
+        "debug",
+        "rl",
+        "state",
+        rlpd={"algorithm": "td3", "n_step": 3, "residual_penalty": 1.0, "bc_weight": 1.0},
+        planner=state_planner,
+        demos=state_demos,
+        tasks=("conveyor_pick",),
+        out=tmp_path / "r",
+        method="dsdyn-no-refiner",
+        delay=1,
+        execute=1,
+        expert_labels=True,
+        demo_labels=False,
+    )
+    out = train_refiner.run(rcfg)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["rlpd"]["algorithm"] == "td3"
+    buf = ReplayBuffer(400, (0, 32, 32, 3), 16 + OBJECT_DIM, 8)
+    buf.load(out / "resume" / "online.npz")
+    labels = buf.label[: buf.size][buf.valid[: buf.size]]
+    assert len(labels) >= rcfg.env_steps and np.isfinite(labels).all() and np.abs(labels).max() < 1.0
+    assert not np.allclose(labels, buf.u[: buf.size][buf.valid[: buf.size]])  # the expert's, not its own u
+    rerun = train_refiner.run(replace(rcfg, out=tmp_path / "again"))
+    a, b = load_refiner(out)[0].state_dict(), load_refiner(rerun)[0].state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)  # one seed, one result
+
+    # Held decisions: a row per decision, online and in the demonstrations alike.
+    held = replace(rcfg, model=replace(rcfg.model, act_every=3), out=tmp_path / "held")
+    policy = train_refiner._planner_policy(held)
+    every_step = train_refiner.offline_buffer(rcfg, Refiner(rcfg.model), policy)
+    per_decision = train_refiner.offline_buffer(held, Refiner(held.model), policy)
+    demos = every_step.size - len(every_step)  # each demonstration adds one row beyond its transitions
+    steps = len(every_step)
+    assert steps / 3 <= len(per_decision) <= steps / 3 + demos
+    train_refiner.run(held)
+    buf.load(tmp_path / "held" / "resume" / "online.npz")
+    taken = json.loads((tmp_path / "held" / "resume" / "state.json").read_text())["env_steps"]
+    episodes = buf.size - len(buf)
+    assert taken / 3 - episodes <= len(buf) <= taken / 3 + episodes  # one transition per decision
+
+
 def test_state_refiner_encoder_reads_objects():
     from dsdyn.models.refiner import Refiner
 

@@ -57,6 +57,19 @@ def train_refiner(
         "--expert-labels/--no-expert-labels",
         help="rl: label online steps with the scripted expert's residual (the BC anchor's targets).",
     ),
+    success_labels: bool | None = typer.Option(
+        None,
+        "--success-labels/--no-success-labels",
+        help="rl: a successful online episode's steps become BC labels of the u they took (filtered BC).",
+    ),
+    demo_labels: bool | None = typer.Option(
+        None,
+        "--demo-labels/--no-demo-labels",
+        help="rl: the demonstrations' residual labels are BC targets (with --bc-weight).",
+    ),
+    act_every: int | None = typer.Option(
+        None, help="Control steps each residual is held for (the refiner decides every N steps)."
+    ),
     env_steps: int | None = typer.Option(None, help="Online environment steps (default: the preset's)."),
     sft_steps: int | None = typer.Option(None, help="Gradient steps in sft mode (default: the preset's)."),
     delay: int | None = typer.Option(None, help="Simulated planner latency in control steps (default 2)."),
@@ -86,6 +99,7 @@ def train_refiner(
         inputs,
         bc_weight=bc_weight,
         freeze_encoder=freeze_encoder or None,
+        act_every=act_every,
         rlpd={
             "algorithm": algorithm,
             "n_step": n_step,
@@ -110,6 +124,8 @@ def train_refiner(
         batch_size=batch_size,
         max_demos=max_demos,
         expert_labels=expert_labels,
+        success_labels=success_labels,
+        demo_labels=demo_labels,
         eval_every=eval_every,
         eval_episodes=eval_episodes,
         episode_steps=episode_steps,

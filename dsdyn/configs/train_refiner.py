@@ -41,6 +41,11 @@ class TrainRefinerConfig:
     expert_labels: bool = False
     """rl, scratch: label every online step with the scripted expert's residual at the state reached
     (DAgger's labels), which rlpd's bc_weight then anchors the actor to beside the demonstrations'."""
+    success_labels: bool = False
+    """rl, scratch: once an online episode succeeds, the u of each of its steps becomes that step's
+    label (filtered BC: with exploration noise held over steps, what worked is pulled towards)."""
+    demo_labels: bool = True
+    """rl: the demonstrations' residual labels are targets of rlpd's BC anchor (with bc_weight)."""
     env_steps: int = 5000
     """Online environment steps (rl, scratch)."""
     sft_steps: int = 2000
@@ -120,11 +125,12 @@ def refiner_config(
     bc_weight: float | None = None,
     freeze_encoder: bool | None = None,
     rlpd: dict | None = None,
+    act_every: int | None = None,
     **overrides,
 ) -> TrainRefinerConfig:
     """A preset with the mode and inputs applied (on state: no cameras, the object features after
     the proprioception, a wider state encoder), RLPD's bc_weight, freeze_encoder and other `rlpd`
-    fields, and overrides (None ignored)."""
+    fields, the refiner's act_every, and overrides (None ignored)."""
     if mode not in MODES:
         lookup(dict.fromkeys(MODES), mode, "refiner mode")
     if inputs not in ("images", "state"):
@@ -138,6 +144,10 @@ def refiner_config(
             model, inputs="state", cameras=(), state_dim=16 + OBJECT_DIM, proprio_dim=hidden, hidden=hidden
         )
         batch = min(batch, 128)
+    if act_every is not None:
+        if act_every < 1:
+            raise DsdynError(f"--act-every must be at least 1, not {act_every}")
+        model = replace(model, act_every=act_every)
     cfg = replace(base, mode=mode, model=model, batch_size=batch)
     knobs = {**(rlpd or {}), "bc_weight": bc_weight, "freeze_encoder": freeze_encoder}
     cfg = replace(cfg, rlpd=replace(cfg.rlpd, **{k: v for k, v in knobs.items() if v is not None}))
@@ -162,8 +172,10 @@ def refiner_config(
         )
     if cfg.rlpd.bc_weight < 0 or cfg.rlpd.residual_penalty < 0:
         raise DsdynError("--bc-weight and --residual-penalty must be at least 0")
-    if cfg.expert_labels and mode == "sft":
-        raise DsdynError("--expert-labels labels online steps: for rl or scratch runs, not sft")
+    if (cfg.expert_labels or cfg.success_labels) and mode == "sft":
+        raise DsdynError(
+            "--expert-labels and --success-labels label online steps: for rl or scratch, not sft"
+        )
     if not 0.0 <= cfg.offline_ratio <= 1.0:
         raise DsdynError(f"--offline-ratio must be in [0, 1], not {cfg.offline_ratio}")
     return cfg

@@ -73,6 +73,12 @@ class ReplayBuffer:
             self.label[i] = label
         self._append(next_images, next_state, next_planned)
 
+    def label_episode(self, first: int) -> None:
+        """Label each transition of the episode whose first row is `first` (the latest) with the u it
+        took: filtered BC's labels, once the episode is known to have succeeded."""
+        rows = slice(first, self.size - 1)  # the last row is the final observation: no transition
+        self.label[rows] = self.u[rows]
+
     def sample(
         self, rng: np.random.Generator, n: int, n_step: int = 1, discount: float = 1.0
     ) -> dict[str, np.ndarray]:

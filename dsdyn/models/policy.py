@@ -303,12 +303,25 @@ class RefinerPolicy:
         self.cfg = model.cfg
         self.device = torch.device(device)
         self.generator, self.noise, self.hold = generator, noise, hold
+        self.decided = False
+        """Whether the last call took a new decision (every `cfg.act_every` calls)."""
+        self.reset()
+
+    def reset(self) -> None:
+        """Start an episode: the next call decides, exploration noise is drawn anew."""
         self._drawn: torch.Tensor | None = None
         self._steps = 0
+        self._calls = 0
+        self._held = np.zeros(self.cfg.action_dim, np.float32)
         self.last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @torch.no_grad()
     def residual(self, obs: dict, planned: np.ndarray) -> np.ndarray:
+        """This step's residual: a new decision every `act_every` calls, the last one held between."""
+        self.decided = self._calls % self.cfg.act_every == 0
+        self._calls += 1
+        if not self.decided:
+            return self._held
         images, state = refiner_inputs(obs, self.cfg)
         planned = np.asarray(planned, np.float32)
         dev = self.device
@@ -326,6 +339,7 @@ class RefinerPolicy:
                 "the refiner produced a non-finite residual; the checkpoint may be corrupted"
             )
         self.last = (images, state, planned, u[0].cpu().numpy())
+        self._held = residual
         return residual
 
     def __call__(self, obs: dict, planned: np.ndarray) -> np.ndarray:

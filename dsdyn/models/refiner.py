@@ -64,6 +64,10 @@ class RefinerConfig:
     """Critics in the ensemble (RLPD's num_qs)."""
     residual_scale: float = 0.1
     """Largest residual as a fraction of each action dimension's range."""
+    act_every: int = 1
+    """Control steps each decision of the refiner is held for (1: a new residual every step). Held
+    over several steps a residual moves the arm measurably, so its value can be learnt from a sparse
+    reward; a one-step deviation at 30 Hz barely changes an episode's outcome."""
     action_low: tuple[float, ...] = (-1.0,) * 8
     action_high: tuple[float, ...] = (1.0,) * 8
     """The environment's action bounds (set by train-refiner from DynBench's spec)."""

@@ -43,6 +43,8 @@ class PlannerAgent:
         self.policy.reset(seed)  # the same noise whichever worker runs the episode
         self.inputs.reset()
         self.executor.reset()
+        if (reset := getattr(self.refiner, "reset", None)) is not None:
+            reset()  # a refiner that holds its decisions starts the episode with a new one
 
     def _plan(self, obs: dict, pending: np.ndarray) -> np.ndarray:
         call = planner_call(self.method, obs, pending, self.delay, self.execute)
@@ -81,8 +83,9 @@ def planner_call(method: Method, obs: dict, pending: np.ndarray, delay: int, exe
 
 
 def residual_shares(residuals: list[np.ndarray], bound: np.ndarray) -> dict[str, float]:
-    """Share of steps whose residual stays under 80% and 95% of its bound in every dimension, and per
-    dimension (7 joints, gripper) the share of steps at 95% of its bound or more (saturated)."""
+    """Share of steps whose residual stays under 80% and 95% of its bound in every dimension, per
+    dimension (7 joints, gripper) the share of steps at 95% of its bound or more (saturated), and the
+    mean |residual| as a share of its bound (how much the refiner acts at all)."""
     if not residuals:
         return {}
     used = np.abs(np.stack(residuals)) / bound
@@ -91,4 +94,5 @@ def residual_shares(residuals: list[np.ndarray], bound: np.ndarray) -> dict[str,
         "residual_under_80": float((worst < 0.8).mean()),
         "residual_under_95": float((worst < 0.95).mean()),
         "residual_saturated": [float(x) for x in (used >= 0.95).mean(0)],
+        "residual_mean": float(used.mean()),
     }

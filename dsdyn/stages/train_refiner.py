@@ -104,31 +104,38 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
             )
         episodes += found
     rows = sum(len(e) + 1 for e in episodes)
+    labels = cfg.demo_labels or cfg.mode == "sft"
     buffer = ReplayBuffer(rows, image_shape(model.cfg), model.cfg.state_dim, 8)
     agent = _agent(cfg, policy, None) if policy is not None else None
+    every = model.cfg.act_every  # a row per decision of the refiner, its label the mean over its steps
     for ep in episodes:
         if agent is not None:
             agent.reset(ep.meta["seed"])
-        prev_u = np.zeros(8, np.float32)
         context = make_task(ep.task).context(ep.meta["params"])
+        targets: list[np.ndarray] = []
         for t in range(len(ep)):
             obs = demo_observation(ep, t, context)
             images, state = refiner_inputs(obs, model.cfg)
             if agent is None:
                 planned = np.zeros(8, np.float32)
-                target = ep.actions[t]
+                targets.append(ep.actions[t])
             else:
                 planned = agent.act(t, obs, float(ep.state["gripper_cmd"][t, 0]))
-                target = ep.actions[t] - planned
-            u = model.from_action(torch.as_tensor(target)).numpy()
+                targets.append(ep.actions[t] - planned)
             if t == 0:
                 buffer.start(images, state, planned)
-            else:
-                buffer.step(prev_u, 0.0, False, images, state, planned, label=prev_u)
-            prev_u = u
-        final = np.zeros(8, np.float32)
-        buffer.step(prev_u, 1.0, True, images, state, final, label=prev_u)  # the final row repeats
+            elif t % every == 0:
+                u = _label(model, targets[:-1])
+                buffer.step(u, 0.0, False, images, state, planned, label=u if labels else None)
+                targets = targets[-1:]
+        u = _label(model, targets)
+        buffer.step(u, 1.0, True, images, state, np.zeros(8, np.float32), label=u if labels else None)
     return buffer
+
+
+def _label(model: Refiner, targets: list[np.ndarray]) -> np.ndarray:
+    """u for the mean of one decision's targets (residuals, or whole actions in scratch mode)."""
+    return model.from_action(torch.as_tensor(np.mean(targets, axis=0, dtype=np.float32))).numpy()
 
 
 def image_shape(cfg) -> tuple[int, int, int, int]:
@@ -192,7 +199,7 @@ class RefinerRun:
             cfg.batch_size,
             cfg.offline_ratio,
             cfg.rlpd.n_step,
-            cfg.rlpd.discount,
+            cfg.rlpd.discount**cfg.model.act_every,  # a row spans act_every control steps
         )
         t = {k: torch.as_tensor(v, device=dev) for k, v in raw.items()}
         for k in ("images", "next_images"):
@@ -218,10 +225,11 @@ class RefinerRun:
         tick = time.perf_counter()
         action = agent.act(env.steps, obs, env.gripper_cmd)
         if train:
+            first_row = self.online.size
             self.online.start(*actor.last[:3])
+        u = actor.last[3]  # the refiner's latest decision, held until its next (act_every steps)
+        label = self.expert_label(env, expert, agent) if expert is not None else None
         while True:
-            u = actor.last[3]
-            label = self.expert_label(env, expert, agent) if expert is not None else None
             if self.policy is not None:
                 residuals.append(agent.last_residual)
             obs, _, terminated, truncated, _ = env.step(action)
@@ -233,18 +241,26 @@ class RefinerRun:
                     self.online.step(u, 1.0, True, images, state, np.zeros(8, np.float32), label)
                 break
             action = agent.act(env.steps, obs, env.gripper_cmd)  # also the next row's planned action
-            if train:
+            if train and actor.decided:  # a decision ends the previous one's row
                 self.online.step(u, 0.0, False, *actor.last[:3], label)
-                if self.env_steps >= self.cfg.learning_starts and self.env_steps % self.cfg.update_every == 0:
-                    self.seconds["env"] += time.perf_counter() - tick
-                    info = self.update()
-                    self.model.eval()
-                    tick = time.perf_counter()
+                u = actor.last[3]
+                label = self.expert_label(env, expert, agent) if expert is not None else None
+            if (
+                train
+                and self.env_steps >= self.cfg.learning_starts
+                and self.env_steps % self.cfg.update_every == 0
+            ):
+                self.seconds["env"] += time.perf_counter() - tick
+                info = self.update()
+                self.model.eval()
+                tick = time.perf_counter()
             if truncated:
                 break
         self.seconds["env" if train else "eval"] += time.perf_counter() - tick
         if train:
             self.episodes += 1
+            if terminated and self.cfg.success_labels:  # filtered BC: what worked is a label
+                self.online.label_episode(first_row)
         return {
             "success": bool(terminated),
             "steps": env.steps,
@@ -291,7 +307,7 @@ class RefinerRun:
         shares = [r for r in rows if "residual_under_80" in r]
         out = {"success_rate": float(np.mean([r["success"] for r in rows])), "eval_episodes": len(rows)}
         if shares:
-            for k in ("residual_under_80", "residual_under_95"):
+            for k in ("residual_under_80", "residual_under_95", "residual_mean"):
                 out[k] = float(np.mean([r[k] for r in shares]))
         return out
 
