@@ -35,7 +35,10 @@ def main() -> None:
             "delay": cfg["delay"],
             "x": x,
             "curve": [
-                {k: r.get(k) for k in (x, "success_rate", "residual_under_80", "residual_under_95")}
+                {
+                    k: r.get(k)
+                    for k in (x, "success_rate", "residual_under_80", "residual_under_95", "residual_mean")
+                }
                 for r in rows
             ],
             "timing": manifest["timing"],

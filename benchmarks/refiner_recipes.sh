@@ -9,7 +9,8 @@
 # With FINAL=RECIPE, that recipe's refiners (and the planner alone) are evaluated at d = 0..4,
 # K = max(d, 1), on the reporting seeds (eval --seed REPORT: never used for choosing).
 # benchmarks/refiner_recipes.py then pairs every run with the planner alone (per seed, and the mean
-# over seeds) and writes benchmarks/results/refiner_recipes/ (summary.json, summary.md).
+# over seeds) and writes benchmarks/results/refiner_recipes/ (summary.json, summary.md), and every
+# refiner's training curve (curves.png, refiner_runs.json; RL from scratch is judged by its curve alone).
 #   benchmarks/refiner_recipes.sh [WORK=data/refiner_recipes]
 #   (RECIPES="default" SEEDS="0 1 2" TRIALS=30 FINAL= CHOOSE=0 REPORT=500000 WORKERS=2 DEMOS=200
 #    EVAL_EVERY=2500 EVAL_EPISODES=3 (the training curve's points) RESULTS=benchmarks/results/refiner_recipes
@@ -46,6 +47,9 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     # td3 deciding every 5 control steps (each residual held for a sixth of a second; a row per decision),
     # exploring at 0.5 of the bound per decision, 30000 environment steps
     td3-act5) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --act-every 5 --exploration-noise 0.5 --env-steps 30000 --eval-every 10000" ;;
+    # RL from scratch (no planner: the network's output is the whole action), td3's algorithm, five
+    # times td3's environment steps at its number of updates; judged by its learning curve only
+    scratch) echo "--mode scratch --algorithm td3 --n-step 3 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 10000" ;;
     # td3 without the pull towards the planner's action
     td3-nopenalty) echo "--algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
     # td3 with DAgger's labels: the scripted expert's residual on every online step, anchored (bc weight 1)
@@ -84,6 +88,7 @@ for r in $RECIPES; do
     wait
     shift $(($# > 1 ? 2 : 1))
   done
+  [ "$r" = scratch ] && continue  # no planner to pair with: its curve is the comparison
   for s in $SEEDS; do evaluate "$r-s$s.choose" "$CHOOSE" 4 "$WORK/refiner_$r-s$s"; done
 done
 if [ -n "${FINAL:-}" ]; then
@@ -94,3 +99,4 @@ if [ -n "${FINAL:-}" ]; then
   done
 fi
 $PY benchmarks/refiner_recipes.py "$WORK" --results "$RESULTS"
+refiner_curves "$WORK" "$RESULTS"  # every finished refiner's training curve: curves.png, refiner_runs.json
