@@ -454,9 +454,21 @@ def test_offline_labels_are_expert_minus_planner_clipped(debug_refiner, tiny_dat
     assert buffer.reward[n - 1] == 1.0 and buffer.done[n - 1] == 1.0 and buffer.reward[: n - 1].sum() == 0
 
 
-def test_resume_continues_with_the_replay_buffer(debug_refiner, tmp_path):
+TD3_HELD = {
+    "algorithm": "td3",
+    "n_step": 3,
+    "actor_starts": 5,
+    "policy_frequency": 2,
+    "residual_penalty": 1.0,
+}
+
+
+@pytest.mark.parametrize("rlpd, act_every", [({}, 1), (TD3_HELD, 2)], ids=["sac", "td3-held"])
+def test_resume_continues_with_the_replay_buffer(debug_refiner, tmp_path, rlpd, act_every):
     _, cfg = debug_refiner
-    cfg = replace(cfg, eval_episodes=0)
+    cfg = replace(
+        cfg, eval_episodes=0, rlpd=replace(cfg.rlpd, **rlpd), model=replace(cfg.model, act_every=act_every)
+    )
     first = train_refiner.run(replace(cfg, out=tmp_path / "r", env_steps=20))
     size_before = np.load(first / "resume" / "online.npz")["valid"].shape[0]
     steps_before = json.loads((first / "resume" / "state.json").read_text())["env_steps"]
