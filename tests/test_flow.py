@@ -8,6 +8,7 @@ import torch
 
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.flow_truth import FlowTruth, flow_errors
+from dsdyn.errors import DsdynError
 from dsdyn.flow import FLOW_METHODS, FlowSpec, direct_encoding, make_flow, polar_rgb
 from dsdyn.flow.encode import polar_rgb_uint8
 from dsdyn.flow.perturb import parse_perturbation
@@ -86,9 +87,9 @@ def test_sequence_is_zero_before_the_stride():
 def test_bad_flow_specs_are_clear_errors():
     with pytest.raises(UnknownName, match="Valid: dis, farneback"):
         FlowSpec(method="raft")
-    with pytest.raises(Exception, match="unknown flow quality"):
+    with pytest.raises(DsdynError, match="unknown flow quality"):
         FlowSpec(quality="slow")
-    with pytest.raises(Exception, match="stride"):
+    with pytest.raises(DsdynError, match="stride"):
         FlowSpec(stride=0)
     assert set(FLOW_METHODS) == {"dis", "farneback"}
 
@@ -147,5 +148,5 @@ def test_perturbations_are_deterministic_and_do_what_they_say():
     assert dark == [False] * 5 + [True] * 5
     with pytest.raises(UnknownName, match="Valid: blink"):
         parse_perturbation("fog")
-    with pytest.raises(Exception, match="fraction"):
+    with pytest.raises(DsdynError, match="fraction"):
         parse_perturbation("occlusion=2")

@@ -431,9 +431,9 @@ def test_existing_output_is_refused(debug_planner_cfg, tmp_path):
     out = tmp_path / "exists"
     out.mkdir()
     (out / "x").write_text("x")
-    with pytest.raises(Exception, match="--overwrite"):
+    with pytest.raises(DsdynError, match="--overwrite"):
         train_planner.run(replace(debug_planner_cfg, out=out))
-    with pytest.raises(Exception, match="not a flow dataset|no manifest.json"):
+    with pytest.raises(DsdynError, match="not a flow dataset|no manifest.json"):
         train_planner.run(replace(debug_planner_cfg, out=tmp_path / "new", data=(tmp_path,)))
 
 

@@ -10,6 +10,7 @@ import pytest
 from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.robot import FLANGE_D, HAND_TO_TCP, PANDA_DH, ROBOTS, RobotUnavailable
 from dsdyn.dynbench.sim import build_model, robot_model
+from dsdyn.registry import UnknownName
 
 
 def dh_tcp(q: np.ndarray) -> np.ndarray:
@@ -56,7 +57,7 @@ def test_menagerie_without_the_package_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("MENAGERIE_ROOT", str(tmp_path))
     with pytest.raises(RobotUnavailable, match="no panda.xml.*--robot panda"):
         ROBOTS["menagerie"].build()
-    with pytest.raises(Exception, match="Did you mean 'panda'"):
+    with pytest.raises(UnknownName, match="Did you mean 'panda'"):
         robot_model("pandas")
 
 
