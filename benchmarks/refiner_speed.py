@@ -35,7 +35,7 @@ import dsdyn
 from dsdyn.configs.train_refiner import REFINER_PRESETS, refiner_config
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
 from dsdyn.models.policy import RefinerPolicy
-from dsdyn.models.refiner import Refiner
+from dsdyn.models.refiner import Refiner, StateEncoder
 from dsdyn.models.rlpd import Batch, Learner, random_shift
 
 RESULTS = Path(__file__).parent / "results"
@@ -76,18 +76,8 @@ class BareSAC:
         h, f = cfg.hidden, model.encoder.out_dim
         self.pixels = cfg.inputs == "images"
 
-        def encoder() -> nn.Module:  # on images the refiner's own encoder; on state its MLP, plainly
-            if self.pixels:
-                return Refiner(cfg).encoder
-            w = cfg.proprio_dim
-            return nn.Sequential(
-                nn.Linear(cfg.state_dim, w),
-                nn.LayerNorm(w),
-                nn.Tanh(),
-                nn.Linear(w, w),
-                nn.LayerNorm(w),
-                nn.Tanh(),
-            )
+        def encoder() -> nn.Module:  # the refiner's encoder architecture, as a plain module
+            return Refiner(cfg).encoder if self.pixels else StateEncoder(cfg).net
 
         def q() -> nn.Module:
             return nn.Sequential(
