@@ -594,3 +594,31 @@ def test_residual_shares_count_saturation_per_dimension():
     assert shares["residual_saturated"] == [0.0, 0.0, 0.25, 0.0, 0.0, 0.0, 0.0, 0.0]
     assert shares["residual_under_95"] == 0.75 and shares["residual_under_80"] == 0.5
     assert shares["residual_mean"] == pytest.approx((1.0 + 8 * 0.85) / 32)  # mean |r| / bound over all
+
+
+def test_refiner_recipes_pairs_each_seed_with_the_planner_alone(tmp_path):
+    """benchmarks/refiner_recipes.py on made-up eval folders: per seed the paired difference on the
+    shared episodes, per recipe their mean and smallest, split by choosing and reporting seeds."""
+    recipes = _benchmark("refiner_recipes")
+
+    def write(name: str, wins: list[bool], delay: int = 4) -> None:
+        rows = [
+            {"task": "t", "seed": i, "delay": delay, "success": w, "milestone": True}
+            for i, w in enumerate(wins)
+        ]
+        (tmp_path / "eval" / name).mkdir(parents=True)
+        (tmp_path / "eval" / name / "results.json").write_text(json.dumps({"episodes": rows}))
+
+    base = [True, False, True, False]
+    write("planner_choose", base)
+    write("a-s0.choose", [True, True, True, False])  # +1 win in 4: +25 points
+    write("a-s1.choose", [False, False, True, False])  # -1: -25 points
+    write("b-s0.choose", base)
+    write("a-s0.report", [True], delay=0)  # no planner_report: the report split is left out
+    summary = recipes.summarise(tmp_path)
+    assert set(summary["splits"]) == {"choose"}
+    a = summary["splits"]["choose"]["recipes"]["a"]
+    assert [r["paired"]["mean"] for r in sorted(a["runs"], key=lambda r: r["seed"])] == [0.25, -0.25]
+    assert a["mean_paired"] == 0.0 and a["min_paired"] == -0.25
+    assert summary["splits"]["choose"]["recipes"]["b"]["mean_paired"] == 0.0
+    assert "| **a** | mean of 2 |" in recipes.markdown(summary)
