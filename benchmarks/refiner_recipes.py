@@ -88,7 +88,11 @@ def summarise(work: Path) -> dict:
                 "per_delay": {str(d): rate([r for r in base if r["delay"] == d]) for d in delays},
             },
             "delays": delays,
-            "trials_per_task": len(base) // max(1, len({r["task"] for r in base}) * len(delays)),
+            # paired episodes a task and delay (the planner alone may have run more seeds than a refiner)
+            "trials_per_task": min(
+                [r["paired"]["pairs"] for rec in recipes.values() for r in rec["runs"]] or [len(base)]
+            )
+            // max(1, len({r["task"] for r in base}) * len(delays)),
             "recipes": recipes,
         }
     return out
@@ -115,7 +119,7 @@ def markdown(summary: dict) -> str:
         lines += [
             "",
             f"## {title}: delays {', '.join(map(str, s['delays']))}, "
-            f"{s['trials_per_task']} trials a task and delay",
+            f"{s['trials_per_task']} paired trials a task and delay",
             "",
             f"Planner alone: {100 * base:.1f}%.",
             "",
