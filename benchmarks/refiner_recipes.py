@@ -7,7 +7,11 @@ reporting seeds (d = 0..4, never used for choosing) for the final one.
 
     python benchmarks/refiner_recipes.py WORK [--results benchmarks/results/refiner_recipes]
 
-Writes RESULTS/summary.json and summary.md (each whole or not at all).
+Also each recipe's training curve, the mean over its seeds (success on the refiner's own evaluation
+seeds against environment steps), in learning_curves.png and under "curves" in summary.json, with the
+steps RL from scratch took to reach 90% of the residual td3 refiner's peak (None: never).
+
+Writes RESULTS/summary.json, summary.md and learning_curves.png (each whole or not at all).
 """
 
 from __future__ import annotations
@@ -98,6 +102,50 @@ def summarise(work: Path) -> dict:
     return out
 
 
+def curves(work: Path) -> dict:
+    """Per recipe, the mean training curve over its finished seeds (points where every seed has one)."""
+    runs: dict[str, list[list[dict]]] = {}
+    for folder in sorted(work.glob("refiner_*-s*")):
+        m = re.match(r"refiner_(?P<recipe>.+)-s\d+$", folder.name)
+        if not m or not (folder / "manifest.json").exists():
+            continue
+        rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines() if line]
+        runs.setdefault(m["recipe"], []).append([r for r in rows if "success_rate" in r])
+    out = {}
+    for recipe, seeds in runs.items():
+        n = min(len(rows) for rows in seeds)
+        out[recipe] = {
+            "seeds": len(seeds),
+            "env_steps": [sum(rows[i]["env_steps"] for rows in seeds) / len(seeds) for i in range(n)],
+            "success": [sum(rows[i]["success_rate"] for rows in seeds) / len(seeds) for i in range(n)],
+            "per_seed": [[rows[i]["success_rate"] for i in range(n)] for rows in seeds],
+        }
+    if "td3" in out and "scratch" in out:
+        goal = 0.9 * max(out["td3"]["success"])
+        reached = [x for x, y in zip(out["scratch"]["env_steps"], out["scratch"]["success"]) if y >= goal]
+        out["scratch_vs_td3"] = {
+            "td3_peak": max(out["td3"]["success"]),
+            "goal": goal,
+            "scratch_steps_to_goal": reached[0] if reached else None,
+            "scratch_peak": max(out["scratch"]["success"]),
+        }
+    return out
+
+
+def plot_curves(found: dict, png: Path) -> None:
+    from dsdyn.io.plots import pyplot, save_figure
+
+    fig, ax = pyplot().subplots(figsize=(6.5, 3.6))
+    for recipe, c in found.items():
+        if recipe == "scratch_vs_td3":
+            continue
+        ax.plot(c["env_steps"], c["success"], "o-", ms=3, label=f"{recipe} (mean of {c['seeds']})")
+    ax.set(xlabel="environment steps", ylabel="success, refiner's evaluation seeds", ylim=(-0.05, 1.05))
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.tight_layout()
+    save_figure(fig, png)
+
+
 def pts(x: float) -> str:
     return f"{100 * x:+.1f}"
 
@@ -151,7 +199,9 @@ def main() -> None:
     parser.add_argument("--results", type=Path, default=RESULTS)
     args = parser.parse_args()
     summary = summarise(args.work)
+    summary["curves"] = curves(args.work)
     args.results.mkdir(parents=True, exist_ok=True)
+    plot_curves(summary["curves"], args.results / "learning_curves.png")
     write_json_atomic(args.results / "summary.json", summary)
     text = markdown(summary)
     with atomic_path(args.results / "summary.md") as tmp:
