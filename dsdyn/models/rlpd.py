@@ -199,8 +199,8 @@ class Learner:
 
     def bc_term(self, b: Batch, feats: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         """The actor's anchors, scaled by mean|Q|: bc_weight times the squared error of the
-        deterministic action against the labels of the batch's offline rows, plus residual_penalty
-        times its square on every row (0 without weights)."""
+        deterministic action against the labels of the batch's labelled rows (see `_labelled`), plus
+        residual_penalty times its square on every row (0 without weights)."""
         cfg, zero = self.cfg, torch.zeros((), device=feats.device)
         if cfg.bc_weight == 0.0 and cfg.residual_penalty == 0.0:
             return zero
