@@ -622,3 +622,20 @@ def test_refiner_recipes_pairs_each_seed_with_the_planner_alone(tmp_path):
     assert a["mean_paired"] == 0.0 and a["min_paired"] == -0.25
     assert summary["splits"]["choose"]["recipes"]["b"]["mean_paired"] == 0.0
     assert "| **a** | mean of 2 |" in recipes.markdown(summary)
+
+
+def test_bad_rl_knobs_are_one_line_errors():
+    from dsdyn.registry import UnknownName
+
+    with pytest.raises(UnknownName, match="td3"):
+        refiner_config("debug", rlpd={"algorithm": "ppo"})
+    with pytest.raises(DsdynError, match="--n-step"):
+        refiner_config("debug", rlpd={"n_step": 0})
+    with pytest.raises(DsdynError, match="--discount must be in"):
+        refiner_config("debug", rlpd={"discount": 1.5})
+    with pytest.raises(DsdynError, match="--update-every"):
+        refiner_config("debug", update_every=0)
+    with pytest.raises(DsdynError, match="for rl or scratch, not sft"):
+        refiner_config("debug", mode="sft", success_labels=True)
+    cfg = refiner_config("debug", rlpd={"algorithm": "td3", "n_step": 3, "discount": None})
+    assert cfg.rlpd.algorithm == "td3" and cfg.rlpd.n_step == 3 and cfg.rlpd.discount == RLPDConfig().discount
