@@ -289,7 +289,8 @@ class RefinerPolicy:
     generator, as train-refiner does to explore: sampling the Gaussian, or with `noise` the mean plus
     Gaussian noise of that std, drawn anew every `hold` steps (held noise moves the arm somewhere a
     step's noise averages away); `last` keeps what it saw and chose (a replay row: images, state,
-    planned action, u). Make one per episode (the held noise starts anew)."""
+    planned action, u). `reset` starts an episode (PlannerAgent.reset calls it): the next call decides
+    and the held noise is drawn anew."""
 
     def __init__(
         self,
