@@ -13,7 +13,8 @@
 # refiner's training curve (curves.png, refiner_runs.json; RL from scratch is judged by its curve alone).
 #   benchmarks/refiner_recipes.sh [WORK=data/refiner_recipes]
 #   (RECIPES="default" SEEDS="0 1 2" TRIALS=30 FINAL= CHOOSE=0 REPORT=500000 WORKERS=2 DEMOS=200
-#    EVAL_EVERY=2500 EVAL_EPISODES=3 (the training curve's points) RESULTS=benchmarks/results/refiner_recipes
+#    EVAL_EVERY=2500 EVAL_EPISODES=3 (the training curve's points) EVAL_TASKS=all (a refiner's evals; the
+#    planner alone's stay on all tasks, paired on those the refiner ran) RESULTS=benchmarks/results/refiner_recipes
 #    from the environment)
 # A recipe is a name in recipe() below: the train-refiner options it adds to the defaults.
 set -euo pipefail
@@ -50,6 +51,8 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     # RL from scratch (no planner: the network's output is the whole action), td3's algorithm, five
     # times td3's environment steps at its number of updates; judged by its learning curve only
     scratch) echo "--mode scratch --algorithm td3 --n-step 3 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 10000" ;;
+    # td3 on moving_insert alone (a per-task refiner on a placement task; evaluate with EVAL_TASKS=moving_insert)
+    td3-insert) echo "$(recipe td3) --task moving_insert" ;;
     # td3 without the pull towards the planner's action
     td3-nopenalty) echo "--algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
     # td3 with DAgger's labels: the scripted expert's residual on every online step, anchored (bc weight 1)
@@ -72,10 +75,10 @@ train() {  # train NAME SEED
     --eval-episodes "${EVAL_EPISODES:-3}" --resume $(recipe "$1")
 }
 evaluate() {  # evaluate NAME SEEDBASE DELAYS [REFINER]: the planner alone without a refiner
-  local out=$WORK/eval/$1 method=dsdyn-no-refiner refiner=()
-  [ -n "${4:-}" ] && { method=dsdyn; refiner=(--refiner "$4"); }
+  local out=$WORK/eval/$1 method=dsdyn-no-refiner refiner=() tasks=all
+  [ -n "${4:-}" ] && { method=dsdyn; refiner=(--refiner "$4"); tasks=${EVAL_TASKS:-all}; }
   [ -f "$out/results.json" ] || timed "eval_$1" $D eval --method "$method" --planner "$WORK/planner_full" \
-    "${refiner[@]}" --tasks all --episodes "$TRIALS" --delay "$3" --execute 0 --seed "$2" \
+    "${refiner[@]}" --tasks "$tasks" --episodes "$TRIALS" --delay "$3" --execute 0 --seed "$2" \
     --workers "$WORKERS" --out "$out" --resume
 }
 
