@@ -55,8 +55,6 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     td3-insert) echo "$(recipe td3) --task moving_insert" ;;
     # td3 without the pull towards the planner's action
     td3-nopenalty) echo "--algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
-    # td3 with DAgger's labels: the scripted expert's residual on every online step, anchored (bc weight 1)
-    td3-dagger) echo "--algorithm td3 --n-step 3 --actor-starts 0 --discount 0.99 --expert-labels --bc-weight 1 --env-steps 10000" ;;
     *) echo "refiner_recipes.sh: unknown recipe $1 (see recipe() in the script)" >&2; return 1 ;;
   esac
 }

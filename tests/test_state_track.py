@@ -226,11 +226,12 @@ def test_state_track_end_to_end_eval_and_refiner(state_demos, state_planner, deb
         assert not (tmp_path / folder).exists()
 
 
-def test_a_td3_refiner_with_expert_labels_stores_the_experts_residual_per_step(
+def test_a_td3_refiner_on_state_runs_labels_only_what_it_is_told_and_holds_decisions(
     state_demos, state_planner, tmp_path
 ):
-    """--expert-labels: every online row carries the expert's u (finite, inside the bound); the demos'
-    labels stay out of the anchor with --no-demo-labels; two td3 runs of one seed give the same weights."""
+    """A td3 run on state: with --no-demo-labels no demonstration row is an anchor target, online rows
+    carry no label without --success-labels; two runs of one seed give the same weights; held
+    decisions make a row per decision."""
     from dsdyn.io.checkpoints import load_refiner
     from dsdyn.io.replay import ReplayBuffer
     from dsdyn.models.refiner import Refiner
@@ -247,7 +248,6 @@ def test_a_td3_refiner_with_expert_labels_stores_the_experts_residual_per_step(
         method="dsdyn-no-refiner",
         delay=1,
         execute=1,
-        expert_labels=True,
         demo_labels=False,
     )
     out = train_refiner.run(rcfg)
@@ -255,16 +255,19 @@ def test_a_td3_refiner_with_expert_labels_stores_the_experts_residual_per_step(
     assert manifest["config"]["rlpd"]["algorithm"] == "td3"
     buf = ReplayBuffer(400, (0, 32, 32, 3), 16 + OBJECT_DIM, 8)
     buf.load(out / "resume" / "online.npz")
-    labels = buf.label[: buf.size][buf.valid[: buf.size]]
-    assert len(labels) >= rcfg.env_steps and np.isfinite(labels).all() and np.abs(labels).max() < 1.0
-    assert not np.allclose(labels, buf.u[: buf.size][buf.valid[: buf.size]])  # the expert's, not its own u
+    assert len(buf) >= rcfg.env_steps and np.isnan(buf.label[: buf.size]).all()
+    policy = train_refiner._planner_policy(rcfg)
+    demos = train_refiner.offline_buffer(rcfg, Refiner(rcfg.model), policy)
+    assert np.isnan(demos.label[: demos.size]).all()  # --no-demo-labels
+    with_labels = train_refiner.offline_buffer(replace(rcfg, demo_labels=True), Refiner(rcfg.model), policy)
+    rows = with_labels.valid[: with_labels.size]
+    assert np.allclose(with_labels.label[: with_labels.size][rows], with_labels.u[: with_labels.size][rows])
     rerun = train_refiner.run(replace(rcfg, out=tmp_path / "again"))
     a, b = load_refiner(out)[0].state_dict(), load_refiner(rerun)[0].state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)  # one seed, one result
 
     # Held decisions: a row per decision, online and in the demonstrations alike.
     held = replace(rcfg, model=replace(rcfg.model, act_every=3), out=tmp_path / "held")
-    policy = train_refiner._planner_policy(held)
     every_step = train_refiner.offline_buffer(rcfg, Refiner(rcfg.model), policy)
     per_decision = train_refiner.offline_buffer(held, Refiner(held.model), policy)
     demos = every_step.size - len(every_step)  # each demonstration adds one row beyond its transitions

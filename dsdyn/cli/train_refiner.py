@@ -52,11 +52,6 @@ def train_refiner(
     exploration_hold: int | None = typer.Option(
         None, help="td3: steps the exploration noise is held before it is drawn anew."
     ),
-    expert_labels: bool | None = typer.Option(
-        None,
-        "--expert-labels/--no-expert-labels",
-        help="rl: label online steps with the scripted expert's residual (the BC anchor's targets).",
-    ),
     success_labels: bool | None = typer.Option(
         None,
         "--success-labels/--no-success-labels",
@@ -123,7 +118,6 @@ def train_refiner(
         update_every=update_every,
         batch_size=batch_size,
         max_demos=max_demos,
-        expert_labels=expert_labels,
         success_labels=success_labels,
         demo_labels=demo_labels,
         eval_every=eval_every,

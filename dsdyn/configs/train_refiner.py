@@ -38,9 +38,6 @@ class TrainRefinerConfig:
     """How the planner is executed while the refiner acts (an eval method without a refiner)."""
     model: RefinerConfig = field(default_factory=RefinerConfig)
     rlpd: RLPDConfig = field(default_factory=RLPDConfig)
-    expert_labels: bool = False
-    """rl, scratch: label every online step with the scripted expert's residual at the state reached
-    (DAgger's labels), which rlpd's bc_weight then anchors the actor to beside the demonstrations'."""
     success_labels: bool = False
     """rl, scratch: once an online episode succeeds, the u of each of its steps becomes that step's
     label (filtered BC: with exploration noise held over steps, what worked is pulled towards)."""
@@ -172,10 +169,8 @@ def refiner_config(
         )
     if cfg.rlpd.bc_weight < 0 or cfg.rlpd.residual_penalty < 0:
         raise DsdynError("--bc-weight and --residual-penalty must be at least 0")
-    if (cfg.expert_labels or cfg.success_labels) and mode == "sft":
-        raise DsdynError(
-            "--expert-labels and --success-labels label online steps: for rl or scratch, not sft"
-        )
+    if cfg.success_labels and mode == "sft":
+        raise DsdynError("--success-labels labels online steps: for rl or scratch, not sft")
     if not 0.0 <= cfg.offline_ratio <= 1.0:
         raise DsdynError(f"--offline-ratio must be in [0, 1], not {cfg.offline_ratio}")
     return cfg

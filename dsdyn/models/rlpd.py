@@ -22,9 +22,8 @@ then), and then steps every `policy_frequency` updates.
 With bc_weight > 0 the actor loss also pulls the deterministic action towards the expert's labels on
 the batch's labelled rows (TD3+BC's anchor, scaled by mean |Q| so the weight does not depend on the
 size of the returns): + bc_weight * mean|Q| * |tanh(mean(s)) - u_label|^2. The demonstrations' rows
-are labelled with their residual labels; with train-refiner's expert labels, so is every online row
-(the scripted expert's action at the state the refiner reached, minus the planner's: DAgger's labels
-for the residual).
+are labelled with their residual labels; with train-refiner's success labels, so is every step of a
+successful online episode (with the u it took: filtered BC).
 With residual_penalty > 0 it pulls the deterministic action towards zero, the planner's own action,
 on every row: + residual_penalty * mean|Q| * |tanh(mean(s))|^2. With a sparse reward dQ/du is tiny
 and noisy, and Adam's steps do not shrink with it: without the pull a deterministic actor walks to the

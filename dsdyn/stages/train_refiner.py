@@ -104,7 +104,7 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
             )
         episodes += found
     rows = sum(len(e) + 1 for e in episodes)
-    labels = cfg.demo_labels or cfg.mode == "sft"
+    labels = cfg.demo_labels
     buffer = ReplayBuffer(rows, image_shape(model.cfg), model.cfg.state_dim, 8)
     agent = _agent(cfg, policy, None) if policy is not None else None
     every = model.cfg.act_every  # a row per decision of the refiner, its label the mean over its steps
@@ -218,7 +218,6 @@ class RefinerRun:
         agent = self.agent(actor)
         obs, _ = env.reset(seed=seed)
         agent.reset(seed)
-        expert = env.expert() if train and self.cfg.expert_labels else None
         residuals: list[np.ndarray] = []
         info: dict[str, float] = {}
         self.model.eval()
@@ -228,7 +227,6 @@ class RefinerRun:
             first_row = self.online.size
             self.online.start(*actor.last[:3])
         u = actor.last[3]  # the refiner's latest decision, held until its next (act_every steps)
-        label = self.expert_label(env, expert, agent) if expert is not None else None
         while True:
             if self.policy is not None:
                 residuals.append(agent.last_residual)
@@ -238,13 +236,12 @@ class RefinerRun:
             if terminated:
                 if train:
                     images, state = refiner_inputs(obs, self.model.cfg)
-                    self.online.step(u, 1.0, True, images, state, np.zeros(8, np.float32), label)
+                    self.online.step(u, 1.0, True, images, state, np.zeros(8, np.float32))
                 break
             action = agent.act(env.steps, obs, env.gripper_cmd)  # also the next row's planned action
             if train and actor.decided:  # a decision ends the previous one's row
-                self.online.step(u, 0.0, False, *actor.last[:3], label)
+                self.online.step(u, 0.0, False, *actor.last[:3])
                 u = actor.last[3]
-                label = self.expert_label(env, expert, agent) if expert is not None else None
             if (
                 train
                 and self.env_steps >= self.cfg.learning_starts
@@ -267,13 +264,6 @@ class RefinerRun:
             **residual_shares(residuals, self.bound),
             **info,
         }
-
-    def expert_label(self, env: DynBenchEnv, expert, agent) -> np.ndarray:
-        """The u that would turn this step's planned action into the scripted expert's action at the
-        state reached (clipped to the bound): DAgger's label for the residual."""
-        planned = agent.last_planned if self.policy is not None else np.zeros(8, np.float32)
-        target = torch.as_tensor(env.expert_action(expert) - planned)
-        return self.model.from_action(target).numpy()
 
     def update(self) -> dict[str, float]:
         start = time.perf_counter()
