@@ -42,7 +42,7 @@ case $TRACK in
     execute=0  # K = 1 at delay 0, as in the latency study
     data=(--data "$WORK/demos")
     done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "$DEMOS" --cameras none \
-      --out "$WORK/demos" --workers "$WORKERS" --resume
+      --action-noise 0.3 --out "$WORK/demos" --workers "$WORKERS" --resume
     done_ "$WORK/planner_0" || timed planner_0 $D train-planner --inputs state --variant base \
       --data "$WORK/demos" --out "$WORK/planner_0" --resume
     ;;
@@ -71,7 +71,7 @@ for r in $(seq 1 "$ROUNDS"); do
   prev=$((r - 1))
   done_ "$WORK/dagger_$r" || timed "dagger_$r" $D generate-demos --task all --episodes "$DEMOS" \
     --seed $((5000 * r)) "${cameras[@]}" --policy "$WORK/planner_$prev" --execute "$execute" --beta "$BETA" \
-    --out "$WORK/dagger_$r" --workers "$WORKERS" --resume
+    --action-noise 0.3 --out "$WORK/dagger_$r" --workers "$WORKERS" --resume
   if [ "$TRACK" = state ]; then
     data+=(--data "$WORK/dagger_$r")
     done_ "$WORK/planner_$r" || timed "planner_$r" $D train-planner --inputs state --variant base \
@@ -94,7 +94,7 @@ if [ "${CONTROL:-1}" = 1 ]; then
   # The control: as many more *expert* demonstrations as the rounds added (seeds 10000 ...), trained the
   # same way, so what DAgger adds is told apart from what more data adds.
   done_ "$WORK/demos_more" || timed demos_more $D generate-demos --task all --episodes $((DEMOS * ROUNDS)) \
-    --seed 10000 "${cameras[@]}" --out "$WORK/demos_more" --workers "$WORKERS" --resume
+    --seed 10000 "${cameras[@]}" --action-noise 0.3 --out "$WORK/demos_more" --workers "$WORKERS" --resume
   if [ "$TRACK" = state ]; then
     done_ "$WORK/planner_control" || timed planner_control $D train-planner --inputs state --variant base \
       --data "$WORK/demos" --data "$WORK/demos_more" --out "$WORK/planner_control" --resume

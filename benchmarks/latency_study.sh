@@ -24,7 +24,7 @@ export STUDY_START=${STUDY_START:-$(date +%s)}  # the report gives this invocati
 export OMP_NUM_THREADS=1  # two single-threaded jobs at a time use the two cores best
 
 done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "$DEMOS" --cameras none \
-  --out "$WORK/demos" --workers "$WORKERS" --resume
+  --action-noise 0.3 --out "$WORK/demos" --workers "$WORKERS" --resume
 
 steps=()
 [ -n "${PLANNER_STEPS:-}" ] && steps=(--steps "$PLANNER_STEPS")

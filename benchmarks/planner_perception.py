@@ -36,7 +36,12 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=200)
     args = parser.parse_args()
     cfg = planner_config(
-        "cpu", "full", args.encoder, data=(args.work / "flow",), cache_dir=args.work / "cache"
+        "cpu",
+        "full",
+        args.encoder,
+        head="transformer",
+        data=(args.work / "flow",),
+        cache_dir=args.work / "cache",
     )
     cfg = replace(cfg, model=_with_flow_spec(cfg.model, cfg.data))
     folder = build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)

@@ -7,8 +7,8 @@
 # benchmarks/results/planner_recipe/VARIANT/ (HEAD_VARIANT/ for another head; results.json, report.md, metrics.jsonl, curves.png,
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
-#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=0.6 KEYPOINTS=<preset> KEYPOINT_CAMERAS=<preset: front,wrist>
-#   GEOMETRY=<preset: prior-wrist> TASK_NOISE=<the placements at 0.3; empty: none> SHIFT_INPUT=<0; 1: --shift-input>
+#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=<each task's> KEYPOINTS=<preset> KEYPOINT_CAMERAS=<preset: front,wrist>
+#   GEOMETRY=<preset: prior-wrist> TASK_NOISE=<none> SHIFT_INPUT=<0; 1: --shift-input>
 #   MOTION_VELOCITY=<0; 1: --motion-velocity> PERCEPTION_FROM=<none: a planner whose perception to plan on>
 #   ZERO_SHIFT=<none: --zero-shift, the share of samples at shift 0> ESTIMATE_NOISE=<preset: 0; --estimate-noise>
 #   PERCEPTION_STEPS=<preset> RESULTS=<above>
@@ -28,10 +28,9 @@ HEAD=${HEAD:-estimate}
 RES=benchmarks/results/planner_recipe/$VARIANT
 [ "$HEAD" = estimate ] || RES=benchmarks/results/planner_recipe/${HEAD}_$VARIANT
 RES=${RESULTS:-$RES}
-NOISE=${NOISE:-0.6}  # more than generate-demos' 0.3: the image planner gains 8.9 points (README)
-# ... except on the precise placements, where the expert fails half its noise-0.6 episodes (and only
-# successes are trained on): at 0.3 there the full planner gains 18.2 points (README).
-TASK_NOISE=${TASK_NOISE-dynamic_stack=0.3,mobile_pour=0.3,conveyor_sort=0.3,moving_insert=0.3}
+# generate-demos' default noise is the recipe's: 0.6, and 0.3 on the precise placements (Task.demo_noise)
+NOISE=${NOISE:-}
+TASK_NOISE=${TASK_NOISE:-}
 declare -A seconds
 clock() {  # clock NAME command...: run it, keep its wall time (printed to the terminal, unlike lib.sh's timed)
   local name=$1 start
@@ -42,7 +41,7 @@ clock() {  # clock NAME command...: run it, keep its wall time (printed to the t
 }
 
 done_ "$WORK/demos" || clock demos $D generate-demos --task all --episodes "$DEMOS" --out "$WORK/demos" \
-  --action-noise "$NOISE" ${TASK_NOISE:+--task-noise "$TASK_NOISE"} --workers "$WORKERS" --resume
+  ${NOISE:+--action-noise "$NOISE"} ${TASK_NOISE:+--task-noise "$TASK_NOISE"} --workers "$WORKERS" --resume
 done_ "$WORK/flow" || clock flow $D extract-flow --in "$WORK/demos" --out "$WORK/flow" --workers "$WORKERS" --resume
 train=()  # train-planner's options from the environment
 [ -n "${STEPS:-}" ] && train+=(--steps "$STEPS")

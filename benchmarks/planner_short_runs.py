@@ -35,6 +35,7 @@ def main() -> None:
         "cpu",
         "full",
         args.encoder,
+        head="transformer",
         data=(args.work / "flow",),
         out=out,
         steps=args.steps,

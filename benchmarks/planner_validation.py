@@ -51,6 +51,7 @@ def main() -> None:
     cfg = planner_config(
         "cpu",
         args.variant,
+        head="transformer",
         data=(flow,),
         out=out,
         steps=args.steps,

@@ -53,6 +53,10 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     scratch) echo "--mode scratch --algorithm td3 --n-step 3 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 10000" ;;
     # td3 on moving_insert alone (a per-task refiner on a placement task; evaluate with EVAL_TASKS=moving_insert)
     td3-insert) echo "$(recipe td3) --task moving_insert" ;;
+    # td3 with potential-based reward shaping by task progress (the stage reached and closeness to its
+    # goal, from the task's diagnostics) beside the success reward, at weight W
+    td3-shaped) echo "$(recipe td3) --shaping 1" ;;
+    td3-shaped3) echo "$(recipe td3) --shaping 3" ;;
     # td3 without the pull towards the planner's action
     td3-nopenalty) echo "--algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
     *) echo "refiner_recipes.sh: unknown recipe $1 (see recipe() in the script)" >&2; return 1 ;;
@@ -61,7 +65,7 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
 for r in $RECIPES ${FINAL:-}; do recipe "$r" > /dev/null; done  # a wrong name fails before any stage
 
 done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "${DEMOS:-200}" --cameras none \
-  --out "$WORK/demos" --workers "$WORKERS" --resume
+  --action-noise 0.3 --out "$WORK/demos" --workers "$WORKERS" --resume
 done_ "$WORK/planner_full" || timed planner_full $D train-planner --inputs state --variant full \
   --data "$WORK/demos" --out "$WORK/planner_full" --resume
 

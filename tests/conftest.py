@@ -35,7 +35,9 @@ def debug_planner_cfg(tiny_flow, tmp_path_factory):
     from dsdyn.configs.train_planner import planner_config
 
     cache = tmp_path_factory.mktemp("cache")
-    return planner_config("debug", data=(tiny_flow,), cache_dir=cache, out=cache / "unused")
+    return planner_config(
+        "debug", head="transformer", data=(tiny_flow,), cache_dir=cache, out=cache / "unused"
+    )
 
 
 @pytest.fixture(scope="session")

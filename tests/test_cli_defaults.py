@@ -62,3 +62,24 @@ def test_cli_defaults_are_the_configs(path):
         checked += 1
     assert not drifted, f"{' '.join(path)}: " + "; ".join(drifted)
     assert checked >= 2  # the comparison found the options, not nothing
+
+
+def test_plain_train_planner_is_the_headline_recipe():
+    """No options: the estimate head with the recipe's settings (geometry prior-wrist, the shift
+    input, velocities from the motion stream, keypoints on both cameras), as --print-config shows."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from dsdyn.configs.train_planner import planner_config
+    from dsdyn.io.artifacts import config_dict
+
+    result = CliRunner().invoke(app, ["train-planner", "--print-config"])
+    assert result.exit_code == 0, result.output
+    shown = json.loads(result.output)
+    model = shown["model"]
+    assert model["head"] == "estimate" and model["variant"] == "full" and model["geometric_wrist"]
+    assert model["shift_input"] and model["motion_velocity"] and model["geometric_prior"] > 0
+    assert shown["keypoint_weight"] == 0.1 and shown["keypoint_cameras"] == ["front", "wrist"]
+    assert shown == config_dict(planner_config("cpu", "full", head="estimate", geometry="prior-wrist"))
+    assert planner_config("cpu", encoder="pool").model.head == "transformer"  # a tokeniser: its head

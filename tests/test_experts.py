@@ -31,6 +31,24 @@ def test_expert_succeeds_on_three_seeds(name):
         assert np.all(actions >= S.ACTION_LOW - 1e-6) and np.all(actions <= S.ACTION_HIGH + 1e-6)
 
 
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_task_potential_climbs_to_its_last_stage_along_an_expert_episode(name):
+    """The refiner's reward shaping reads Task.potential: along a successful episode it ends at the
+    last stage (2 or more), above where it started, and never falls by a stage on the way."""
+    env = DynBenchEnv(name, cameras=())
+    for seed in (1000, 1001):
+        _, info = env.reset(seed=seed)
+        expert, potentials = env.expert(), [env.task.potential(info)]
+        while True:
+            _, _, terminated, truncated, info = env.step(env.expert_action(expert))
+            potentials.append(env.task.potential(info))
+            if terminated or truncated:
+                break
+        assert terminated, f"{name} seed {seed}: expert failed"
+        assert potentials[-1] >= 2.0 and potentials[-1] > potentials[0] + 0.9, (name, potentials[::10])
+        assert np.diff(potentials).min() > -0.5, f"{name} seed {seed}: potential fell by a stage"
+
+
 @pytest.mark.parametrize("name", ["conveyor_pick", "rolling_can"])
 def test_expert_motion_is_smooth(name):
     """No teleporting: consecutive joint-target deltas change by a bounded amount."""

@@ -68,13 +68,13 @@ def test_resume_refuses_other_settings(tiny_dataset, tmp_path):
 
 def test_resume_of_a_folder_older_than_a_setting(tiny_dataset, tmp_path):
     """A folder made before `action_noise` existed was recorded without noise: it resumes at 0, and
-    only at 0, though the default is now 0.3."""
+    only at 0, though the default is now each task's own."""
     out = tmp_path / "older"
     shutil.copytree(tiny_dataset, out)
     config = json.loads((out / "config.json").read_text())
     del config["action_noise"]
     (out / "config.json").write_text(json.dumps(config))
-    assert CFG.action_noise == 0.3
+    assert CFG.action_noise is None
     with pytest.raises(DsdynError, match="different settings.*action_noise"):
         generate_demos.run(replace(CFG, out=out, resume=True))
     generate_demos.run(replace(CFG, out=out, resume=True, action_noise=0.0))
@@ -144,6 +144,20 @@ def test_noise_injection_records_the_clean_expert_action(tmp_path):
     assert ep.meta["action_noise"] == 0.3 and ep.success
     with pytest.raises(DsdynError, match="action-noise"):
         generate_demos.run(replace(CFG, out=tmp_path / "bad", action_noise=2.0))
+
+
+def test_each_task_has_its_own_default_noise_and_options_override_it():
+    """The headline recipe's demonstrations are generate-demos' defaults: 0.6, and 0.3 on the precise
+    placements; --action-noise sets every task, --task-noise one."""
+    from dsdyn.dynbench.tasks import TASKS
+
+    plain = GenerateDemosConfig()
+    assert {t for t in TASKS if plain.noise_of(t) == 0.3} == {
+        "dynamic_stack", "mobile_pour", "conveyor_sort", "moving_insert"
+    }  # fmt: skip
+    assert {plain.noise_of(t) for t in TASKS} == {0.3, 0.6}
+    every = replace(plain, action_noise=0.1, task_noise=(("rolling_can", 0.5),))
+    assert every.noise_of("dynamic_stack") == 0.1 and every.noise_of("rolling_can") == 0.5
 
 
 def test_task_noise_sets_one_task_apart(tiny_dataset, tmp_path):

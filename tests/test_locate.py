@@ -165,7 +165,7 @@ def test_keypoint_weight_is_for_the_estimate_head():
     with pytest.raises(DsdynError, match="--keypoint-cameras side: not a camera of the planner"):
         planner_config("debug", head="estimate", keypoint_weight=0.1, keypoint_cameras=("front", "side"))
     with pytest.raises(DsdynError, match="use it with --head estimate"):
-        planner_config("debug", keypoint_weight=1.0)
+        planner_config("debug", head="transformer", keypoint_weight=1.0)
 
 
 def test_a_keypoint_on_its_body_and_plane_gives_the_body_back():
@@ -198,7 +198,7 @@ def test_a_keypoint_on_its_body_and_plane_gives_the_body_back():
     plain = build_planner(PlannerConfig(**{**cfg.__dict__, "geometric_slots": 0})).state_dict()
     assert not any(k.startswith(("camera_", "slot_height")) for k in plain)
     with pytest.raises(DsdynError, match="--geometry reads the estimate head"):
-        planner_config("debug", geometry="features")
+        planner_config("debug", head="transformer", geometry="features")
     features = planner_config("debug", head="estimate", geometry="features").model
     assert features.geometric_slots == 4 and features.geometric_prior == 0  # the debug preset's keypoints
 

@@ -454,6 +454,23 @@ def test_offline_labels_are_expert_minus_planner_clipped(debug_refiner, tiny_dat
     assert buffer.reward[n - 1] == 1.0 and buffer.done[n - 1] == 1.0 and buffer.reward[: n - 1].sum() == 0
 
 
+def test_shaping_adds_the_change_of_task_progress_to_each_offline_row(debug_refiner, tiny_dataset):
+    """With discount 1 a demonstration's shaped rewards telescope: their sum is the success reward
+    plus weight * (last potential - first), and each row's is weight times its step's change."""
+    from dsdyn.dynbench.tasks import make_task
+    from dsdyn.io.episodes import iter_episodes
+
+    _, cfg = debug_refiner
+    cfg = replace(cfg, shaping=0.5, rlpd=replace(cfg.rlpd, discount=1.0))
+    buffer = train_refiner.offline_buffer(cfg, Refiner(cfg.model), None)
+    ep = next(iter_episodes(tiny_dataset, tasks=("conveyor_pick",), images=False))
+    task, n = make_task("conveyor_pick"), len(ep)
+    phi = np.array([task.potential(ep.diagnostics_at(t)) for t in range(n)])
+    assert np.allclose(buffer.reward[: n - 1], 0.5 * np.diff(phi), atol=1e-6)
+    assert buffer.reward[:n].sum() == pytest.approx(1.0 + 0.5 * (phi[-1] - phi[0]), abs=1e-5)
+    assert phi[-1] - phi[0] > 0.9  # the expert got somewhere: the test is not of zeros
+
+
 TD3_HELD = {
     "algorithm": "td3",
     "n_step": 3,

@@ -157,7 +157,7 @@ def test_a_planner_told_its_shift_reads_the_steps_the_runtime_rolled_its_state_t
     with pytest.raises(DsdynError, match="--shift-input"):
         planner_config("debug", "base", inputs="state", shift_input=True)
     with pytest.raises(DsdynError, match="--shift-input"):
-        planner_config("debug", "full", shift_input=True)  # the transformer head
+        planner_config("debug", "full", head="transformer", shift_input=True)
 
 
 def test_a_state_planner_refuses_image_only_observations_and_the_reverse(state_planner, debug_planner):

@@ -28,7 +28,8 @@ def generate_demos(
     image_format: str = typer.Option(D.image_format, help="png (exact pixels) or jpeg (smaller)."),
     preset: str = typer.Option("cpu", help="Named preset: debug, cpu, paper."),
     action_noise: float | None = typer.Option(
-        None, help="DART noise on executed joint deltas (fraction of bound)."
+        None,
+        help="DART noise on executed joint deltas (fraction of bound; default: each task's, 0.6, and 0.3 on the placements).",
     ),
     task_noise: str = typer.Option(
         "",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import typer
@@ -22,10 +23,11 @@ def train_planner(
     inputs: str = typer.Option(
         "images", help="images (the Flow-Planner) or state (robot and object state, the MLP planner)."
     ),
-    head: str = typer.Option(
-        D.model.head,
-        help="Image planners: transformer (image tokens -> action expert) or estimate (images -> object "
-        "state estimate -> the state MLP planner; trained in two phases).",
+    head: str | None = typer.Option(
+        None,
+        help="Image planners: estimate (the default: images -> object state estimate -> the state MLP "
+        "planner; trained in two phases) or transformer (image tokens -> action expert; the default "
+        "with --encoder).",
     ),
     encoder: str | None = typer.Option(
         None, help="Transformer head's image tokeniser: keypoints or pool (default: the preset's)."
@@ -100,9 +102,11 @@ def train_planner(
     cache_dir: Path = typer.Option(D.cache_dir, help="Where decoded training arrays are kept."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT."),
+    print_config: bool = typer.Option(
+        False, "--print-config", help="Print the resolved settings (preset and options) as JSON and stop."
+    ),
 ) -> None:
     """Train a Flow-Planner on every task in the data (instruction-conditioned)."""
-    from dsdyn.stages import train_planner as stage
 
     cfg = planner_config(
         preset,
@@ -134,6 +138,13 @@ def train_planner(
         overwrite=overwrite,
         resume=resume,
     )
+    if print_config:
+        from dsdyn.io.artifacts import config_dict
+
+        typer.echo(json.dumps(config_dict(cfg), indent=2))
+        return
+    from dsdyn.stages import train_planner as stage
+
     path = stage.run(cfg)
     typer.echo(f"wrote {path}")
 

@@ -57,6 +57,10 @@ def train_refiner(
         "--success-labels/--no-success-labels",
         help="rl: a successful online episode's steps become BC labels of the u they took (filtered BC).",
     ),
+    shaping: float | None = typer.Option(
+        None,
+        help="rl: weight of potential-based shaping by task progress beside the success reward (0: none).",
+    ),
     demo_labels: bool | None = typer.Option(
         None,
         "--demo-labels/--no-demo-labels",
@@ -120,6 +124,7 @@ def train_refiner(
         max_demos=max_demos,
         success_labels=success_labels,
         demo_labels=demo_labels,
+        shaping=shaping,
         eval_every=eval_every,
         eval_episodes=eval_episodes,
         episode_steps=episode_steps,

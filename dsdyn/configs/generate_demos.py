@@ -24,13 +24,13 @@ class GenerateDemosConfig:
     """Robot model: 'panda' (ours, built in) or 'menagerie' (needs the mujoco-menagerie package)."""
     image_format: str = "png"
     """png keeps exact pixels (optical flow needs them); jpeg is about 4x smaller."""
-    action_noise: float = 0.3
+    action_noise: float | None = None
     """Noise injection (DART): the executed joint deltas get Gaussian noise of this fraction of their
     bound, while the expert's clean action is what is recorded, so demos show recoveries (0: none).
-    An MLP on object state went from 40% to 75% success on conveyor_pick with 0.3."""
+    None: each task's own (`Task.demo_noise`: 0.6, and 0.3 on the precise placements), the headline
+    planner's recipe. An MLP on object state went from 40% to 75% success on conveyor_pick with 0.3."""
     task_noise: tuple[tuple[str, float], ...] = ()
-    """Per-task exceptions to `action_noise`, (task, noise) pairs: 0.6 helped the image planner on the
-    picks and rolling objects and cost it mobile_pour (README), so a recording can mix them."""
+    """Per-task exceptions to `action_noise`, (task, noise) pairs."""
     policy: Path | None = None
     """DAgger (Ross et al., 2011): a planner checkpoint that drives the arm, as `method` runs it at
     delay 0, while the expert labels every step; the states the policy visits become demonstrations
@@ -49,7 +49,13 @@ class GenerateDemosConfig:
 
     def noise_of(self, task: str) -> float:
         """The DART noise of `task`'s episodes."""
-        return dict(self.task_noise).get(task, self.action_noise)
+        if task in dict(self.task_noise):
+            return dict(self.task_noise)[task]
+        if self.action_noise is not None:
+            return self.action_noise
+        from dsdyn.dynbench.tasks import TASKS  # the simulator, only once a recording is planned
+
+        return TASKS[task].demo_noise
 
 
 RUN_OPTIONS = ("workers", "overwrite", "resume", "out")

@@ -282,7 +282,7 @@ def planner_config(
     variant: str = "full",
     encoder: str | None = None,
     inputs: str = "images",
-    head: str = "transformer",
+    head: str | None = None,
     geometry: str | None = None,
     shift_input: bool | None = None,
     motion_velocity: bool | None = None,
@@ -291,7 +291,10 @@ def planner_config(
     """A preset with a variant applied (no-future and base turn the time shift off), an image encoder
     and overrides (None ignored); `inputs="state"` takes the state track's presets, `head="estimate"`
     the estimating planner's; `shift_input` tells a time-shift planner its shift, `motion_velocity` keeps
-    the estimate head's motion stream to the velocities (None: the preset's)."""
+    the estimate head's motion stream to the velocities (None: the preset's). The head defaults to
+    estimate (the headline planner), or transformer where an `encoder` is named (its tokeniser)."""
+    if head is None:
+        head = "transformer" if encoder is not None or inputs == "state" else "estimate"
     if variant not in VARIANTS:
         lookup(dict.fromkeys(VARIANTS), variant, "planner variant")
     if encoder is not None and encoder not in ENCODERS:

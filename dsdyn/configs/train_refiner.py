@@ -41,6 +41,13 @@ class TrainRefinerConfig:
     success_labels: bool = False
     """rl, scratch: once an online episode succeeds, the u of each of its steps becomes that step's
     label (filtered BC: with exploration noise held over steps, what worked is pulled towards)."""
+    shaping: float = 0.0
+    """rl, scratch: weight of potential-based reward shaping (Ng et al., 1999) beside the sparse
+    success reward: a row's reward gains shaping * (discount^k * potential(s') - potential(s)), the
+    task's progress (`Task.potential`: the stage reached and closeness to its goal) from its
+    diagnostics. The shaped return telescopes, so the best policy is unchanged; what changes is that
+    a residual's effect on the next few steps' progress is seen at once, not through a whole
+    episode's bootstrapping (0: the sparse reward alone)."""
     demo_labels: bool = True
     """rl: the demonstrations' residual labels are targets of rlpd's BC anchor (with bc_weight)."""
     env_steps: int = 5000
@@ -169,6 +176,8 @@ def refiner_config(
         )
     if cfg.rlpd.bc_weight < 0 or cfg.rlpd.residual_penalty < 0:
         raise DsdynError("--bc-weight and --residual-penalty must be at least 0")
+    if not cfg.shaping >= 0:
+        raise DsdynError(f"--shaping must be 0 or more, not {cfg.shaping}")
     if cfg.success_labels and mode == "sft":
         raise DsdynError("--success-labels labels online steps: for rl or scratch, not sft")
     if not 0.0 <= cfg.offline_ratio <= 1.0:

@@ -40,6 +40,10 @@ class Task:
     """The diagnostic term that reaches 1 once the task's first stage is done: the moving object
     caught, or for tasks that start with the object in hand, carried over the moving target. Eval
     reports how often it was reached, which tells failing to catch from failing after."""
+    demo_noise: ClassVar[float] = 0.6
+    """generate-demos' default DART noise for this task (a fraction of the joint-delta bound): 0.6
+    gave the image planner 8.9 points over 0.3; the precise placements keep 0.3, where at 0.6 the
+    expert fails half its episodes and the full planner lost 18.2 points (docs/results.md)."""
     start_qpos: ClassVar[np.ndarray] = HOME_QPOS
     start_gripper: ClassVar[float] = 1.0
 
@@ -67,6 +71,12 @@ class Task:
         """Named diagnostic terms (distances, grasped, ...), logged each step."""
         return {}
 
+    def potential(self, d: dict[str, float]) -> float:
+        """Progress through the task, read from `diagnostics` (so recorded episodes have it too): the
+        stage reached (0 reaching the object, 1 holding it, 2 placed) plus `closeness` to that stage's
+        goal. The refiner's optional potential-based reward shaping (Ng et al., 1999) is its change."""
+        raise NotImplementedError
+
     def expert(self, sim: Sim, params: dict[str, Any]) -> Expert:
         raise NotImplementedError
 
@@ -82,6 +92,22 @@ class Task:
         """What the episode fixes about its objects beyond their poses (for a policy on state, which
         cannot see colours): conveyor_sort's cube colours; empty for the other tasks."""
         return np.zeros(0, np.float32)
+
+
+PROGRESS_SCALE = 0.1
+"""Distance (m) from a stage's goal at which `closeness` reaches 0: the last 10 cm, where catching and
+placing are decided."""
+
+
+def closeness(distance: float) -> float:
+    """1 at a stage's goal, falling linearly to 0 at PROGRESS_SCALE away and beyond."""
+    return max(0.0, 1.0 - distance / PROGRESS_SCALE)
+
+
+def staged(reach: float, held: float, remaining: float) -> float:
+    """A pick's potential: closeness to the object until it is held (`held` 1), then 1 plus closeness
+    to the goal (`remaining` metres away)."""
+    return 1.0 + closeness(remaining) if held else closeness(reach)
 
 
 SPEED_KEYS = ("speed", "velocity")

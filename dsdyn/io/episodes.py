@@ -222,6 +222,10 @@ class Episode:
     def success(self) -> bool:
         return bool(self.summary["success"])
 
+    def diagnostics_at(self, t: int) -> dict[str, float]:
+        """The task's diagnostic terms at step t, as the environment's info gives them."""
+        return {k: float(v[t]) for k, v in self.diagnostics.items()}
+
 
 def _open_reader(path: Path, profile: str = PROFILE):
     path = Path(path)

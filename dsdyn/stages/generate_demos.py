@@ -215,7 +215,7 @@ def run(cfg: GenerateDemosConfig) -> Path:
         raise DsdynError("--episodes must be at least 1")
     if not 16 <= cfg.image_size <= 1024:
         raise DsdynError(f"--image-size must be between 16 and 1024 pixels, not {cfg.image_size}")
-    if not 0 <= cfg.action_noise <= 1:
+    if cfg.action_noise is not None and not 0 <= cfg.action_noise <= 1:
         raise DsdynError(f"--action-noise is a fraction of the bound in [0, 1], not {cfg.action_noise}")
     for task, noise in cfg.task_noise:
         lookup(TASKS, task, "task in --task-noise")

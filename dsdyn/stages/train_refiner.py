@@ -23,6 +23,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from dsdyn.configs.train_refiner import REFINER_SEED_BASE, RUN_OPTIONS, TrainRefinerConfig
+from dsdyn.dynbench.base import Task
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.spec import clip_action
 from dsdyn.dynbench.tasks import make_task, resolve_tasks
@@ -111,7 +112,9 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
     for ep in episodes:
         if agent is not None:
             agent.reset(ep.meta["seed"])
-        context = make_task(ep.task).context(ep.meta["params"])
+        task = make_task(ep.task)
+        context = task.context(ep.meta["params"])
+        shaped = Shaping(task, cfg.shaping, cfg.rlpd.discount, ep.diagnostics_at(0))
         targets: list[np.ndarray] = []
         for t in range(len(ep)):
             obs = demo_observation(ep, t, context)
@@ -124,13 +127,39 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
                 targets.append(ep.actions[t] - planned)
             if t == 0:
                 buffer.start(images, state, planned)
-            elif t % every == 0:
+                continue
+            shaped.step(ep.diagnostics_at(t))
+            if t % every == 0:
                 u = _label(model, targets[:-1])
-                buffer.step(u, 0.0, False, images, state, planned, label=u if labels else None)
+                reward = shaped.reward()
+                buffer.step(u, reward, False, images, state, planned, label=u if labels else None)
                 targets = targets[-1:]
-        u = _label(model, targets)
-        buffer.step(u, 1.0, True, images, state, np.zeros(8, np.float32), label=u if labels else None)
+        u = _label(model, targets)  # the last step's outcome is not recorded: its state stands for it
+        shaped.step(ep.diagnostics_at(len(ep) - 1))
+        reward = 1.0 + shaped.reward()
+        buffer.step(u, reward, True, images, state, np.zeros(8, np.float32), label=u if labels else None)
     return buffer
+
+
+class Shaping:
+    """Potential-based reward shaping of one episode's rows: each control step's diagnostics come in
+    through `step`; `reward()` is the shaping term of the row that ends now, weight * (discount^k *
+    potential(now) - potential(row start)) over its k steps, and starts the next row."""
+
+    def __init__(self, task: Task, weight: float, discount: float, diagnostics: dict[str, float]):
+        self.task, self.weight, self.discount = task, weight, discount
+        self.start = self.now = task.potential(diagnostics) if weight else 0.0
+        self.steps = 0
+
+    def step(self, diagnostics: dict[str, float]) -> None:
+        self.steps += 1
+        if self.weight:
+            self.now = self.task.potential(diagnostics)
+
+    def reward(self) -> float:
+        term = self.weight * (self.discount**self.steps * self.now - self.start)
+        self.start, self.steps = self.now, 0
+        return float(term)
 
 
 def _label(model: Refiner, targets: list[np.ndarray]) -> np.ndarray:
@@ -216,8 +245,9 @@ class RefinerRun:
         generator = self.act_generator if train else None
         actor = RefinerPolicy(self.model, self.cfg.device, generator, noise, rlpd.exploration_hold)
         agent = self.agent(actor)
-        obs, _ = env.reset(seed=seed)
+        obs, diag = env.reset(seed=seed)
         agent.reset(seed)
+        shaped = Shaping(env.task, self.cfg.shaping, self.cfg.rlpd.discount, diag)
         residuals: list[np.ndarray] = []
         info: dict[str, float] = {}
         self.model.eval()
@@ -230,17 +260,18 @@ class RefinerRun:
         while True:
             if self.policy is not None:
                 residuals.append(agent.last_residual)
-            obs, _, terminated, truncated, _ = env.step(action)
+            obs, _, terminated, truncated, diag = env.step(action)
+            shaped.step(diag)
             if train:
                 self.env_steps += 1
             if terminated:
                 if train:
                     images, state = refiner_inputs(obs, self.model.cfg)
-                    self.online.step(u, 1.0, True, images, state, np.zeros(8, np.float32))
+                    self.online.step(u, 1.0 + shaped.reward(), True, images, state, np.zeros(8, np.float32))
                 break
             action = agent.act(env.steps, obs, env.gripper_cmd)  # also the next row's planned action
             if train and actor.decided:  # a decision ends the previous one's row
-                self.online.step(u, 0.0, False, *actor.last[:3])
+                self.online.step(u, shaped.reward(), False, *actor.last[:3])
                 u = actor.last[3]
             if (
                 train

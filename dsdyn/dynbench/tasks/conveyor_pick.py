@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from dsdyn.dynbench import scene
-from dsdyn.dynbench.base import PickPlace, Task, yaw_of
+from dsdyn.dynbench.base import PickPlace, Task, staged, yaw_of
 from dsdyn.dynbench.sim import Sim
 
 CUBE_HALF = 0.025
@@ -64,6 +64,9 @@ class ConveyorPick(Task):
             "cube_height": float(cube[2] - RIDE_Z),
             "grasped": float(sim.grasped("cube")),
         }
+
+    def potential(self, d: dict[str, float]) -> float:
+        return staged(d["tcp_to_cube"], d["grasped"], max(LIFT - d["cube_height"], 0.0))
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> ConveyorPickExpert:
         return ConveyorPickExpert(self, sim, params)

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from dsdyn.dynbench import scene
-from dsdyn.dynbench.base import Expert, PickPlace, Task, yaw_of
+from dsdyn.dynbench.base import Expert, PickPlace, Task, closeness, yaw_of
 from dsdyn.dynbench.sim import Sim
 from dsdyn.dynbench.tasks.conveyor_pick import CUBE_HALF, RIDE_Z
 
@@ -32,6 +32,7 @@ class ConveyorSort(Task):
         "sort the moving cubes by colour",
     )
     time_limit = 420
+    demo_noise = 0.3  # a precise placement (Task.demo_noise)
     tracked = tuple(f"obj{i}" for i in range(N_OBJECTS))
     moving = "obj0"
     context_dim = N_OBJECTS
@@ -102,6 +103,11 @@ class ConveyorSort(Task):
             "tcp_to_nearest": float(min(np.linalg.norm(sim.tcp_pos - sim.body_pos(b)) for b in self.tracked)),
             "grasped": float(any(sim.grasped(b) for b in self.tracked)),
         }
+
+    def potential(self, d: dict[str, float]) -> float:
+        """A stage per cube sorted, and within it half for reaching the nearest cube, half for holding it."""
+        within = 1.0 if d["grasped"] else closeness(d["tcp_to_nearest"])
+        return d["sorted"] + 0.5 * within
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> Expert:
         return SortExpert(self, sim, params)

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from dsdyn.dynbench import scene
-from dsdyn.dynbench.base import PickPlace, Task, start_holding
+from dsdyn.dynbench.base import PickPlace, Task, closeness, start_holding
 from dsdyn.dynbench.sim import Sim
 
 CUBE_HALF = 0.02
@@ -77,6 +77,13 @@ class DynamicDrop(Task):
                 sim.grasped("cube") and np.linalg.norm((cube - box)[:2]) < INNER - CUBE_HALF * 0.5
             ),
         }
+
+    def potential(self, d: dict[str, float]) -> float:
+        """The cube starts in hand: over the container, then let go over it (falling in); let go
+        elsewhere is no progress."""
+        if d["grasped"]:
+            return 1.0 + closeness(d["cube_to_container_xy"])
+        return 2.0 if d["inside"] or d["cube_to_container_xy"] < INNER - CUBE_HALF * 0.5 else 0.0
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
         return DropExpert(self, sim, params)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from dsdyn.dynbench import scene
-from dsdyn.dynbench.base import PickPlace, Task, yaw_of
+from dsdyn.dynbench.base import PickPlace, Task, staged, yaw_of
 from dsdyn.dynbench.sim import Sim
 from dsdyn.dynbench.tasks.dynamic_drop import sample_mover
 
@@ -29,6 +29,7 @@ class DynamicStack(Task):
         "place the small cube on the moving cube",
     )
     time_limit = 300
+    demo_noise = 0.3  # a precise placement (Task.demo_noise)
     tracked = ("cube", "base")
     moving = "base"
 
@@ -69,6 +70,10 @@ class DynamicStack(Task):
             "stacked": float(self.stacked(sim)),
             "grasped": float(sim.grasped("cube")),
         }
+
+    def potential(self, d: dict[str, float]) -> float:
+        placed = d["stacked"] and not d["grasped"]
+        return 2.0 if placed else staged(d["tcp_to_cube"], d["grasped"], d["cube_to_base_xy"])
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
         return StackExpert(self, sim, params)

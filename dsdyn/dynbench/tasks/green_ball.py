@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from dsdyn.dynbench import scene
-from dsdyn.dynbench.base import PickPlace, Task
+from dsdyn.dynbench.base import PickPlace, Task, staged
 from dsdyn.dynbench.sim import Sim
 from dsdyn.dynbench.tasks.rolling_ball import LIFT, RADIUS, BallExpert, launch, sample_roll
 
@@ -47,9 +47,16 @@ class GreenBall(Task):
         return {
             "tcp_to_green": float(np.linalg.norm(sim.tcp_pos - sim.body_pos("green"))),
             "tcp_to_red": float(np.linalg.norm(sim.tcp_pos - sim.body_pos("red"))),
+            "green_height": float(sim.body_pos("green")[2] - RADIUS),
             "grasped_green": float(sim.grasped("green")),
             "grasped_red": float(sim.grasped("red")),
         }
+
+    def potential(self, d: dict[str, float]) -> float:
+        """Holding the red ball is no progress."""
+        if d["grasped_red"]:
+            return 0.0
+        return staged(d["tcp_to_green"], d["grasped_green"], max(LIFT - d["green_height"], 0.0))
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
         return GreenExpert(self, sim, params)

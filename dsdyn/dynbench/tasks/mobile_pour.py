@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from dsdyn.dynbench import scene
-from dsdyn.dynbench.base import PickPlace, Task, start_holding, top_down
+from dsdyn.dynbench.base import PickPlace, Task, closeness, start_holding, top_down
 from dsdyn.dynbench.sim import Sim
 from dsdyn.dynbench.tasks.dynamic_drop import sample_mover
 
@@ -39,6 +39,7 @@ class MobilePour(Task):
         "empty your cup into the moving cup",
     )
     time_limit = 240
+    demo_noise = 0.3  # a precise placement (Task.demo_noise)
     tracked = ("cup", "target", *(f"ball{i}" for i in range(N_BALLS)))
     moving = "target"
     milestone = "over_target"
@@ -110,6 +111,12 @@ class MobilePour(Task):
             "grasped": float(sim.grasped("cup")),
             "over_target": float(sim.grasped("cup") and cup_to_target < TARGET_INNER),
         }
+
+    def potential(self, d: dict[str, float]) -> float:
+        """The cup starts in hand: over the target, then each ball poured in."""
+        if d["balls_in_target"]:
+            return 2.0 + d["balls_in_target"] / MOST
+        return 1.0 + closeness(d["cup_to_target_xy"]) if d["grasped"] else 0.0
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
         return PourExpert(self, sim, params)

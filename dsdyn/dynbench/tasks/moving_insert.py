@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from dsdyn.dynbench import scene
-from dsdyn.dynbench.base import PickPlace, Task, start_holding
+from dsdyn.dynbench.base import PickPlace, Task, closeness, start_holding
 from dsdyn.dynbench.sim import Sim
 from dsdyn.dynbench.tasks.dynamic_drop import sample_mover
 
@@ -50,6 +50,7 @@ class MovingInsert(Task):
         "insert the cylinder into the moving block",
     )
     time_limit = 240
+    demo_noise = 0.3  # a precise placement (Task.demo_noise)
     tracked = ("peg", "block")
     moving = "block"
     milestone = "over_target"
@@ -89,6 +90,14 @@ class MovingInsert(Task):
             "grasped": float(sim.grasped("peg")),
             "over_target": float(sim.grasped("peg") and offset < HOLE_HALF),
         }
+
+    def potential(self, d: dict[str, float]) -> float:
+        """The peg starts in hand: over the hole, then down into it; a dropped peg is no progress."""
+        if not d["grasped"]:
+            return 0.0
+        if d["over_target"] and d["tip_depth"] > 0:
+            return 2.0 + closeness(max(DEPTH - d["tip_depth"], 0.0))
+        return 1.0 + closeness(d["peg_to_hole_xy"])
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
         return InsertExpert(self, sim, params)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from dsdyn.dynbench import scene
-from dsdyn.dynbench.base import PickPlace, Task, roll_velocity
+from dsdyn.dynbench.base import PickPlace, Task, roll_velocity, staged
 from dsdyn.dynbench.sim import Sim
 
 RADIUS = 0.03
@@ -65,6 +65,9 @@ class RollingBall(Task):
             "ball_height": float(ball[2] - RADIUS),
             "grasped": float(sim.grasped("ball")),
         }
+
+    def potential(self, d: dict[str, float]) -> float:
+        return staged(d["tcp_to_ball"], d["grasped"], max(LIFT - d["ball_height"], 0.0))
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
         return BallExpert(self, sim, params)

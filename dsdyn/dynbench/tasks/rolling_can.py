@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from dsdyn.dynbench.base import PickPlace, Task, yaw_of
+from dsdyn.dynbench.base import PickPlace, Task, staged, yaw_of
 from dsdyn.dynbench.sim import Sim
 from dsdyn.dynbench.tasks.rolling_ball import launch, sample_roll
 
@@ -56,6 +56,9 @@ class RollingCan(Task):
             "can_height": float(can[2] - RADIUS),
             "grasped": float(sim.grasped("can")),
         }
+
+    def potential(self, d: dict[str, float]) -> float:
+        return staged(d["tcp_to_can"], d["grasped"], max(LIFT - d["can_height"], 0.0))
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
         return CanExpert(self, sim, params)
