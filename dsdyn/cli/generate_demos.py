@@ -29,7 +29,8 @@ def generate_demos(
     preset: str = typer.Option("cpu", help="Named preset: debug, cpu, paper."),
     action_noise: float | None = typer.Option(
         None,
-        help="DART noise on executed joint deltas (fraction of bound; default: each task's, 0.6, and 0.3 on the placements).",
+        help="DART noise on executed joint deltas, a fraction of their bound (default: each task's, "
+        "0.6, and 0.3 on the precise placements).",
     ),
     task_noise: str = typer.Option(
         "",
