@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import pytest
 from typer.testing import CliRunner
 
 from dsdyn.cli import app
@@ -134,3 +135,26 @@ def test_a_malformed_task_noise_is_refused_in_one_line(tmp_path):
         result.exception
     )
     assert not out.exists()
+
+
+def test_top_level_help_lists_every_command_without_importing_them():
+    """`dsdyn --help` answers from dsdyn.cli.COMMANDS (no torch, no MuJoCo); each one-line help is
+    the command's own, and the lazy group runs a command as the full app does."""
+    import subprocess
+    import sys
+
+    from dsdyn.cli import COMMANDS, LazyCommands, load_command
+
+    code = (
+        "import sys; from dsdyn.cli import LazyCommands\n"
+        "LazyCommands().main(['--help'], standalone_mode=False)\n"
+        "print('IMPORTED', sorted(m for m in ('torch', 'mujoco', 'cv2') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "IMPORTED []" in out and all(name in out for name in COMMANDS)
+    for name, (_, text) in COMMANDS.items():
+        real = load_command(name)
+        assert real.get_short_help_str(200) == text, name
+    with pytest.raises(SystemExit) as stop:
+        LazyCommands().main(["train-plannr"], standalone_mode=True)
+    assert stop.value.code == 2
