@@ -24,7 +24,7 @@ cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, timed, refiner_curves, $D, $PY
 PLANNERS=${1:-data/bench_planner}  # the recipe's work folder: demos, flow, cache, planner_VARIANT
 EPISODES=${EPISODES:-10}
-DELAYS=${DELAYS:-0,1,2,3,4}  # the sweep; 0,2,4 ranks the methods as the whole one (README, DynBench results)
+DELAYS=${DELAYS:-0,1,2,3,4}  # the sweep; 0,2,4 ranks the methods as the whole one (docs/results.md, DynBench results)
 WORKERS=${WORKERS:-2}
 REFINER_STEPS=${REFINER_STEPS:-8000}
 SFT_STEPS=${SFT_STEPS:-2000}

@@ -91,7 +91,7 @@ class TrainPlannerConfig:
     """Estimate head: the planner trains on its frozen perception's estimates plus Gaussian noise of
     this many times the per-dimension gap between their held-out and training errors (so they are as
     wrong as on episodes perception never saw); 0: the estimates as they are. 1 (the runs before it was
-    a setting) costs the full planner 12.4 points, 61.3% -> 48.9% (README)."""
+    a setting) costs the full planner 12.4 points, 61.3% -> 48.9% (docs/results.md)."""
     zero_shift: float | None = None
     """Time-shift variants: the share of planning samples drawn at shift 0 (the rest uniform over
     1..max_shift); None: uniform over 0..max_shift, the paper's augmentation (a fifth at 0 with
@@ -215,13 +215,13 @@ def _estimate_model(**fields) -> PlannerConfig:
 
 
 GEOMETRIC_PRIOR = {"geometric_slots": N_SLOTS, "geometric_prior": PER_TASK, "geometric_wrist": True}
-"""The estimate presets' --geometry prior-wrist. Measured on the base planner (README): --geometry features
+"""The estimate presets' --geometry prior-wrist. Measured on the base planner (docs/experiments.md): --geometry features
 35.3%, prior 46.7% (paired +11.3 points [+6.9, +15.8]), prior-wrist 48.7% and 80% first stage (+2.0
 [-2.7, +6.7] against prior)."""
 
 FUTURE_AND_MOTION = {"shift_input": True, "motion_velocity": True}
 """The estimate presets' --shift-input and --motion-velocity (each where the variant has a time shift /
-a motion stream). Measured (README): on state the shift input recovers 5.3 of the time shift's 10.4 points
+a motion stream). Measured (docs/results.md, docs/experiments.md): on state the shift input recovers 5.3 of the time shift's 10.4 points
 at delay 0; on images the full planner with both reaches 39.6% against 27.8% with one estimator reading
 both streams and no shift input (paired +11.8 points [+7.1, +16.5],
 `benchmarks/results/planner_recipe/full_noise0.6/`)."""
