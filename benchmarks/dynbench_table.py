@@ -2,7 +2,7 @@
 
 - per method, success per delay and over the sweep (Wilson), first stage, next to the paper's average;
 - paired differences on the same seeds: every method against dsdyn-no-refiner over the sweep, and the
-  refiners (dsdyn, refiner-sft, dsdyn-no-future-rl) against their planner alone at each delay;
+  refiners (dsdyn, dsdyn-sft, dsdyn-no-future-rl) against their planner alone at each delay;
 - the motion stream under degraded images at delay 2: success per condition and its paired difference
   against the clean run (the table's delay-2 cells, the same seeds), and a plot;
 - the refiners' residual saturation per dimension on dynamic_stack and mobile_pour;
@@ -23,14 +23,13 @@ from pathlib import Path
 
 from dsdyn.io.plots import method_style, pyplot, save_figure
 from dsdyn.io.reports import paired_difference, rate
-from dsdyn.runtime.methods import METHODS
+from dsdyn.runtime.methods import ALIASES, METHODS, canonical
 
 PAPER = {  # the paper's DynBench average success (%), per method of ours that stands for its row
     "pi05": 9.7,
     "rtc": 19.4,
-    "vlash": 27.1,
+    "vlash": 27.1,  # the paper's w/o Flow (35.3) is the same policy here
     "dynamicvla": 34.3,
-    "dsdyn-no-flow": 35.3,
     "dsdyn-no-refiner": 42.7,
     "dsdyn-no-future-rl": 42.7,  # the paper's w/o Future keeps the refiner
     "dsdyn": 48.4,
@@ -39,14 +38,14 @@ PAPER_ROBUSTNESS = {"clean": 48.5, "blink": 40.5}  # the paper's DSDyn under deg
 REFERENCE = "dsdyn-no-refiner"
 PLANNER_ALONE = {  # each refiner method, and the same planner without its refiner (paired against it)
     "dsdyn": REFERENCE,
-    "refiner-sft": REFERENCE,
+    "dsdyn-sft": REFERENCE,
     "dsdyn-no-future-rl": "dsdyn-no-future",
 }
 CONTRASTS = (  # pairs of rows that differ in one part, reported as "A minus B" over the sweep
-    ("dsdyn", "refiner-sft"),  # RL against SFT, on the same planner
+    ("dsdyn", "dsdyn-sft"),  # RL against SFT, on the same planner
     ("dsdyn", "dsdyn-no-future-rl"),  # future-state awareness, both with an RL refiner (the paper's)
 )
-NO_FLOW = "dsdyn-no-flow"
+NO_FLOW = "vlash"  # dsdyn without flow
 SATURATION_TASKS = ("dynamic_stack", "mobile_pour")
 DIMENSIONS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "gripper")
 
@@ -54,6 +53,14 @@ DIMENSIONS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "gripper")
 def load(path: Path) -> dict | None:
     path = path / "results.json"
     return json.loads(path.read_text()) if path.is_file() else None
+
+
+def load_method(out: Path, name: str) -> dict | None:
+    """The run of method `name` under OUT, in its own folder or one named by an earlier name of it."""
+    for folder in (name, *(old for old, new in ALIASES.items() if new == name)):
+        if (r := load(out / folder)) is not None:
+            return r
+    return None
 
 
 OUTCOME_COLUMNS = ("task", "seed", "delay", "success", "milestone")
@@ -133,12 +140,13 @@ def robust_episodes(out: Path, runs: dict[str, dict]) -> dict[str, dict[str, lis
     table's own delay-2 cells (the same seeds)."""
     found: dict[str, dict[str, list[dict]]] = {}
     for folder in sorted((out / "robust").glob("*")) if (out / "robust").is_dir() else []:
-        if folder.name not in runs:
+        name = canonical(folder.name)
+        if name not in runs or name in found:
             continue
-        found[folder.name] = {"clean": [e for e in runs[folder.name]["episodes"] if e["delay"] == 2]}
+        found[name] = {"clean": [e for e in runs[name]["episodes"] if e["delay"] == 2]}
         for cond in sorted(folder.iterdir()):
             if (r := load(cond)) is not None:
-                found[folder.name][cond.name] = r["episodes"]
+                found[name][cond.name] = r["episodes"]
     return found
 
 
@@ -326,7 +334,7 @@ def robustness_plot(rob: dict, png: Path) -> None:
 
 def main() -> None:
     out, res = Path(sys.argv[1]), Path(sys.argv[2])
-    runs = {name: r for name in METHODS if (r := load(out / name)) is not None}
+    runs = {name: r for name in METHODS if (r := load_method(out, name)) is not None}
     summary = {
         "table": main_table(runs),
         "refiner_gain": refiner_gain(runs),

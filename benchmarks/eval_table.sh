@@ -8,7 +8,7 @@
 # saturation, the paper's numbers). Every stage resumes, so the script can be rerun after a kill.
 #   benchmarks/eval_table.sh [PLANNERS=data/bench_planner]
 #   (EPISODES=10 DELAYS=0,1,2,3,4 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future
-#    no-flow base direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner dsdyn-no-flow
+#    no-flow base direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner vlash
 #    dsdyn-frame-stack" ROBUST_EPISODES=EPISODES
 #    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment)
 # Planners: the cpu preset of benchmarks/planner_recipe.sh, trained in PLANNERS when missing (their stage
@@ -29,7 +29,7 @@ WORKERS=${WORKERS:-2}
 REFINER_STEPS=${REFINER_STEPS:-8000}
 SFT_STEPS=${SFT_STEPS:-2000}
 VARIANTS=${VARIANTS:-full no-future no-flow base direct-flow frame-stack}
-ROBUST_METHODS=${ROBUST_METHODS:-dsdyn dsdyn-no-refiner dsdyn-no-flow dsdyn-frame-stack}
+ROBUST_METHODS=${ROBUST_METHODS:-dsdyn dsdyn-no-refiner vlash dsdyn-frame-stack}
 ROBUST_EPISODES=${ROBUST_EPISODES:-$EPISODES}
 OUT=${OUT:-data/eval_table}
 RES=${RES:-benchmarks/results/eval_table}
@@ -55,7 +55,7 @@ evaluate() {  # evaluate METHOD NAME [eval options...]: one eval run at $OUT/NAM
   local method=$1 name=$2 extra=()
   shift 2
   [ "$method" = dsdyn ] && extra=(--refiner "$OUT/refiner_rl")
-  [ "$method" = refiner-sft ] && extra=(--refiner "$OUT/refiner_sft")
+  [ "$method" = dsdyn-sft ] && extra=(--refiner "$OUT/refiner_sft")
   [ "$method" = dsdyn-no-future-rl ] && extra=(--refiner "$OUT/refiner_rl_no-future")
   done_ "$OUT/$name" || timed "eval_${name//\//_}" $D eval --method "$method" \
     --planner "$PLANNERS/planner_${variant_of[$method]}" "${extra[@]}" --tasks all --execute 5 \
@@ -68,8 +68,8 @@ summarise() {  # the report and summary of what is evaluated so far (cheap: reru
   $PY benchmarks/dynbench_table.py "$OUT" "$RES"
   cp "$TIMES" "$RES/timing.jsonl"
 }
-methods=(pi05 naive dynamicvla rtc vlash dsdyn refiner-sft dsdyn-no-refiner dsdyn-no-future dsdyn-no-future-rl
-         dsdyn-direct-flow dsdyn-frame-stack dsdyn-no-flow)
+methods=(pi05 naive dynamicvla rtc vlash dsdyn dsdyn-sft dsdyn-no-refiner dsdyn-no-future dsdyn-no-future-rl
+         dsdyn-direct-flow dsdyn-frame-stack)
 CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
 REFINE=(--task all --demos "$PLANNERS/demos" --delay 2 --execute 5 --eval-every 2000 --eval-episodes 2)
 

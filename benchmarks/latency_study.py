@@ -42,7 +42,7 @@ ROWS = {  # row of the paper's table: (eval method, planner, refiner)
     "VLASH": ("dsdyn-no-refiner", "full", None),
     "DSDyn w/o Future": ("dsdyn-no-future-rl", "base", "rl_base"),
     "DSDyn w/o Refiner": ("dsdyn-no-refiner", "full", None),
-    "DSDyn (SFT refiner)": ("refiner-sft", "full", "sft"),
+    "DSDyn (SFT refiner)": ("dsdyn-sft", "full", "sft"),
     "DSDyn": ("dsdyn", "full", "rl"),
 }
 KXD_ROWS = ("DSDyn", "DSDyn w/o Future", "DSDyn w/o Refiner")

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The refiner measurement of the Res-Refiner issue on one task: RL (RLPD), SFT and scratch runs with the
 # cpu preset on the planner of benchmarks/planner_validation.py (full variant, 30 demos per task), then
-# dsdyn-no-refiner vs dsdyn vs refiner-sft, 50 trials each at the training delay.
+# dsdyn-no-refiner vs dsdyn vs dsdyn-sft, 50 trials each at the training delay.
 #   benchmarks/refiner_eval.sh [WORK=data/bench_planner]
 #   (TASK, STEPS, SCRATCH_STEPS, DELAY, EPISODES from the environment)
 set -euo pipefail
@@ -22,7 +22,7 @@ done_ "$OUT/sft" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]
 EVAL=(--planner "$WORK/planner_full" --tasks "$TASK" --episodes "$EPISODES" --delay "$DELAY" --execute 5 --workers 2)
 $D eval --method dsdyn-no-refiner "${EVAL[@]}" --out "$OUT/eval_no_refiner" --resume
 $D eval --method dsdyn --refiner "$OUT/rl" "${EVAL[@]}" --out "$OUT/eval_dsdyn" --resume
-$D eval --method refiner-sft --refiner "$OUT/sft" "${EVAL[@]}" --out "$OUT/eval_sft" --resume
+$D eval --method dsdyn-sft --refiner "$OUT/sft" "${EVAL[@]}" --out "$OUT/eval_sft" --resume
 done_ "$OUT/scratch" || $D train-refiner "${COMMON[@]}" --mode scratch --env-steps "${SCRATCH_STEPS:-$STEPS}" \
   --out "$OUT/scratch" --resume
 $D eval report "$OUT/eval_no_refiner" "$OUT/eval_dsdyn" "$OUT/eval_sft" --out "$RES" --overwrite

@@ -55,7 +55,7 @@ compare() {  # compare NEW OLD: the paired difference, as Markdown and JSON unde
 done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner "${REFINE[@]}" --mode sft \
   --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
 evaluate no-refiner dsdyn-no-refiner
-evaluate sft refiner-sft --refiner "$OUT/refiner_sft"
+evaluate sft dsdyn-sft --refiner "$OUT/refiner_sft"
 compare sft no-refiner
 for run in $RUNS; do
   seed=0 recipe=$run  # RECIPE-seedN: the recipe with training seed N

@@ -42,7 +42,7 @@ def test_summary_pairs_methods_and_keeps_outcomes(table, tmp_path, monkeypatch):
     blink = {k: False for k in keys if k[2] == 2}
     out, res = tmp_path / "out", tmp_path / "res"
     write_run(out / "dsdyn-no-refiner", episodes(ref))
-    write_run(out / "dsdyn-no-flow", episodes(better))
+    write_run(out / "dsdyn-no-flow", episodes(better))  # vlash's earlier name: read as vlash
     write_run(out / "robust" / "dsdyn-no-flow" / "blink", episodes(blink))
     write_run(out / "dsdyn-no-future", episodes(ref))
     write_run(out / "dsdyn", episodes(ref))
@@ -51,11 +51,12 @@ def test_summary_pairs_methods_and_keeps_outcomes(table, tmp_path, monkeypatch):
     table.main()
 
     summary = json.loads((res / "summary.json").read_text())
-    paired = summary["table"]["dsdyn-no-flow"]["paired_vs_dsdyn-no-refiner"]
+    assert "dsdyn-no-flow" not in summary["table"]
+    paired = summary["table"]["vlash"]["paired_vs_dsdyn-no-refiner"]
     assert paired["pairs"] == len(keys)
     assert paired["mean"] == pytest.approx(4 / 16)  # 4 delay-2 failures of the reference become successes
     assert summary["table"]["dsdyn-no-refiner"]["sweep"]["success"] == pytest.approx(0.5)
-    rob = summary["robustness"]["dsdyn-no-flow"]
+    rob = summary["robustness"]["vlash"]
     assert rob["clean"]["success"] == pytest.approx(1.0)
     assert rob["blink"]["paired_vs_clean"]["mean"] == pytest.approx(-1.0)
     gain = summary["refiner_gain"]["dsdyn-no-future-rl"]  # against its own planner alone
@@ -66,7 +67,7 @@ def test_summary_pairs_methods_and_keeps_outcomes(table, tmp_path, monkeypatch):
     future = summary["refiner_gain"]["dsdyn_minus_dsdyn-no-future-rl"]  # both refined: the paper's ablation
     assert future["mean"] == pytest.approx(4 / 16) and "- dsdyn minus dsdyn-no-future-rl: +25.0" in md
 
-    compact = json.loads((res / "methods" / "dsdyn-no-flow.json").read_text())
+    compact = json.loads((res / "methods" / "vlash.json").read_text())
     assert "episodes" not in compact
     cols = compact["outcomes"]["columns"]
     rows = [dict(zip(cols, row)) for row in compact["outcomes"]["rows"]]

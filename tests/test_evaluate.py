@@ -279,3 +279,18 @@ def test_a_delay_beyond_the_trained_time_shifts_is_reported(debug_planner, caplo
         caplog.clear()
         evaluate.check_method(replace(cfg, delays=(0, 2)))
         assert not caplog.records
+
+
+def test_earlier_method_names_resolve_to_one_name_per_method():
+    """dsdyn without flow is VLASH's policy and the SFT-refined method is dsdyn-sft: the earlier names
+    still run, as the one method, in every stage's config."""
+    from dsdyn.configs.deploy import DeployConfig
+    from dsdyn.configs.evaluate import EvalConfig
+    from dsdyn.configs.train_refiner import TrainRefinerConfig
+    from dsdyn.runtime.methods import ALIASES, METHODS
+
+    assert not set(ALIASES) & set(METHODS) and set(ALIASES.values()) <= set(METHODS)
+    assert EvalConfig(method="refiner-sft").method == "dsdyn-sft"
+    assert DeployConfig(method="dsdyn-no-flow").method == "vlash"
+    assert TrainRefinerConfig(method="dsdyn-no-flow").method == "vlash"
+    assert EvalConfig(method="naive").method == "naive"

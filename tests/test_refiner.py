@@ -598,7 +598,7 @@ def test_eval_applies_the_refiner_and_checks_it(debug_refiner, debug_planner, tm
     with pytest.raises(DsdynError, match="needs --refiner"):
         evaluate.run(replace(base, refiner=None, out=tmp_path / "f"))
     with pytest.raises(DsdynError, match="needs a sft refiner"):
-        evaluate.run(replace(base, method="refiner-sft", out=tmp_path / "g"))
+        evaluate.run(replace(base, method="dsdyn-sft", out=tmp_path / "g"))
     with pytest.raises(DsdynError, match="runs no refiner"):
         evaluate.run(replace(base, method="dsdyn-no-refiner", out=tmp_path / "h"))
 

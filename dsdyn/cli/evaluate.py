@@ -33,7 +33,7 @@ def evaluate(
         help="Planner run folder (from train-planner), or openpi://host:port (a policy served by openpi).",
     ),
     refiner: Path | None = typer.Option(
-        None, help="Refiner run folder (from train-refiner), for dsdyn / refiner-sft."
+        None, help="Refiner run folder (from train-refiner), for dsdyn / dsdyn-sft."
     ),
     tasks: str = typer.Option(",".join(D.tasks), help="'all' or comma-separated task names."),
     episodes: int = typer.Option(D.episodes, help="Trials per task and delay."),

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from dsdyn.configs.evaluate import EVAL_SEED_BASE
 from dsdyn.dynbench.spec import CONTROL_HZ
+from dsdyn.runtime.methods import canonical
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,9 @@ class DeployConfig:
     summary: Path | None = None
     """Also write the summary as JSON here."""
     device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from dsdyn.runtime.methods import canonical
+
 EVAL_SEED_BASE = 1_000_000
 """Evaluation episode i uses seed EVAL_SEED_BASE + seed + i, far from demonstration seeds (checked)."""
 
@@ -43,6 +45,9 @@ class EvalConfig:
     def execution(self, delay: int) -> int:
         """The execution horizon K used at `delay`."""
         return self.execute or max(delay, 1)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
 
 
 RUN_OPTIONS = ("workers", "overwrite", "resume", "out", "device", "record_rerun")

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from dsdyn.runtime.methods import canonical
+
 
 @dataclass(frozen=True)
 class GenerateDemosConfig:
@@ -56,6 +58,9 @@ class GenerateDemosConfig:
         from dsdyn.dynbench.tasks import TASKS  # the simulator, only once a recording is planned
 
         return TASKS[task].demo_noise
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
 
 
 RUN_OPTIONS = ("workers", "overwrite", "resume", "out")

@@ -215,15 +215,15 @@ def _estimate_model(**fields) -> PlannerConfig:
 
 
 GEOMETRIC_PRIOR = {"geometric_slots": N_SLOTS, "geometric_prior": PER_TASK, "geometric_wrist": True}
-"""The estimate presets' --geometry prior-wrist. Measured on the base planner (docs/experiments.md): --geometry features
-35.3%, prior 46.7% (paired +11.3 points [+6.9, +15.8]), prior-wrist 48.7% and 80% first stage (+2.0
-[-2.7, +6.7] against prior)."""
+"""The estimate presets' --geometry prior-wrist. Measured on the base planner (docs/experiments.md):
+--geometry features 35.3%, prior 46.7% (paired +11.3 points [+6.9, +15.8]), prior-wrist 48.7% and 80%
+first stage (+2.0 [-2.7, +6.7] against prior)."""
 
 FUTURE_AND_MOTION = {"shift_input": True, "motion_velocity": True}
 """The estimate presets' --shift-input and --motion-velocity (each where the variant has a time shift /
-a motion stream). Measured (docs/results.md, docs/experiments.md): on state the shift input recovers 5.3 of the time shift's 10.4 points
-at delay 0; on images the full planner with both reaches 39.6% against 27.8% with one estimator reading
-both streams and no shift input (paired +11.8 points [+7.1, +16.5],
+a motion stream). Measured (docs/experiments.md): on state the shift input recovers 5.3 of the time
+shift's 10.4 points at delay 0; on images the full planner with both reaches 39.6% against 27.8% with one
+estimator reading both streams and no shift input (paired +11.8 points [+7.1, +16.5],
 `benchmarks/results/planner_recipe/full_noise0.6/`)."""
 
 ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {

@@ -11,6 +11,7 @@ from dsdyn.models.inputs import OBJECT_DIM
 from dsdyn.models.refiner import MODES, RefinerConfig
 from dsdyn.models.rlpd import ALGORITHMS, RLPDConfig
 from dsdyn.registry import lookup
+from dsdyn.runtime.methods import canonical
 
 REFINER_SEED_BASE = 2_000_000
 """Online training episode i uses seed REFINER_SEED_BASE + seed * 100_000 + i; the periodic evaluation
@@ -80,6 +81,9 @@ class TrainRefinerConfig:
     device: str = "cpu"
     overwrite: bool = False
     resume: bool = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
 
 
 RUN_OPTIONS = ("overwrite", "resume", "out", "device", "env_steps", "sft_steps")

@@ -59,11 +59,11 @@ METHODS: dict[str, Method] = {
         label="RTC",
     ),
     "vlash": Method(
-        "RGB planner trained with time shift, given the rolled-forward state",
+        "RGB planner trained with time shift, given the rolled-forward state (dsdyn without flow)",
         "future",
         "no-flow",
         True,
-        label="VLASH",
+        label="VLASH = w/o Flow",
     ),
     "dsdyn": Method(
         "full planner (RGB + polar flow + time shift), rolled-forward state, RL Res-Refiner",
@@ -73,7 +73,7 @@ METHODS: dict[str, Method] = {
         "rl",
         label="DSDyn",
     ),
-    "refiner-sft": Method(
+    "dsdyn-sft": Method(
         "dsdyn with a refiner trained by SFT on residual labels",
         "future",
         "full",
@@ -81,7 +81,6 @@ METHODS: dict[str, Method] = {
         "sft",
         label="DSDyn (SFT refiner)",
     ),
-    "dsdyn-no-flow": Method("dsdyn without optical flow", "future", "no-flow", True, label="w/o Flow"),
     "dsdyn-no-future": Method(
         "dsdyn without time shift or roll-forward", "naive", "no-future", label="w/o Future (no refiner)"
     ),
@@ -104,3 +103,12 @@ METHODS: dict[str, Method] = {
         "dsdyn with the past frame instead of flow", "future", "frame-stack", True, label="frame stack"
     ),
 }
+
+ALIASES = {"dsdyn-no-flow": "vlash", "refiner-sft": "dsdyn-sft"}
+"""Earlier names, still accepted: dsdyn without flow is VLASH's policy (the no-flow planner, rolled
+forward), so the two rows were one policy evaluated twice; the SFT-refined method follows dsdyn-*."""
+
+
+def canonical(name: str) -> str:
+    """A method's name, an earlier name (ALIASES) resolved."""
+    return ALIASES.get(name, name)
