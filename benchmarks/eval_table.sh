@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The DynBench table issue's run: every method of `dsdyn eval --list-methods` on every task at delays
+# The DynBench table: every method of `dsdyn eval --list-methods` on every task at delays
 # 0..4 (horizon K = 5, EPISODES trials per task and delay on the same seeds for every method: paired),
 # the RL and SFT Res-Refiners over all nine tasks on the full planner (when full is among VARIANTS) and
 # the RL one on the no-future planner (the paper's w/o Future), with their learning curves, the motion

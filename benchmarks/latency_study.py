@@ -50,7 +50,7 @@ KXD_HORIZONS = (2, 4, 6, 8)
 """Fixed execution horizons of the K x d table beside K = max(d, 1) (the paper: every K up to 8)."""
 SPEED_ROWS = ("Naive async", "VLASH", "DSDyn")
 SPEEDS = (0.5, 1.0, 2.0)
-PAPER = {  # the paper's Kinetix figures quoted in the issue (success at d = 0 and d = 4, points)
+PAPER = {  # the paper's Kinetix figures as the paper reports them (success at d = 0 and d = 4, points)
     "DSDyn": "about 97 from d = 0 to d = 4",
     "DSDyn w/o Future": "-11.5 at d = 4",
     "DSDyn w/o Refiner": "-10.1 at d = 4",

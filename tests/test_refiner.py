@@ -28,12 +28,12 @@ def _inputs(b: int, cfg=DEBUG, seed: int = 0):
     return images, torch.randn(b, cfg.state_dim, generator=g), torch.randn(b, cfg.action_dim, generator=g)
 
 
-def _benchmark(name: str):
-    """A script of benchmarks/ as a module."""
+def _benchmark(name: str, folder: str = "benchmarks"):
+    """A script of benchmarks/ (or experiments/) as a module."""
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    path = Path(__file__).resolve().parents[1] / folder / f"{name}.py"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -517,7 +517,7 @@ def test_sft_and_scratch_modes_run(debug_refiner, tmp_path):
 
 
 def test_rl_can_start_from_an_sft_refiner_of_the_same_planner(debug_refiner, tmp_path):
-    """--init-from, and benchmarks/refiner_drift.py on what it starts."""
+    """--init-from, and experiments/refiner_drift.py on what it starts."""
     _, cfg = debug_refiner
     sft = train_refiner.run(
         replace(cfg, mode="sft", model=replace(cfg.model, mode="sft"), out=tmp_path / "s", eval_episodes=0)
@@ -530,7 +530,7 @@ def test_rl_can_start_from_an_sft_refiner_of_the_same_planner(debug_refiner, tmp
     assert load_refiner(rl)[0].cfg.mode == "rl" and all(torch.equal(a[k], b[k]) for k in a)
     fresh = Refiner(cfg.model).state_dict()
     assert not torch.equal(fresh["actor.mean.weight"], b["actor.mean.weight"])
-    drift = _benchmark("refiner_drift").drift
+    drift = _benchmark("refiner_drift", "experiments").drift
     same = drift(sft, rl, rows=16)
     assert same["feature_change"] == 0.0 and same["u_change"] == 0.0 and same["rows"] == 16
     other = drift(sft, debug_refiner[0], rows=16)  # a refiner trained from its own start

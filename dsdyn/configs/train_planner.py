@@ -41,7 +41,7 @@ class TrainPlannerConfig:
     """Estimate head: the perception phase's global batch."""
     position_weight: float = 4.0
     """Estimate head: weight of the tracked bodies' positions in the perception loss (everything else
-    weighs 1). Position is what the planner needs (benchmarks/results/perception_tolerance.md); with
+    weighs 1). Position is what the planner needs (experiments/results/perception_tolerance.md); with
     equal weights the orientation jitter and velocities, which one frame barely shows, took most of
     the loss and the target's position stayed at 6.4 cm after 2000 steps
     (benchmarks/results/planner_recipe/estimate/)."""
@@ -267,7 +267,7 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
     ),
 }
 """Presets of `--head estimate` (perception first, then the state track's planner on its estimates;
-the cpu preset's numbers: perception as benchmarks/perception_encoders.py measured it, planning as
+the cpu preset's numbers: perception as experiments/perception_encoders.py measured it, planning as
 the state track's cpu preset)."""
 
 

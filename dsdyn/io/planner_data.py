@@ -273,7 +273,7 @@ class PlannerData:
     def warm(self, names: tuple[str, ...], budget: float = 0.7) -> int:
         """Read the memory-mapped arrays `names` through once, in order, so that training's random
         rows come from the page cache, not the disk: cold, a random row of the rgb and polar arrays
-        costs 33 ms here, 29 times a warm one (`benchmarks/cache_warm.py`): a cache larger than what
+        costs 33 ms here, 29 times a warm one (`experiments/cache_warm.py`): a cache larger than what
         the page cache kept made perception steps 2-3x slower.
         Skipped when they would take more than `budget` of the memory available; returns the bytes read.
         """

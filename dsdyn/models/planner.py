@@ -132,7 +132,7 @@ class PlannerConfig:
     """estimate head: the first this many front keypoints (trained onto bodies, see
     `dsdyn.models.locate`) are also read through the fixed front camera: each one's ray cut with the
     horizontal plane at its body's typical height gives a world point that the estimator reads beside
-    the image features (0: none). Measured (benchmarks/keypoint_geometry.py): a supervised keypoint
+    the image features (0: none). Measured (experiments/keypoint_geometry.py): a supervised keypoint
     with the true height locates the target to 0.3-0.6 cm where the estimator's MLP is 2.4-4 cm off."""
     geometric_prior: int = 0
     """estimate head with `geometric_slots`: the first this many tracked bodies' positions are built
@@ -276,7 +276,7 @@ class SpatialSoftmax(nn.Module):
     (x, y) of its activation and the trunk features averaged under it. Returns (B, K * (2 + 2 width)).
 
     Measured against the planner's keypoint tokens on the target-location probe
-    (benchmarks/perception_encoders.py): half-resolution maps over 3x3 convs locate a 2-5 px target
+    (experiments/perception_encoders.py): half-resolution maps over 3x3 convs locate a 2-5 px target
     to 2.5 cm after 4000 steps where quarter-resolution ones stay at 5-6 cm.
     """
 

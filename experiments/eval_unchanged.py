@@ -1,11 +1,11 @@
 """Did a runtime change alter what eval measures? Re-run latency-study cells at one delay with the
 current code and compare every episode (success, steps, chunks, holds) with the rows the study wrote.
 
-    python benchmarks/eval_unchanged.py WORK [--delay 3]
+    python experiments/eval_unchanged.py WORK [--delay 3]
 
 WORK is the latency study's work folder (benchmarks/latency_study.sh WORK); the cells compared are
 rtc (the base planner, RTC guidance), dsdyn (the full planner, roll-forward and the RL refiner) and
-pi05 (sync), 8 seeds x 9 tasks each. Writes benchmarks/results/eval_unchanged.json.
+pi05 (sync), 8 seeds x 9 tasks each. Writes experiments/results/eval_unchanged.json.
 """
 
 from __future__ import annotations

@@ -5,11 +5,11 @@ or fresh noise every step (`object-noise`), of a given standard deviation in met
 the precision an image pathway has to reach before the image planner can succeed; compare it with
 what the image encoders reach (benchmarks/results/planner_recipe/perception_encoders.json).
 
-    python benchmarks/perception_tolerance.py WORK [--planner PLANNER] [--trials 8] [--workers 2]
+    python experiments/perception_tolerance.py WORK [--planner PLANNER] [--trials 8] [--workers 2]
 
 PLANNER defaults to WORK/planner_full, the latency study's state planner (benchmarks/latency_study.sh
 makes it). The planner alone (dsdyn-no-refiner), delay 0, K = 5, every task, the same evaluation
-seeds in every cell; cells resume. Writes benchmarks/results/perception_tolerance.json and .md.
+seeds in every cell; cells resume. Writes experiments/results/perception_tolerance.json and .md.
 """
 
 from __future__ import annotations

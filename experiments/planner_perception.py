@@ -4,7 +4,7 @@ planner's own encoders and prefix, without the flow-matching loss, and report th
 error in cm against steps, beside predicting the mean. If this reaches the ~1 cm the expert aligns
 to, perception is not what holds the planner back; if it stalls, it is.
 
-    python benchmarks/planner_perception.py WORK [--encoder keypoints|pool] [--steps 600] [--lr 1e-3]
+    python experiments/planner_perception.py WORK [--encoder keypoints|pool] [--steps 600] [--lr 1e-3]
 
 Uses WORK/flow and WORK/cache as benchmarks/planner_recipe.sh makes them; appends one line to
 benchmarks/results/planner_recipe/perception.jsonl.

@@ -2,9 +2,9 @@
 (after `PlannerData.warm`), as the image planner's training reads them: sorted batches of 64 rows of
 the rgb and polar arrays.
 
-    python benchmarks/cache_warm.py CACHE_FOLDER [--batches 8]
+    python experiments/cache_warm.py CACHE_FOLDER [--batches 8]
 
-Writes benchmarks/results/cache_warm.json. Drops the folder's pages with posix_fadvise (no root).
+Writes experiments/results/cache_warm.json. Drops the folder's pages with posix_fadvise (no root).
 """
 
 from __future__ import annotations

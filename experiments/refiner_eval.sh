@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The refiner measurement of the Res-Refiner issue on one task: RL (RLPD), SFT and scratch runs with the
-# cpu preset on the planner of benchmarks/planner_validation.py (full variant, 30 demos per task), then
+# The Res-Refiner measured on one task: RL (RLPD), SFT and scratch runs with the
+# cpu preset on the planner of experiments/planner_validation.py (full variant, 30 demos per task), then
 # dsdyn-no-refiner vs dsdyn vs dsdyn-sft, 50 trials each at the training delay.
-#   benchmarks/refiner_eval.sh [WORK=data/bench_planner]
+#   experiments/refiner_eval.sh [WORK=data/bench_planner]
 #   (TASK, STEPS, SCRATCH_STEPS, DELAY, EPISODES from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,6 +1,6 @@
 """Where an estimate-head planner's perception is wrong, and what a filter over time would recover.
 
-    python benchmarks/perception_errors.py WORK/planner_full [--every 5] [--out FILE.json]
+    python experiments/perception_errors.py WORK/planner_full [--every 5] [--out FILE.json]
 
 On the planner's held-out episodes (its own cache and split), every frame's estimate of the moving
 target is compared with the recorded truth: its position relative to the TCP (cm) and its velocity

@@ -4,19 +4,19 @@
 # recorded at each noise level of NOISES (the executed joint deltas get Gaussian noise of that fraction
 # of their bound; the labels stay the expert's), then the levels compared pairwise on the same seeds
 # (benchmarks/compare_evals.py) against the first one.
-#   benchmarks/demo_noise.sh WORK state   the planner on object state (minutes): WORK/{demos,planner,eval}_N
-#   benchmarks/demo_noise.sh WORK image   benchmarks/planner_recipe.sh WORK/image_N base with NOISE=N
+#   experiments/demo_noise.sh WORK state   the planner on object state (minutes): WORK/{demos,planner,eval}_N
+#   experiments/demo_noise.sh WORK image   benchmarks/planner_recipe.sh WORK/image_N base with NOISE=N
 #                                         (about 35 minutes a level on 2 cores)
-# Results: benchmarks/results/demo_noise/TRACK/ (compare_N.json: level N against the first, per task);
+# Results: experiments/results/demo_noise/TRACK/ (compare_N.json: level N against the first, per task);
 # the image track's evaluations also land in benchmarks/results/planner_recipe/base_noiseN/.
 #   (NOISES="0.3 0.6" WORKERS=1 for the state track from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-WORK=${1:?usage: benchmarks/demo_noise.sh WORK state|image}
-TRACK=${2:?usage: benchmarks/demo_noise.sh WORK state|image}
+WORK=${1:?usage: experiments/demo_noise.sh WORK state|image}
+TRACK=${2:?usage: experiments/demo_noise.sh WORK state|image}
 read -r -a noises <<<"${NOISES:-0.3 0.6}"
 WORKERS=${WORKERS:-1}
-RES=benchmarks/results/demo_noise/$TRACK
+RES=experiments/results/demo_noise/$TRACK
 source benchmarks/lib.sh
 mkdir -p "$WORK" "$RES"
 TIMES=$WORK/timing_$TRACK.jsonl

@@ -1,14 +1,14 @@
 """How wrong an estimate-head planner's perception is on its own closed-loop states, and where the
 gripper closes: the look at the rollouts that held-out demonstration frames cannot give.
 
-    python benchmarks/closed_loop_perception.py WORK/planner_full [--episodes 6] [--out FILE.json]
+    python experiments/closed_loop_perception.py WORK/planner_full [--episodes 6] [--out FILE.json]
 
 The planner runs alone at delay 0 (K = 5) on the first evaluation seeds of every task. At each chunk
 its estimate of the moving target (position relative to the TCP, velocity) is compared with the
 simulator's truth, and at the first step the gripper is commanded shut, the true distance from the
 TCP to the target is kept (errors are also given for the chunks where the target was within 15 and
 5 cm of the TCP: a failed episode's target rides out of view, where no estimate can be right). Next
-to them, per task, success and first stage. Compare with benchmarks/perception_errors.py, the same
+to them, per task, success and first stage. Compare with experiments/perception_errors.py, the same
 error on held-out demonstration frames.
 """
 

@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
 # DAgger for the Flow-Planner, resumable: the expert labels the states the planner itself visits, and
 # the planner retrains on them beside the demonstrations.
-#   benchmarks/dagger.sh WORK state   the state track: WORK/demos (no cameras) -> WORK/planner_0 (base
+#   experiments/dagger.sh WORK state   the state track: WORK/demos (no cameras) -> WORK/planner_0 (base
 #                                     variant, eval's pi05) -> rounds
-#   benchmarks/dagger.sh WORK image   the image track: WORK holds benchmarks/planner_recipe.sh's demos,
+#   experiments/dagger.sh WORK image   the image track: WORK holds benchmarks/planner_recipe.sh's demos,
 #                                     flow and planner_full (its planner_0) -> rounds
 # Round r: generate-demos --policy planner_{r-1} (BETA: the chance the expert acts on a step; seeds
 # 5000 r ...) -> [image: extract-flow] -> planner_r on the demonstrations and every DAgger set so far
 # (state: from scratch; image: --init planner_{r-1} with PERCEPTION more perception steps, which also
 # retrains the planner on the new estimates) -> the planner alone in closed loop at delay 0, TRIALS per
-# task. Each round's results.json and report.md go to benchmarks/results/dagger/TRACK/round_R/, and
+# task. Each round's results.json and report.md go to experiments/results/dagger/TRACK/round_R/, and
 # summary.json there holds every round's success and stage times. A control follows (CONTROL=1, the
 # default): the planner on as many more expert demonstrations instead, trained the same way
 # (round_control/).
@@ -19,18 +19,18 @@
 # (--perception-from) instead of continuing it: the planner learns to act on its own estimates of its own
 # states, at about a quarter of the cost.
 #   (ROUNDS=1 BETA=0.5 DEMOS=100 TRIALS=50 WORKERS=2 PERCEPTION=1500 LONGER=0 PLANNING_ONLY=0 CONTROL=1
-#   RESULTS=benchmarks/results/dagger/TRACK from the environment)
+#   RESULTS=experiments/results/dagger/TRACK from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-WORK=${1:?usage: benchmarks/dagger.sh WORK state|image}
-TRACK=${2:?usage: benchmarks/dagger.sh WORK state|image}
+WORK=${1:?usage: experiments/dagger.sh WORK state|image}
+TRACK=${2:?usage: experiments/dagger.sh WORK state|image}
 ROUNDS=${ROUNDS:-1}
 BETA=${BETA:-0.5}
 DEMOS=${DEMOS:-100}
 TRIALS=${TRIALS:-50}
 WORKERS=${WORKERS:-2}
 PERCEPTION=${PERCEPTION:-1500}
-RES=${RESULTS:-benchmarks/results/dagger/$TRACK}
+RES=${RESULTS:-experiments/results/dagger/$TRACK}
 mkdir -p "$WORK" "$RES"
 TIMES=$WORK/timing_$TRACK.jsonl
 source benchmarks/lib.sh

@@ -1,7 +1,7 @@
 """Short training runs of the cpu-preset planner with one setting changed, for quick comparisons of
 the loss and offline error (not closed-loop success: use the recipe for that).
 
-    python benchmarks/planner_short_runs.py WORK NAME [--encoder keypoints|pool] [--lr 1e-3] [--steps 400]
+    python experiments/planner_short_runs.py WORK NAME [--encoder keypoints|pool] [--lr 1e-3] [--steps 400]
         [--aux-weight 1]
 
 Trains on WORK/flow (as made by benchmarks/planner_recipe.sh) into WORK/short/NAME and appends one

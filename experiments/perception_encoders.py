@@ -5,9 +5,9 @@ encoders' features and the commanded state, regressed onto the moving target's p
 the TCP and its absolute position (privileged state from the demonstrations), batch 64, AdamW 1e-3
 with warm-up and cosine decay, DrQ shift. The held-out error (cm, 1024 frames of held-out episodes)
 against steps says how many CPU steps perception needs before a planner could use it; compare with
-what the policy tolerates (benchmarks/results/perception_tolerance.md).
+what the policy tolerates (experiments/results/perception_tolerance.md).
 
-    python benchmarks/perception_encoders.py CACHE ENCODER STEPS CAMERAS [SHIFT]
+    python experiments/perception_encoders.py CACHE ENCODER STEPS CAMERAS [SHIFT]
 
 CACHE: a train-planner cache folder (WORK/cache/<key> as benchmarks/planner_recipe.sh makes it);
 ENCODER: kp4 (the planner's keypoints, quarter-resolution maps), kp2 (its half-resolution option),

@@ -1,7 +1,7 @@
 """Summarise an eval folder whose run has not finished (from its episodes.jsonl), with eval's own
 `summarise`: per task and delay, the finished episodes only. For a run cut short for time.
 
-    python benchmarks/eval_partial.py EVAL_DIR OUT.json
+    python experiments/eval_partial.py EVAL_DIR OUT.json
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Does a Res-Refiner earn its place (the DynBench table issue, item 2)? On one full planner (the cpu
+# Does a Res-Refiner earn its place? On one full planner (the cpu
 # preset of benchmarks/planner_recipe.sh), one refiner over all nine tasks at delay 2 for each of:
 #   sft     supervised on the demonstrations' residual labels (expert minus planner)
 #   sft-rl  RLPD started from the sft refiner (--init-from) with a BC anchor (--bc-weight BC_WEIGHT)
@@ -12,12 +12,12 @@
 # each evaluated like the table (delays 0..4, EPISODES a task and delay, the same seeds as the planner
 # alone), then paired against the planner alone and, for the runs started from sft, against sft
 # (benchmarks/compare_evals.py: overall, per task, per delay), how far those moved from sft
-# (benchmarks/refiner_drift.py), and the learning curves (benchmarks/refiner_curves.py). Every stage
+# (experiments/refiner_drift.py), and the learning curves (benchmarks/refiner_curves.py). Every stage
 # resumes.
-#   benchmarks/refiner_study.sh [PLANNERS=data/bench_planner]
+#   experiments/refiner_study.sh [PLANNERS=data/bench_planner]
 #   (EPISODES=10 WORKERS=2 RL_STEPS=8000 SFT_STEPS=2000 BC_WEIGHT=0.4 STRONG_BC=2.0
 #    RUNS="sft-rl sft-rl-frozen rl"
-#    OUT=data/refiner_study RES=benchmarks/results/refiner_study from the environment)
+#    OUT=data/refiner_study RES=experiments/results/refiner_study from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, timed, refiner_curves, $D, $PY
@@ -30,7 +30,7 @@ BC_WEIGHT=${BC_WEIGHT:-0.4}
 STRONG_BC=${STRONG_BC:-2.0}
 RUNS=${RUNS:-sft-rl sft-rl-frozen rl}
 OUT=${OUT:-data/refiner_study}
-RES=${RES:-benchmarks/results/refiner_study}
+RES=${RES:-experiments/results/refiner_study}
 mkdir -p "$OUT/eval" "$RES"
 TIMES=$OUT/timing.jsonl
 WORK=$OUT
@@ -75,7 +75,7 @@ for run in $RUNS; do
   compare "$run" no-refiner
   if [ "$recipe" != rl ]; then  # started from sft: paired against it, and how far it moved from it
     compare "$run" sft
-    $PY benchmarks/refiner_drift.py "$OUT/refiner_sft" "$OUT/refiner_$run" --out "$RES/drift_$run.json"
+    $PY experiments/refiner_drift.py "$OUT/refiner_sft" "$OUT/refiner_$run" --out "$RES/drift_$run.json"
   fi
   refiner_curves "$OUT" "$RES"  # every refiner trained so far, in RUNS or not
 done

@@ -5,17 +5,17 @@
 # actions the state was rolled forward through) -> each alone, TRIALS per task on the evaluation seeds,
 # at delay 0 (pi05 for base, dsdyn-no-refiner for the others) and at delay 4 (the full planners) ->
 # paired comparisons (benchmarks/compare_evals.py) in RESULTS (default
-# benchmarks/results/shift_input_state/).
-#   benchmarks/shift_input_state.sh WORK
+# experiments/results/shift_input_state/).
+#   experiments/shift_input_state.sh WORK
 #   (DEMOS=200 NOISE=0.3 TRIALS=50 WORKERS=1 from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-WORK=${1:?usage: benchmarks/shift_input_state.sh WORK}
+WORK=${1:?usage: experiments/shift_input_state.sh WORK}
 DEMOS=${DEMOS:-200}
 NOISE=${NOISE:-0.3}
 TRIALS=${TRIALS:-50}
 WORKERS=${WORKERS:-1}
-RES=${RESULTS:-benchmarks/results/shift_input_state}
+RES=${RESULTS:-experiments/results/shift_input_state}
 mkdir -p "$WORK" "$RES"
 TIMES=$WORK/timing.jsonl
 source benchmarks/lib.sh  # done_, timed, $D, $PY

@@ -3,7 +3,7 @@ observations of the RL run's own replay buffer: the relative change of the encod
 mean |u| of each, and each actor read on the other's features (does the start's actor still fit the
 new features? does the new actor still fit the old ones?).
 
-    python benchmarks/refiner_drift.py START RUN [--rows 512] [--out JSON]
+    python experiments/refiner_drift.py START RUN [--rows 512] [--out JSON]
 
 START and RUN are train-refiner output folders; RUN's `resume/online.npz` gives the observations.
 """

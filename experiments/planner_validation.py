@@ -1,10 +1,10 @@
 """Train the cpu-preset Flow-Planner on all nine tasks and report its validation action error per task.
 
-    python benchmarks/planner_validation.py [--episodes 30] [--steps 3000] [--work data/bench_planner]
+    python experiments/planner_validation.py [--episodes 30] [--steps 3000] [--work data/bench_planner]
 
 Runs generate-demos -> extract-flow -> train-planner (preset cpu) into --work (kept, so it can be
 resumed or inspected; finished demos and flow are reused as they are), then saves
-benchmarks/results/planner_validation_VARIANT.json with the wall time of each stage and the final
+experiments/results/planner_validation_VARIANT.json with the wall time of each stage and the final
 validation metrics.
 """
 

@@ -1,7 +1,7 @@
 """Is the estimator or the image what is off? The moving target located by geometry from the front
 keypoint alone, against the estimate head's estimate, on the planner's held-out episodes.
 
-    python benchmarks/keypoint_geometry.py WORK/planner_base [--frames 3000] [--out FILE.json]
+    python experiments/keypoint_geometry.py WORK/planner_base [--frames 3000] [--out FILE.json]
 
 For a planner trained with keypoint supervision (`--keypoint-weight`), the front camera's keypoint of
 the moving target (`dsdyn.models.locate.SLOTS`) is turned into a ray through the fixed camera and cut

@@ -2,7 +2,7 @@
 planner sees (its image tokens; for the estimate head its image features and the estimate of the
 objects it plans from), per task, in cm, on held-out episodes.
 
-    python benchmarks/planner_probe.py WORK/planner_full [--episodes 40] [--out FILE.json]
+    python experiments/planner_probe.py WORK/planner_full [--episodes 40] [--out FILE.json]
 
 The planner run's own data (its flow datasets, through the cache it trained from) and validation
 split are used: a ridge regression per task is fitted on frames of training episodes (its penalty
