@@ -7,14 +7,12 @@
 # benchmarks/results/planner_recipe/VARIANT/ (HEAD_VARIANT/ for another head; results.json, report.md, metrics.jsonl, curves.png,
 # timing.json). A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/planner_recipe.sh WORK [VARIANT]
-#   (DEMOS=100 TRIALS=50 WORKERS=2 STEPS=<preset> HEAD=estimate EVAL=1 NOISE=<each task's> KEYPOINTS=<preset> KEYPOINT_CAMERAS=<preset: front,wrist>
-#   GEOMETRY=<preset: prior-wrist> TASK_NOISE=<none> SHIFT_INPUT=<0; 1: --shift-input>
-#   MOTION_VELOCITY=<0; 1: --motion-velocity> PERCEPTION_FROM=<none: a planner whose perception to plan on>
-#   ZERO_SHIFT=<none: --zero-shift, the share of samples at shift 0> ESTIMATE_NOISE=<preset: 0; --estimate-noise>
-#   PERCEPTION_STEPS=<preset> RESULTS=<above>
-#   from the environment; EVAL=0 stops after training, NOISE is the demonstrations' DART noise,
-#   TASK_NOISE per-task exceptions to it (generate-demos --task-noise),
-#   KEYPOINTS, KEYPOINT_CAMERAS and GEOMETRY (none, features, prior, prior-wrist) train-planner's --keypoint-weight, --keypoint-cameras, --geometry)
+#   (DEMOS=100 TRIALS=50 WORKERS=2 EVAL=1 HEAD=estimate, and empty for train-planner's and generate-demos'
+#   defaults: STEPS PERCEPTION_STEPS KEYPOINTS KEYPOINT_CAMERAS NOISE TASK_NOISE PERCEPTION_FROM RESULTS;
+#   SHIFT_INPUT=1 / MOTION_VELOCITY=1 pass --shift-input / --motion-velocity, which the preset has on already.
+#   From the environment. EVAL=0 stops after training; NOISE and TASK_NOISE are generate-demos'
+#   --action-noise and --task-noise; KEYPOINTS and KEYPOINT_CAMERAS train-planner's --keypoint-weight and
+#   --keypoint-cameras.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, $D, $PY
@@ -47,12 +45,9 @@ train=()  # train-planner's options from the environment
 [ -n "${STEPS:-}" ] && train+=(--steps "$STEPS")
 [ -n "${KEYPOINTS:-}" ] && train+=(--keypoint-weight "$KEYPOINTS")
 [ -n "${KEYPOINT_CAMERAS:-}" ] && train+=(--keypoint-cameras "$KEYPOINT_CAMERAS")
-[ -n "${GEOMETRY:-}" ] && train+=(--geometry "$GEOMETRY")
 [ "${SHIFT_INPUT:-0}" = 1 ] && train+=(--shift-input)
 [ "${MOTION_VELOCITY:-0}" = 1 ] && train+=(--motion-velocity)
 [ -n "${PERCEPTION_FROM:-}" ] && train+=(--perception-from "$PERCEPTION_FROM")
-[ -n "${ZERO_SHIFT:-}" ] && train+=(--zero-shift "$ZERO_SHIFT")
-[ -n "${ESTIMATE_NOISE:-}" ] && train+=(--estimate-noise "$ESTIMATE_NOISE")
 [ -n "${PERCEPTION_STEPS:-}" ] && train+=(--perception-steps "$PERCEPTION_STEPS")
 done_ "$WORK/planner_$VARIANT" || clock planner $D train-planner --data "$WORK/flow" --out "$WORK/planner_$VARIANT" \
   --preset cpu --variant "$VARIANT" --head "$HEAD" "${train[@]}" --cache-dir "$WORK/cache" --resume

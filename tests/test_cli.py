@@ -91,8 +91,10 @@ def test_train_planner_bad_options_are_clear(tmp_path):
     assert result.exit_code != 0 and "Did you mean 'no-flow'" in str(result.exception)
     result = runner.invoke(app, ["train-planner", "--data", str(tmp_path), "--preset", "tiny"])
     assert "unknown preset 'tiny'" in str(result.exception)
-    result = runner.invoke(app, ["train-planner", "--data", str(tmp_path), "--encoder", "keypoint"])
-    assert "Did you mean 'keypoints'" in str(result.exception)
+    result = runner.invoke(app, ["train-planner", "--data", str(tmp_path), "--head", "transformr"])
+    assert "Did you mean 'transformer'" in str(result.exception)
+    result = runner.invoke(app, ["train-planner", "--data", str(tmp_path), "--zero-shift", "0.5"])
+    assert result.exit_code == 2 and "No such option" in result.output  # measured, lost, retired
     result = runner.invoke(app, ["train-planner", "--data", str(tmp_path), "--rollout-every", "-1"])
     assert "--rollout-every" in str(result.exception)
     result = runner.invoke(

@@ -7,9 +7,23 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.configs.train_planner import TrainPlannerConfig, planner_config
+from dsdyn.configs.train_planner import ESTIMATE_PRESETS, STATE_PRESETS, TrainPlannerConfig, planner_config
 
 D = TrainPlannerConfig()  # every default comes from the config (the preset fills the None ones)
+IMAGES, STATE = ESTIMATE_PRESETS["cpu"], STATE_PRESETS["cpu"]
+
+
+def shown(field: str, state: bool = True) -> str:
+    """The cpu preset's value of `field` for --help: the image planner's, and on state where it differs."""
+
+    def value(cfg: TrainPlannerConfig):
+        v = getattr(cfg.model, field) if hasattr(cfg.model, field) else getattr(cfg, field)
+        return ",".join(v) if isinstance(v, tuple) else v
+
+    image, on_state = value(IMAGES), value(STATE)
+    if not state or image == on_state:
+        return f"default: {image}"
+    return f"default: {image}; on state {on_state}"
 
 
 def train_planner(
@@ -25,58 +39,53 @@ def train_planner(
     ),
     head: str | None = typer.Option(
         None,
-        help="Image planners: estimate (the default: images -> object state estimate -> the state MLP "
-        "planner; trained in two phases) or transformer (image tokens -> action expert; the default "
-        "with --encoder).",
+        help="Image planners: estimate (default: images -> object state estimate -> the state MLP "
+        "planner; trained in two phases) or transformer (image tokens -> action expert, end to end).",
     ),
-    encoder: str | None = typer.Option(
-        None, help="Transformer head's image tokeniser: keypoints or pool (default: the preset's)."
-    ),
-    steps: int | None = typer.Option(None, help="Optimiser steps (default: the preset's)."),
+    steps: int | None = typer.Option(None, help=f"Optimiser steps of the planning phase ({shown('steps')})."),
     perception_steps: int | None = typer.Option(
-        None, help="Estimate head: steps of the perception phase before --steps (default: the preset's)."
+        None,
+        help="Estimate head: steps of the perception phase before --steps "
+        f"({shown('perception_steps', False)}).",
     ),
     position_weight: float | None = typer.Option(
-        None, help="Estimate head: weight of the bodies' positions in the perception loss (default: 4)."
+        None,
+        help="Estimate head: weight of the bodies' positions in the perception loss "
+        f"({shown('position_weight', False)}).",
     ),
     keypoint_weight: float | None = typer.Option(
         None,
-        help="Estimate head: weight of the front keypoints' pixel supervision in the perception loss "
-        "(0: none; default: the preset's).",
+        help="Estimate head: weight of the keypoints' pixel supervision in the perception loss "
+        f"(0: none; {shown('keypoint_weight', False)}).",
     ),
     keypoint_cameras: str | None = typer.Option(
         None,
-        help="Estimate head: comma-separated cameras whose keypoints are supervised (default: the preset's).",
-    ),
-    geometry: str | None = typer.Option(
-        None,
-        help="Estimate head: none; features (the estimator also reads each located front keypoint as a "
-        "point on its body's plane, through the fixed camera); prior (those points, chosen per body and "
-        "minus the TCP, are the first bodies' positions, the estimator adds a correction); prior-wrist "
-        "(the wrist keypoints' points too, the camera placed by forward kinematics). Default: the preset's.",
+        help="Estimate head: comma-separated cameras whose keypoints are supervised "
+        f"({shown('keypoint_cameras', False)}).",
     ),
     shift_input: bool | None = typer.Option(
         None,
         "--shift-input/--no-shift-input",
-        help="Time-shift variants on state or with --head estimate: the planner is also told the shift, "
-        "the steps its state was rolled forward through (default: the preset's).",
+        help="Time-shift variants on state or with the estimate head: the planner is also told the shift, "
+        "the steps its state was rolled forward through (default: on).",
     ),
     motion_velocity: bool | None = typer.Option(
         None,
         "--motion-velocity/--no-motion-velocity",
         help="Estimate head with a motion stream: E_motion feeds only the bodies' velocities (their own "
-        "MLP); positions and the slot choice come from E_rgb alone (default: the preset's).",
+        "MLP); positions and the slot choice come from E_rgb alone (default: on).",
     ),
-    batch_size: int | None = typer.Option(None, help="Global batch size (default: the preset's)."),
-    device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
+    batch_size: int | None = typer.Option(None, help=f"Global batch size ({shown('batch_size')})."),
+    device: str | None = typer.Option(None, help=f"cpu or cuda ({shown('device')}; the paper preset: cuda)."),
     rollout_every: int | None = typer.Option(
-        None, help="Closed-loop success check every N steps on eval seeds, 0: none (default: the preset's)."
+        None,
+        help=f"Closed-loop success check every N steps on eval seeds, 0: none ({shown('rollout_every')}).",
     ),
     rollout_episodes: int | None = typer.Option(
-        None, help="Episodes per task of each check (default: the preset's)."
+        None, help=f"Episodes per task of each check ({shown('rollout_episodes')})."
     ),
     image_shift: int | None = typer.Option(
-        None, help="Random-shift augmentation in pixels (default: the preset's)."
+        None, help=f"Random-shift augmentation in pixels ({shown('image_shift', False)})."
     ),
     init: Path | None = typer.Option(
         D.init,
@@ -87,16 +96,6 @@ def train_planner(
         D.perception_from,
         help="Estimate head: plan on the perception of this planner checkpoint (trained on the same data; "
         "its variant may differ in the time shift only) and train the planner alone.",
-    ),
-    estimate_noise: float = typer.Option(
-        D.estimate_noise,
-        help="Estimate head: noise on the frozen estimates the planner trains on, in units of their "
-        "held-out minus training error (0: none).",
-    ),
-    zero_shift: float | None = typer.Option(
-        D.zero_shift,
-        help="Time-shift variants: the share of planning samples drawn at shift 0, the rest over "
-        "1..max shift (default: uniform over 0..max shift).",
     ),
     seed: int = typer.Option(D.seed),
     cache_dir: Path = typer.Option(D.cache_dir, help="Where decoded training arrays are kept."),
@@ -111,10 +110,8 @@ def train_planner(
     cfg = planner_config(
         preset,
         variant,
-        encoder,
-        inputs,
-        head,
-        geometry=geometry,
+        inputs=inputs,
+        head=head,
         shift_input=shift_input,
         motion_velocity=motion_velocity,
         data=tuple(data),
@@ -131,8 +128,6 @@ def train_planner(
         image_shift=image_shift,
         init=init,
         perception_from=perception_from,
-        estimate_noise=estimate_noise,
-        zero_shift=zero_shift,
         seed=seed,
         cache_dir=cache_dir,
         overwrite=overwrite,
