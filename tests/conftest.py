@@ -13,7 +13,9 @@ def tiny_dataset(tmp_path_factory):
     from dsdyn.stages import generate_demos
 
     out = tmp_path_factory.mktemp("demos") / "ds"
-    cfg = GenerateDemosConfig(out=out, tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3)
+    cfg = GenerateDemosConfig(
+        out=out, tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3, action_noise=0.3
+    )
     generate_demos.run(cfg)
     return out
 

@@ -13,7 +13,7 @@ from dsdyn.errors import DsdynError
 from dsdyn.io import OutputExists, iter_episodes, sha256_file
 from dsdyn.stages import generate_demos
 
-CFG = GenerateDemosConfig(tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3)
+CFG = GenerateDemosConfig(tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3, action_noise=0.3)
 
 
 def _hashes(root):
@@ -74,7 +74,7 @@ def test_resume_of_a_folder_older_than_a_setting(tiny_dataset, tmp_path):
     config = json.loads((out / "config.json").read_text())
     del config["action_noise"]
     (out / "config.json").write_text(json.dumps(config))
-    assert CFG.action_noise is None
+    assert GenerateDemosConfig().action_noise is None  # the default: each task's own
     with pytest.raises(DsdynError, match="different settings.*action_noise"):
         generate_demos.run(replace(CFG, out=out, resume=True))
     generate_demos.run(replace(CFG, out=out, resume=True, action_noise=0.0))

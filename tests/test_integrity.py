@@ -37,7 +37,7 @@ def test_a_damaged_episode_is_named_and_resume_redoes_only_it(tiny_dataset, tmp_
     )
     other_bytes = other.read_bytes()
     cfg = GenerateDemosConfig(
-        out=ds, tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3, resume=True
+        out=ds, tasks=("conveyor_pick", "dynamic_drop"), episodes=2, seed=3, action_noise=0.3, resume=True
     )
 
     def crash(*args, **kwargs):

@@ -32,7 +32,9 @@ TASKS_USED = ("conveyor_pick", "conveyor_sort")
 def state_demos(tmp_path_factory):
     """Two tasks x two episodes recorded without cameras."""
     out = tmp_path_factory.mktemp("state") / "demos"
-    generate_demos.run(GenerateDemosConfig(out=out, tasks=TASKS_USED, episodes=2, seed=5, cameras=()))
+    generate_demos.run(
+        GenerateDemosConfig(out=out, tasks=TASKS_USED, episodes=2, seed=5, cameras=(), action_noise=0.3)
+    )
     return out
 
 

@@ -4,17 +4,17 @@ A planner trained with time shift expects the robot state d steps ahead, where d
 latency in control steps. The commanded state (joint targets and gripper command, see
 `dsdyn.dynbench.spec`) evolves exactly as the environment integrates actions, so rolling it forward
 needs no model of the arm's dynamics; the end-effector pose of that future state comes from forward
-kinematics of our Panda with pytorch-kinematics.
+kinematics of our Panda (`dsdyn.dynbench.kinematics`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pytorch_kinematics as pk
-import torch
 
 from dsdyn.dynbench import spec as S
-from dsdyn.dynbench.robot import panda_xml
+from dsdyn.dynbench.kinematics import PandaKinematics
+
+__all__ = ["PandaKinematics", "roll_forward"]
 
 
 def roll_forward(qtarget: np.ndarray, gripper_cmd: float, actions: np.ndarray) -> tuple[np.ndarray, float]:
@@ -26,28 +26,3 @@ def roll_forward(qtarget: np.ndarray, gripper_cmd: float, actions: np.ndarray) -
         q = np.clip(q + a[:7], S.JOINT_LOWER, S.JOINT_UPPER)
         gripper = S.binarize_gripper(a[7])
     return q, gripper
-
-
-def _patch_joint_types() -> None:
-    # pytorch-kinematics 0.10 keys its MuJoCo joint-type map by enum members; with mujoco 4 those no
-    # longer hash like the numpy ints it looks up (KeyError(np.int32(3))). Plain int keys match both.
-    table = pk.mjcf.JOINT_TYPE_MAP
-    plain = {int(key): value for key, value in table.items()}
-    table.clear()
-    table.update(plain)
-
-
-class PandaKinematics:
-    """Batched forward kinematics of our Panda's TCP (float32 or float64, any torch device)."""
-
-    def __init__(self, dtype: torch.dtype = torch.float32, device: str = "cpu"):
-        _patch_joint_types()
-        # Our Panda has no mesh files, so its MJCF string loads from any working directory.
-        self.chain = pk.build_serial_chain_from_mjcf(panda_xml(), "tcp").to(dtype=dtype, device=device)
-        self.dtype, self.device = dtype, device
-
-    def tcp(self, q: np.ndarray | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """TCP position (B, 3) and rotation matrix (B, 3, 3) for joint configurations (B, 7)."""
-        q = torch.as_tensor(q, dtype=self.dtype, device=self.device).reshape(-1, 7)
-        m = self.chain.forward_kinematics(q).get_matrix()
-        return m[:, :3, 3], m[:, :3, :3]

@@ -1,0 +1,170 @@
+"""Image tokenisers of the Flow-Planner: keypoint tokens (spatial softmax over a small conv net),
+the pooled-grid tokens of the first design, and the estimate head's per-camera `SpatialSoftmax`."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dsdyn.models.planner.config import PlannerConfig
+
+
+class KeypointTokens(nn.Module):
+    """Image -> keypoint tokens: a 4x4 patchifying conv and a 3x3 conv at quarter resolution (with
+    coordinate channels, so filters can tell where they are), then *spatial softmax*: each of K
+    attention maps becomes the expected (x, y) of its activation, how peaked it is, and the features
+    it averages there; one token each (an MLP of those, plus a learned embedding of the keypoint).
+
+    Average pooling a map to a coarse grid loses where a 2-5 px target is; a keypoint keeps its
+    position to a fraction of a pixel (Diffusion Policy and robomimic pool this way for that reason).
+    """
+
+    def __init__(self, in_channels: int, width: int, dim: int, keypoints: int, stride: int = 4):
+        super().__init__()
+        w = width
+        if stride not in (2, 4):
+            raise ValueError(f"keypoint_stride must be 2 or 4, not {stride}")
+        # A cheap branch over the image itself (receptive field 4 px) sharpens the maps to half
+        # resolution: a 3 px target is then half a cell, not a quarter of one.
+        self.fine = (
+            nn.Sequential(
+                nn.Conv2d(in_channels + 2, w // 2, 4, 2, 1),
+                nn.GroupNorm(1, w // 2),
+                nn.GELU(),
+                nn.Conv2d(w // 2, keypoints, 1),
+            )
+            if stride == 2
+            else None
+        )
+        self.trunk = nn.Sequential(
+            nn.Conv2d(in_channels + 2, w, 4, 4),
+            nn.GroupNorm(max(1, w // 8), w),
+            nn.GELU(),
+            nn.Conv2d(w, 2 * w, 3, 1, 1),
+            nn.GroupNorm(max(1, w // 4), 2 * w),
+            nn.GELU(),
+        )
+        self.attend = nn.Conv2d(2 * w, keypoints, 1)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+        self.point = nn.Sequential(nn.Linear(3 + 2 * w, dim), nn.GELU(), nn.Linear(dim, dim))
+        self.embed = nn.Parameter(torch.zeros(keypoints, dim))
+        nn.init.normal_(self.embed, std=0.02)
+
+    @staticmethod
+    def grid(h: int, w: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pixel-centre coordinates in [-1, 1], (h, w) each."""
+        ys = torch.linspace(-1 + 1 / h, 1 - 1 / h, h, device=like.device, dtype=like.dtype)
+        xs = torch.linspace(-1 + 1 / w, 1 - 1 / w, w, device=like.device, dtype=like.dtype)
+        return torch.meshgrid(ys, xs, indexing="ij")
+
+    @classmethod
+    def with_coords(cls, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> (B, C + 2, H, W): the image with its pixels' x and y in [-1, 1] appended."""
+        b, _, h, w = x.shape
+        gy, gx = cls.grid(h, w, x)
+        return torch.cat([x, gx.expand(b, 1, h, w), gy.expand(b, 1, h, w)], dim=1)
+
+    def points(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> (B, K, 3 + F): expected x, y in [-1, 1], the peak's log-probability above
+        uniform as a share of its maximum (0 for a flat map, 1 for one cell), and the F trunk
+        features averaged under the map."""
+        x = self.with_coords(x)
+        feats = self.trunk(x)  # (B, F, h/4, w/4)
+        logits = self.attend(feats)  # (B, K, h/4, w/4)
+        if self.fine is not None:  # context from the trunk, position from the fine branch
+            logits = self.fine(x) + F.interpolate(logits, scale_factor=2, mode="nearest")
+        b, k, hh, ww = logits.shape
+        prob = (logits.flatten(2) / self.log_temperature.exp()).softmax(-1)  # (B, K, hh ww)
+        py, px = self.grid(hh, ww, x)
+        ex = (prob * px.flatten()).sum(-1)
+        ey = (prob * py.flatten()).sum(-1)
+        n = math.log(hh * ww)
+        peak = (prob.amax(-1).clamp_min(1e-8).log() + n) / n
+        f = feats.shape[-2:]
+        coarse = prob.view(b, k, f[0], hh // f[0], f[1], ww // f[1]).sum((3, 5)).flatten(2)
+        pooled = torch.einsum("bkn,bfn->bkf", coarse, feats.flatten(2))
+        return torch.cat([torch.stack([ex, ey, peak], dim=-1), pooled], dim=-1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, H, W) -> (B, K, dim)
+        return self.point(self.points(x)) + self.embed
+
+
+class SpatialSoftmax(nn.Module):
+    """Image -> features that keep where things are: three 3x3 convs (the second of stride 2, with
+    coordinate channels in) give K attention maps at half resolution; each becomes the expected
+    (x, y) of its activation and the trunk features averaged under it. Returns (B, K * (2 + 2 width)).
+
+    Measured against the planner's keypoint tokens on the target-location probe
+    (experiments/perception_encoders.py): half-resolution maps over 3x3 convs locate a 2-5 px target
+    to 2.5 cm after 4000 steps where quarter-resolution ones stay at 5-6 cm.
+    """
+
+    def __init__(self, in_channels: int, width: int, keypoints: int):
+        super().__init__()
+        w = width
+        self.trunk = nn.Sequential(
+            nn.Conv2d(in_channels + 2, w, 3, 1, 1),
+            nn.GroupNorm(max(1, w // 8), w),
+            nn.GELU(),
+            nn.Conv2d(w, 2 * w, 3, 2, 1),
+            nn.GroupNorm(max(1, w // 4), 2 * w),
+            nn.GELU(),
+            nn.Conv2d(2 * w, 2 * w, 3, 1, 1),
+            nn.GroupNorm(max(1, w // 4), 2 * w),
+            nn.GELU(),
+        )
+        self.attend = nn.Conv2d(2 * w, keypoints, 1)
+        self.out_dim = keypoints * (2 + 2 * w)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        feats = self.trunk(KeypointTokens.with_coords(x))  # (B, 2w, H/2, W/2)
+        prob, ex, ey = soft_argmax(self.attend(feats))  # (B, K, n), (B, K), (B, K)
+        pooled = torch.einsum("bkn,bfn->bkf", prob, feats.flatten(2))
+        return torch.cat([ex, ey, pooled.flatten(1)], dim=1)
+
+
+def soft_argmax(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(B, K, h, w) logits -> the spatial softmax (B, K, h w) and its expected x, y in [-1, 1] (B, K)."""
+    prob = logits.flatten(2).softmax(-1)
+    py, px = KeypointTokens.grid(*logits.shape[-2:], logits)
+    return prob, (prob * px.flatten()).sum(-1), (prob * py.flatten()).sum(-1)
+
+
+class ConvTokens(nn.Module):
+    """Image -> tokens: a 4x4 patchifying conv, a stride-2 conv, a 1x1 projection to the model width
+    (GroupNorm, GELU between), pooled to a side x side grid, plus learned positions. Patchifying
+    first keeps a 64x64 image at about half a million multiply-adds."""
+
+    def __init__(self, in_channels: int, width: int, dim: int, side: int):
+        super().__init__()
+        w = width
+        self.net = nn.Sequential(
+            nn.Conv2d(in_channels, w, 4, 4),
+            nn.GroupNorm(max(1, w // 8), w),
+            nn.GELU(),
+            nn.Conv2d(w, 2 * w, 3, 2, 1),
+            nn.GroupNorm(max(1, w // 4), 2 * w),
+            nn.GELU(),
+            nn.Conv2d(2 * w, dim, 1),
+        )
+        self.pool = nn.AdaptiveAvgPool2d(side)
+        self.pos = nn.Parameter(torch.zeros(side * side, dim))
+        nn.init.normal_(self.pos, std=0.02)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, H, W) -> (B, side*side, dim)
+        return self.pool(self.net(x)).flatten(2).transpose(1, 2) + self.pos
+
+
+ENCODERS = ("keypoints", "pool")
+
+
+def image_encoder(cfg: PlannerConfig, in_channels: int) -> nn.Module:
+    """The image tokeniser the config names (E_rgb and E_motion share the architecture)."""
+    if cfg.encoder == "keypoints":
+        return KeypointTokens(in_channels, cfg.conv_width, cfg.dim, cfg.keypoints, cfg.keypoint_stride)
+    if cfg.encoder == "pool":
+        return ConvTokens(in_channels, cfg.conv_width, cfg.dim, cfg.tokens_side)
+    raise ValueError(f"unknown planner encoder {cfg.encoder!r}; one of {', '.join(ENCODERS)}")
