@@ -294,3 +294,27 @@ def test_earlier_method_names_resolve_to_one_name_per_method():
     assert DeployConfig(method="dsdyn-no-flow").method == "vlash"
     assert TrainRefinerConfig(method="dsdyn-no-flow").method == "vlash"
     assert EvalConfig(method="naive").method == "naive"
+
+
+def test_scheme_runs_the_same_planner_another_way(debug_planner, tmp_path):
+    """--scheme sync executes the full planner synchronously: the robot now holds while each chunk is
+    planned, the run is named METHOD@SCHEME, and a scheme that does not exist is one line."""
+    from dsdyn.errors import DsdynError
+
+    cfg = EvalConfig(
+        method="dsdyn-no-refiner",
+        planner=debug_planner,
+        tasks=("conveyor_pick",),
+        episodes=1,
+        delays=(2,),
+        execute=3,
+    )
+    own = json.loads((evaluate.run(replace(cfg, out=tmp_path / "own")) / "results.json").read_text())
+    sync = json.loads(
+        (evaluate.run(replace(cfg, scheme="sync", out=tmp_path / "sync")) / "results.json").read_text()
+    )
+    assert own["method"] == "dsdyn-no-refiner" and sync["method"] == "dsdyn-no-refiner@sync"
+    assert sync["episodes"][0]["holds"] > own["episodes"][0]["holds"]
+    assert evaluate.method_of(replace(cfg, scheme="naive")).rollout is False
+    with pytest.raises(DsdynError, match="unknown execution scheme 'nave'"):
+        evaluate.run(replace(cfg, scheme="nave", out=tmp_path / "bad"))

@@ -28,6 +28,11 @@ def _ints(text: str) -> tuple[int, ...]:
 def evaluate(
     ctx: typer.Context,
     method: str = typer.Option(D.method, help="Method name (see --list-methods)."),
+    scheme: str | None = typer.Option(
+        D.scheme,
+        help="Execute the method's planner under this scheme instead (sync, naive, streaming, rtc, "
+        "future): recorded as METHOD@SCHEME.",
+    ),
     planner: str | None = typer.Option(
         None,
         help="Planner run folder (from train-planner), or openpi://host:port (a policy served by openpi).",
@@ -73,6 +78,7 @@ def evaluate(
 
     cfg = EvalConfig(
         method=method,
+        scheme=scheme,
         planner=planner,
         refiner=refiner,
         tasks=tuple(tasks.split(",")),

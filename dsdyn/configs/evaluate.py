@@ -16,6 +16,10 @@ class EvalConfig:
     """What to evaluate and how."""
 
     method: str = "dsdyn"
+    scheme: str | None = None
+    """Run the method's planner under this execution scheme instead of its own (sync, naive,
+    streaming, rtc, future; the state rolled forward only with future): the same planner, executed
+    another way, recorded as METHOD@SCHEME. None: the method's own."""
     planner: Path | str | None = None
     """Planner checkpoint (a train-planner output folder) or openpi://host:port (a policy served by
     openpi, see `dsdyn.runtime.planners.OpenpiMapping`); not needed for `expert`."""

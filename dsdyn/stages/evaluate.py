@@ -66,9 +66,31 @@ def plan_trials(cfg: EvalConfig) -> list[Trial]:
     return [Trial(t.task, t.delay, t.index, t.seed, n < cfg.record_rerun) for n, t in enumerate(trials)]
 
 
+def method_of(cfg: EvalConfig) -> Method:
+    """The method, its planner executed under `cfg.scheme` where one is given."""
+    method = lookup(METHODS, cfg.method, "method")
+    if cfg.scheme is None or cfg.scheme == method.scheme:
+        return method
+    if method.scheme is None:
+        raise DsdynError("--scheme runs a planner method another way; the expert has no planner")
+    scheme(cfg.scheme)  # a known scheme, or the valid names
+    return replace(
+        method,
+        scheme=cfg.scheme,
+        rollout=cfg.scheme == "future",
+        description=f"{method.description}; executed as {cfg.scheme}",
+        label=f"{method.label or cfg.method} ({cfg.scheme})",
+    )
+
+
+def run_name(cfg: EvalConfig) -> str:
+    """What the run is called in its results and reports: METHOD, or METHOD@SCHEME."""
+    return cfg.method if cfg.scheme is None else f"{cfg.method}@{cfg.scheme}"
+
+
 def check_method(cfg: EvalConfig) -> Method:
     """The method, and a planner checkpoint of the variant it needs (clear errors otherwise)."""
-    method = lookup(METHODS, cfg.method, "method")
+    method = method_of(cfg)
     if method.scheme is None:
         return method
     make = f"dsdyn train-planner --variant {method.variant} --out <dir>"
@@ -173,7 +195,7 @@ def _policy(cfg: EvalConfig) -> PlannerPolicy | OpenpiPolicy:
     if served_by_openpi(cfg.planner):  # one connection per worker
         key = ("policy", str(cfg.planner))
         if key not in _worker:
-            _worker[key] = OpenpiPolicy(str(cfg.planner), METHODS[cfg.method])
+            _worker[key] = OpenpiPolicy(str(cfg.planner), method_of(cfg))
         return _worker[key]
     key = ("policy", str(Path(cfg.planner).resolve()), cfg.device)
     if key not in _worker:
@@ -200,7 +222,7 @@ def _env(task: str, size: int, cameras: tuple[str, ...], speed_scale: float) -> 
 def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     """One episode of the method; returns its result row."""
     trial, cfg, out = args
-    method = METHODS[cfg.method]
+    method = method_of(cfg)
     planner = None if method.scheme is None else _policy(cfg).cfg
     env = (
         _env(trial.task, 64, (), cfg.speed_scale)
@@ -285,7 +307,7 @@ def run(cfg: EvalConfig) -> Path:
     try:
         with open(out / EPISODES, "a") as log_file:
             results = parallel_map(run_trial, work, cfg.workers)
-            for row in track(results, len(trials), len(done), f"eval {cfg.method}"):
+            for row in track(results, len(trials), len(done), f"eval {run_name(cfg)}"):
                 rows[row["key"]] = row
                 log_file.write(json.dumps(row) + "\n")
                 log_file.flush()
@@ -294,7 +316,7 @@ def run(cfg: EvalConfig) -> Path:
     ordered = [rows[t.key] for t in trials]
     results = {
         "schema": "dsdyn.eval/1",
-        "method": cfg.method,
+        "method": run_name(cfg),
         "description": method.description,
         "planner": str(cfg.planner) if cfg.planner else None,
         "refiner": str(cfg.refiner) if cfg.refiner else None,
