@@ -31,7 +31,7 @@ from dsdyn.io.planner_data import planner_training_data
 from dsdyn.models.inputs import rgb_input
 from dsdyn.models.locate import SLOTS, Camera, camera_poses, keypoint_labels
 from dsdyn.models.planner import PROPRIO_DIM
-from dsdyn.stages.train_planner import motion_rows
+from dsdyn.stages.planner_batches import motion_rows
 
 NEAR = 0.15
 KINDS = ("estimator", "oracle", "median", "near", "wrist_oracle", "wrist_median", "wrist_near")

@@ -28,7 +28,7 @@ from dsdyn.io.checkpoints import load_planner
 from dsdyn.io.planner_data import PlannerData, planner_training_data
 from dsdyn.models.inputs import rgb_input
 from dsdyn.models.planner import PROPRIO_DIM
-from dsdyn.stages.train_planner import motion_rows
+from dsdyn.stages.planner_batches import motion_rows
 
 DISTANCES = ((0.0, 0.05), (0.05, 0.15), (0.15, 10.0))
 ALPHAS = (0.3, 0.5, 0.7)

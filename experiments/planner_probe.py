@@ -25,7 +25,7 @@ from dsdyn.io.episodes import read_episode
 from dsdyn.io.planner_data import PlannerData, planner_training_data, target_state
 from dsdyn.models.inputs import rgb_input
 from dsdyn.models.planner import PROPRIO_DIM
-from dsdyn.stages.train_planner import motion_rows
+from dsdyn.stages.planner_batches import motion_rows
 
 PENALTIES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 

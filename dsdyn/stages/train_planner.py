@@ -13,7 +13,7 @@ import logging
 import math
 import os
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,6 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from dsdyn.configs.evaluate import EVAL_SEED_BASE
 from dsdyn.configs.train_planner import LEGACY, RUN_OPTIONS, TrainPlannerConfig
-from dsdyn.dynbench.tasks import TASKS
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
     MANIFEST,
@@ -46,59 +45,19 @@ from dsdyn.io.episodes import load_dataset_manifest
 from dsdyn.io.flow_episodes import load_flow_manifest
 from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, ensure_objects, shift_indices
 from dsdyn.io.plots import pyplot, read_log, save_figure
-from dsdyn.models.augment import draw_shifts, shift_images
-from dsdyn.models.inputs import motion_input, rgb_input
-from dsdyn.models.locate import SLOTS, fit_geometry, keypoint_labels, slot_targets
+from dsdyn.models.locate import fit_geometry
 from dsdyn.models.normalizer import Normalizer
-from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, FlowMatching, PlannerConfig, build_planner
+from dsdyn.models.planner import VARIANTS, FlowMatching, PlannerConfig, build_planner
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.runtime.closed_loop import closed_loop
 from dsdyn.stages.common import print_table, truncate_log
+from dsdyn.stages.planner_batches import Batch, BatchSource
+from dsdyn.stages.planner_perception import PerceptionPhase
 
 log = logging.getLogger(__name__)
 
 
-@dataclass
-class Batch:
-    """One training batch, normalised, on the training device."""
-
-    rgb: torch.Tensor | None  # (B, C, 3, H, W); None on state
-    motion: torch.Tensor | None  # (B, C, M, H, W)
-    state: torch.Tensor  # (B, 8)
-    text: torch.Tensor  # (B, L)
-    text_mask: torch.Tensor  # (B, L)
-    actions: torch.Tensor  # (B, H, 8) normalised
-    raw_actions: np.ndarray  # (B, H, 8) env units
-    valid: np.ndarray  # (B, H)
-    tasks: list[str]
-    aux: torch.Tensor | None = None  # (B, aux_dim) normalised auxiliary targets at the image's step
-    objects: torch.Tensor | None = None  # (B, OBJECT_DIM) normalised object features (state track)
-    keypoints: torch.Tensor | None = None  # (B, N_SLOTS, 2) where the bodies are in the front image
-    keypoint_mask: torch.Tensor | None = None  # (B, N_SLOTS) which of them to train
-    slots: torch.Tensor | None = None  # (B, geometric_prior) each first body's slot (-1: none)
-    shift: torch.Tensor | None = None  # (B,) steps from the images' frame to the state's (time shift)
-
-
-def motion_rows(data: PlannerData, m: PlannerConfig, rows: np.ndarray, device) -> torch.Tensor | None:
-    """The motion input (B, C, M, H, W) of the frames at `rows` for the planner's variant (None for
-    variants without one), from the cache: the polar image, the direct flow or the past frame."""
-    if m.inputs == "state":
-        return None
-    motion = VARIANTS[m.variant].motion
-    if motion == "polar":  # the cached polar image (see build_cache)
-        return torch.from_numpy(np.array(data.polar[rows], np.float32)).to(device)
-    if motion == "direct":
-        flow = torch.from_numpy(np.array(data.flow[rows], np.float32)).to(device)
-        return motion_input(m.variant, m.flow_max_speed, flow=flow)
-    if m.uses_past_frame:
-        ep, step = data.episode[rows], data.step[rows]
-        starts = np.array([data.episodes[e]["start"] for e in ep])
-        past = torch.from_numpy(np.array(data.rgb[starts + np.maximum(step - m.flow_stride, 0)])).to(device)
-        return motion_input(m.variant, m.flow_max_speed, past=past)
-    return None
-
-
-class Trainer:
+class Trainer(BatchSource, PerceptionPhase):
     """The data, model and optimiser of one training run; `run` below drives it."""
 
     def __init__(self, cfg: TrainPlannerConfig, data: PlannerData, rank: int, world: int):
@@ -153,96 +112,6 @@ class Trainer:
         """Whether optimiser step `step` (from 0) belongs to the perception phase."""
         return step < self.perception_steps
 
-    # --- data --------------------------------------------------------------------------------
-    def batch(
-        self,
-        rows: np.ndarray,
-        shift: np.ndarray,
-        augment: torch.Generator | None = None,
-        images: bool = True,
-    ) -> Batch:
-        """Gather samples: images and motion (or object features) at t, state at t + d, actions
-        t + d .. t + d + H - 1. With `augment`, each sample's cameras are randomly shifted (the motion
-        image with its camera). Once perception is frozen, `objects` hold its estimates (with
-        `augment`, plus noise that makes them as wrong as on held-out episodes) and `images=False`
-        skips reading the images."""
-        d, m = self.data, self.mcfg
-        order = np.argsort(rows)  # sorted reads from the memory map are much faster
-        rows, shift = rows[order], shift[order]
-        ep = d.episode[rows]
-        start, length, step = self.starts[ep], self.lengths[ep], d.step[rows]
-        state_step, chunk, valid = shift_indices(step, length, shift, m.horizon)
-        raw = np.array(d.action[(start[:, None] + chunk).ravel()]).reshape(len(rows), m.horizon, -1)
-        raw[..., :7] *= valid[..., None]  # past the end the robot holds still; gripper stays as last
-        dev = self.device
-        images = images and d.rgb is not None
-        motion = motion_rows(d, m, rows, dev) if images else None
-        state = torch.from_numpy(np.array(d.state[start + state_step])).to(dev)
-        rgb = rgb_input(torch.from_numpy(np.array(d.rgb[rows])).to(dev)) if images else None
-        objects = None
-        if d.objects is not None:
-            objects = self.normalizer.objects(torch.from_numpy(d.objects[rows]).to(dev))
-        if self.estimates is not None:
-            est = torch.from_numpy(self.estimates[rows]).to(dev)
-            if augment is not None and self.cfg.estimate_noise > 0:
-                scale = self.cfg.estimate_noise * torch.from_numpy(self.estimate_noise).to(dev)
-                est = est + scale * torch.randn(est.shape, generator=augment, device=dev)
-            objects = torch.cat([objects[:, :PROPRIO_DIM], est], dim=1)
-        offsets = None
-        if augment is not None and self.cfg.image_shift > 0 and rgb is not None:
-            offsets = draw_shifts(rgb.shape[0] * rgb.shape[1], self.cfg.image_shift, augment, dev)
-            rgb = shift_images(rgb, offsets, channels_last=False)
-            motion = None if motion is None else shift_images(motion, offsets, channels_last=False)
-        tasks = [d.episodes[e]["task"] for e in ep]
-        keypoints = mask = None
-        if self.cfg.keypoint_weight > 0 and rgb is not None and d.objects is not None:
-            shifts = None if offsets is None else offsets.view(*rgb.shape[:2], 2).cpu().numpy()
-            labels, seen = keypoint_labels(
-                np.asarray(d.objects[rows]), tasks, rgb.shape[-1], m.cameras, shifts
-            )
-            seen[:, [c not in self.cfg.keypoint_cameras for c in m.cameras]] = False  # not supervised
-            keypoints, mask = torch.from_numpy(labels).to(dev), torch.from_numpy(seen).to(dev)
-        return Batch(
-            rgb=rgb,
-            motion=motion,
-            state=self.normalizer.state(state),
-            text=torch.from_numpy(self.text_ids[ep]).to(dev),
-            text_mask=torch.from_numpy(self.text_mask[ep]).to(dev),
-            actions=self.normalizer.action(torch.from_numpy(raw).to(dev)),
-            raw_actions=raw,
-            valid=valid,
-            tasks=tasks,
-            aux=(
-                torch.from_numpy((d.aux[rows] - self.aux_mean) / self.aux_std).to(dev)
-                if self.mcfg.aux_dim
-                else None
-            ),
-            objects=objects,
-            keypoints=keypoints,
-            keypoint_mask=mask,
-            slots=(
-                torch.from_numpy(slot_targets(tasks, m.geometric_prior, m.geometric_slots)).to(dev)
-                if m.geometric_prior
-                else None
-            ),
-            shift=torch.from_numpy(state_step - step).to(dev),  # the drawn shift, cut at the episode's end
-        )
-
-    def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
-        """This process's sample rows and shifts for a step, and its generator for noise and time."""
-        rng = np.random.default_rng([self.cfg.seed, step, self.rank])
-        perceiving = self.perceiving(step)
-        batch = self.cfg.perception_batch if perceiving else self.cfg.batch_size
-        per_rank = max(1, batch // self.world)
-        rows = rng.choice(self.train_rows, per_rank, replace=len(self.train_rows) < per_rank)
-        # Perception sees each frame with its own state: the time shift is the planner's business.
-        shift = rng.integers(0, 1 if perceiving else self.mcfg.max_shift + 1, per_rank)
-        if not perceiving and self.cfg.zero_shift is not None:  # (draw above kept: same stream)
-            later = rng.integers(1, self.mcfg.max_shift + 1, per_rank)
-            shift = np.where(rng.random(per_rank) < self.cfg.zero_shift, 0, later)
-        gen = torch.Generator(device=self.device).manual_seed(int(rng.integers(2**62)))
-        return rows, shift, gen
-
     # --- steps -------------------------------------------------------------------------------
     def lr_at(self, step: int) -> float:
         """Linear warm-up, then cosine decay to a tenth (in each phase of the estimate head)."""
@@ -270,107 +139,6 @@ class Trainer:
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
         self.optimizer.step()
         return float(loss.detach())
-
-    # --- the estimate head's perception ------------------------------------------------------
-    @torch.no_grad()
-    def estimate_rows(self, rows: np.ndarray) -> np.ndarray:
-        """The estimated part of the object features (normalised) of the sorted frames `rows`."""
-        self.model.eval()
-        out = []
-        for i in range(0, len(rows), 256):
-            chunk = rows[i : i + 256]
-            b = self.batch(chunk, np.zeros(len(chunk), int))
-            features = self.model.encode_images(b.rgb, b.motion)
-            out.append(
-                self.model.estimate(features, b.objects[:, :PROPRIO_DIM])[:, PROPRIO_DIM:].cpu().numpy()
-            )
-        self.model.train()
-        return np.concatenate(out) if out else np.zeros((0, self.mcfg.object_dim - PROPRIO_DIM), np.float32)
-
-    def perception_errors(self, rows: np.ndarray, est: np.ndarray) -> dict[str, float]:
-        """How far the estimates of sorted frames `rows` are from the truth: the moving target's
-        position relative to the TCP (cm, mean over frames; beside it the error of always guessing the
-        mean), and the mean squared error in normalised units."""
-        if len(rows) == 0:
-            return {}
-        d = self.data
-        true = self.normalizer.objects(torch.from_numpy(d.objects[rows])).numpy()[:, PROPRIO_DIM:]
-        std = self.normalizer.objects_std[PROPRIO_DIM:]
-        tasks = [d.episodes[e]["task"] for e in d.episode[rows]]
-        k = np.array([10 * TASKS[t].tracked.index(TASKS[t].moving) for t in tasks])  # in the estimate
-        pos = k[:, None] + np.arange(3)[None]
-        err = np.take_along_axis((est - true) * std, pos, 1)
-        off = np.take_along_axis(true * std, pos, 1)  # the mean's error: the truth in normalised units
-        return {
-            "target_pos_err_cm": float(np.linalg.norm(err, axis=1).mean() * 100),
-            "target_pos_err_mean_cm": float(np.linalg.norm(off, axis=1).mean() * 100),
-            "estimate_mse": float(((est - true) ** 2).mean()),
-        }
-
-    @torch.no_grad()
-    def keypoint_errors(self, rows: np.ndarray) -> dict[str, float]:
-        """With keypoint supervision: how far (pixels, mean over the sorted frames `rows` where the
-        target is in view) the moving target's keypoint is from where each supervised camera draws it."""
-        if self.cfg.keypoint_weight <= 0 or len(rows) == 0:
-            return {}
-        self.model.eval()
-        b = self.batch(rows, np.zeros(len(rows), int))
-        features = self.model.encode_images(b.rgb, b.motion)
-        self.model.train()
-        slot = np.array([SLOTS[t][TASKS[t].tracked.index(TASKS[t].moving)] for t in b.tasks])
-        out = {}
-        for c, camera in enumerate(self.mcfg.cameras):
-            if camera not in self.cfg.keypoint_cameras:
-                continue
-            points = self.model.keypoints(features, camera).cpu().numpy()
-            seen = np.take_along_axis(b.keypoint_mask[:, c].cpu().numpy(), slot[:, None], 1)[:, 0]
-            i = np.flatnonzero(seen & (slot < points.shape[1]))
-            if len(i):
-                err = (
-                    (points[i, slot[i]] - b.keypoints[:, c].cpu().numpy()[i, slot[i]])
-                    * self.mcfg.image_size
-                    / 2
-                )
-                name = "target_keypoint_err_px" if camera == "front" else f"target_{camera}_keypoint_err_px"
-                out[name] = float(np.linalg.norm(err, axis=1).mean())
-        return out
-
-    def perception_sample(self) -> np.ndarray:
-        """The held-out frames (sorted, at most 512) that the perception checks measure."""
-        rng = np.random.default_rng([self.cfg.seed, 1_000_005])
-        return np.sort(rng.choice(self.val_rows, min(512, len(self.val_rows)), replace=False))
-
-    def freeze_perception(self) -> None:
-        """End the perception phase (once): freeze the encoders and the estimator, estimate the
-        objects of every frame, and measure how much worse the estimates are on held-out episodes
-        than on training ones (the noise the planner trains with, per dimension)."""
-        if self.estimates is not None:
-            return
-        for module in self.model.perception():
-            module.requires_grad_(False)
-        self.loss = self.wrap_loss()
-        rows = np.arange(len(self.data.state))
-        log.info("perception frozen: estimating the objects of %d frames", len(rows))
-        est = self.estimate_rows(rows)
-        true = self.normalizer.objects(torch.from_numpy(np.asarray(self.data.objects))).numpy()
-        residual = est - true[:, PROPRIO_DIM:]
-        train, val = np.sort(self.train_rows), np.sort(self.val_rows)
-        val_var = residual[val].var(0) if len(val) else residual[train].var(0)
-        self.estimate_noise = np.sqrt(np.maximum(val_var - residual[train].var(0), 0.0)).astype(np.float32)
-        self.estimates = est.astype(np.float32)
-        log.info(
-            "estimate noise for the planner (held-out minus training error, normalised): mean %.3f, "
-            "max %.3f, times %g",
-            self.estimate_noise.mean(),
-            self.estimate_noise.max(),
-            self.cfg.estimate_noise,
-        )
-        self.perception_report = {
-            **{f"perception_train_{k}": v for k, v in self.perception_errors(train, est[train]).items()},
-            **{f"perception_val_{k}": v for k, v in self.perception_errors(val, est[val]).items()},
-            **{f"perception_val_{k}": v for k, v in self.keypoint_errors(self.perception_sample()).items()},
-        }
-        log.info("perception: %s", self.perception_report)
 
     @torch.no_grad()
     def evaluate(self, step: int) -> dict[str, Any]:

@@ -1,0 +1,150 @@
+"""The planner's training batches: samples drawn per step and process, gathered from the memory-mapped
+cache (images and motion at t, state at t + d, actions from t + d), augmented and normalised."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dsdyn.io.planner_data import PlannerData, shift_indices
+from dsdyn.models.augment import draw_shifts, shift_images
+from dsdyn.models.inputs import motion_input, rgb_input
+from dsdyn.models.locate import keypoint_labels, slot_targets
+from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, PlannerConfig
+
+
+@dataclass
+class Batch:
+    """One training batch, normalised, on the training device."""
+
+    rgb: torch.Tensor | None  # (B, C, 3, H, W); None on state
+    motion: torch.Tensor | None  # (B, C, M, H, W)
+    state: torch.Tensor  # (B, 8)
+    text: torch.Tensor  # (B, L)
+    text_mask: torch.Tensor  # (B, L)
+    actions: torch.Tensor  # (B, H, 8) normalised
+    raw_actions: np.ndarray  # (B, H, 8) env units
+    valid: np.ndarray  # (B, H)
+    tasks: list[str]
+    aux: torch.Tensor | None = None  # (B, aux_dim) normalised auxiliary targets at the image's step
+    objects: torch.Tensor | None = None  # (B, OBJECT_DIM) normalised object features (state track)
+    keypoints: torch.Tensor | None = None  # (B, N_SLOTS, 2) where the bodies are in the front image
+    keypoint_mask: torch.Tensor | None = None  # (B, N_SLOTS) which of them to train
+    slots: torch.Tensor | None = None  # (B, geometric_prior) each first body's slot (-1: none)
+    shift: torch.Tensor | None = None  # (B,) steps from the images' frame to the state's (time shift)
+
+
+def motion_rows(data: PlannerData, m: PlannerConfig, rows: np.ndarray, device) -> torch.Tensor | None:
+    """The motion input (B, C, M, H, W) of the frames at `rows` for the planner's variant (None for
+    variants without one), from the cache: the polar image, the direct flow or the past frame."""
+    if m.inputs == "state":
+        return None
+    motion = VARIANTS[m.variant].motion
+    if motion == "polar":  # the cached polar image (see build_cache)
+        return torch.from_numpy(np.array(data.polar[rows], np.float32)).to(device)
+    if motion == "direct":
+        flow = torch.from_numpy(np.array(data.flow[rows], np.float32)).to(device)
+        return motion_input(m.variant, m.flow_max_speed, flow=flow)
+    if m.uses_past_frame:
+        ep, step = data.episode[rows], data.step[rows]
+        starts = np.array([data.episodes[e]["start"] for e in ep])
+        past = torch.from_numpy(np.array(data.rgb[starts + np.maximum(step - m.flow_stride, 0)])).to(device)
+        return motion_input(m.variant, m.flow_max_speed, past=past)
+    return None
+
+
+class BatchSource:
+    """The data half of `dsdyn.stages.train_planner.Trainer`: which rows a step draws and the batch
+    they make (it reads the trainer's cfg, data, normaliser, device and, once perception is frozen,
+    its estimates)."""
+
+    def batch(
+        self,
+        rows: np.ndarray,
+        shift: np.ndarray,
+        augment: torch.Generator | None = None,
+        images: bool = True,
+    ) -> Batch:
+        """Gather samples: images and motion (or object features) at t, state at t + d, actions
+        t + d .. t + d + H - 1. With `augment`, each sample's cameras are randomly shifted (the motion
+        image with its camera). Once perception is frozen, `objects` hold its estimates (with
+        `augment`, plus noise that makes them as wrong as on held-out episodes) and `images=False`
+        skips reading the images."""
+        d, m = self.data, self.mcfg
+        order = np.argsort(rows)  # sorted reads from the memory map are much faster
+        rows, shift = rows[order], shift[order]
+        ep = d.episode[rows]
+        start, length, step = self.starts[ep], self.lengths[ep], d.step[rows]
+        state_step, chunk, valid = shift_indices(step, length, shift, m.horizon)
+        raw = np.array(d.action[(start[:, None] + chunk).ravel()]).reshape(len(rows), m.horizon, -1)
+        raw[..., :7] *= valid[..., None]  # past the end the robot holds still; gripper stays as last
+        dev = self.device
+        images = images and d.rgb is not None
+        motion = motion_rows(d, m, rows, dev) if images else None
+        state = torch.from_numpy(np.array(d.state[start + state_step])).to(dev)
+        rgb = rgb_input(torch.from_numpy(np.array(d.rgb[rows])).to(dev)) if images else None
+        objects = None
+        if d.objects is not None:
+            objects = self.normalizer.objects(torch.from_numpy(d.objects[rows]).to(dev))
+        if self.estimates is not None:
+            est = torch.from_numpy(self.estimates[rows]).to(dev)
+            if augment is not None and self.cfg.estimate_noise > 0:
+                scale = self.cfg.estimate_noise * torch.from_numpy(self.estimate_noise).to(dev)
+                est = est + scale * torch.randn(est.shape, generator=augment, device=dev)
+            objects = torch.cat([objects[:, :PROPRIO_DIM], est], dim=1)
+        offsets = None
+        if augment is not None and self.cfg.image_shift > 0 and rgb is not None:
+            offsets = draw_shifts(rgb.shape[0] * rgb.shape[1], self.cfg.image_shift, augment, dev)
+            rgb = shift_images(rgb, offsets, channels_last=False)
+            motion = None if motion is None else shift_images(motion, offsets, channels_last=False)
+        tasks = [d.episodes[e]["task"] for e in ep]
+        keypoints = mask = None
+        if self.cfg.keypoint_weight > 0 and rgb is not None and d.objects is not None:
+            shifts = None if offsets is None else offsets.view(*rgb.shape[:2], 2).cpu().numpy()
+            labels, seen = keypoint_labels(
+                np.asarray(d.objects[rows]), tasks, rgb.shape[-1], m.cameras, shifts
+            )
+            seen[:, [c not in self.cfg.keypoint_cameras for c in m.cameras]] = False  # not supervised
+            keypoints, mask = torch.from_numpy(labels).to(dev), torch.from_numpy(seen).to(dev)
+        return Batch(
+            rgb=rgb,
+            motion=motion,
+            state=self.normalizer.state(state),
+            text=torch.from_numpy(self.text_ids[ep]).to(dev),
+            text_mask=torch.from_numpy(self.text_mask[ep]).to(dev),
+            actions=self.normalizer.action(torch.from_numpy(raw).to(dev)),
+            raw_actions=raw,
+            valid=valid,
+            tasks=tasks,
+            aux=(
+                torch.from_numpy((d.aux[rows] - self.aux_mean) / self.aux_std).to(dev)
+                if self.mcfg.aux_dim
+                else None
+            ),
+            objects=objects,
+            keypoints=keypoints,
+            keypoint_mask=mask,
+            slots=(
+                torch.from_numpy(slot_targets(tasks, m.geometric_prior, m.geometric_slots)).to(dev)
+                if m.geometric_prior
+                else None
+            ),
+            shift=torch.from_numpy(state_step - step).to(dev),  # the drawn shift, cut at the episode's end
+        )
+
+    def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
+        """This process's sample rows and shifts for a step, and its generator for noise and time."""
+        rng = np.random.default_rng([self.cfg.seed, step, self.rank])
+        perceiving = self.perceiving(step)
+        batch = self.cfg.perception_batch if perceiving else self.cfg.batch_size
+        per_rank = max(1, batch // self.world)
+        rows = rng.choice(self.train_rows, per_rank, replace=len(self.train_rows) < per_rank)
+        # Perception sees each frame with its own state: the time shift is the planner's business.
+        shift = rng.integers(0, 1 if perceiving else self.mcfg.max_shift + 1, per_rank)
+        if not perceiving and self.cfg.zero_shift is not None:  # (draw above kept: same stream)
+            later = rng.integers(1, self.mcfg.max_shift + 1, per_rank)
+            shift = np.where(rng.random(per_rank) < self.cfg.zero_shift, 0, later)
+        gen = torch.Generator(device=self.device).manual_seed(int(rng.integers(2**62)))
+        return rows, shift, gen
