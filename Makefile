@@ -13,35 +13,37 @@ $(STAMP): pyproject.toml scripts/setup.sh
 
 setup: $(STAMP)
 
-## The whole pipeline that exists so far, on a small default (a few minutes on 2 cores).
+## The whole pipeline on two tasks with the commands' defaults, trained briefly (about 10 minutes on 2 cores):
+## demonstrations, flow, the estimate-head planner, a refiner, the planner under latency (its own
+## future-state execution and naive execution as the baseline), profile and a real-time run.
+QS_TASKS := conveyor_pick,dynamic_drop
+QA := artifacts/quickstart
 quickstart: $(STAMP)
-	$(DSDYN) generate-demos --task conveyor_pick,rolling_ball --episodes 4 --out $(QS)/demos --workers 2 --overwrite
-	$(DSDYN) extract-flow --in $(QS)/demos --out $(QS)/flow --overwrite
-	$(DSDYN) train-planner --data $(QS)/flow --out artifacts/quickstart/planner --preset cpu --steps 300 \
-		--cache-dir $(QS)/cache --overwrite
-	$(DSDYN) train-refiner --planner artifacts/quickstart/planner --task conveyor_pick --demos $(QS)/demos \
-		--out artifacts/quickstart/refiner --preset cpu --env-steps 300 --max-demos 4 --eval-every 300 \
-		--eval-episodes 2 --overwrite
-	$(DSDYN) eval --method dsdyn-no-refiner --planner artifacts/quickstart/planner --tasks conveyor_pick,rolling_ball \
-		--episodes 2 --delay 0,2 --out artifacts/quickstart/eval/no-refiner --overwrite
-	$(DSDYN) eval --method dsdyn --planner artifacts/quickstart/planner --refiner artifacts/quickstart/refiner \
-		--tasks conveyor_pick,rolling_ball --episodes 2 --delay 0,2 --out artifacts/quickstart/eval/dsdyn --overwrite
-	$(DSDYN) eval report artifacts/quickstart/eval/no-refiner artifacts/quickstart/eval/dsdyn \
-		--out artifacts/quickstart/eval/report --overwrite
-	$(DSDYN) profile --planner artifacts/quickstart/planner --refiner artifacts/quickstart/refiner --iters 100 \
-		--out artifacts/quickstart/profile --overwrite
-	$(DSDYN) deploy run --planner artifacts/quickstart/planner --refiner artifacts/quickstart/refiner \
-		--task conveyor_pick --duration 5 --record artifacts/quickstart/deploy.mcap \
-		--summary artifacts/quickstart/deploy.json
+	$(DSDYN) generate-demos --task $(QS_TASKS) --episodes 30 --out $(QS)/demos --workers 2 --overwrite
+	$(DSDYN) extract-flow --in $(QS)/demos --out $(QS)/flow --workers 2 --overwrite
+	$(DSDYN) train-planner --data $(QS)/flow --out $(QA)/planner --perception-steps 150 --steps 1500 \
+		--rollout-every 0 --cache-dir $(QS)/cache --overwrite
+	$(DSDYN) train-refiner --planner $(QA)/planner --task conveyor_pick --demos $(QS)/demos --out $(QA)/refiner \
+		--env-steps 300 --max-demos 4 --eval-every 300 --eval-episodes 2 --overwrite
+	$(DSDYN) eval --method dsdyn-no-refiner --planner $(QA)/planner --tasks $(QS_TASKS) --episodes 10 \
+		--delay 0,4 --workers 2 --record-rerun 2 --out $(QA)/eval/future --overwrite
+	$(DSDYN) eval --method dsdyn-no-refiner --scheme naive --planner $(QA)/planner --tasks $(QS_TASKS) \
+		--episodes 10 --delay 0,4 --workers 2 --out $(QA)/eval/naive --overwrite
+	$(DSDYN) eval --method dsdyn --planner $(QA)/planner --refiner $(QA)/refiner --tasks conveyor_pick \
+		--episodes 5 --delay 0,4 --workers 2 --out $(QA)/eval/dsdyn --overwrite
+	$(DSDYN) eval report $(QA)/eval/future $(QA)/eval/naive $(QA)/eval/dsdyn --out $(QA)/eval/report --overwrite
+	$(DSDYN) profile --planner $(QA)/planner --refiner $(QA)/refiner --iters 100 --out $(QA)/profile --overwrite
+	$(DSDYN) deploy run --planner $(QA)/planner --refiner $(QA)/refiner --task conveyor_pick --duration 5 \
+		--record $(QA)/deploy.mcap --summary $(QA)/deploy.json
 	@echo
-	@echo "Demonstrations are in $(QS)/demos/<task>/episode_*.mcap, their optical flow in $(QS)/flow/."
-	@echo "View them: open a file in Foxglove (https://app.foxglove.dev, 'Open local file'): cameras, robot"
-	@echo "state and actions in the demos; /flow/<camera>/preview (polar-mapped flow) in the flow files."
-	@echo "The planner checkpoint is artifacts/quickstart/planner/model (curves: artifacts/quickstart/planner/curves.png)."
-	@echo "The refiner: artifacts/quickstart/refiner (curve.png). Evaluation, planner alone and with the refiner:"
-	@echo "  artifacts/quickstart/eval/report/report.md (a 300-step planner and refiner: expect low success)."
-	@echo "Module latencies: artifacts/quickstart/profile/profile.md. A real-time run: artifacts/quickstart/deploy.mcap"
-	@echo "  (dsdyn info artifacts/quickstart/deploy.mcap; its loop rate and jitter in artifacts/quickstart/deploy.json)."
+	@sed -n '/^## Delay/,/^Success rate/p' $(QA)/eval/report/report.md
+	@echo "dsdyn-no-refiner: the planner with its state rolled forward over the delay (future-state execution);"
+	@echo "  @naive: the same planner, each new chunk simply replacing the old (the baseline); dsdyn: with the"
+	@echo "  refiner (trained 300 steps here: the RL refiner has not yet been shown to add success, docs/results.md)."
+	@echo "Watch rollouts: rerun $(QA)/eval/future/rerun/*.rrd (Rerun viewer); open $(QS)/demos/<task>/*.mcap or"
+	@echo "  $(QS)/flow/<task>/*.mcap in Foxglove (https://app.foxglove.dev, 'Open local file')."
+	@echo "Report and plots: $(QA)/eval/report/ ; planner: $(QA)/planner (curves.png); module latencies:"
+	@echo "  $(QA)/profile/profile.md; a real-time run: $(QA)/deploy.mcap ($(QA)/deploy.json)."
 
 ## The default test suite (under 10 minutes on 2 cores); CI runs exactly this.
 test: $(STAMP)
@@ -62,4 +64,4 @@ bench: $(STAMP)
 	$(PY) benchmarks/planner_speed.py
 
 clean:
-	rm -rf $(QS) artifacts/quickstart .pytest_cache
+	rm -rf $(QS) $(QA) .pytest_cache
