@@ -160,3 +160,12 @@ def test_top_level_help_lists_every_command_without_importing_them():
     with pytest.raises(SystemExit) as stop:
         LazyCommands().main(["train-plannr"], standalone_mode=True)
     assert stop.value.code == 2
+
+
+def test_one_spelling_of_the_task_option_everywhere():
+    """--task names the tasks of every command that takes several; --tasks is the same option."""
+    from dsdyn.cli import load_command
+
+    for name in ("generate-demos", "train-refiner", "eval"):
+        params = [p for p in load_command(name).params if "--task" in p.opts]
+        assert len(params) == 1 and set(params[0].opts) == {"--task", "--tasks"}, name

@@ -40,7 +40,12 @@ def evaluate(
     refiner: Path | None = typer.Option(
         None, help="Refiner run folder (from train-refiner), for dsdyn / dsdyn-sft."
     ),
-    tasks: str = typer.Option(",".join(D.tasks), help="'all' or comma-separated task names."),
+    tasks: str = typer.Option(
+        ",".join(D.tasks),
+        "--task",
+        "--tasks",
+        help="'all' or comma-separated task names (--tasks: the same).",
+    ),
     episodes: int = typer.Option(D.episodes, help="Trials per task and delay."),
     delay: str = typer.Option(
         ",".join(map(str, D.delays)), help="Comma-separated inference delays (control steps)."

@@ -14,7 +14,9 @@ D = GenerateDemosConfig()  # every default comes from the config (the preset fil
 
 
 def generate_demos(
-    task: str = typer.Option(",".join(D.tasks), help="Task name, comma-separated names, or 'all'."),
+    task: str = typer.Option(
+        ",".join(D.tasks), "--task", "--tasks", help="Task name, comma-separated names, or 'all'."
+    ),
     episodes: int | None = typer.Option(None, help="Episodes per task (default: the preset's)."),
     out: Path = typer.Option(D.out, help="Dataset folder to write."),
     seed: int = typer.Option(D.seed, help="Episode i uses seed + i."),

@@ -13,7 +13,9 @@ D = TrainRefinerConfig()  # every default comes from the config (the preset fill
 
 def train_refiner(
     planner: Path | None = typer.Option(None, help="Frozen planner (train-planner output); not for scratch."),
-    task: str = typer.Option(",".join(D.tasks), help="'all' or comma-separated task names."),
+    task: str = typer.Option(
+        ",".join(D.tasks), "--task", "--tasks", help="'all' or comma-separated task names."
+    ),
     demos: Path = typer.Option(D.demos, help="Demonstrations (generate-demos output)."),
     out: Path = typer.Option(D.out, help="Output folder (checkpoint in OUT/model)."),
     preset: str = typer.Option("cpu", help="debug, cpu or paper."),
