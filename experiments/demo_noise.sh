@@ -3,7 +3,7 @@
 # shift; run as pi05, synchronous, delay 0, 50 evaluation seeds per task) on 100 demonstrations per task
 # recorded at each noise level of NOISES (the executed joint deltas get Gaussian noise of that fraction
 # of their bound; the labels stay the expert's), then the levels compared pairwise on the same seeds
-# (benchmarks/compare_evals.py) against the first one.
+# (dsdyn eval compare) against the first one.
 #   experiments/demo_noise.sh WORK state   the planner on object state (minutes): WORK/{demos,planner,eval}_N
 #   experiments/demo_noise.sh WORK image   benchmarks/planner_recipe.sh WORK/image_N base with NOISE=N
 #                                         (about 35 minutes a level on 2 cores)
@@ -39,5 +39,5 @@ for n in "${noises[@]}"; do
 done
 evals() { [ "$TRACK" = state ] && echo "$WORK/eval_$1" || echo "$WORK/image_$1/eval_base"; }
 for n in "${noises[@]:1}"; do
-  $PY benchmarks/compare_evals.py "$(evals "$n")" "$(evals "${noises[0]}")" --out "$RES/compare_$n.json"
+  $D eval compare "$(evals "$n")" "$(evals "${noises[0]}")" --out "$RES/compare_$n.json"
 done

@@ -11,7 +11,7 @@
 #   rl      plain RLPD from a zero residual (the table's dsdyn)
 # each evaluated like the table (delays 0..4, EPISODES a task and delay, the same seeds as the planner
 # alone), then paired against the planner alone and, for the runs started from sft, against sft
-# (benchmarks/compare_evals.py: overall, per task, per delay), how far those moved from sft
+# (dsdyn eval compare: overall, per task, per delay), how far those moved from sft
 # (experiments/refiner_drift.py), and the learning curves (benchmarks/refiner_curves.py). Every stage
 # resumes.
 #   experiments/refiner_study.sh [PLANNERS=data/bench_planner]
@@ -48,7 +48,7 @@ evaluate() {  # evaluate NAME METHOD [eval options...]: the table's sweep at $OU
     --out "$OUT/eval/$name" --resume
 }
 compare() {  # compare NEW OLD: the paired difference, as Markdown and JSON under $RES
-  $PY benchmarks/compare_evals.py "$OUT/eval/$1" "$OUT/eval/$2" --out "$RES/$1_vs_$2.json" \
+  $D eval compare "$OUT/eval/$1" "$OUT/eval/$2" --out "$RES/$1_vs_$2.json" \
     --md "$RES/$1_vs_$2.md"
 }
 

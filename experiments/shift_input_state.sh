@@ -4,7 +4,7 @@
 # shift 0..4) and full with --shift-input (told the shift d: the training sample's, or at run time the
 # actions the state was rolled forward through) -> each alone, TRIALS per task on the evaluation seeds,
 # at delay 0 (pi05 for base, dsdyn-no-refiner for the others) and at delay 4 (the full planners) ->
-# paired comparisons (benchmarks/compare_evals.py) in RESULTS (default
+# paired comparisons (dsdyn eval compare) in RESULTS (default
 # experiments/results/shift_input_state/).
 #   experiments/shift_input_state.sh WORK
 #   (DEMOS=200 NOISE=0.3 TRIALS=50 WORKERS=1 from the environment)
@@ -41,7 +41,7 @@ for d in 0 4; do
   evaluate full dsdyn-no-refiner "$d"
   evaluate shift dsdyn-no-refiner "$d"
 done
-compare() { $PY benchmarks/compare_evals.py "$WORK/eval_$1" "$WORK/eval_$2" --out "$RES/compare_$1_vs_$2.json"; }
+compare() { $D eval compare "$WORK/eval_$1" "$WORK/eval_$2" --out "$RES/compare_$1_vs_$2.json"; }
 compare shift_d0 full_d0
 compare full_d0 base_d0
 compare shift_d0 base_d0

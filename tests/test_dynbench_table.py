@@ -74,15 +74,30 @@ def test_summary_pairs_methods_and_keeps_outcomes(table, tmp_path, monkeypatch):
     assert paired_difference(rows, episodes(ref)) == paired
 
 
-def test_compare_evals_pairs_per_task_and_per_delay():
-    spec = importlib.util.spec_from_file_location("compare_evals", ROOT / "benchmarks" / "compare_evals.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+def test_eval_compare_pairs_per_task_and_per_delay(tmp_path):
+    from typer.testing import CliRunner
+
+    from dsdyn.cli import app
+    from dsdyn.io.reports import compare, comparison_table
+
     keys = [(t, s, d) for t in ("conveyor_pick", "rolling_can") for s in range(4) for d in (0, 2)]
     old = episodes({k: False for k in keys})
     new = episodes({k: k[2] == 2 or k[0] == "rolling_can" for k in keys})  # wins at d=2, and on rolling_can
-    result = module.compare(new, old)
+    result = compare(new, old)
     assert result["per_delay"]["0"]["mean"] == 0.5 and result["per_delay"]["2"]["mean"] == 1.0
     assert result["per_delay"]["2"]["pairs"] == 8 and result["paired"]["mean"] == 0.75
     assert result["per_task"]["rolling_can"]["paired"]["mean"] == 1.0
-    assert "d=0 +50.0" in module.table(result, ("new", "old"))
+    assert "d=0 +50.0" in comparison_table(result, ("new", "old"))
+    write_run(tmp_path / "new", new)
+    write_run(tmp_path / "old", old)
+    cli = CliRunner().invoke(
+        app,
+        ["eval", "compare", str(tmp_path / "new"), str(tmp_path / "old"), "--out", str(tmp_path / "c.json")],
+    )
+    assert cli.exit_code == 0, cli.output
+    assert (
+        "| rolling_can |" in cli.output
+        and json.loads((tmp_path / "c.json").read_text())["paired"]["mean"] == 0.75
+    )
+    cli = CliRunner().invoke(app, ["eval", "compare", str(tmp_path / "new"), str(tmp_path / "none")])
+    assert "holds no results.json" in str(cli.exception)

@@ -132,5 +132,35 @@ def report(
     typer.echo(f"wrote {out}/report.md and plots")
 
 
+@app.command("compare")
+def compare(
+    new: Path = typer.Argument(..., help="An eval output folder (or its results.json)."),
+    old: Path = typer.Argument(..., help="Another, on the same seeds, to pair it with."),
+    out: Path | None = typer.Option(None, help="Also write the numbers here as JSON."),
+    md: Path | None = typer.Option(None, help="Also write the table here as Markdown."),
+) -> None:
+    """Pair two evaluations of the same seeds: success and first stage per task, paired differences."""
+    from dsdyn.io.artifacts import atomic_path, write_json_atomic
+    from dsdyn.io.reports import compare as pair
+    from dsdyn.io.reports import comparison_table
+
+    rows = []
+    for path in (new, old):
+        file = path / "results.json" if path.is_dir() else path
+        if not file.is_file():
+            raise DsdynError(f"{path} holds no results.json: pass a `dsdyn eval` output folder")
+        rows.append(json.loads(file.read_text())["episodes"])
+    result = {**pair(*rows), "inputs": {"new": str(new), "old": str(old)}}
+    text = comparison_table(result, (new.name, old.name))
+    typer.echo(text)
+    if out:
+        write_json_atomic(out, result)
+        typer.echo(f"wrote {out}")
+    if md:
+        with atomic_path(md) as tmp:
+            tmp.write_text(text + "\n")
+        typer.echo(f"wrote {md}")
+
+
 def register(root: typer.Typer) -> None:
     root.add_typer(app, name="eval")

@@ -286,3 +286,46 @@ def _plots(results, tasks, delays, out: Path) -> None:
     ax.set(ylabel="success rate (mean over delays)", ylim=(0, 1.02))
     ax.legend(fontsize=7, ncol=2)
     save_figure(fig, out / "success_per_task.png")
+
+
+def compare(new: list[dict], old: list[dict]) -> dict:
+    """Two evaluations of the same seeds: each one's success and first stage, overall and per task, and
+    their paired difference overall, per task and per delay (`dsdyn eval compare`)."""
+    tasks = list(dict.fromkeys(r["task"] for r in new))
+    per_task = {}
+    for task in tasks:
+        a, b = [r for r in new if r["task"] == task], [r for r in old if r["task"] == task]
+        per_task[task] = {"new": rate(a), "old": rate(b), "paired": paired_difference(a, b)}
+    delays = sorted({r["delay"] for r in new})
+    return {
+        "new": rate(new),
+        "old": rate(old),
+        "paired": paired_difference(new, old),
+        "per_task": per_task,
+        "per_delay": {str(d): paired_difference(new, old, delay=d) for d in delays},
+    }
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f}"
+
+
+def comparison_table(result: dict, names: tuple[str, str]) -> str:
+    """`compare`'s result as a Markdown table per task, and the paired difference per delay."""
+    lines = [
+        f"| task | {names[0]} success (first stage) | {names[1]} success (first stage) | paired, points |",
+        "|---|---|---|---|",
+    ]
+    rows = list(result["per_task"].items()) + [("all", result)]
+    for task, r in rows:
+        d = r["paired"]
+        lines.append(
+            f"| {task} | {_pct(r['new']['success'])} ({_pct(r['new']['first_stage'])}) "
+            f"| {_pct(r['old']['success'])} ({_pct(r['old']['first_stage'])}) "
+            f"| {100 * d['mean']:+.1f} [{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}] |"
+        )
+    per_delay = ", ".join(
+        f"d={d} {100 * p['mean']:+.1f} [{100 * p['ci95'][0]:+.1f}, {100 * p['ci95'][1]:+.1f}]"
+        for d, p in result["per_delay"].items()
+    )
+    return "\n".join(lines) + f"\n\npaired by delay: {per_delay}"
