@@ -57,6 +57,8 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     # goal, from the task's diagnostics) beside the success reward, at weight W
     td3-shaped) echo "$(recipe td3) --shaping 1" ;;
     td3-shaped3) echo "$(recipe td3) --shaping 3" ;;
+    # td3-shaped with the stages alone in the potential: a bonus per stage reached, no pull towards the goal
+    td3-stages) echo "$(recipe td3-shaped) --shaping-terms stages" ;;
     # td3 without the pull towards the planner's action
     td3-nopenalty) echo "--algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
     *) echo "refiner_recipes.sh: unknown recipe $1 (see recipe() in the script)" >&2; return 1 ;;

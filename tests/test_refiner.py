@@ -469,6 +469,11 @@ def test_shaping_adds_the_change_of_task_progress_to_each_offline_row(debug_refi
     assert np.allclose(buffer.reward[: n - 1], 0.5 * np.diff(phi), atol=1e-6)
     assert buffer.reward[:n].sum() == pytest.approx(1.0 + 0.5 * (phi[-1] - phi[0]), abs=1e-5)
     assert phi[-1] - phi[0] > 0.9  # the expert got somewhere: the test is not of zeros
+    stages = train_refiner.offline_buffer(replace(cfg, shaping_terms="stages"), Refiner(cfg.model), None)
+    assert np.allclose(stages.reward[: n - 1], 0.5 * np.diff(np.floor(phi)), atol=1e-6)  # a bonus per stage
+    assert 0 < np.count_nonzero(stages.reward[: n - 1]) < np.count_nonzero(buffer.reward[: n - 1])
+    with pytest.raises(DsdynError, match="unknown shaping terms 'stage'"):
+        refiner_config("debug", shaping_terms="stage")
 
 
 TD3_HELD = {

@@ -63,6 +63,9 @@ def train_refiner(
         None,
         help="rl: weight of potential-based shaping by task progress beside the success reward (0: none).",
     ),
+    shaping_terms: str | None = typer.Option(
+        None, help="rl: the shaping's potential: progress (stage and closeness to its goal) or stages."
+    ),
     demo_labels: bool | None = typer.Option(
         None,
         "--demo-labels/--no-demo-labels",
@@ -127,6 +130,7 @@ def train_refiner(
         success_labels=success_labels,
         demo_labels=demo_labels,
         shaping=shaping,
+        shaping_terms=shaping_terms,
         eval_every=eval_every,
         eval_episodes=eval_episodes,
         episode_steps=episode_steps,

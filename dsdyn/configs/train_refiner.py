@@ -49,6 +49,9 @@ class TrainRefinerConfig:
     diagnostics. The shaped return telescopes, so the best policy is unchanged; what changes is that
     a residual's effect on the next few steps' progress is seen at once, not through a whole
     episode's bootstrapping (0: the sparse reward alone)."""
+    shaping_terms: str = "progress"
+    """What the shaping's potential counts: progress (the stage reached plus closeness to its goal) or
+    stages (the stage alone, `floor` of progress: a bonus per stage reached, no pull towards the goal)."""
     demo_labels: bool = True
     """rl: the demonstrations' residual labels are targets of rlpd's BC anchor (with bc_weight)."""
     env_steps: int = 5000
@@ -85,6 +88,8 @@ class TrainRefinerConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
 
+
+SHAPING_TERMS = ("progress", "stages")
 
 RUN_OPTIONS = ("overwrite", "resume", "out", "device", "env_steps", "sft_steps")
 """Fields that may differ on --resume (how far and where the run goes, not what it makes)."""
@@ -182,6 +187,8 @@ def refiner_config(
         raise DsdynError("--bc-weight and --residual-penalty must be at least 0")
     if not cfg.shaping >= 0:
         raise DsdynError(f"--shaping must be 0 or more, not {cfg.shaping}")
+    if cfg.shaping_terms not in SHAPING_TERMS:
+        lookup(dict.fromkeys(SHAPING_TERMS), cfg.shaping_terms, "shaping terms")
     if cfg.success_labels and mode == "sft":
         raise DsdynError("--success-labels labels online steps: for rl or scratch, not sft")
     if not 0.0 <= cfg.offline_ratio <= 1.0:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -114,7 +115,7 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
             agent.reset(ep.meta["seed"])
         task = make_task(ep.task)
         context = task.context(ep.meta["params"])
-        shaped = Shaping(task, cfg.shaping, cfg.rlpd.discount, ep.diagnostics_at(0))
+        shaped = Shaping(task, cfg.shaping, cfg.rlpd.discount, ep.diagnostics_at(0), cfg.shaping_terms)
         targets: list[np.ndarray] = []
         for t in range(len(ep)):
             obs = demo_observation(ep, t, context)
@@ -144,17 +145,29 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
 class Shaping:
     """Potential-based reward shaping of one episode's rows: each control step's diagnostics come in
     through `step`; `reward()` is the shaping term of the row that ends now, weight * (discount^k *
-    potential(now) - potential(row start)) over its k steps, and starts the next row."""
+    potential(now) - potential(row start)) over its k steps, and starts the next row. `terms`: the
+    task's progress as it is, or its stages alone (the whole part)."""
 
-    def __init__(self, task: Task, weight: float, discount: float, diagnostics: dict[str, float]):
-        self.task, self.weight, self.discount = task, weight, discount
-        self.start = self.now = task.potential(diagnostics) if weight else 0.0
+    def __init__(
+        self,
+        task: Task,
+        weight: float,
+        discount: float,
+        diagnostics: dict[str, float],
+        terms: str = "progress",
+    ):
+        self.task, self.weight, self.discount, self.stages = task, weight, discount, terms == "stages"
+        self.start = self.now = self.potential(diagnostics) if weight else 0.0
         self.steps = 0
+
+    def potential(self, diagnostics: dict[str, float]) -> float:
+        value = self.task.potential(diagnostics)
+        return float(math.floor(value)) if self.stages else value
 
     def step(self, diagnostics: dict[str, float]) -> None:
         self.steps += 1
         if self.weight:
-            self.now = self.task.potential(diagnostics)
+            self.now = self.potential(diagnostics)
 
     def reward(self) -> float:
         term = self.weight * (self.discount**self.steps * self.now - self.start)
@@ -247,7 +260,7 @@ class RefinerRun:
         agent = self.agent(actor)
         obs, diag = env.reset(seed=seed)
         agent.reset(seed)
-        shaped = Shaping(env.task, self.cfg.shaping, self.cfg.rlpd.discount, diag)
+        shaped = Shaping(env.task, self.cfg.shaping, self.cfg.rlpd.discount, diag, self.cfg.shaping_terms)
         residuals: list[np.ndarray] = []
         info: dict[str, float] = {}
         self.model.eval()
