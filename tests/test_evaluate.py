@@ -318,3 +318,16 @@ def test_scheme_runs_the_same_planner_another_way(debug_planner, tmp_path):
     assert evaluate.method_of(replace(cfg, scheme="naive")).rollout is False
     with pytest.raises(DsdynError, match="unknown execution scheme 'nave'"):
         evaluate.run(replace(cfg, scheme="nave", out=tmp_path / "bad"))
+
+
+def test_success_vs_delay_facets_many_methods_by_family():
+    """The DynBench table's 13 methods are two panels (baselines, DSDyn's own), none over eight series;
+    a few methods stay in one."""
+    from dsdyn.io.reports import PANEL_SERIES, panels
+    from dsdyn.runtime.methods import METHODS
+
+    every = [{"method": m} for m in METHODS]
+    split = panels(every)
+    assert len(split) == 2 and all(len(p) <= PANEL_SERIES for p in split)
+    assert {r["method"] for r in split[1]} == {m for m in METHODS if m.startswith("dsdyn")}
+    assert panels(every[:3]) == [every[:3]]

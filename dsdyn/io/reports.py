@@ -252,22 +252,45 @@ def _style(r: dict[str, Any], results: list[dict[str, Any]]) -> dict[str, Any]:
     return style | {"label": r["label"], "linestyle": line, "hatch": hatch}
 
 
+PANEL_SERIES = 8
+"""Series per panel of success_vs_delay.png at most; more are faceted by family (baselines, DSDyn's own)."""
+
+
+def _family(method: str) -> str:
+    return "DSDyn and its ablations" if method.startswith("dsdyn") else "baselines"
+
+
+def panels(results: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+    """The runs of each panel of success_vs_delay.png: one panel, or one per family beyond PANEL_SERIES."""
+    if len(results) <= PANEL_SERIES:
+        return [list(results)]
+    names = list(dict.fromkeys(_family(r["method"]) for r in results))
+    return [[r for r in results if _family(r["method"]) == f] for f in names]
+
+
 def _plots(results, tasks, delays, out: Path) -> None:
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 4))
-    for r in results:
-        avg = []
-        for d in delays:
-            cells = [r["summary"][t][str(d)] for t in r["summary"] if str(d) in r["summary"][t]]
-            avg.append(sum(c["success_rate"] for c in cells) / len(cells) if cells else float("nan"))
-        style = _style(r, results)
-        del style["hatch"]
-        ax.plot(delays, avg, style.pop("linestyle"), **style)
-    ax.set_xticks(delays)  # delays are whole control steps
-    ax.set(
-        xlabel="inference delay (control steps)", ylabel="success rate (mean over tasks)", ylim=(-0.02, 1.02)
-    )
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the lines, not on them
+    families = panels(results)
+    fig, axes = plt.subplots(1, len(families), figsize=(7.5 * len(families), 4), sharey=True, squeeze=False)
+    for ax, members in zip(axes[0], families):
+        for r in members:
+            cells = [
+                [r["summary"][t][str(d)] for t in r["summary"] if str(d) in r["summary"][t]] for d in delays
+            ]
+            wins = [sum(c["successes"] for c in cs) for cs in cells]
+            trials = [sum(c["trials"] for c in cs) for cs in cells]
+            rate_ = [w / n if n else float("nan") for w, n in zip(wins, trials)]
+            low, high = zip(*(wilson(w, n) if n else (float("nan"),) * 2 for w, n in zip(wins, trials)))
+            style = _style(r, results)
+            del style["hatch"]
+            (line,) = ax.plot(delays, rate_, style.pop("linestyle"), **style)
+            ax.fill_between(delays, low, high, color=line.get_color(), alpha=0.12, linewidth=0)
+        ax.set_xticks(delays)  # delays are whole control steps
+        ax.set(xlabel="inference delay (control steps)", ylim=(-0.02, 1.02))
+        if len(families) > 1:
+            ax.set_title(_family(members[0]["method"]), fontsize=9)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the lines, not on them
+    axes[0][0].set_ylabel("success rate, all tasks (95% Wilson band)")
     save_figure(fig, out / "success_vs_delay.png")
 
     fig, ax = plt.subplots(figsize=(max(5, 1.2 * len(tasks)), 3.5))
