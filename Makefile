@@ -54,7 +54,7 @@ test-all: $(STAMP)
 	$(PY) -m pytest -m "slow or not slow"
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check dsdyn tests benchmarks
+	$(VENV)/bin/ruff check dsdyn tests benchmarks experiments
 
 bench: $(STAMP)
 	$(PY) benchmarks/control_step.py
