@@ -56,7 +56,6 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     # td3 with potential-based reward shaping by task progress (the stage reached and closeness to its
     # goal, from the task's diagnostics) beside the success reward, at weight W
     td3-shaped) echo "$(recipe td3) --shaping 1" ;;
-    td3-shaped3) echo "$(recipe td3) --shaping 3" ;;
     # td3-shaped with the stages alone in the potential: a bonus per stage reached, no pull towards the goal
     td3-stages) echo "$(recipe td3-shaped) --shaping-terms stages" ;;
     # td3 without the pull towards the planner's action
