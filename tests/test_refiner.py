@@ -659,5 +659,8 @@ def test_bad_rl_knobs_are_one_line_errors():
         refiner_config("debug", update_every=0)
     with pytest.raises(DsdynError, match="for rl or scratch, not sft"):
         refiner_config("debug", mode="sft", success_labels=True)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(DsdynError, match="--shaping must be 0 or more"):
+            refiner_config("debug", shaping=bad)
     cfg = refiner_config("debug", rlpd={"algorithm": "td3", "n_step": 3, "discount": None})
     assert cfg.rlpd.algorithm == "td3" and cfg.rlpd.n_step == 3 and cfg.rlpd.discount == RLPDConfig().discount
