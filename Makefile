@@ -20,10 +20,10 @@ QS_TASKS := conveyor_pick,dynamic_drop
 QA := artifacts/quickstart
 quickstart: $(STAMP)
 	$(DSDYN) generate-demos --task $(QS_TASKS) --episodes 30 --out $(QS)/demos --workers 2 --overwrite
-	$(DSDYN) extract-flow --in $(QS)/demos --out $(QS)/flow --workers 2 --overwrite
+	$(DSDYN) extract-flow --data $(QS)/demos --out $(QS)/flow --workers 2 --overwrite
 	$(DSDYN) train-planner --data $(QS)/flow --out $(QA)/planner --perception-steps 150 --steps 1500 \
 		--rollout-every 0 --cache-dir $(QS)/cache --overwrite
-	$(DSDYN) train-refiner --planner $(QA)/planner --task conveyor_pick --demos $(QS)/demos --out $(QA)/refiner \
+	$(DSDYN) train-refiner --planner $(QA)/planner --task conveyor_pick --data $(QS)/demos --out $(QA)/refiner \
 		--env-steps 300 --max-demos 4 --eval-every 300 --eval-episodes 2 --overwrite
 	$(DSDYN) eval --method dsdyn-no-refiner --planner $(QA)/planner --tasks $(QS_TASKS) --episodes 10 \
 		--delay 0,4 --workers 2 --record-rerun 2 --out $(QA)/eval/future --overwrite

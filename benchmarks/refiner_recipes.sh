@@ -58,6 +58,17 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     td3-shaped) echo "$(recipe td3) --shaping 1" ;;
     # td3-shaped with the stages alone in the potential: a bonus per stage reached, no pull towards the goal
     td3-stages) echo "$(recipe td3-shaped) --shaping-terms stages" ;;
+    # td3 with DAgger's labels: the scripted expert labels every online step with the residual it asks
+    # for at the state the refiner reached, and the actor's anchor pulls towards them (and towards the
+    # demonstrations' labels) at four times the pull towards zero
+    td3-dagger) echo "$(recipe td3) --expert-labels --bc-weight 4" ;;
+    # DAgger: the refiner drives its own online episodes (no exploration noise), the scripted expert
+    # labels each step with the residual it asks for there, and the refiner is fitted to these labels
+    # and the demonstrations' (a supervised step per environment step; no critic, no reward)
+    dagger) echo "--mode sft --expert-labels --env-steps 20000" ;;
+    # dagger on more data: all 200 demonstrations a task for the offline half (not 30), twice the
+    # environment steps, two supervised steps per environment step
+    dagger-all) echo "$(recipe dagger) --max-demos 200 --env-steps 40000 --utd-ratio 2" ;;
     # td3 without the pull towards the planner's action
     td3-nopenalty) echo "--algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
     *) echo "refiner_recipes.sh: unknown recipe $1 (see recipe() in the script)" >&2; return 1 ;;
@@ -77,9 +88,13 @@ train() {  # train NAME SEED
     --task all --demos "$WORK/demos" --out "$out" --delay 4 --execute 4 --seed "$2" --eval-every "${EVAL_EVERY:-2500}" \
     --eval-episodes "${EVAL_EPISODES:-3}" --resume $(recipe "$1")
 }
+refiner_method() {  # the eval method of a refiner: dsdyn for an rl one, dsdyn-sft for sft (DAgger's too)
+  $PY -c 'import json, sys; print({"rl": "dsdyn", "sft": "dsdyn-sft"}[json.load(open(sys.argv[1]))["mode"]])' \
+    "$1/model/config.json"
+}
 evaluate() {  # evaluate NAME SEEDBASE DELAYS [REFINER]: the planner alone without a refiner
   local out=$WORK/eval/$1 method=dsdyn-no-refiner refiner=() tasks=all
-  [ -n "${4:-}" ] && { method=dsdyn; refiner=(--refiner "$4"); tasks=${EVAL_TASKS:-all}; }
+  [ -n "${4:-}" ] && { method=$(refiner_method "$4"); refiner=(--refiner "$4"); tasks=${EVAL_TASKS:-all}; }
   [ -f "$out/results.json" ] || timed "eval_$1" $D eval --method "$method" --planner "$WORK/planner_full" \
     "${refiner[@]}" --tasks "$tasks" --episodes "$TRIALS" --delay "$3" --execute 0 --seed "$2" \
     --workers "$WORKERS" --out "$out" --resume

@@ -101,7 +101,7 @@ def test_cli_extract_flow_and_info(tiny_dataset, tmp_path):
         app,
         [
             "extract-flow",
-            "--in",
+            "--data",
             str(tiny_dataset),
             "--out",
             str(out),

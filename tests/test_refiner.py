@@ -10,6 +10,7 @@ import torch
 
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.configs.train_refiner import REFINER_PRESETS, refiner_config
+from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
 from dsdyn.io.checkpoints import CheckpointError, load_refiner
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
@@ -476,6 +477,31 @@ def test_shaping_adds_the_change_of_task_progress_to_each_offline_row(debug_refi
         refiner_config("debug", shaping_terms="stage")
 
 
+def test_expert_labels_are_the_experts_residual_on_the_refiners_own_states(debug_refiner):
+    """Replay a training episode's executed actions in a fresh episode of the same seed with the
+    task's expert alongside: each online row's label is what the expert asked for there minus the
+    planned action, clipped to the bound, and nothing else is labelled."""
+    _, cfg = debug_refiner
+    cfg = replace(cfg, expert_labels=True, rlpd=replace(cfg.rlpd, bc_weight=1.0), learning_starts=10**6)
+    run_ = train_refiner.RefinerRun(cfg, train_refiner._planner_policy(cfg))
+    info = run_.episode("conveyor_pick", 5, train=True)
+    buf, model, bound = run_.online, run_.model, cfg.model.bound.numpy()
+    rows = int(buf.valid.sum())
+    assert rows >= 30 and not np.isnan(buf.label[:rows]).any() and np.isnan(buf.label[rows:]).all()
+    assert 0.0 <= info["expert_label_saturated"] <= 1.0
+    env = run_.env("conveyor_pick")
+    env.reset(seed=5)
+    expert = env.expert()
+    asked = []
+    for i in range(rows):
+        residual = model.to_action(torch.as_tensor(buf.u[i])).numpy()
+        asked.append(np.clip(env.expert_action(expert) - buf.planned[i], -bound, bound))
+        env.step(S.clip_action(buf.planned[i] + residual).astype(np.float32))
+    labels = model.to_action(torch.as_tensor(buf.label[:rows])).numpy()
+    assert np.allclose(labels, np.stack(asked), atol=2e-3 * bound.max())
+    assert np.abs(labels).max() > 0.1 * bound.max()  # the expert asked for something: not a test of zeros
+
+
 TD3_HELD = {
     "algorithm": "td3",
     "n_step": 3,
@@ -519,6 +545,22 @@ def test_sft_and_scratch_modes_run(debug_refiner, tmp_path):
     )
     model, trained_with = load_refiner(scratch)
     assert model.cfg.mode == "scratch" and trained_with["planner_sha256"] is None
+
+
+def test_dagger_fits_the_experts_labels_on_its_own_episodes(debug_refiner, tmp_path):
+    """--mode sft --expert-labels: online episodes the refiner drives, every row labelled by the
+    expert, supervised steps on both halves; the run is counted in environment steps and resumes."""
+    _, cfg = debug_refiner
+    cfg = replace(cfg, mode="sft", model=replace(cfg.model, mode="sft"), expert_labels=True, eval_episodes=0)
+    out = train_refiner.run(replace(cfg, out=tmp_path / "d"))
+    online = np.load(out / "resume" / "online.npz")
+    valid = online["valid"].astype(bool)
+    assert valid.sum() >= 30 and not np.isnan(online["label"][valid]).any()
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["env_steps"] >= cfg.env_steps and rows[-1]["updates"] > 0 and "sft_loss" in rows[-1]
+    assert load_refiner(out)[0].cfg.mode == "sft"  # evaluated as dsdyn-sft
+    with pytest.raises(DsdynError, match="leave out --no-demo-labels"):
+        refiner_config("debug", mode="sft", demo_labels=False)
 
 
 def test_rl_can_start_from_an_sft_refiner_of_the_same_planner(debug_refiner, tmp_path):
@@ -659,6 +701,10 @@ def test_bad_rl_knobs_are_one_line_errors():
         refiner_config("debug", update_every=0)
     with pytest.raises(DsdynError, match="for rl or scratch, not sft"):
         refiner_config("debug", mode="sft", success_labels=True)
+    with pytest.raises(DsdynError, match="give --bc-weight W > 0"):
+        refiner_config("debug", expert_labels=True)
+    with pytest.raises(DsdynError, match="choose one"):
+        refiner_config("debug", expert_labels=True, success_labels=True, bc_weight=1.0)
     for bad in (-1.0, float("nan")):
         with pytest.raises(DsdynError, match="--shaping must be 0 or more"):
             refiner_config("debug", shaping=bad)

@@ -13,7 +13,7 @@ D = ExtractFlowConfig()  # every default comes from the config
 
 
 def extract_flow(
-    input: Path = typer.Option(D.input, "--in", help="Dataset from generate-demos."),
+    input: Path = typer.Option(D.input, "--data", "--in", help="Dataset from generate-demos."),
     out: Path = typer.Option(D.out, help="Flow dataset to write."),
     method: str = typer.Option(FlowSpec.method, help="dis or farneback."),
     quality: str = typer.Option(FlowSpec.quality, help="DIS preset: ultrafast (default), fast, medium."),

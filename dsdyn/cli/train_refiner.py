@@ -16,11 +16,12 @@ def train_refiner(
     task: str = typer.Option(
         ",".join(D.tasks), "--task", "--tasks", help="'all' or comma-separated task names."
     ),
-    demos: Path = typer.Option(D.demos, help="Demonstrations (generate-demos output)."),
+    demos: Path = typer.Option(D.demos, "--data", "--demos", help="Demonstrations (generate-demos output)."),
     out: Path = typer.Option(D.out, help="Output folder (checkpoint in OUT/model)."),
     preset: str = typer.Option("cpu", help="debug, cpu or paper."),
     mode: str = typer.Option(
-        D.mode, help="rl (RLPD residual), sft (residual labels) or scratch (no planner)."
+        D.mode,
+        help="rl (RLPD residual), sft (labels; DAgger with --expert-labels) or scratch (no planner).",
     ),
     inputs: str = typer.Option(
         "images", help="images (cameras) or state (object state; a planner on state)."
@@ -58,6 +59,12 @@ def train_refiner(
         None,
         "--success-labels/--no-success-labels",
         help="rl: a successful online episode's steps become BC labels of the u they took (filtered BC).",
+    ),
+    expert_labels: bool | None = typer.Option(
+        None,
+        "--expert-labels/--no-expert-labels",
+        help="The scripted expert labels every online step with its residual: with --mode sft, DAgger; "
+        "with rl, targets of --bc-weight's anchor.",
     ),
     shaping: float | None = typer.Option(
         None,
@@ -128,6 +135,7 @@ def train_refiner(
         batch_size=batch_size,
         max_demos=max_demos,
         success_labels=success_labels,
+        expert_labels=expert_labels,
         demo_labels=demo_labels,
         shaping=shaping,
         shaping_terms=shaping_terms,

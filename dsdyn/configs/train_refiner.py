@@ -42,6 +42,13 @@ class TrainRefinerConfig:
     success_labels: bool = False
     """rl, scratch: once an online episode succeeds, the u of each of its steps becomes that step's
     label (filtered BC: with exploration noise held over steps, what worked is pulled towards)."""
+    expert_labels: bool = False
+    """DAgger's labels (Ross et al., 2011) on the refiner's own states: the task's scripted expert runs
+    beside every online training episode, and each online row is labelled with the residual it asks for
+    there (its action minus the planned one, clipped to the bound; in scratch mode its action). With
+    --mode sft this is DAgger: the refiner drives env_steps of online episodes and is fitted to these
+    labels and the demonstrations'; with rl or scratch the actor's anchor (`bc_weight`) pulls towards
+    them. The refiner never reads the expert when it acts."""
     shaping: float = 0.0
     """rl, scratch: weight of potential-based reward shaping (Ng et al., 1999) beside the sparse
     success reward: a row's reward gains shaping * (discount^k * potential(s') - potential(s)), the
@@ -66,7 +73,7 @@ class TrainRefinerConfig:
     offline_ratio: float = 0.5
     """Share of each batch drawn from the demonstrations."""
     utd_ratio: int = 1
-    """Critic updates per update round."""
+    """Critic updates per update round (DAgger, sft with expert labels: supervised steps)."""
     update_every: int = 1
     """Environment steps per update round (above 1, fewer updates than steps: on the CPU an
     environment step costs a fraction of an update, and a sparse reward wants many episodes)."""
@@ -87,6 +94,11 @@ class TrainRefinerConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
+
+    @property
+    def online(self) -> bool:
+        """Whether the run acts in the environment while it learns (all but sft without expert labels)."""
+        return self.mode != "sft" or self.expert_labels
 
 
 SHAPING_TERMS = ("progress", "stages")
@@ -191,6 +203,14 @@ def refiner_config(
         lookup(dict.fromkeys(SHAPING_TERMS), cfg.shaping_terms, "shaping terms")
     if cfg.success_labels and mode == "sft":
         raise DsdynError("--success-labels labels online steps: for rl or scratch, not sft")
+    if cfg.success_labels and cfg.expert_labels:
+        raise DsdynError("--success-labels and --expert-labels both label online steps: choose one")
+    if cfg.expert_labels and mode != "sft" and cfg.rlpd.bc_weight == 0:
+        raise DsdynError(
+            "--expert-labels in rl are targets of the actor's anchor: give --bc-weight W > 0 (or --mode sft)"
+        )
+    if mode == "sft" and not cfg.demo_labels:
+        raise DsdynError("--mode sft fits the demonstrations' labels: leave out --no-demo-labels")
     if not 0.0 <= cfg.offline_ratio <= 1.0:
         raise DsdynError(f"--offline-ratio must be in [0, 1], not {cfg.offline_ratio}")
     return cfg

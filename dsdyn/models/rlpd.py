@@ -234,9 +234,14 @@ def _labelled(b: Batch) -> tuple[torch.Tensor | None, torch.Tensor]:
 
 
 def sft_loss(model: Refiner, b: Batch) -> torch.Tensor:
-    """Supervised residual learning: the actor's deterministic output against the labelled u (the
-    encoder learns through this loss too; there is no critic)."""
-    return F.mse_loss(model.actor.mode(model.encoder(b.images, b.state), b.planned), b.u)
+    """Supervised residual learning: the actor's deterministic output against the labels of the
+    batch's labelled rows (an expert's, NaN where there is none; without labels every row's own u;
+    the encoder learns through this loss too, there is no critic)."""
+    if b.label is None:
+        return F.mse_loss(model.actor.mode(model.encoder(b.images, b.state), b.planned), b.u)
+    rows = ~torch.isnan(b.label).any(-1)
+    u = model.actor.mode(model.encoder(b.images[rows], b.state[rows]), b.planned[rows])
+    return F.mse_loss(u, b.label[rows])
 
 
 def random_shift(images: torch.Tensor, pad: int, generator: torch.Generator) -> torch.Tensor:

@@ -175,6 +175,35 @@ class Shaping:
         return float(term)
 
 
+class ExpertLabels:
+    """DAgger's labels for one online episode: the task's scripted expert follows the episode (its
+    phase machine sees every state the refiner reaches) and `observe`, called before each control
+    step, notes the residual it asks for there, its action minus the planned one (the whole action
+    in scratch mode); `row()` is the label of the decision that ends now, the mean over its steps as
+    u (clipped inside the bound), and `stats()` how often the expert asked for more than the bound."""
+
+    def __init__(self, env: DynBenchEnv, model: Refiner):
+        self.env, self.model = env, model
+        self.expert = env.expert()
+        self.targets: list[np.ndarray] = []
+        self.rows = self.saturated = 0
+
+    def observe(self, planned: np.ndarray | None) -> None:
+        action = self.env.expert_action(self.expert)
+        self.targets.append(action if planned is None else action - planned)
+
+    def row(self) -> np.ndarray:
+        u = _label(self.model, self.targets)
+        self.rows += 1
+        self.saturated += int((np.abs(u) >= 0.95).any())
+        self.targets = []
+        return u
+
+    def stats(self) -> dict[str, float]:
+        """The share of labelled rows with a dimension at 95% of the bound or beyond."""
+        return {"expert_label_saturated": self.saturated / max(1, self.rows)}
+
+
 def _label(model: Refiner, targets: list[np.ndarray]) -> np.ndarray:
     """u for the mean of one decision's targets (residuals, or whole actions in scratch mode)."""
     return model.from_action(torch.as_tensor(np.mean(targets, axis=0, dtype=np.float32))).numpy()
@@ -207,7 +236,7 @@ class RefinerRun:
         # Each episode adds one row beyond its steps, and the last may run past env_steps.
         rows = 2 * cfg.env_steps + max(make_task(t).time_limit for t in cfg.tasks) + 2
         self.online = (
-            ReplayBuffer(rows, image_shape(cfg.model), cfg.model.state_dim, 8) if cfg.mode != "sft" else None
+            ReplayBuffer(rows, image_shape(cfg.model), cfg.model.state_dim, 8) if cfg.online else None
         )
         self.offline = offline_buffer(cfg, self.model, policy)
         self.env_steps = self.updates = self.episodes = 0
@@ -253,14 +282,15 @@ class RefinerRun:
         """One episode; while training, every step goes to the online buffer and triggers updates."""
         env = self.env(task)
         # The same per-step policy as eval and deploy, sampling while training.
-        rlpd = self.cfg.rlpd
-        noise = rlpd.exploration_noise if rlpd.algorithm == "td3" else None
-        generator = self.act_generator if train else None
+        rlpd, explores = self.cfg.rlpd, train and self.cfg.mode != "sft"  # DAgger acts as it will run
+        noise = rlpd.exploration_noise if rlpd.algorithm == "td3" and explores else None
+        generator = self.act_generator if explores else None
         actor = RefinerPolicy(self.model, self.cfg.device, generator, noise, rlpd.exploration_hold)
         agent = self.agent(actor)
         obs, diag = env.reset(seed=seed)
         agent.reset(seed)
         shaped = Shaping(env.task, self.cfg.shaping, self.cfg.rlpd.discount, diag, self.cfg.shaping_terms)
+        teacher = ExpertLabels(env, self.model) if train and self.cfg.expert_labels else None
         residuals: list[np.ndarray] = []
         info: dict[str, float] = {}
         self.model.eval()
@@ -273,18 +303,24 @@ class RefinerRun:
         while True:
             if self.policy is not None:
                 residuals.append(agent.last_residual)
+            if teacher is not None:
+                teacher.observe(agent.last_planned if self.policy is not None else None)
             obs, _, terminated, truncated, diag = env.step(action)
             shaped.step(diag)
             if train:
                 self.env_steps += 1
+            label = None
             if terminated:
                 if train:
                     images, state = refiner_inputs(obs, self.model.cfg)
-                    self.online.step(u, 1.0 + shaped.reward(), True, images, state, np.zeros(8, np.float32))
+                    label = teacher.row() if teacher is not None else None
+                    reward = 1.0 + shaped.reward()
+                    self.online.step(u, reward, True, images, state, np.zeros(8, np.float32), label=label)
                 break
             action = agent.act(env.steps, obs, env.gripper_cmd)  # also the next row's planned action
             if train and actor.decided:  # a decision ends the previous one's row
-                self.online.step(u, shaped.reward(), False, *actor.last[:3])
+                label = teacher.row() if teacher is not None else None
+                self.online.step(u, shaped.reward(), False, *actor.last[:3], label=label)
                 u = actor.last[3]
             if (
                 train
@@ -306,10 +342,14 @@ class RefinerRun:
             "success": bool(terminated),
             "steps": env.steps,
             **residual_shares(residuals, self.bound),
+            **(teacher.stats() if teacher is not None else {}),
             **info,
         }
 
     def update(self) -> dict[str, float]:
+        if self.cfg.mode == "sft":  # DAgger: utd_ratio supervised steps on the labelled rows of both halves
+            losses = [self.sft_step()["sft_loss"] for _ in range(self.cfg.utd_ratio)]
+            return {"sft_loss": float(np.mean(losses))}
         start = time.perf_counter()
         info = self.learner.update([self.batch() for _ in range(self.cfg.utd_ratio)], self.generator)
         self.updates += 1
@@ -414,19 +454,19 @@ def run(cfg: TrainRefinerConfig) -> Path:
     run_ = RefinerRun(cfg, policy, init)
     if cfg.resume and (out / "resume" / "state.json").exists():
         run_.load(out / "resume")
-        key = "updates" if cfg.mode == "sft" else "env_steps"  # what the run's progress is counted in
+        key = "env_steps" if cfg.online else "updates"  # what the run's progress is counted in
         truncate_log(out / "metrics.jsonl", key, getattr(run_, key))
         log.info("resuming %s at %d env steps, %d updates", out, run_.env_steps, run_.updates)
     elif (out / "metrics.jsonl").exists():
         (out / "metrics.jsonl").unlink()
-    if cfg.mode == "sft":
-        final = _train_sft(run_, out, trained_with)
+    if cfg.online:
+        final = _train_online(run_, out, trained_with)
     else:
-        final = _train_rl(run_, out, trained_with)
+        final = _train_sft(run_, out, trained_with)
     run_.save(out, trained_with)
     timing = {
         "update_ms": 1e3 * run_.seconds["update"] / max(1, run_.updates),
-        "env_step_ms": 1e3 * run_.seconds["env"] / max(1, run_.env_steps) if cfg.mode != "sft" else None,
+        "env_step_ms": 1e3 * run_.seconds["env"] / max(1, run_.env_steps) if cfg.online else None,
         "eval_s": run_.seconds["eval"],
         "wall_s": sum(run_.seconds.values()),
     }
@@ -449,7 +489,7 @@ def run(cfg: TrainRefinerConfig) -> Path:
         timing=timing,
         outputs=outputs,
     )
-    plot_curve(out / "metrics.jsonl", out / "curve.png", "updates" if cfg.mode == "sft" else "env_steps")
+    plot_curve(out / "metrics.jsonl", out / "curve.png", "env_steps" if cfg.online else "updates")
     Console().print(
         f"[bold]{cfg.mode}[/] refiner: success {final.get('success_rate', float('nan')):.0%} over "
         f"{final.get('eval_episodes', 0)} episodes; {timing['update_ms']:.0f} ms per update; "
@@ -458,7 +498,11 @@ def run(cfg: TrainRefinerConfig) -> Path:
     return out
 
 
-def _train_rl(run_: RefinerRun, out: Path, trained_with: dict) -> dict[str, Any]:
+TRAIN_INFO = ("critic_loss", "q", "alpha", "entropy", "sft_loss", "expert_label_saturated")
+"""What the last training episode's row adds to the metrics at each evaluation."""
+
+
+def _train_online(run_: RefinerRun, out: Path, trained_with: dict) -> dict[str, Any]:
     cfg = run_.cfg
     final: dict[str, Any] = {}
     if run_.env_steps == 0:
@@ -475,7 +519,7 @@ def _train_rl(run_: RefinerRun, out: Path, trained_with: dict) -> dict[str, Any]
             before = run_.env_steps
             row = run_.episode(task, seed, train=True)
             bar.advance(task_id, run_.env_steps - before)
-            train_info = {k: row[k] for k in ("critic_loss", "q", "alpha", "entropy") if k in row}
+            train_info = {k: row[k] for k in TRAIN_INFO if k in row}
             if run_.env_steps >= next_eval or run_.env_steps >= cfg.env_steps:
                 final = _log_eval(run_, out, train_info)
                 next_eval += cfg.eval_every * max(1, (run_.env_steps - next_eval) // cfg.eval_every + 1)
