@@ -1,5 +1,5 @@
-"""train-refiner: the Res-Refiner on top of a frozen planner, by RLPD (rl), SFT (sft) or without a
-planner (scratch).
+"""train-refiner: the Res-Refiner on top of a frozen planner, by RLPD (rl), SFT (sft; DAgger with
+expert labels on its own episodes) or without a planner (scratch).
 
 The refiner acts through the same runtime as `dsdyn eval` (PlannerAgent: live flow, roll-forward,
 chunk execution at the training delay), adding its residual to every planned action. Each RL batch is
@@ -309,7 +309,6 @@ class RefinerRun:
             shaped.step(diag)
             if train:
                 self.env_steps += 1
-            label = None
             if terminated:
                 if train:
                     images, state = refiner_inputs(obs, self.model.cfg)
