@@ -66,6 +66,8 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     # labels each step with the residual it asks for there, and the refiner is fitted to these labels
     # and the demonstrations' (a supervised step per environment step; no critic, no reward)
     dagger) echo "--mode sft --expert-labels --env-steps 20000" ;;
+    # dagger with all 200 demonstrations a task for the offline half (not 30), nothing else changed
+    dagger-demos) echo "$(recipe dagger) --max-demos 200" ;;
     # dagger on more data: all 200 demonstrations a task for the offline half (not 30), twice the
     # environment steps, two supervised steps per environment step
     dagger-all) echo "$(recipe dagger) --max-demos 200 --env-steps 40000 --utd-ratio 2" ;;
