@@ -39,7 +39,7 @@ quickstart: $(STAMP)
 	@sed -n '/^## Delay/,/^Success rate/p' $(QA)/eval/report/report.md
 	@echo "dsdyn-no-refiner: the planner with its state rolled forward over the delay (future-state execution);"
 	@echo "  @naive: the same planner, each new chunk simply replacing the old (the baseline); dsdyn: with the"
-	@echo "  refiner (trained 300 steps here: the RL refiner has not yet been shown to add success, docs/results.md)."
+	@echo "  refiner (trained 300 steps here: RL has not yet been shown to add success; DAgger does on state, docs/results.md)."
 	@echo "Watch rollouts: rerun $(QA)/eval/future/rerun/*.rrd (Rerun viewer); open $(QS)/demos/<task>/*.mcap or"
 	@echo "  $(QS)/flow/<task>/*.mcap in Foxglove (https://app.foxglove.dev, 'Open local file')."
 	@echo "Report and plots: $(QA)/eval/report/ ; planner: $(QA)/planner (curves.png); module latencies:"
