@@ -3,7 +3,9 @@
 #
 # The latency study's setting: demonstrations without cameras, the time-shift planner on state
 # (WORK/demos, WORK/planner_full: trained here when missing, as benchmarks/latency_study.sh trains
-# them), refiners trained at d = 4, K = 4 over all nine tasks. For each recipe of RECIPES and each
+# them), refiners trained at d = DELAY = 4, K = 4 over all nine tasks (TASKS). With INPUTS=estimate
+# (or images) the refiners sit on the image planner of benchmarks/planner_recipe.sh WORK (WORK/demos,
+# WORK/planner_full, the estimate head) and read its perception's estimate of the objects (or pixels). For each recipe of RECIPES and each
 # training seed of SEEDS: train-refiner -> WORK/refiner_RECIPE-sSEED, then dsdyn eval at d = 4 on the
 # choosing seeds (eval --seed CHOOSE, TRIALS a task), beside the planner alone on the same seeds.
 # With FINAL=RECIPE, that recipe's refiners (and the planner alone) are evaluated at d = 0..4,
@@ -14,7 +16,8 @@
 #   benchmarks/refiner_recipes.sh [WORK=data/refiner_recipes]
 #   (RECIPES="default" SEEDS="0 1 2" TRIALS=30 FINAL= CHOOSE=0 REPORT=500000 WORKERS=2 DEMOS=200
 #    EVAL_EVERY=2500 EVAL_EPISODES=3 (the training curve's points) EVAL_TASKS=all (a refiner's evals; the
-#    planner alone's stay on all tasks, paired on those the refiner ran) RESULTS=benchmarks/results/refiner_recipes
+#    planner alone's stay on TASKS, paired on those the refiner ran) RESULTS=benchmarks/results/refiner_recipes
+#    INPUTS=state TASKS=all DELAY=4 (training at d = K = DELAY, choosing at it)
 #    from the environment)
 # A recipe is a name in recipe() below: the train-refiner options it adds to the defaults.
 set -euo pipefail
@@ -27,6 +30,9 @@ CHOOSE=${CHOOSE:-0}
 REPORT=${REPORT:-500000}
 WORKERS=${WORKERS:-2}
 RESULTS=${RESULTS:-benchmarks/results/refiner_recipes}
+INPUTS=${INPUTS:-state}
+TASKS=${TASKS:-all}
+DELAY=${DELAY:-4}
 mkdir -p "$WORK/eval"
 TIMES=$WORK/timing.jsonl
 source benchmarks/lib.sh  # done_, timed, $D, $PY
@@ -71,6 +77,8 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     # dagger on more data: all 200 demonstrations a task for the offline half (not 30), twice the
     # environment steps, two supervised steps per environment step
     dagger-all) echo "$(recipe dagger) --max-demos 200 --env-steps 40000 --utd-ratio 2" ;;
+    # dagger-all on a quarter of the environment steps (a smaller task set: the quickstart's two tasks)
+    dagger-short) echo "$(recipe dagger) --max-demos 200 --env-steps 10000 --utd-ratio 2" ;;
     # td3 without the pull towards the planner's action
     td3-nopenalty) echo "--algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
     *) echo "refiner_recipes.sh: unknown recipe $1 (see recipe() in the script)" >&2; return 1 ;;
@@ -78,31 +86,39 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
 }
 for r in $RECIPES ${FINAL:-}; do recipe "$r" > /dev/null; done  # a wrong name fails before any stage
 
-done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "${DEMOS:-200}" --cameras none \
-  --action-noise 0.3 --out "$WORK/demos" --workers "$WORKERS" --resume
-done_ "$WORK/planner_full" || timed planner_full $D train-planner --inputs state --variant full \
-  --data "$WORK/demos" --out "$WORK/planner_full" --resume
+if [ "$INPUTS" = state ]; then
+  done_ "$WORK/demos" || timed demos $D generate-demos --task all --episodes "${DEMOS:-200}" --cameras none \
+    --action-noise 0.3 --out "$WORK/demos" --workers "$WORKERS" --resume
+  done_ "$WORK/planner_full" || timed planner_full $D train-planner --inputs state --variant full \
+    --data "$WORK/demos" --out "$WORK/planner_full" --resume
+else  # refiners on images read an image planner of benchmarks/planner_recipe.sh (the estimate head)
+  for need in demos planner_full; do
+    done_ "$WORK/$need" && continue
+    echo "refiner_recipes.sh: INPUTS=$INPUTS needs $WORK/$need: make it with benchmarks/planner_recipe.sh $WORK" >&2
+    exit 2
+  done
+fi
 
 train() {  # train NAME SEED
   local out=$WORK/refiner_$1-s$2
   # shellcheck disable=SC2046
-  done_ "$out" || timed "refiner_$1-s$2" $D train-refiner --inputs state --planner "$WORK/planner_full" \
-    --task all --demos "$WORK/demos" --out "$out" --delay 4 --execute 4 --seed "$2" --eval-every "${EVAL_EVERY:-2500}" \
-    --eval-episodes "${EVAL_EPISODES:-3}" --resume $(recipe "$1")
+  done_ "$out" || timed "refiner_$1-s$2" $D train-refiner --inputs "$INPUTS" --planner "$WORK/planner_full" \
+    --task "$TASKS" --demos "$WORK/demos" --out "$out" --delay "$DELAY" --execute "$DELAY" --seed "$2" \
+    --eval-every "${EVAL_EVERY:-2500}" --eval-episodes "${EVAL_EPISODES:-3}" --resume $(recipe "$1")
 }
 refiner_method() {  # the eval method of a refiner: dsdyn for an rl one, dsdyn-sft for sft (DAgger's too)
   $PY -c 'import json, sys; print({"rl": "dsdyn", "sft": "dsdyn-sft"}[json.load(open(sys.argv[1]))["mode"]])' \
     "$1/model/config.json"
 }
 evaluate() {  # evaluate NAME SEEDBASE DELAYS [REFINER]: the planner alone without a refiner
-  local out=$WORK/eval/$1 method=dsdyn-no-refiner refiner=() tasks=all
-  [ -n "${4:-}" ] && { method=$(refiner_method "$4"); refiner=(--refiner "$4"); tasks=${EVAL_TASKS:-all}; }
+  local out=$WORK/eval/$1 method=dsdyn-no-refiner refiner=() tasks=$TASKS
+  [ -n "${4:-}" ] && { method=$(refiner_method "$4"); refiner=(--refiner "$4"); tasks=${EVAL_TASKS:-$TASKS}; }
   [ -f "$out/results.json" ] || timed "eval_$1" $D eval --method "$method" --planner "$WORK/planner_full" \
     "${refiner[@]}" --tasks "$tasks" --episodes "$TRIALS" --delay "$3" --execute 0 --seed "$2" \
     --workers "$WORKERS" --out "$out" --resume
 }
 
-evaluate planner_choose "$CHOOSE" 4
+evaluate planner_choose "$CHOOSE" "$DELAY"
 for r in $RECIPES; do
   set -- $SEEDS
   while [ $# -gt 0 ]; do  # two training runs at a time, one core each
@@ -112,7 +128,7 @@ for r in $RECIPES; do
     shift $(($# > 1 ? 2 : 1))
   done
   [ "$r" = scratch ] && continue  # no planner to pair with: its curve is the comparison
-  for s in $SEEDS; do evaluate "$r-s$s.choose" "$CHOOSE" 4 "$WORK/refiner_$r-s$s"; done
+  for s in $SEEDS; do evaluate "$r-s$s.choose" "$CHOOSE" "$DELAY" "$WORK/refiner_$r-s$s"; done
 done
 if [ -n "${FINAL:-}" ]; then
   evaluate planner_report "$REPORT" 0,1,2,3,4

@@ -710,3 +710,78 @@ def test_bad_rl_knobs_are_one_line_errors():
             refiner_config("debug", shaping=bad)
     cfg = refiner_config("debug", rlpd={"algorithm": "td3", "n_step": 3, "discount": None})
     assert cfg.rlpd.algorithm == "td3" and cfg.rlpd.n_step == 3 and cfg.rlpd.discount == RLPDConfig().discount
+
+
+@pytest.fixture(scope="module")
+def estimate_planner(debug_planner_cfg, tmp_path_factory):
+    """A debug planner with the estimate head (perception, then the state planner on its estimates)."""
+    from dsdyn.configs.train_planner import planner_config
+    from dsdyn.stages import train_planner
+
+    c = debug_planner_cfg
+    out = tmp_path_factory.mktemp("planner") / "estimate"
+    cfg = planner_config("debug", head="estimate", data=c.data, cache_dir=c.cache_dir, out=out)
+    return train_planner.run(replace(cfg, perception_steps=4, steps=4, eval_every=4))
+
+
+def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, debug_refiner, tmp_path):
+    """--inputs estimate: the state refiner's network on the image planner's estimate of the objects.
+    Each offline row's object part is the perception's estimate at that step of the demonstration (its
+    measured robot part exact, the rest not the simulator's state), DAgger trains on it, eval runs it
+    with the perception at every step, and a planner without the estimate head is refused."""
+    from dsdyn.io.checkpoints import load_planner
+    from dsdyn.io.episodes import iter_episodes
+    from dsdyn.models.inputs import OBJECT_DIM, observed_objects
+    from dsdyn.models.planner import PROPRIO_DIM
+    from dsdyn.models.policy import PlannerPolicy
+
+    _, base = debug_refiner
+    cfg = refiner_config(
+        "debug",
+        mode="sft",
+        inputs="estimate",
+        expert_labels=True,
+        planner=estimate_planner,
+        tasks=("conveyor_pick",),
+        demos=base.demos,
+        out=tmp_path / "r",
+        env_steps=30,
+        delay=1,
+        execute=3,
+        eval_episodes=0,
+    )
+    assert cfg.model.cameras == () and cfg.model.state_dim == 16 + OBJECT_DIM
+    policy = PlannerPolicy(*load_planner(estimate_planner))
+    offline = train_refiner.offline_buffer(cfg, Refiner(cfg.model), policy)
+    ep = next(iter_episodes(base.demos, tasks=("conveyor_pick",), cameras=policy.cfg.cameras))
+    obs = train_refiner.demo_observation(ep, 0)
+    zero_flow = {c: np.zeros((*obs[c].shape[:2], 2), np.float32) for c in policy.cfg.cameras}
+    estimate = policy.estimate_objects(dict(obs, flow=zero_flow))  # no flow before `flow_stride` frames
+    truth = observed_objects(obs)
+    assert estimate.shape == (OBJECT_DIM,) and np.allclose(offline.state[0, 16:], estimate, atol=1e-5)
+    assert np.allclose(estimate[:PROPRIO_DIM], truth[:PROPRIO_DIM], atol=1e-4)
+    assert not np.allclose(estimate[PROPRIO_DIM:], truth[PROPRIO_DIM:], atol=1e-3)
+
+    out = train_refiner.run(cfg)
+    online = np.load(out / "resume" / "online.npz")
+    valid = online["valid"].astype(bool)
+    assert valid.sum() >= 20 and not np.isnan(online["label"][valid]).any()
+    assert load_refiner(out)[0].cfg.inputs == "estimate"
+    res = evaluate.run(
+        EvalConfig(
+            method="dsdyn-sft",
+            planner=estimate_planner,
+            refiner=out,
+            tasks=("conveyor_pick",),
+            episodes=1,
+            delays=(1,),
+            execute=3,
+            out=tmp_path / "e",
+        )
+    )
+    cell = json.loads((res / "results.json").read_text())["summary"]["conveyor_pick"]["1"]
+    assert 0.0 < cell["residual_mean"] <= 1.0  # the refiner acted on every step's estimate
+    with pytest.raises(DsdynError, match="estimate head"):
+        train_refiner.run(replace(cfg, planner=base.planner, out=tmp_path / "x"))
+    with pytest.raises(DsdynError, match="scratch mode has no planner"):
+        refiner_config("debug", mode="scratch", inputs="estimate")

@@ -24,7 +24,9 @@ def train_refiner(
         help="rl (RLPD residual), sft (labels; DAgger with --expert-labels) or scratch (no planner).",
     ),
     inputs: str = typer.Option(
-        "images", help="images (cameras) or state (object state; a planner on state)."
+        "images",
+        help="images (cameras), state (object state; a planner on state) or estimate (the image planner's "
+        "estimate of the object state, from its perception; a planner with --head estimate).",
     ),
     method: str | None = typer.Option(
         None, help="Eval method the planner runs as while the refiner acts (default dsdyn-no-refiner)."

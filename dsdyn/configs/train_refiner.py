@@ -8,7 +8,7 @@ from pathlib import Path
 from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
 from dsdyn.models.inputs import OBJECT_DIM
-from dsdyn.models.refiner import MODES, RefinerConfig
+from dsdyn.models.refiner import MODES, REFINER_INPUTS, RefinerConfig
 from dsdyn.models.rlpd import ALGORITHMS, RLPDConfig
 from dsdyn.registry import lookup
 from dsdyn.runtime.methods import canonical
@@ -153,20 +153,20 @@ def refiner_config(
     act_every: int | None = None,
     **overrides,
 ) -> TrainRefinerConfig:
-    """A preset with the mode and inputs applied (on state: no cameras, the object features after
-    the proprioception, a wider state encoder), RLPD's bc_weight, freeze_encoder and other `rlpd`
-    fields, the refiner's act_every, and overrides (None ignored)."""
+    """A preset with the mode and inputs applied (on state or estimates: no cameras, the object
+    features after the proprioception, a wider state encoder), RLPD's bc_weight, freeze_encoder and
+    other `rlpd` fields, the refiner's act_every, and overrides (None ignored)."""
     if mode not in MODES:
         lookup(dict.fromkeys(MODES), mode, "refiner mode")
-    if inputs not in ("images", "state"):
-        lookup(dict.fromkeys(("images", "state")), inputs, "refiner inputs")
+    if inputs not in REFINER_INPUTS:
+        lookup(dict.fromkeys(REFINER_INPUTS), inputs, "refiner inputs")
     base = lookup(REFINER_PRESETS, preset, "preset")
     model = replace(base.model, mode=mode)
     batch = base.batch_size
-    if inputs == "state":  # half the width and batch of the pixel refiner: an update is ~60 ms at 256
+    if inputs != "images":  # half the width and batch of the pixel refiner: an update is ~60 ms at 256
         hidden = min(base.model.hidden, 128)
         model = replace(
-            model, inputs="state", cameras=(), state_dim=16 + OBJECT_DIM, proprio_dim=hidden, hidden=hidden
+            model, inputs=inputs, cameras=(), state_dim=16 + OBJECT_DIM, proprio_dim=hidden, hidden=hidden
         )
         batch = min(batch, 128)
     if act_every is not None:
@@ -201,6 +201,8 @@ def refiner_config(
         raise DsdynError(f"--shaping must be 0 or more, not {cfg.shaping}")
     if cfg.shaping_terms not in SHAPING_TERMS:
         lookup(dict.fromkeys(SHAPING_TERMS), cfg.shaping_terms, "shaping terms")
+    if inputs == "estimate" and mode == "scratch":
+        raise DsdynError("--inputs estimate reads the planner's perception; scratch mode has no planner")
     if cfg.success_labels and mode == "sft":
         raise DsdynError("--success-labels labels online steps: for rl or scratch, not sft")
     if cfg.success_labels and cfg.expert_labels:

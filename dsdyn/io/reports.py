@@ -70,7 +70,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]
             }
             if all("milestone" in r for r in cell):  # rows written before it was recorded lack it
                 out[task][str(delay)]["milestone_rate"] = sum(r["milestone"] for r in cell) / len(cell)
-            for key in ("residual_under_80", "residual_under_95"):  # methods with a refiner
+            for key in ("residual_under_80", "residual_under_95", "residual_mean"):  # methods with a refiner
                 shares = [r[key] for r in cell if key in r]
                 if shares:
                     out[task][str(delay)][key] = sum(shares) / len(shares)

@@ -47,6 +47,10 @@ class Normalizer:
             raise ValueError("this normaliser has no object-feature statistics (not a planner on state)")
         return (x - _t(self.objects_mean, x)) / _t(self.objects_std, x)
 
+    def unobjects(self, x: torch.Tensor) -> torch.Tensor:
+        self.objects(x)  # the same error without statistics
+        return x * _t(self.objects_std, x) + _t(self.objects_mean, x)
+
     def state(self, x: torch.Tensor) -> torch.Tensor:
         return (x - _t(self.state_mean, x)) / _t(self.state_std, x)
 

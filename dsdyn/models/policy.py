@@ -5,6 +5,7 @@ observations come from."""
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 
 import cv2
@@ -165,6 +166,26 @@ class PlannerPolicy:
             torch.cuda.synchronize(self.device)
         timing[name] = timing.get(name, 0.0) + (time.perf_counter() - start) * 1e3
 
+    def _estimate(self, features: torch.Tensor, obs: dict) -> torch.Tensor:
+        """The perception's object features (1, object_dim), normalised, from image features and the
+        observation's measured robot state."""
+        robot = torch.zeros((1, self.cfg.object_dim), device=self.device)  # objects: normalised below
+        robot[0, :PROPRIO_DIM] = torch.as_tensor(measured_robot(obs), device=self.device)
+        proprio = self.normalizer.objects(robot)[:, :PROPRIO_DIM]
+        return self.model.estimate(features, proprio)
+
+    @torch.no_grad()
+    def estimate_objects(self, obs: dict) -> np.ndarray:
+        """(object_dim,) float32: what the perception of a planner with the estimate head reads of the
+        objects in this observation (its images, motion stream and measured robot state), in the units of
+        `observed_objects`: what a refiner on estimates (`--inputs estimate`) reads in place of the
+        simulator's object state, at every step it decides."""
+        if not self.cfg.estimates_objects:
+            raise ValueError("this planner does not estimate the objects (train it with --head estimate)")
+        with small_batch_convolutions(self.device):
+            estimate = self._estimate(self._image_features(obs, {}), obs)
+        return self.normalizer.unobjects(estimate)[0].cpu().numpy().astype(np.float32)
+
     def _image_features(self, obs: dict, timing: dict) -> torch.Tensor:
         """The image encoders' output for one observation: E_rgb of every camera, then E_motion."""
         cfg, dev = self.cfg, self.device
@@ -215,10 +236,7 @@ class PlannerPolicy:
             features = self._image_features(obs, timing)
             with self._clock(timing, "prefix"):
                 if cfg.estimates_objects:  # features -> the objects' state, then the state planner
-                    robot = torch.zeros((1, cfg.object_dim), device=dev)  # objects: normalised below
-                    robot[0, :PROPRIO_DIM] = torch.as_tensor(measured_robot(obs), device=dev)
-                    proprio = self.normalizer.objects(robot)[:, :PROPRIO_DIM]
-                    features = self.model.estimate(features, proprio)
+                    features = self._estimate(features, obs)
                 prefix, pad = self.model.encode_prefix(features, state, ids, mask, *shift)
         noise = torch.randn((1, cfg.horizon, cfg.action_dim), generator=self.generator, device=dev)
         steps: list[float] = []
@@ -263,7 +281,8 @@ def small_batch_convolutions(device: torch.device):
 def refiner_inputs(obs: dict, cfg: RefinerConfig) -> tuple[np.ndarray, np.ndarray]:
     """What the refiner sees of an observation: camera images area-resized to its input size
     (n, S, S, 3) uint8, and proprioception [qpos, qtarget, gripper, gripper_cmd] (16) float32; on
-    state no images (0, S, S, 3) and the object features after the proprioception."""
+    state no images (0, S, S, 3) and the object features after the proprioception; on estimates the
+    planner's estimate of them (`obs["estimate"]`, see `RefinerPolicy.inputs`)."""
     size = cfg.image_size
     images = (
         np.stack(
@@ -280,6 +299,10 @@ def refiner_inputs(obs: dict, cfg: RefinerConfig) -> tuple[np.ndarray, np.ndarra
     parts = [obs["qpos"], obs["qtarget"], obs["gripper"], obs["gripper_cmd"]]
     if cfg.inputs == "state":
         parts.append(observed_objects(obs))
+    elif cfg.inputs == "estimate":
+        if "estimate" not in obs:
+            raise ValueError("a refiner on estimates needs the planner's object estimate ('estimate')")
+        parts.append(obs["estimate"])
     return images, np.concatenate(parts).astype(np.float32)
 
 
@@ -290,7 +313,8 @@ class RefinerPolicy:
     Gaussian noise of that std, drawn anew every `hold` steps (held noise moves the arm somewhere a
     step's noise averages away); `last` keeps what it saw and chose (a replay row: images, state,
     planned action, u). `reset` starts an episode (PlannerAgent.reset calls it): the next call decides
-    and the held noise is drawn anew."""
+    and the held noise is drawn anew. A refiner on estimates (`inputs="estimate"`) needs `perception`,
+    the frozen planner's `PlannerPolicy.estimate_objects`, run on each observation it decides on."""
 
     def __init__(
         self,
@@ -299,11 +323,15 @@ class RefinerPolicy:
         generator: torch.Generator | None = None,
         noise: float | None = None,
         hold: int = 1,
+        perception: Callable[[dict], np.ndarray] | None = None,
     ):
         self.model = model.to(device).eval()
         self.cfg = model.cfg
+        if self.cfg.inputs == "estimate" and perception is None:
+            raise ValueError("a refiner on estimates needs its planner's perception (estimate_objects)")
         self.device = torch.device(device)
         self.generator, self.noise, self.hold = generator, noise, hold
+        self.perception = perception
         self.decided = False
         """Whether the last call took a new decision (every `cfg.act_every` calls)."""
         self.reset()
@@ -323,7 +351,7 @@ class RefinerPolicy:
         self._calls += 1
         if not self.decided:
             return self._held
-        images, state = refiner_inputs(obs, self.cfg)
+        images, state = self.inputs(obs)
         planned = np.asarray(planned, np.float32)
         dev = self.device
         with small_batch_convolutions(dev):
@@ -345,6 +373,12 @@ class RefinerPolicy:
 
     def __call__(self, obs: dict, planned: np.ndarray) -> np.ndarray:
         return self.residual(obs, planned)
+
+    def inputs(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:
+        """`refiner_inputs` of an observation, with the perception's estimate for a refiner on estimates."""
+        if self.perception is not None and self.cfg.inputs == "estimate":
+            obs = dict(obs, estimate=self.perception(obs))
+        return refiner_inputs(obs, self.cfg)
 
     def _exploration(self) -> torch.Tensor | None:
         """This step's exploration noise (1, A), or None to sample the Gaussian (or act by its mode)."""

@@ -15,7 +15,9 @@ one batched pass (weights stacked along a leading ensemble axis).
 
 On state (`inputs="state"`, the latency study's refiner) there are no cameras: the encoder is an MLP
 over proprioception and the object features (`dsdyn.models.inputs.object_features`); actor, critics,
-bound and modes are the same.
+bound and modes are the same. On estimates (`inputs="estimate"`) the same MLP reads the frozen image
+planner's estimate of those object features (its perception, run at every decision) in their place:
+the state refiner's network on what the cameras show.
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ from torch import nn
 MODES = ("rl", "sft", "scratch")
 """rl: residual RL (RLPD); sft: the same network fitted to residual labels; scratch: RL of full actions
 without a planner."""
+REFINER_INPUTS = ("images", "state", "estimate")
+"""What a refiner reads beside proprioception: camera images, the simulator's object state, or the image
+planner's estimate of it."""
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
 
 
@@ -40,7 +45,8 @@ class RefinerConfig:
     mode: str = "rl"
     """One of MODES."""
     inputs: str = "images"
-    """images (cameras and proprioception) or state (proprioception and object features, no cameras)."""
+    """images (cameras and proprioception), state (proprioception and object features, no cameras) or
+    estimate (proprioception and the image planner's estimate of the object features, no cameras)."""
     cameras: tuple[str, ...] = ("front", "wrist")
     image_size: int = 32
     """Side of the images the encoder reads; camera frames are area-resized to it once, when observed
@@ -275,12 +281,12 @@ class Refiner(nn.Module):
         super().__init__()
         if cfg.mode not in MODES:
             raise ValueError(f"unknown refiner mode {cfg.mode!r}; valid: {', '.join(MODES)}")
-        if cfg.inputs not in ("images", "state") or (cfg.inputs == "state") != (not cfg.cameras):
+        if cfg.inputs not in REFINER_INPUTS or (cfg.inputs != "images") != (not cfg.cameras):
             raise ValueError(
-                f"refiner inputs {cfg.inputs!r} with cameras {cfg.cameras}: state has none, images some"
+                f"refiner inputs {cfg.inputs!r} with cameras {cfg.cameras}: images has some, the others none"
             )
         self.cfg = cfg
-        self.encoder = StateEncoder(cfg) if cfg.inputs == "state" else Encoder(cfg)
+        self.encoder = Encoder(cfg) if cfg.inputs == "images" else StateEncoder(cfg)
         self.actor = Actor(cfg, self.encoder.out_dim)
         self.critic = CriticEnsemble(cfg, self.encoder.out_dim)
         scale, offset = cfg.scale_offset

@@ -50,10 +50,14 @@ class PlannerAgent:
         call = planner_call(self.method, obs, pending, self.delay, self.execute)
         return self.policy.infer(**call)["actions"]
 
-    def act(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:
+    def observe(self, step: int, obs: dict) -> dict:
+        """The observation as this method's policies read it: perturbed, with the planner's motion stream."""
         if self.perturbation is not None:
             obs = self.perturbation.observe(obs, self.policy.cfg.cameras, step)
-        obs = self.inputs.observe(obs)
+        return self.inputs.observe(obs)
+
+    def act(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:
+        obs = self.observe(step, obs)
         self.last_obs = obs
         hold = np.r_[np.zeros(7), gripper_cmd].astype(np.float32)
         planned = self.executor.act(step, obs, hold)

@@ -51,6 +51,23 @@ def make_planner(cfg: DeployConfig, method: Method) -> AsyncPlanner:
     return LocalPlanner(PlannerPolicy(model, normalizer, device=cfg.device, seed=cfg.seed))
 
 
+def _refiner(cfg: DeployConfig) -> RefinerPolicy | None:
+    """The fast stream's refiner, if any; one on estimates gets its own copy of the planner's perception
+    (run on the control thread at every step, beside the planner's thread)."""
+    if not cfg.refiner:
+        return None
+    model = load_refiner(cfg.refiner, cfg.device)[0]
+    if model.cfg.inputs != "estimate":
+        return RefinerPolicy(model, cfg.device)
+    if served_by_openpi(cfg.planner) or cfg.planner.startswith(("ws://", "wss://")):
+        raise DsdynError(
+            f"{cfg.refiner} reads the planner's perception at every step: give --planner the checkpoint "
+            "folder it was trained on, not a server"
+        )
+    perception = PlannerPolicy(*load_planner(Path(cfg.planner), cfg.device), device=cfg.device)
+    return RefinerPolicy(model, cfg.device, perception=perception.estimate_objects)
+
+
 def run(cfg: DeployConfig) -> dict[str, Any]:
     """One real-time run; returns its summary (also printed, and written to `cfg.summary`)."""
     lookup(ROBOTS, cfg.robot, "robot")
@@ -64,7 +81,7 @@ def run(cfg: DeployConfig) -> dict[str, Any]:
         raise DsdynError("deploy runs one task at a time; give one --task")
     task = tasks[0]
     torch.set_num_threads(1)  # batch-1 work on both streams; more threads stall each other on 2 cores
-    refiner = RefinerPolicy(load_refiner(cfg.refiner, cfg.device)[0], cfg.device) if cfg.refiner else None
+    refiner = _refiner(cfg)
     planner = make_planner(cfg, method)
     if not planner.cfg.serves(method.variant):
         planner.close()

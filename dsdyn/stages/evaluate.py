@@ -207,7 +207,9 @@ def _policy(cfg: EvalConfig) -> PlannerPolicy | OpenpiPolicy:
 def _refiner(cfg: EvalConfig) -> RefinerPolicy:
     key = ("refiner", str(Path(cfg.refiner).resolve()), cfg.device)
     if key not in _worker:
-        _worker[key] = RefinerPolicy(load_refiner(cfg.refiner, cfg.device)[0], device=cfg.device)
+        model = load_refiner(cfg.refiner, cfg.device)[0]
+        perception = _policy(cfg).estimate_objects if model.cfg.inputs == "estimate" else None
+        _worker[key] = RefinerPolicy(model, device=cfg.device, perception=perception)
     return _worker[key]
 
 

@@ -46,6 +46,7 @@ from dsdyn.io.checkpoints import (
 from dsdyn.io.episodes import Episode, iter_episodes, load_dataset_manifest
 from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
+from dsdyn.models.inputs import OBJECT_DIM
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy, refiner_inputs
 from dsdyn.models.refiner import Refiner
 from dsdyn.models.rlpd import Batch, Learner, random_shift, sft_loss
@@ -67,6 +68,9 @@ class ScratchAgent:
 
     def reset(self, seed: int) -> None:
         pass
+
+    def observe(self, step: int, obs: dict) -> dict:
+        return obs
 
     def act(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:
         return clip_action(self.refiner(obs, np.zeros(8, np.float32))).astype(np.float32)
@@ -96,10 +100,12 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
     the last step of each (successful) demonstration.
     """
     episodes = []
+    # the frames the refiner reads, or those its planner's perception reads for a refiner on estimates
+    cameras = policy.cfg.cameras if model.cfg.inputs == "estimate" else model.cfg.cameras
     for task in cfg.tasks:
-        found = list(
-            iter_episodes(cfg.demos, tasks=(task,), cameras=model.cfg.cameras, images=bool(model.cfg.cameras))
-        )[: cfg.max_demos]
+        found = list(iter_episodes(cfg.demos, tasks=(task,), cameras=cameras, images=bool(cameras)))[
+            : cfg.max_demos
+        ]
         if not found:
             raise DsdynError(
                 f"{cfg.demos} has no successful {task} demonstrations; record some with generate-demos"
@@ -119,13 +125,15 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
         targets: list[np.ndarray] = []
         for t in range(len(ep)):
             obs = demo_observation(ep, t, context)
-            images, state = refiner_inputs(obs, model.cfg)
             if agent is None:
                 planned = np.zeros(8, np.float32)
                 targets.append(ep.actions[t])
             else:
                 planned = agent.act(t, obs, float(ep.state["gripper_cmd"][t, 0]))
                 targets.append(ep.actions[t] - planned)
+                if model.cfg.inputs == "estimate":  # what the perception reads of this step
+                    obs = dict(agent.last_obs, estimate=policy.estimate_objects(agent.last_obs))
+            images, state = refiner_inputs(obs, model.cfg)
             if t == 0:
                 buffer.start(images, state, planned)
                 continue
@@ -244,6 +252,7 @@ class RefinerRun:
         self.seconds = {"env": 0.0, "update": 0.0, "eval": 0.0}
         """Wall time of acting in training episodes, of updates, and of evaluation episodes."""
         self.bound = cfg.model.bound.numpy()
+        self.perception = policy.estimate_objects if cfg.model.inputs == "estimate" else None
 
     def env(self, task: str) -> DynBenchEnv:
         if task not in self.envs:
@@ -285,7 +294,9 @@ class RefinerRun:
         rlpd, explores = self.cfg.rlpd, train and self.cfg.mode != "sft"  # DAgger acts as it will run
         noise = rlpd.exploration_noise if rlpd.algorithm == "td3" and explores else None
         generator = self.act_generator if explores else None
-        actor = RefinerPolicy(self.model, self.cfg.device, generator, noise, rlpd.exploration_hold)
+        actor = RefinerPolicy(
+            self.model, self.cfg.device, generator, noise, rlpd.exploration_hold, self.perception
+        )
         agent = self.agent(actor)
         obs, diag = env.reset(seed=seed)
         agent.reset(seed)
@@ -311,7 +322,7 @@ class RefinerRun:
                 self.env_steps += 1
             if terminated:
                 if train:
-                    images, state = refiner_inputs(obs, self.model.cfg)
+                    images, state = actor.inputs(agent.observe(env.steps, obs))
                     label = teacher.row() if teacher is not None else None
                     reward = 1.0 + shaped.reward()
                     self.online.step(u, reward, True, images, state, np.zeros(8, np.float32), label=label)
@@ -572,7 +583,13 @@ def _planner_policy(cfg: TrainRefinerConfig) -> PlannerPolicy | None:
         raise DsdynError(
             f"method {cfg.method} runs a {method.variant} planner, but {cfg.planner} is {model.cfg.variant}"
         )
-    if model.cfg.inputs != cfg.model.inputs:
+    if cfg.model.inputs == "estimate":
+        if not model.cfg.estimates_objects or model.cfg.object_dim != OBJECT_DIM:
+            raise DsdynError(
+                f"--inputs estimate reads the perception of a planner with the estimate head; "
+                f"{cfg.planner} has none (train one with --head estimate, or use --inputs {model.cfg.inputs})"
+            )
+    elif model.cfg.inputs != cfg.model.inputs:
         raise DsdynError(
             f"{cfg.planner} is a planner on {model.cfg.inputs}; "
             f"train its refiner with --inputs {model.cfg.inputs}"
