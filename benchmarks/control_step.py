@@ -9,7 +9,6 @@ Saves benchmarks/results/control_step.json.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ import dsdyn
 from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.tasks import TASKS
+from dsdyn.io.artifacts import write_json_atomic
 
 
 def time_steps(env: DynBenchEnv, steps: int, seed: int = 0) -> float:
@@ -82,23 +82,10 @@ def main() -> None:
         )
     worst = max(r["step_two_cameras_ms"] for r in rows.values())
     print(f"worst step with both {args.image_size}px cameras: {worst:.2f} ms (target < 3 ms)")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(
-        json.dumps(
-            {
-                "dsdyn": dsdyn.__version__,
-                "machine": platform.machine(),
-                "processor": platform.processor(),
-                "mujoco": mujoco.__version__,
-                "image_size": args.image_size,
-                "steps": args.steps,
-                "worst_step_two_cameras_ms": worst,
-                "tasks": rows,
-            },
-            indent=2,
-        )
-        + "\n"
-    )
+    machine = {"machine": platform.machine(), "processor": platform.processor(), "mujoco": mujoco.__version__}
+    run = {"image_size": args.image_size, "steps": args.steps, "worst_step_two_cameras_ms": worst}
+    result = {"dsdyn": dsdyn.__version__, **machine, **run, "tasks": rows}
+    write_json_atomic(args.out, result)
     print(f"saved {args.out}")
 
 

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from dsdyn.configs.evaluate import EVAL_SEED_BASE, EvalConfig
 from dsdyn.dynbench.tasks import TASKS
+from dsdyn.io.plots import save_figure
 from dsdyn.io.reports import paired_difference, rate
 from dsdyn.stages import evaluate
 
@@ -252,6 +253,16 @@ def _head(first: str, columns: list[str]) -> list[str]:
     return [f"| {first} | " + " | ".join(columns) + " |", "|---" * (len(columns) + 1) + "|"]
 
 
+def _by_delay(first: str, rows: dict[str, dict], cell) -> list[str]:
+    """A Markdown table with a column per delay of DELAYS: a row per entry of `rows` (name -> delay ->
+    cell), each cell written by `cell`."""
+    body = [
+        f"| {name} | " + " | ".join(cell(cells[str(d)]) for d in DELAYS) + " |"
+        for name, cells in rows.items()
+    ]
+    return [*_head(first, [f"d = {d}" for d in DELAYS]), *body]
+
+
 def _pct(c: dict) -> str:
     lo, hi = c["wilson_95"]
     return f"{100 * c['success']:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]"
@@ -272,35 +283,20 @@ def report(r: dict) -> str:
         "",
         "## Success against inference delay d",
         "",
-        *_head("method", [f"d = {d}" for d in DELAYS]),
-    ]
-    for row, cells in r["sweep"].items():
-        lines.append(f"| {row} | " + " | ".join(_pct(cells[str(d)]) for d in DELAYS) + " |")
-    lines += [
+        *_by_delay("method", r["sweep"], _pct),
         "",
         "First stage reached (%):",
         "",
-        *_head("method", [f"d = {d}" for d in DELAYS]),
-    ]
-    for row, cells in r["sweep"].items():
-        lines.append(
-            f"| {row} | " + " | ".join(f"{100 * cells[str(d)]['first_stage']:.0f}" for d in DELAYS) + " |"
-        )
-    lines += [
+        *_by_delay("method", r["sweep"], lambda c: f"{100 * c['first_stage']:.0f}"),
         "",
         "## Paired differences (same task and seed), points, 95% interval",
         "",
-        *_head("difference", [f"d = {d}" for d in DELAYS]),
+        *_by_delay(
+            "difference",
+            r["paired"],
+            lambda c: f"{100 * c['mean']:+.1f} [{100 * c['ci95'][0]:+.0f}, {100 * c['ci95'][1]:+.0f}]",
+        ),
     ]
-    for name, cells in r["paired"].items():
-        lines.append(
-            f"| {name} | "
-            + " | ".join(
-                f"{100 * c['mean']:+.1f} [{100 * c['ci95'][0]:+.0f}, {100 * c['ci95'][1]:+.0f}]"
-                for c in (cells[str(d)] for d in DELAYS)
-            )
-            + " |"
-        )
     lines += ["", "## Execution horizon K against delay d", ""]
     for row, by_k in r["kxd"].items():
         lines += [
@@ -364,9 +360,7 @@ def plots(r: dict, res: Path) -> None:
         ax.errorbar(DELAYS, ys, yerr=err, marker="o", capsize=2, label=row)
     ax.set(xlabel="inference delay d (control steps), K = max(d, 1)", ylabel="success", ylim=(-0.02, 1.02))
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(res / "success_vs_delay.png", dpi=100)
-    plt.close(fig)
+    save_figure(fig, res / "success_vs_delay.png")
 
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
     for name, c in r["refiners"].items():
@@ -379,9 +373,7 @@ def plots(r: dict, res: Path) -> None:
             ax.plot(c["env_steps"], c["success"], "o-", label=label)
     ax.set(xlabel="environment steps", ylabel="success (refiner's eval seeds)", ylim=(-0.02, 1.02))
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(res / "refiner_vs_scratch.png", dpi=100)
-    plt.close(fig)
+    save_figure(fig, res / "refiner_vs_scratch.png")
 
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
     for row, cells in r["speed"].items():
@@ -389,9 +381,7 @@ def plots(r: dict, res: Path) -> None:
         ax.plot(xs, [c["success"] for c in cells.values()], "o-", label=row)
     ax.set(xlabel="object speed (x the benchmark's)", ylabel="success at d = 4", ylim=(-0.02, 1.02))
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(res / "success_vs_speed.png", dpi=100)
-    plt.close(fig)
+    save_figure(fig, res / "success_vs_speed.png")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ error on held-out demonstration frames.
 from __future__ import annotations
 
 import argparse
-import json
 from functools import partial
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import dsdyn
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.spec import GRIPPER_OPEN_AT
 from dsdyn.dynbench.tasks import TASKS
+from dsdyn.io.artifacts import write_json_atomic
 from dsdyn.io.checkpoints import load_planner
 from dsdyn.models.inputs import observed_objects
 from dsdyn.models.planner import PROPRIO_DIM
@@ -143,16 +143,10 @@ def main() -> None:
             f"cm from it ({r['episodes_that_close']} episodes)",
             flush=True,
         )
-    result = {
-        "dsdyn": dsdyn.__version__,
-        "planner": str(args.planner),
-        "delay": 0,
-        "execute": 5,
-        "mean_target_pos_err_cm": float(np.mean([r["target_pos_err_cm"] for r in per_task.values()])),
-        "per_task": per_task,
-    }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    mean = float(np.mean([r["target_pos_err_cm"] for r in per_task.values()]))
+    run = {"dsdyn": dsdyn.__version__, "planner": str(args.planner), "delay": 0, "execute": 5}
+    result = {**run, "mean_target_pos_err_cm": mean, "per_task": per_task}
+    write_json_atomic(args.out, result)
     print(f"mean closed-loop target error {result['mean_target_pos_err_cm']:.2f} cm; saved {args.out}")
 
 

@@ -24,6 +24,7 @@ import torch
 import dsdyn
 from dsdyn.dynbench.spec import CONTROL_DT
 from dsdyn.dynbench.tasks import TASKS
+from dsdyn.io.artifacts import write_json_atomic
 from dsdyn.io.checkpoints import load_planner
 from dsdyn.io.planner_data import PlannerData, planner_training_data
 from dsdyn.models.inputs import rgb_input
@@ -154,8 +155,7 @@ def main() -> None:
         "mean": {n: float(np.nanmean([r[n] for r in per_task.values()])) for n in names},
         "per_task": per_task,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    write_json_atomic(args.out, result)
     print("mean", json.dumps({n: round(v, 2) for n, v in result["mean"].items()}))
     print(f"saved {args.out}")
 

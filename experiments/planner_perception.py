@@ -35,14 +35,8 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--every", type=int, default=200)
     args = parser.parse_args()
-    cfg = planner_config(
-        "cpu",
-        "full",
-        args.encoder,
-        head="transformer",
-        data=(args.work / "flow",),
-        cache_dir=args.work / "cache",
-    )
+    flow, cache = args.work / "flow", args.work / "cache"
+    cfg = planner_config("cpu", "full", args.encoder, head="transformer", data=(flow,), cache_dir=cache)
     cfg = replace(cfg, model=_with_flow_spec(cfg.model, cfg.data))
     folder = build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
     trainer = Trainer(cfg, PlannerData.open(folder, aux=True), 0, 1)

@@ -13,13 +13,13 @@ predicting the training mean (what a probe of features that say nothing would re
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
 import dsdyn
+from dsdyn.io.artifacts import write_json_atomic
 from dsdyn.io.checkpoints import load_planner
 from dsdyn.io.episodes import read_episode
 from dsdyn.io.planner_data import PlannerData, planner_training_data, target_state
@@ -127,8 +127,7 @@ def main() -> None:
         "mean_probe_cm": float(np.mean([r["probe_cm"] for r in per_task.values()])),
         "per_task": per_task,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    write_json_atomic(args.out, result)
     print(f"mean {result['mean_probe_cm']:.2f} cm; saved {args.out}")
 
 

@@ -14,13 +14,13 @@ the rows means the fit is limited by data.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from dsdyn.io.artifacts import write_json_atomic
 from dsdyn.io.checkpoints import load_refiner
 from dsdyn.models.refiner import Refiner
 
@@ -88,8 +88,7 @@ def main() -> None:
             {"rows": n, "train_mse": loss, "held_out_mse": float(per.mean()), "per_dim": per.tolist()}
         )
         print(f"{n} rows: train {loss:.3f}, held out {float(per.mean()):.3f}", per.numpy().round(2))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    write_json_atomic(args.out, result)
     print(f"saved {args.out}")
 
 

@@ -11,10 +11,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:?usage: experiments/shift_input_state.sh WORK}
-DEMOS=${DEMOS:-200}
-NOISE=${NOISE:-0.3}
-TRIALS=${TRIALS:-50}
-WORKERS=${WORKERS:-1}
+DEMOS=${DEMOS:-200} NOISE=${NOISE:-0.3} TRIALS=${TRIALS:-50} WORKERS=${WORKERS:-1}
 RES=${RESULTS:-experiments/results/shift_input_state}
 mkdir -p "$WORK" "$RES"
 TIMES=$WORK/timing.jsonl

@@ -269,14 +269,14 @@ def test_ctrl_c_ends_a_deploy_run_cleanly_with_a_whole_recording(debug_planner, 
     import os
     import signal
 
+    recorded = {"stop_on_done": False, "record": tmp_path / "run.mcap"}
     cfg = DeployConfig(
         task="rolling_ball",
         planner=str(debug_planner),
         method="dsdyn-no-refiner",
         duration_s=30.0,
         execute=3,
-        stop_on_done=False,
-        record=tmp_path / "run.mcap",
+        **recorded,
     )
     before = signal.getsignal(signal.SIGINT)  # default_int_handler, or SIG_IGN under nohup
     timer = threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT))

@@ -119,15 +119,13 @@ def test_report_rows_of_one_method_are_named_by_what_sets_them_apart(tmp_path):
     assert row_labels(same_name) == ["dsdyn (refiner x/refiner_rl)", "dsdyn (refiner y/refiner_rl)"]
 
 
+def _planner_alone(planner, task: str = "conveyor_pick", **settings) -> EvalConfig:
+    """The debug planner alone (dsdyn-no-refiner) on one task at K = 3."""
+    return EvalConfig(method="dsdyn-no-refiner", planner=planner, tasks=(task,), execute=3, **settings)
+
+
 def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_path):
-    cfg = EvalConfig(
-        method="dsdyn-no-refiner",
-        planner=debug_planner,
-        tasks=("conveyor_pick",),
-        episodes=2,
-        delays=(0, 2),
-        execute=3,
-    )
+    cfg = _planner_alone(debug_planner, episodes=2, delays=(0, 2))
     one = evaluate.run(replace(cfg, out=tmp_path / "one"))
     two = evaluate.run(replace(cfg, out=tmp_path / "two", workers=2))
 
@@ -142,15 +140,7 @@ def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_pa
 
 
 def test_resume_does_not_redo_finished_episodes(debug_planner, tmp_path, monkeypatch):
-    cfg = EvalConfig(
-        method="dsdyn-no-refiner",
-        planner=debug_planner,
-        tasks=("rolling_ball",),
-        episodes=3,
-        delays=(1,),
-        execute=3,
-        out=tmp_path / "r",
-    )
+    cfg = _planner_alone(debug_planner, "rolling_ball", episodes=3, delays=(1,), out=tmp_path / "r")
     real = evaluate.run_trial
     calls = []
 
@@ -183,16 +173,7 @@ def test_bad_method_planner_and_seeds_are_clear_errors(debug_planner, tmp_path):
     # The tiny dataset's demos use seeds 3 and 4: an eval seed range that reaches them is refused.
     with pytest.raises(DsdynError, match="used for demonstrations"):
         evaluate.run(
-            EvalConfig(
-                method="dsdyn-no-refiner",
-                planner=debug_planner,
-                tasks=("conveyor_pick",),
-                episodes=2,
-                execute=3,
-                delays=(0,),
-                seed=-1_000_000 + 3,
-                out=tmp_path / "e",
-            )
+            _planner_alone(debug_planner, episodes=2, delays=(0,), seed=-1_000_000 + 3, out=tmp_path / "e")
         )
 
 
@@ -255,15 +236,8 @@ def test_bad_delays_and_perturbations_are_refused(tmp_path):
 
 def test_record_rerun_saves_the_first_episodes(debug_planner, tmp_path):
     out = evaluate.run(
-        EvalConfig(
-            method="dsdyn-no-refiner",
-            planner=debug_planner,
-            tasks=("rolling_ball",),
-            episodes=2,
-            delays=(0,),
-            execute=3,
-            record_rerun=1,
-            out=tmp_path / "rec",
+        _planner_alone(
+            debug_planner, "rolling_ball", episodes=2, delays=(0,), record_rerun=1, out=tmp_path / "rec"
         )
     )
     files = sorted((out / "rerun").glob("*.rrd"))
@@ -301,14 +275,7 @@ def test_scheme_runs_the_same_planner_another_way(debug_planner, tmp_path):
     planned, the run is named METHOD@SCHEME, and a scheme that does not exist is one line."""
     from dsdyn.errors import DsdynError
 
-    cfg = EvalConfig(
-        method="dsdyn-no-refiner",
-        planner=debug_planner,
-        tasks=("conveyor_pick",),
-        episodes=1,
-        delays=(2,),
-        execute=3,
-    )
+    cfg = _planner_alone(debug_planner, episodes=1, delays=(2,))
     own = json.loads((evaluate.run(replace(cfg, out=tmp_path / "own")) / "results.json").read_text())
     sync = json.loads(
         (evaluate.run(replace(cfg, scheme="sync", out=tmp_path / "sync")) / "results.json").read_text()

@@ -625,17 +625,22 @@ def test_bad_inputs_are_clear_errors(debug_refiner, tmp_path):
     assert not (tmp_path / "a").exists() and not (tmp_path / "e").exists()  # refused before any output
 
 
-def test_eval_applies_the_refiner_and_checks_it(debug_refiner, debug_planner, tmp_path):
-    out, cfg = debug_refiner
-    base = EvalConfig(
-        method="dsdyn",
-        planner=debug_planner,
-        refiner=out,
+def _one_episode(method: str, planner, refiner) -> EvalConfig:
+    """One conveyor_pick episode of a method with a refiner at delay 1, K = 3 (the debug refiner's)."""
+    return EvalConfig(
+        method=method,
+        planner=planner,
+        refiner=refiner,
         tasks=("conveyor_pick",),
         episodes=1,
         delays=(1,),
         execute=3,
     )
+
+
+def test_eval_applies_the_refiner_and_checks_it(debug_refiner, debug_planner, tmp_path):
+    out, cfg = debug_refiner
+    base = _one_episode("dsdyn", debug_planner, out)
     res = evaluate.run(replace(base, out=tmp_path / "e", record_rerun=1))
     cell = json.loads((res / "results.json").read_text())["summary"]["conveyor_pick"]["1"]
     assert 0.0 <= cell["residual_under_80"] <= cell["residual_under_95"] <= 1.0
@@ -767,18 +772,7 @@ def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, 
     valid = online["valid"].astype(bool)
     assert valid.sum() >= 20 and not np.isnan(online["label"][valid]).any()
     assert load_refiner(out)[0].cfg.inputs == "estimate"
-    res = evaluate.run(
-        EvalConfig(
-            method="dsdyn-sft",
-            planner=estimate_planner,
-            refiner=out,
-            tasks=("conveyor_pick",),
-            episodes=1,
-            delays=(1,),
-            execute=3,
-            out=tmp_path / "e",
-        )
-    )
+    res = evaluate.run(replace(_one_episode("dsdyn-sft", estimate_planner, out), out=tmp_path / "e"))
     cell = json.loads((res / "results.json").read_text())["summary"]["conveyor_pick"]["1"]
     assert 0.0 < cell["residual_mean"] <= 1.0  # the refiner acted on every step's estimate
     with pytest.raises(DsdynError, match="estimate head"):

@@ -254,16 +254,10 @@ class EstimatingPlanner(FlowMatching):
         )
 
     # --- planning (the state track's MLP) ---------------------------------------------------
-    def encode_prefix(
-        self,
-        objects: torch.Tensor,
-        state: torch.Tensor,
-        text: torch.Tensor,
-        text_mask: torch.Tensor,
-        shift: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The planner's conditioning from (estimated) object features; see `StatePlanner`."""
-        return self.planner.encode_prefix(objects, state, text, text_mask, shift)
+    def encode_prefix(self, *inputs: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The planner's conditioning from (estimated) object features, state, text, its mask and the
+        shift: `StatePlanner.encode_prefix`."""
+        return self.planner.encode_prefix(*inputs)
 
     def condition(self, b) -> tuple[torch.Tensor, torch.Tensor]:
         """The encoded prefix of a batch whose `objects` hold the estimates."""
