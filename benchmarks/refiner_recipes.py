@@ -21,6 +21,7 @@ import json
 import re
 from pathlib import Path
 
+from dsdyn.dynbench.tasks import TASKS
 from dsdyn.io.artifacts import atomic_path, write_json_atomic
 from dsdyn.io.reports import paired_difference, rate
 
@@ -41,9 +42,20 @@ def refiner_timing(work: Path, recipe: str, seed: int) -> dict:
     return {k: timing.get(k) for k in ("wall_s", "update_ms", "env_step_ms")}
 
 
+INPUTS = {"state": "state", "estimate": "images: refiners on the perception's estimates", "images": "pixels"}
+
+
+def setting(work: Path) -> dict:
+    """What the refiners of `work` read, the delay they were trained at and their tasks (the first's)."""
+    for config in sorted(work.glob("refiner_*/config.json")):
+        c = json.loads(config.read_text())
+        return {"inputs": c["model"]["inputs"], "delay": c["delay"], "tasks": c["tasks"]}
+    return {"inputs": "state", "delay": 4, "tasks": list(TASKS)}
+
+
 def summarise(work: Path) -> dict:
     evals = work / "eval"
-    out: dict = {"splits": {}}
+    out: dict = {"setting": setting(work), "splits": {}}
     for split in ("choose", "report"):
         base_dir = evals / f"planner_{split}"
         if not (base_dir / "results.json").exists():
@@ -151,8 +163,10 @@ def pts(x: float) -> str:
 
 
 def markdown(summary: dict) -> str:
+    where = summary.get("setting") or {"inputs": "state", "delay": 4, "tasks": list(TASKS)}
+    tasks = "all nine tasks" if len(where["tasks"]) == len(TASKS) else ", ".join(where["tasks"])
     lines = [
-        "# Refiner recipes on state (d = 4 training, all nine tasks)",
+        f"# Refiner recipes on {INPUTS[where['inputs']]} (d = {where['delay']} training, {tasks})",
         "",
         "Each refiner paired with the planner alone on the same episodes; points of success, 95% interval.",
         "Written by benchmarks/refiner_recipes.py from the eval runs; nothing here is edited by hand.",

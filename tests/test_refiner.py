@@ -775,6 +775,23 @@ def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, 
     res = evaluate.run(replace(_one_episode("dsdyn-sft", estimate_planner, out), out=tmp_path / "e"))
     cell = json.loads((res / "results.json").read_text())["summary"]["conveyor_pick"]["1"]
     assert 0.0 < cell["residual_mean"] <= 1.0  # the refiner acted on every step's estimate
+    from dsdyn.configs.deploy import DeployConfig
+    from dsdyn.configs.profile import ProfileConfig
+    from dsdyn.stages import deploy, profile
+
+    prof = profile.run(
+        ProfileConfig(planner=estimate_planner, refiner=out, iters=4, warmup=1, out=tmp_path / "p")
+    )
+    modules = json.loads((prof / "profile.json").read_text())["modules"]
+    # the refiner's step runs the perception: it costs about what the planner's image encoders do
+    assert (
+        modules["refiner_total"]["n"] == 4
+        and modules["refiner_total"]["median"] > modules["rgb_encoder"]["median"]
+    )
+    with pytest.raises(DsdynError, match="not a server"):
+        deploy.run(
+            DeployConfig(planner="ws://localhost:1", refiner=out, method="dsdyn-sft", task="conveyor_pick")
+        )
     with pytest.raises(DsdynError, match="estimate head"):
         train_refiner.run(replace(cfg, planner=base.planner, out=tmp_path / "x"))
     with pytest.raises(DsdynError, match="scratch mode has no planner"):

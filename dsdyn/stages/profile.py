@@ -51,7 +51,7 @@ MODULES = {
     "kinematics_rollout": "state rolled through the buffered actions + TCP forward kinematics",
     "planner_total": "PlannerPolicy.infer, end to end",
     "planner_path": "optical flow + rollout + planner total: what the latency d is made of",
-    "refiner_total": "RefinerPolicy.residual, end to end (resize included)",
+    "refiner_total": "RefinerPolicy.residual, end to end (resize, or the perception's estimate, included)",
     "control_step": "DynBench step: 17 physics substeps and both camera renders",
 }
 INFER_PARTS = {
@@ -85,7 +85,13 @@ def run(cfg: ProfileConfig) -> Path:
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise DsdynError("--device cuda asked for, but torch sees no GPU; use --device cpu")
     model, normalizer = load_planner(cfg.planner, cfg.device)  # bad checkpoints fail before any output
-    refiner = RefinerPolicy(load_refiner(cfg.refiner, cfg.device)[0], cfg.device) if cfg.refiner else None
+    refiner = None
+    if cfg.refiner:  # one on estimates runs the planner's perception each step: timed as its part
+        refining = load_refiner(cfg.refiner, cfg.device)[0]
+        perception = None
+        if refining.cfg.inputs == "estimate":
+            perception = PlannerPolicy(model, normalizer, device=cfg.device).estimate_objects
+        refiner = RefinerPolicy(refining, cfg.device, perception=perception)
     out = Path(cfg.out)
     settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="profile")
     threads = torch.get_num_threads()
@@ -156,7 +162,7 @@ def _measure(
         action = chunk[i % execute].copy()
         if refiner is not None:
             with _timer(samples, "refiner_total", rec):
-                action = action + refiner.residual(obs, action)
+                action = action + refiner.residual(observed, action)
         with _timer(samples, "control_step", rec):
             obs, _, terminated, truncated, _ = env.step(
                 np.clip(action, env.action_space.low, env.action_space.high)
