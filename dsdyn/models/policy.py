@@ -4,6 +4,7 @@ observations come from."""
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -166,36 +167,49 @@ class PlannerPolicy:
             torch.cuda.synchronize(self.device)
         timing[name] = timing.get(name, 0.0) + (time.perf_counter() - start) * 1e3
 
-    def _estimate(self, features: torch.Tensor, obs: dict) -> torch.Tensor:
-        """The perception's object features (1, object_dim), normalised, from image features and the
-        observation's measured robot state."""
-        robot = torch.zeros((1, self.cfg.object_dim), device=self.device)  # objects: normalised below
-        robot[0, :PROPRIO_DIM] = torch.as_tensor(measured_robot(obs), device=self.device)
+    def _estimate(self, features: torch.Tensor, observations: list[dict]) -> torch.Tensor:
+        """The perception's object features (B, object_dim), normalised, from the image features of B
+        observations and their measured robot state."""
+        robot = torch.zeros((len(observations), self.cfg.object_dim), device=self.device)  # normalised below
+        measured = np.stack([measured_robot(o) for o in observations])
+        robot[:, :PROPRIO_DIM] = torch.as_tensor(measured, device=self.device)
         proprio = self.normalizer.objects(robot)[:, :PROPRIO_DIM]
         return self.model.estimate(features, proprio)
 
-    @torch.no_grad()
     def estimate_objects(self, obs: dict) -> np.ndarray:
         """(object_dim,) float32: what the perception of a planner with the estimate head reads of the
         objects in this observation (its images, motion stream and measured robot state), in the units of
         `observed_objects`: what a refiner on estimates (`--inputs estimate`) reads in place of the
         simulator's object state, at every step it decides."""
+        return self.estimate_objects_batch([obs])[0]
+
+    @torch.no_grad()
+    def estimate_objects_batch(self, observations: list[dict], batch: int = 64) -> np.ndarray:
+        """`estimate_objects` of many observations (N, object_dim), `batch` at a time (on a CPU the
+        encoders cost about a third as much a frame at batch 64 as at batch 1)."""
         if not self.cfg.estimates_objects:
             raise ValueError("this planner does not estimate the objects (train it with --head estimate)")
-        with small_batch_convolutions(self.device):
-            estimate = self._estimate(self._image_features(obs, {}), obs)
-        return self.normalizer.unobjects(estimate)[0].cpu().numpy().astype(np.float32)
+        out = []
+        one = small_batch_convolutions(self.device) if len(observations) == 1 else contextlib.nullcontext()
+        with one:
+            for i in range(0, len(observations), batch):
+                part = observations[i : i + batch]
+                estimate = self._estimate(self._image_features(part, {}), part)
+                out.append(self.normalizer.unobjects(estimate).cpu().numpy().astype(np.float32))
+        return np.concatenate(out)
 
-    def _image_features(self, obs: dict, timing: dict) -> torch.Tensor:
-        """The image encoders' output for one observation: E_rgb of every camera, then E_motion."""
+    def _image_features(self, observations: list[dict], timing: dict) -> torch.Tensor:
+        """The image encoders' output (B, F) for B observations: E_rgb of every camera, then E_motion."""
         cfg, dev = self.cfg, self.device
+
+        def stacked(get) -> torch.Tensor:  # (B, cameras, ...): one input of every observation
+            frames = [np.stack([get(o, c) for c in cfg.cameras]) for o in observations]
+            return torch.as_tensor(np.stack(frames), device=dev)
+
         with self._clock(timing, "preprocess"):
-            images = torch.as_tensor(np.stack([obs[c] for c in cfg.cameras])[None], device=dev)
-            flow = past = None
-            if cfg.uses_flow:
-                flow = torch.as_tensor(np.stack([obs["flow"][c] for c in cfg.cameras])[None], device=dev)
-            if cfg.uses_past_frame:
-                past = torch.as_tensor(np.stack([obs["past"][c] for c in cfg.cameras])[None], device=dev)
+            images = stacked(lambda o, c: o[c])
+            flow = stacked(lambda o, c: o["flow"][c]) if cfg.uses_flow else None
+            past = stacked(lambda o, c: o["past"][c]) if cfg.uses_past_frame else None
         with self._clock(timing, "flow_image"):
             motion = motion_input(cfg.variant, cfg.flow_max_speed, flow=flow, past=past)
         with self._clock(timing, "rgb_encoder"):
@@ -233,10 +247,10 @@ class PlannerPolicy:
                     self.normalizer.objects(objects), state, ids, mask, *shift
                 )
         else:
-            features = self._image_features(obs, timing)
+            features = self._image_features([obs], timing)
             with self._clock(timing, "prefix"):
                 if cfg.estimates_objects:  # features -> the objects' state, then the state planner
-                    features = self._estimate(features, obs)
+                    features = self._estimate(features, [obs])
                 prefix, pad = self.model.encode_prefix(features, state, ids, mask, *shift)
         noise = torch.randn((1, cfg.horizon, cfg.action_dim), generator=self.generator, device=dev)
         steps: list[float] = []

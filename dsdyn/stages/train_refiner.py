@@ -122,17 +122,21 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
         task = make_task(ep.task)
         context = task.context(ep.meta["params"])
         shaped = Shaping(task, cfg.shaping, cfg.rlpd.discount, ep.diagnostics_at(0), cfg.shaping_terms)
-        targets: list[np.ndarray] = []
+        observed, planned_at = [], []  # each step as the runtime saw it, and the planner's action there
         for t in range(len(ep)):
             obs = demo_observation(ep, t, context)
             if agent is None:
-                planned = np.zeros(8, np.float32)
-                targets.append(ep.actions[t])
+                observed.append(obs)
+                planned_at.append(np.zeros(8, np.float32))
             else:
-                planned = agent.act(t, obs, float(ep.state["gripper_cmd"][t, 0]))
-                targets.append(ep.actions[t] - planned)
-                if model.cfg.inputs == "estimate":  # what the perception reads of this step
-                    obs = dict(agent.last_obs, estimate=policy.estimate_objects(agent.last_obs))
+                planned_at.append(agent.act(t, obs, float(ep.state["gripper_cmd"][t, 0])))
+                observed.append(agent.last_obs)
+        if model.cfg.inputs == "estimate":  # what the perception reads of each step, batched over the episode
+            estimates = policy.estimate_objects_batch(observed)
+            observed = [dict(o, estimate=e) for o, e in zip(observed, estimates)]
+        targets: list[np.ndarray] = []
+        for t, (obs, planned) in enumerate(zip(observed, planned_at)):
+            targets.append(ep.actions[t] - planned)  # the planned action is zero in scratch mode
             images, state = refiner_inputs(obs, model.cfg)
             if t == 0:
                 buffer.start(images, state, planned)
