@@ -23,14 +23,14 @@ quickstart: $(STAMP)
 	$(DSDYN) extract-flow --data $(QS)/demos --out $(QS)/flow --workers 2 --overwrite
 	$(DSDYN) train-planner --data $(QS)/flow --out $(QA)/planner --perception-steps 150 --steps 1500 \
 		--rollout-every 0 --cache-dir $(QS)/cache --overwrite
-	$(DSDYN) train-refiner --planner $(QA)/planner --task conveyor_pick --data $(QS)/demos --out $(QA)/refiner \
-		--env-steps 300 --max-demos 4 --eval-every 300 --eval-episodes 2 --overwrite
+	$(DSDYN) train-refiner --planner $(QA)/planner --task $(QS_TASKS) --data $(QS)/demos --out $(QA)/refiner \
+		--delay 4 --execute 4 --env-steps 3000 --eval-every 3000 --eval-episodes 2 --overwrite
 	$(DSDYN) eval --method dsdyn-no-refiner --planner $(QA)/planner --tasks $(QS_TASKS) --episodes 10 \
 		--delay 0,4 --workers 2 --record-rerun 2 --out $(QA)/eval/future --overwrite
 	$(DSDYN) eval --method dsdyn-no-refiner --scheme naive --planner $(QA)/planner --tasks $(QS_TASKS) \
 		--episodes 10 --delay 0,4 --workers 2 --out $(QA)/eval/naive --overwrite
-	$(DSDYN) eval --method dsdyn --planner $(QA)/planner --refiner $(QA)/refiner --tasks conveyor_pick \
-		--episodes 5 --delay 0,4 --workers 2 --out $(QA)/eval/dsdyn --overwrite
+	$(DSDYN) eval --method dsdyn --planner $(QA)/planner --refiner $(QA)/refiner --tasks $(QS_TASKS) \
+		--episodes 10 --delay 0,4 --workers 2 --out $(QA)/eval/dsdyn --overwrite
 	$(DSDYN) eval report $(QA)/eval/future $(QA)/eval/naive $(QA)/eval/dsdyn --out $(QA)/eval/report --overwrite
 	$(DSDYN) profile --planner $(QA)/planner --refiner $(QA)/refiner --iters 100 --out $(QA)/profile --overwrite
 	$(DSDYN) deploy run --planner $(QA)/planner --refiner $(QA)/refiner --task conveyor_pick --duration 5 \
@@ -39,7 +39,7 @@ quickstart: $(STAMP)
 	@sed -n '/^## Delay/,/^Success rate/p' $(QA)/eval/report/report.md
 	@echo "dsdyn-no-refiner: the planner with its state rolled forward over the delay (future-state execution);"
 	@echo "  @naive: the same planner, each new chunk simply replacing the old (the baseline); dsdyn: with the"
-	@echo "  refiner (trained 300 steps here: RL has not yet been shown to add success; DAgger does on state, docs/results.md)."
+	@echo "  Res-Refiner (DAgger on the planner's perception, 3000 environment steps at d = 4 here; docs/refiner.md)."
 	@echo "Watch rollouts: rerun $(QA)/eval/future/rerun/*.rrd (Rerun viewer); open $(QS)/demos/<task>/*.mcap or"
 	@echo "  $(QS)/flow/<task>/*.mcap in Foxglove (https://app.foxglove.dev, 'Open local file')."
 	@echo "Report and plots: $(QA)/eval/report/ ; planner: $(QA)/planner (curves.png); module latencies:"

@@ -2,7 +2,7 @@
 
 - per method, success per delay and over the sweep (Wilson), first stage, next to the paper's average;
 - paired differences on the same seeds: every method against dsdyn-no-refiner over the sweep, and the
-  refiners (dsdyn, dsdyn-sft, dsdyn-no-future-rl) against their planner alone at each delay;
+  refiners (dsdyn, dsdyn-rl, dsdyn-sft, dsdyn-no-future-rl) against their planner alone at each delay;
 - the motion stream under degraded images at delay 2: success per condition and its paired difference
   against the clean run (the table's delay-2 cells, the same seeds), and a plot;
 - the refiners' residual saturation per dimension on dynamic_stack and mobile_pour;
@@ -32,18 +32,22 @@ PAPER = {  # the paper's DynBench average success (%), per method of ours that s
     "dynamicvla": 34.3,
     "dsdyn-no-refiner": 42.7,
     "dsdyn-no-future-rl": 42.7,  # the paper's w/o Future keeps the refiner
-    "dsdyn": 48.4,
+    "dsdyn": 48.4,  # its DSDyn row with our refiner (DAgger) ...
+    "dsdyn-rl": 48.4,  # ... and with its own (RLPD)
 }
 PAPER_ROBUSTNESS = {"clean": 48.5, "blink": 40.5}  # the paper's DSDyn under degraded flow (%)
 REFERENCE = "dsdyn-no-refiner"
 PLANNER_ALONE = {  # each refiner method, and the same planner without its refiner (paired against it)
     "dsdyn": REFERENCE,
+    "dsdyn-rl": REFERENCE,
     "dsdyn-sft": REFERENCE,
     "dsdyn-no-future-rl": "dsdyn-no-future",
 }
 CONTRASTS = (  # pairs of rows that differ in one part, reported as "A minus B" over the sweep
-    ("dsdyn", "dsdyn-sft"),  # RL against SFT, on the same planner
-    ("dsdyn", "dsdyn-no-future-rl"),  # future-state awareness, both with an RL refiner (the paper's)
+    ("dsdyn", "dsdyn-sft"),  # DAgger against SFT on the demonstrations, on the same planner
+    ("dsdyn", "dsdyn-rl"),  # DAgger against the paper's RLPD
+    ("dsdyn-rl", "dsdyn-sft"),  # the paper's RL against SFT
+    ("dsdyn", "dsdyn-no-future-rl"),  # future-state awareness, both with the default refiner
 )
 NO_FLOW = "vlash"  # dsdyn without flow
 SATURATION_TASKS = ("dynamic_stack", "mobile_pour")

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # The DynBench table: every method of `dsdyn eval --list-methods` on every task at delays
 # 0..4 (horizon K = 5, EPISODES trials per task and delay on the same seeds for every method: paired),
-# the RL and SFT Res-Refiners over all nine tasks on the full planner (when full is among VARIANTS) and
-# the RL one on the no-future planner (the paper's w/o Future), with their learning curves, the motion
-# stream under degraded camera images at delay 2 (ROBUST_METHODS x the paper's conditions), and the
+# three Res-Refiners over all nine tasks on the full planner (when full is among VARIANTS): train-refiner's
+# default (DAgger on the perception's estimates, dsdyn), the paper's RL on pixels (dsdyn-rl,
+# REFINER_STEPS) and SFT on the demonstrations (dsdyn-sft), and the default one on the no-future planner
+# (the paper's w/o Future), with their learning curves, the motion stream under degraded camera images
+# at delay 2 (ROBUST_METHODS x the paper's conditions), and the
 # summary (benchmarks/dynbench_table.py: paired differences, robustness table and plot, residual
 # saturation, the paper's numbers). Every stage resumes, so the script can be rerun after a kill.
 #   benchmarks/eval_table.sh [PLANNERS=data/bench_planner]
@@ -54,9 +56,10 @@ done
 evaluate() {  # evaluate METHOD NAME [eval options...]: one eval run at $OUT/NAME
   local method=$1 name=$2 extra=()
   shift 2
-  [ "$method" = dsdyn ] && extra=(--refiner "$OUT/refiner_rl")
+  [ "$method" = dsdyn ] && extra=(--refiner "$OUT/refiner")
+  [ "$method" = dsdyn-rl ] && extra=(--refiner "$OUT/refiner_rl")
   [ "$method" = dsdyn-sft ] && extra=(--refiner "$OUT/refiner_sft")
-  [ "$method" = dsdyn-no-future-rl ] && extra=(--refiner "$OUT/refiner_rl_no-future")
+  [ "$method" = dsdyn-no-future-rl ] && extra=(--refiner "$OUT/refiner_no-future")
   done_ "$OUT/$name" || timed "eval_${name//\//_}" $D eval --method "$method" \
     --planner "$PLANNERS/planner_${variant_of[$method]}" "${extra[@]}" --tasks all --execute 5 \
     --workers "$WORKERS" --out "$OUT/$name" --resume "$@"
@@ -68,7 +71,7 @@ summarise() {  # the report and summary of what is evaluated so far (cheap: reru
   $PY benchmarks/dynbench_table.py "$OUT" "$RES"
   cp "$TIMES" "$RES/timing.jsonl"
 }
-methods=(pi05 naive dynamicvla rtc vlash dsdyn dsdyn-sft dsdyn-no-refiner dsdyn-no-future dsdyn-no-future-rl
+methods=(pi05 naive dynamicvla rtc vlash dsdyn dsdyn-rl dsdyn-sft dsdyn-no-refiner dsdyn-no-future dsdyn-no-future-rl
          dsdyn-direct-flow dsdyn-frame-stack)
 CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
 REFINE=(--task all --demos "$PLANNERS/demos" --delay 2 --execute 5 --eval-every 2000 --eval-episodes 2)
@@ -85,16 +88,18 @@ for variant in $VARIANTS; do
     PERCEPTION_FROM="${src:+$PLANNERS/planner_$src}" RESULTS="$RES/planners/$variant" \
     benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
   if [ "$variant" = full ]; then  # dsdyn's refiners sit on the full planner: a run without it has none
+    done_ "$OUT/refiner" || timed refiner $D train-refiner --planner "$PLANNERS/planner_full" \
+      "${REFINE[@]}" --out "$OUT/refiner" --resume
     done_ "$OUT/refiner_rl" || timed refiner_rl $D train-refiner --planner "$PLANNERS/planner_full" \
-      "${REFINE[@]}" --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
+      "${REFINE[@]}" --mode rl --inputs images --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
     done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner --planner "$PLANNERS/planner_full" \
       "${REFINE[@]}" --mode sft --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
     refiner_curves "$OUT" "$RES"
   fi
-  if [ "$variant" = no-future ]; then  # the paper's w/o Future: the same RL recipe on this planner
-    done_ "$OUT/refiner_rl_no-future" || timed refiner_rl_no-future $D train-refiner \
+  if [ "$variant" = no-future ]; then  # the paper's w/o Future: the default refiner on this planner
+    done_ "$OUT/refiner_no-future" || timed refiner_no-future $D train-refiner \
       --planner "$PLANNERS/planner_no-future" --method dsdyn-no-future "${REFINE[@]}" \
-      --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl_no-future" --resume
+      --out "$OUT/refiner_no-future" --resume
     refiner_curves "$OUT" "$RES"
   fi
   for m in "${methods[@]}"; do

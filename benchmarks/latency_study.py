@@ -6,7 +6,7 @@ method (paired), TRIALS per task over the nine tasks:
 - the d-sweep: success against delay d = 0..4 at K = max(d, 1) for every method of the study;
 - the K x d table: DSDyn and its two ablations at K = 2, 4, 6, 8 (8: the whole chunk) next to K = max(d, 1);
 - the difficulty axis: naive, VLASH and DSDyn at d = 4 with every object speed x 0.5, 1 and 2;
-- the refiners' learning curves (residual RL against RL from scratch) from their metrics.jsonl.
+- the refiners' learning curves (residual DAgger and RL against RL from scratch) from their metrics.jsonl.
 
 Writes benchmarks/results/latency_study/: results.json (every number of the report), report.md,
 success_vs_delay.png, refiner_vs_scratch.png, success_vs_speed.png, timing.json.
@@ -41,10 +41,18 @@ ROWS = {  # row of the paper's table: (eval method, planner, refiner)
     # On state VLASH is DSDyn w/o Refiner: the time-shift planner given the rolled-forward state (there
     # is no flow stream to ablate). One eval run serves both rows (the same cell name).
     "VLASH": ("dsdyn-no-refiner", "full", None),
-    "DSDyn w/o Future": ("dsdyn-no-future-rl", "base", "rl_base"),
+    "DSDyn w/o Future": ("dsdyn-no-future-rl", "base", "dagger_base"),
     "DSDyn w/o Refiner": ("dsdyn-no-refiner", "full", None),
     "DSDyn (SFT refiner)": ("dsdyn-sft", "full", "sft"),
-    "DSDyn": ("dsdyn", "full", "rl"),
+    "DSDyn (RL refiner)": ("dsdyn-rl", "full", "rl"),
+    "DSDyn": ("dsdyn", "full", "dagger"),
+}
+"""DSDyn's refiner, and w/o Future's, is train-refiner's default (DAgger); the paper's RLPD is its own row."""
+REFINER_CURVES = {  # the refiners trained in environment steps, and their curves' legends
+    "dagger": "residual DAgger (on the full planner; the default)",
+    "rl": "residual RL (on the full planner; the paper's)",
+    "scratch": "RL from scratch",
+    "dagger_base": "residual DAgger (on the base planner)",
 }
 KXD_ROWS = ("DSDyn", "DSDyn w/o Future", "DSDyn w/o Refiner")
 KXD_HORIZONS = (2, 4, 6, 8)
@@ -195,13 +203,15 @@ def main() -> None:
             for a, b in (
                 ("DSDyn", "DSDyn w/o Refiner"),
                 ("DSDyn (SFT refiner)", "DSDyn w/o Refiner"),
+                ("DSDyn (RL refiner)", "DSDyn w/o Refiner"),
+                ("DSDyn", "DSDyn (RL refiner)"),
                 ("DSDyn", "DSDyn w/o Future"),
                 ("VLASH", "Naive async"),
             )
         },
         "refiners": {
             name: learning_curve(work / f"refiner_{name}")
-            for name in ("rl", "scratch", "rl_base")  # (sft counts gradient steps, not env steps)
+            for name in REFINER_CURVES  # (sft counts gradient steps, not env steps)
             if (work / f"refiner_{name}" / "metrics.jsonl").exists()
         },
         "paper": PAPER,
@@ -234,10 +244,8 @@ def main() -> None:
     for run in (
         "planner_full",
         "planner_base",
-        "refiner_rl",
-        "refiner_rl_base",
+        *(f"refiner_{name}" for name in REFINER_CURVES),
         "refiner_sft",
-        "refiner_scratch",
     ):
         for f in ("metrics.jsonl", "curves.png", "curve.png", "manifest.json"):  # what made the numbers
             if (work / run / f).exists():
@@ -331,7 +339,7 @@ def report(r: dict) -> str:
         lines.append(f"| {row} | " + " | ".join(_pct(cells[s]) for s in speeds) + " |")
     lines += [
         "",
-        "## Residual refiner against RL from scratch",
+        "## Residual refiners against RL from scratch",
         "",
         "| refiner | peak success | env steps to 90% of peak | episodes per point |",
         "|---|---|---|---|",
@@ -364,13 +372,7 @@ def plots(r: dict, res: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
     for name, c in r["refiners"].items():
-        if name in ("rl", "scratch", "rl_base"):
-            label = {
-                "rl": "residual RL (on the full planner)",
-                "scratch": "RL from scratch",
-                "rl_base": "residual RL (on the base planner)",
-            }[name]
-            ax.plot(c["env_steps"], c["success"], "o-", label=label)
+        ax.plot(c["env_steps"], c["success"], "o-", label=REFINER_CURVES[name])
     ax.set(xlabel="environment steps", ylabel="success (refiner's eval seeds)", ylim=(-0.02, 1.02))
     ax.legend(fontsize=8)
     save_figure(fig, res / "refiner_vs_scratch.png")

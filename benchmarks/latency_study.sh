@@ -2,12 +2,13 @@
 # The latency study on state: the paper's Kinetix protocol, run on DynBench (resumable).
 #
 # Demonstrations without cameras (DEMOS per task) -> two MLP planners on state, with time shift
-# (full) and without (base) -> four refiners on state: RL on each planner, SFT on the full one, RL
-# from scratch -> every cell of the study evaluated by benchmarks/latency_study.py, which writes
+# (full) and without (base) -> five refiners on state: train-refiner's default (DAgger) on each planner,
+# the paper's RL and SFT on the full one, RL from scratch -> every cell of the study evaluated by benchmarks/latency_study.py, which writes
 # benchmarks/results/latency_study/ (results.json, report.md, PNG plots, timing.json).
 # A finished stage is kept, so a killed run picks up where it stopped.
 #   benchmarks/latency_study.sh WORK
-#   (DEMOS=200 TRIALS=12 EXTRA_TRIALS=12 HORIZONS=2,4,6,8 WORKERS=2 REFINER_STEPS=5000 REFINER_DELAY=4
+#   (DEMOS=200 TRIALS=12 EXTRA_TRIALS=12 HORIZONS=2,4,6,8 WORKERS=2 REFINER_STEPS=5000 (RL's and scratch's;
+#    DAgger's are the preset's) REFINER_DELAY=4
 #    PLANNER_STEPS=<preset> RESULTS=benchmarks/results/latency_study from the environment; TRIALS per
 #    task for the d-sweep, EXTRA_TRIALS for the K x d and speed cells, HORIZONS the fixed K beside max(d, 1))
 set -euo pipefail
@@ -34,19 +35,21 @@ for variant in full base; do  # the two planners train side by side, one core ea
 done
 wait
 
-refiner() {  # refiner NAME MODE PLANNER METHOD
-  local planner=()
+refiner() {  # refiner NAME MODE PLANNER METHOD: DAgger with the preset's data and steps, the others the study's
+  local planner=() budget=(--env-steps "$REFINER_STEPS" --max-demos 30 --eval-every 1000)
   [ "$3" = none ] || planner=(--planner "$WORK/planner_$3" --method "$4")
+  [ "$2" = dagger ] && budget=(--eval-every 5000)  # its 40000 steps: a curve point every 5000
   done_ "$WORK/refiner_$1" || timed "refiner_$1" $D train-refiner --inputs state --mode "$2" "${planner[@]}" \
-    --task all --demos "$WORK/demos" --out "$WORK/refiner_$1" --env-steps "$REFINER_STEPS" \
-    --delay "$REFINER_DELAY" --execute "$REFINER_DELAY" --eval-every 1000 --eval-episodes 3 --max-demos 30 --resume
+    --task all --demos "$WORK/demos" --out "$WORK/refiner_$1" --delay "$REFINER_DELAY" \
+    --execute "$REFINER_DELAY" --eval-episodes 3 "${budget[@]}" --resume
 }
+refiner dagger dagger full dsdyn-no-refiner &
+refiner dagger_base dagger base dsdyn-no-future &
+wait
 refiner rl rl full dsdyn-no-refiner &
 refiner scratch scratch none - &
 wait
-refiner rl_base rl base dsdyn-no-future &
-refiner sft sft full dsdyn-no-refiner &
-wait
+refiner sft sft full dsdyn-no-refiner
 
 $PY benchmarks/latency_study.py "$WORK" --trials "${TRIALS:-12}" --extra-trials "${EXTRA_TRIALS:-12}" \
   --horizons "${HORIZONS:-2,4,6,8}" --results "${RESULTS:-benchmarks/results/latency_study}" --workers "$WORKERS"

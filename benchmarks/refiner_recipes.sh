@@ -38,22 +38,23 @@ TIMES=$WORK/timing.jsonl
 source benchmarks/lib.sh  # done_, timed, $D, $PY
 export OMP_NUM_THREADS=1  # two single-threaded jobs at a time use the two cores best
 
-recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu preset, --inputs state)
+recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu preset: DAgger, 200
+  # demonstrations a task, 40000 environment steps, two supervised steps each; --inputs INPUTS)
   case $1 in
     default) echo "" ;;
     # RLPD as the paper runs it: SAC, one-step TD, 5000 environment steps
-    sac) echo "--algorithm sac --n-step 1 --residual-penalty 0 --actor-starts 0 --discount 0.97 --env-steps 5000" ;;
+    sac) echo "--mode rl --algorithm sac --n-step 1 --residual-penalty 0 --actor-starts 0 --discount 0.97 --env-steps 5000" ;;
     # a deterministic actor (TD3) held near the planner, 3-step returns, the critic warmed up first
-    td3) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
+    td3) echo "--mode rl --algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
     # td3 on five times the episodes at the same number of updates (an update every 5 steps)
-    td3-long) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 20000" ;;
+    td3-long) echo "--mode rl --algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 20000" ;;
     # td3-long exploring with noise held for 10 steps (a third of a second) at 0.5 of the bound
-    td3-held) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 20000 --exploration-hold 10 --exploration-noise 0.5" ;;
+    td3-held) echo "--mode rl --algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 20000 --exploration-hold 10 --exploration-noise 0.5" ;;
     # td3-held with filtered BC: a successful episode's steps anchor the actor to the u they took
     td3-filtered) echo "$(recipe td3-held) --success-labels --no-demo-labels --bc-weight 4 --env-steps 60000" ;;
     # td3 deciding every 5 control steps (each residual held for a sixth of a second; a row per decision),
     # exploring at 0.5 of the bound per decision, 30000 environment steps
-    td3-act5) echo "--algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --act-every 5 --exploration-noise 0.5 --env-steps 30000 --eval-every 10000" ;;
+    td3-act5) echo "--mode rl --algorithm td3 --n-step 3 --residual-penalty 1 --actor-starts 2000 --discount 0.99 --act-every 5 --exploration-noise 0.5 --env-steps 30000 --eval-every 10000" ;;
     # RL from scratch (no planner: the network's output is the whole action), td3's algorithm, five
     # times td3's environment steps at its number of updates; judged by its learning curve only
     scratch) echo "--mode scratch --algorithm td3 --n-step 3 --actor-starts 2000 --discount 0.99 --env-steps 100000 --update-every 5 --eval-every 10000" ;;
@@ -71,16 +72,19 @@ recipe() {  # the options each recipe adds to train-refiner's defaults (the cpu 
     # DAgger: the refiner drives its own online episodes (no exploration noise), the scripted expert
     # labels each step with the residual it asks for there, and the refiner is fitted to these labels
     # and the demonstrations' (a supervised step per environment step; no critic, no reward)
-    dagger) echo "--mode sft --expert-labels --env-steps 20000" ;;
+    # (measured as --mode sft --expert-labels before DAgger was a mode of its own: the same training)
+    dagger) echo "--mode dagger --max-demos 30 --env-steps 20000 --utd-ratio 1" ;;
     # dagger with all 200 demonstrations a task for the offline half (not 30), nothing else changed
     dagger-demos) echo "$(recipe dagger) --max-demos 200" ;;
     # dagger on more data: all 200 demonstrations a task for the offline half (not 30), twice the
-    # environment steps, two supervised steps per environment step
-    dagger-all) echo "$(recipe dagger) --max-demos 200 --env-steps 40000 --utd-ratio 2" ;;
+    # environment steps, two supervised steps per environment step: train-refiner's defaults
+    dagger-all) echo "--mode dagger" ;;
     # dagger-all on a quarter of the environment steps (a smaller task set: the quickstart's two tasks)
-    dagger-short) echo "$(recipe dagger) --max-demos 200 --env-steps 10000 --utd-ratio 2" ;;
+    dagger-short) echo "--mode dagger --env-steps 10000" ;;
+    # SFT on the demonstrations' residual labels alone (the paper's SFT baseline: 30 a task, 2000 steps)
+    sft) echo "--mode sft" ;;
     # td3 without the pull towards the planner's action
-    td3-nopenalty) echo "--algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
+    td3-nopenalty) echo "--mode rl --algorithm td3 --n-step 3 --residual-penalty 0 --actor-starts 2000 --discount 0.99 --env-steps 20000" ;;
     *) echo "refiner_recipes.sh: unknown recipe $1 (see recipe() in the script)" >&2; return 1 ;;
   esac
 }
@@ -103,12 +107,12 @@ train() {  # train NAME SEED
   local out=$WORK/refiner_$1-s$2
   # shellcheck disable=SC2046
   done_ "$out" || timed "refiner_$1-s$2" $D train-refiner --inputs "$INPUTS" --planner "$WORK/planner_full" \
-    --task "$TASKS" --demos "$WORK/demos" --out "$out" --delay "$DELAY" --execute "$DELAY" --seed "$2" \
+    --task "$TASKS" --demos "$WORK/demos" --out "$out" --delay "$DELAY" --execute $((DELAY > 1 ? DELAY : 1)) --seed "$2" \
     --eval-every "${EVAL_EVERY:-2500}" --eval-episodes "${EVAL_EPISODES:-3}" --resume $(recipe "$1")
 }
-refiner_method() {  # the eval method of a refiner: dsdyn for an rl one, dsdyn-sft for sft (DAgger's too)
-  $PY -c 'import json, sys; print({"rl": "dsdyn", "sft": "dsdyn-sft"}[json.load(open(sys.argv[1]))["mode"]])' \
-    "$1/model/config.json"
+refiner_method() {  # the eval method of a refiner: the first that runs its mode (dsdyn for DAgger, ...)
+  $PY -c 'import json, sys; from dsdyn.runtime.methods import METHODS; mode = json.load(open(sys.argv[1]))["mode"]
+print(next(n for n, m in METHODS.items() if mode in m.refiners))' "$1/model/config.json"
 }
 evaluate() {  # evaluate NAME SEEDBASE DELAYS [REFINER]: the planner alone without a refiner
   local out=$WORK/eval/$1 method=dsdyn-no-refiner refiner=() tasks=$TASKS

@@ -1,15 +1,21 @@
 """Res-Refiner speed on the CPU: one RLPD update, part by part, beside a bare PyTorch SAC update of the
 same sizes, and one refiner step at batch 1.
 
-    python benchmarks/refiner_speed.py [--iters 50] [--presets debug,cpu,state] [--threads 2]
+    python benchmarks/refiner_speed.py [--iters 50] [--presets debug,cpu,state,estimate] [--threads 2]
+        [--planner PLANNER]
 
 `state` is the latency study's refiner (`refiner_config("cpu", "rl", "state")`), timed at batch 256 and
-at its own batch size; the pixel presets at theirs. For every row:
+at its own batch size; the pixel presets at theirs; `estimate` is train-refiner's default recipe on the
+default image planner (`refiner_config("cpu", inputs="estimate")`: DAgger, the state network on the
+perception's estimates), its step with the perception of PLANNER (an estimate-head planner) when given,
+else with a perception that costs nothing (the refiner's own part). For every row:
 
 - update: the real `Learner.update` (critic step with the target's value, actor and temperature step),
   with the batch on hand; `batch` is what train-refiner spends drawing it from two replay buffers
   (RLPD's symmetric sampling, n-step sums, DrQ shift) and making tensors of it.
 - parts: the critic target, the critic step, the actor step, timed alone on the same batch.
+- supervised: one DAgger / SFT step (the refiner fitted to labelled rows), on the same batch: the
+  update of the default recipe.
 - bare: a plain SAC update written as cleanrl writes it (nn.Sequential networks of the refiner's widths,
   an encoder MLP shared by actor and critics on state, two critics, a Polyak loop), on the same batch:
   the reference the state refiner's update is measured against (goal: at most 1.3x).
@@ -34,9 +40,10 @@ from torch import nn
 import dsdyn
 from dsdyn.configs.train_refiner import REFINER_PRESETS, refiner_config
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
-from dsdyn.models.policy import RefinerPolicy
+from dsdyn.models.inputs import OBJECT_DIM
+from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.models.refiner import Refiner, StateEncoder
-from dsdyn.models.rlpd import Batch, Learner, random_shift
+from dsdyn.models.rlpd import Batch, Learner, random_shift, sft_loss
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -157,8 +164,42 @@ def ms(times: list[float]) -> float:
     return 1e3 * float(np.median(times))
 
 
-def measure(name: str, run, batch_size: int, iters: int) -> dict:
-    """One row: update, batch assembly, the update's parts, bare SAC, and the batch-1 step."""
+def supervised_step(model: Refiner, learner: Learner, b: Batch) -> None:
+    """train-refiner's `RefinerRun.sft_step` on a batch on hand."""
+    model.train()
+    loss = sft_loss(model, b)
+    learner.actor_opt.zero_grad(set_to_none=True)
+    learner.critic_opt.zero_grad(set_to_none=True)
+    loss.backward()
+    learner.actor_opt.step()
+    learner.critic_opt.step()
+
+
+def step_observation(cfg, planner) -> tuple[dict, object]:
+    """An observation the refiner steps on, and its perception (None unless it reads estimates): the
+    planner's, on a DynBench frame with zero flow, or a free one without a planner."""
+    obs = {c: np.random.default_rng(0).integers(0, 256, (64, 64, 3), np.uint8) for c in cfg.cameras}
+    obs.update(qpos=np.zeros(7, np.float32), qtarget=np.zeros(7, np.float32))
+    obs.update(gripper=np.ones(1, np.float32), gripper_cmd=np.ones(1, np.float32))
+    if cfg.inputs == "state":  # one tracked body, no context
+        obs.update(ee_pos=np.zeros(3, np.float32), privileged=np.zeros(10, np.float32))
+        obs.update(context=np.zeros(0, np.float32))
+    if cfg.inputs != "estimate":
+        return obs, None
+    if planner is None:
+        obs.update(ee_pos=np.zeros(3, np.float32))
+        return obs, lambda o: np.zeros(OBJECT_DIM, np.float32)
+    from dsdyn.dynbench.env import DynBenchEnv
+
+    env = DynBenchEnv("conveyor_pick", image_size=planner.cfg.image_size, cameras=planner.cfg.cameras)
+    frame, _ = env.reset(seed=0)
+    flow = {c: np.zeros((*frame[c].shape[:2], 2), np.float32) for c in planner.cfg.cameras}
+    return dict(frame, flow=flow), planner.estimate_objects
+
+
+def measure(name: str, run, batch_size: int, iters: int, planner=None) -> dict:
+    """One row: update, batch assembly, the update's parts, the supervised step, bare SAC, and the
+    batch-1 step (with the perception of `planner` for a refiner on estimates)."""
     cfg = run.model
     torch.manual_seed(0)
     model = Refiner(cfg)
@@ -174,17 +215,13 @@ def measure(name: str, run, batch_size: int, iters: int) -> dict:
         "critic_step_ms": ms(timed(lambda: learner.update_critic(b, gen), iters)),
         "actor_step_ms": ms(timed(lambda: learner.update_actor(b, feats, gen), iters)),
     }
+    supervised = ms(timed(lambda: supervised_step(model, learner, b), iters))
     bare = BareSAC(model)
     bare_ms = ms(timed(lambda: bare.update(b), iters))
     torch_threads = torch.get_num_threads()
     torch.set_num_threads(1)  # what the runtime uses for batch-1 work
-    policy = RefinerPolicy(model)
-    obs = {c: np.random.default_rng(0).integers(0, 256, (64, 64, 3), np.uint8) for c in cfg.cameras}
-    obs.update(qpos=np.zeros(7, np.float32), qtarget=np.zeros(7, np.float32))
-    obs.update(gripper=np.ones(1, np.float32), gripper_cmd=np.ones(1, np.float32))
-    if cfg.inputs == "state":  # one tracked body, no context
-        obs.update(ee_pos=np.zeros(3, np.float32), privileged=np.zeros(10, np.float32))
-        obs.update(context=np.zeros(0, np.float32))
+    obs, perception = step_observation(cfg, planner)
+    policy = RefinerPolicy(model, perception=perception)
     step = timed(lambda: policy.residual(obs, np.zeros(8, np.float32)), 200)
     torch.set_num_threads(torch_threads)
     row = {
@@ -194,6 +231,7 @@ def measure(name: str, run, batch_size: int, iters: int) -> dict:
         "update_ms_p90": 1e3 * float(np.percentile(update, 90)),
         "batch_ms_median": ms(batch),
         **parts,
+        "supervised_step_ms_median": supervised,
         "bare_sac_ms_median": bare_ms,
         "update_over_bare": ms(update) / bare_ms,
         "step_ms_median": ms(step),
@@ -207,10 +245,18 @@ def measure(name: str, run, batch_size: int, iters: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--iters", type=int, default=50)
-    parser.add_argument("--presets", default="debug,cpu,state")
+    parser.add_argument("--presets", default="debug,cpu,state,estimate")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--planner", type=Path, help="an estimate-head planner: the estimate row's perception"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    planner = None
+    if args.planner is not None:
+        from dsdyn.io.checkpoints import load_planner
+
+        planner = PlannerPolicy(*load_planner(args.planner))
     rows = {}
     for preset in args.presets.split(","):
         if preset == "state":
@@ -219,6 +265,10 @@ def main() -> None:
             rows["state"] = measure("state", run, run.batch_size, args.iters)
             td3 = replace(run, rlpd=replace(run.rlpd, algorithm="td3"))
             rows["state_td3"] = measure("state_td3", td3, run.batch_size, args.iters)
+        elif preset == "estimate":  # train-refiner's default recipe on the default planner
+            run = refiner_config("cpu", inputs="estimate")
+            rows["estimate"] = measure("estimate", run, run.batch_size, args.iters, planner)
+            rows["estimate"]["perception"] = str(args.planner) if planner else "none (the refiner alone)"
         else:
             run = REFINER_PRESETS[preset]
             rows[preset] = measure(preset, run, run.batch_size, args.iters)

@@ -20,7 +20,7 @@ from dsdyn.stages import evaluate
 
 CELLS = (
     ("rtc_Kauto_x1", "rtc", "planner_base", None),
-    ("dsdyn_Kauto_x1", "dsdyn", "planner_full", "refiner_rl"),
+    ("dsdyn_Kauto_x1", "dsdyn-rl", "planner_full", "refiner_rl"),
     ("pi05_Kauto_x1", "pi05", "planner_base", None),
 )
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The Res-Refiner measured on one task: RL (RLPD), SFT and scratch runs with the
 # cpu preset on the planner of experiments/planner_validation.py (full variant, 30 demos per task), then
-# dsdyn-no-refiner vs dsdyn vs dsdyn-sft, 50 trials each at the training delay.
+# dsdyn-no-refiner vs dsdyn-rl vs dsdyn-sft, 50 trials each at the training delay.
 #   experiments/refiner_eval.sh [WORK=data/bench_planner]
 #   (TASK, STEPS, SCRATCH_STEPS, DELAY, EPISODES from the environment)
 set -euo pipefail
@@ -16,14 +16,15 @@ OUT=data/refiner_bench/$TASK
 RES=benchmarks/results/refiner_$TASK
 COMMON=(--task "$TASK" --demos "$WORK/demos" --delay "$DELAY" --execute 5 --eval-every 1000 --eval-episodes 10)
 # Each stage resumes (a finished one is kept), so the script can be rerun after a kill.
-done_ "$OUT/rl" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --env-steps "$STEPS" --out "$OUT/rl" --resume
-done_ "$OUT/sft" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --mode sft --sft-steps 2000 \
+done_ "$OUT/rl" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --mode rl --inputs images \
+  --env-steps "$STEPS" --out "$OUT/rl" --resume
+done_ "$OUT/sft" || $D train-refiner --planner "$WORK/planner_full" "${COMMON[@]}" --mode sft --inputs images --sft-steps 2000 \
   --out "$OUT/sft" --resume
 EVAL=(--planner "$WORK/planner_full" --tasks "$TASK" --episodes "$EPISODES" --delay "$DELAY" --execute 5 --workers 2)
 $D eval --method dsdyn-no-refiner "${EVAL[@]}" --out "$OUT/eval_no_refiner" --resume
-$D eval --method dsdyn --refiner "$OUT/rl" "${EVAL[@]}" --out "$OUT/eval_dsdyn" --resume
+$D eval --method dsdyn-rl --refiner "$OUT/rl" "${EVAL[@]}" --out "$OUT/eval_dsdyn" --resume
 $D eval --method dsdyn-sft --refiner "$OUT/sft" "${EVAL[@]}" --out "$OUT/eval_sft" --resume
-done_ "$OUT/scratch" || $D train-refiner "${COMMON[@]}" --mode scratch --env-steps "${SCRATCH_STEPS:-$STEPS}" \
+done_ "$OUT/scratch" || $D train-refiner "${COMMON[@]}" --mode scratch --inputs images --env-steps "${SCRATCH_STEPS:-$STEPS}" \
   --out "$OUT/scratch" --resume
 $D eval report "$OUT/eval_no_refiner" "$OUT/eval_dsdyn" "$OUT/eval_sft" --out "$RES" --overwrite
 .venv/bin/python benchmarks/refiner_curves.py "$RES" "$OUT/rl" "$OUT/scratch" "$OUT/sft"

@@ -38,7 +38,7 @@ PLANNER=$PLANNERS/planner_full
 
 done_ "$PLANNER" || timed planner_full env EVAL=0 WORKERS="$WORKERS" RESULTS="$RES/planner" \
   benchmarks/planner_recipe.sh "$PLANNERS" full
-REFINE=(--planner "$PLANNER" --task all --demos "$PLANNERS/demos" --delay 2 --execute 5
+REFINE=(--planner "$PLANNER" --task all --demos "$PLANNERS/demos" --delay 2 --execute 5 --inputs images
         --eval-every 2000 --eval-episodes 2)
 evaluate() {  # evaluate NAME METHOD [eval options...]: the table's sweep at $OUT/eval/NAME
   local name=$1 method=$2
@@ -69,9 +69,9 @@ for run in $RUNS; do
     *) echo "unknown run $run: sft-rl, sft-rl-nobc, sft-rl-frozen, sft-rl-strong or rl (+ -seedN)" >&2
        exit 2;;
   esac
-  done_ "$OUT/refiner_$run" || timed "refiner_$run" $D train-refiner "${REFINE[@]}" "${start[@]}" \
+  done_ "$OUT/refiner_$run" || timed "refiner_$run" $D train-refiner "${REFINE[@]}" --mode rl "${start[@]}" \
     --seed "$seed" --env-steps "$RL_STEPS" --out "$OUT/refiner_$run" --resume
-  evaluate "$run" dsdyn --refiner "$OUT/refiner_$run"
+  evaluate "$run" dsdyn-rl --refiner "$OUT/refiner_$run"
   compare "$run" no-refiner
   if [ "$recipe" != rl ]; then  # started from sft: paired against it, and how far it moved from it
     compare "$run" sft

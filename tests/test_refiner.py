@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from dsdyn.configs.evaluate import EvalConfig
-from dsdyn.configs.train_refiner import REFINER_PRESETS, refiner_config
+from dsdyn.configs.train_refiner import REFINER_PRESETS, default_inputs, refiner_config
 from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
 from dsdyn.io.checkpoints import CheckpointError, load_refiner
@@ -405,6 +405,7 @@ def debug_refiner(debug_planner, tiny_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("refiner") / "rl"
     cfg = refiner_config(
         "debug",
+        mode="rl",
         planner=debug_planner,
         tasks=("conveyor_pick",),
         demos=tiny_dataset,
@@ -547,20 +548,47 @@ def test_sft_and_scratch_modes_run(debug_refiner, tmp_path):
     assert model.cfg.mode == "scratch" and trained_with["planner_sha256"] is None
 
 
-def test_dagger_fits_the_experts_labels_on_its_own_episodes(debug_refiner, tmp_path):
-    """--mode sft --expert-labels: online episodes the refiner drives, every row labelled by the
-    expert, supervised steps on both halves; the run is counted in environment steps and resumes."""
-    _, cfg = debug_refiner
-    cfg = replace(cfg, mode="sft", model=replace(cfg.model, mode="sft"), expert_labels=True, eval_episodes=0)
-    out = train_refiner.run(replace(cfg, out=tmp_path / "d"))
+def test_dagger_fits_the_experts_labels_on_its_own_episodes(debug_refiner, debug_planner, tmp_path):
+    """--mode dagger (the default): online episodes the refiner drives, every row labelled by the
+    expert, supervised steps on both halves; the run is counted in environment steps, and dsdyn (not
+    dsdyn-sft) evaluates it."""
+    _, rl = debug_refiner
+    same = {k: getattr(rl, k) for k in ("planner", "tasks", "demos", "env_steps", "delay", "execute")}
+    cfg = refiner_config("debug", **same, out=tmp_path / "d", eval_episodes=0)
+    assert cfg.mode == cfg.model.mode == "dagger" and cfg.expert_labels and cfg.online and cfg.supervised
+    out = train_refiner.run(cfg)
     online = np.load(out / "resume" / "online.npz")
     valid = online["valid"].astype(bool)
     assert valid.sum() >= 30 and not np.isnan(online["label"][valid]).any()
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["env_steps"] >= cfg.env_steps and rows[-1]["updates"] > 0 and "sft_loss" in rows[-1]
-    assert load_refiner(out)[0].cfg.mode == "sft"  # evaluated as dsdyn-sft
+    assert load_refiner(out)[0].cfg.mode == "dagger"
+    with pytest.raises(DsdynError, match=r"is dagger \(evaluate it with --method dsdyn\)"):
+        evaluate.run(replace(_one_episode("dsdyn-sft", debug_planner, out), out=tmp_path / "e"))
+    with pytest.raises(DsdynError, match="leave out --no-expert-labels"):
+        refiner_config("debug", expert_labels=False)
     with pytest.raises(DsdynError, match="leave out --no-demo-labels"):
         refiner_config("debug", mode="sft", demo_labels=False)
+
+
+def test_the_default_refiner_recipe_is_dagger_on_what_the_planner_reads(debug_planner, estimate_planner):
+    """train-refiner's defaults: DAgger, with the cpu preset's data and steps (rl keeps the preset's),
+    reading estimates on a planner with the estimate head and pixels on one without."""
+    cpu = refiner_config("cpu")
+    assert (cpu.mode, cpu.expert_labels, cpu.env_steps, cpu.max_demos, cpu.utd_ratio) == (
+        "dagger",
+        True,
+        40_000,
+        200,
+        2,
+    )
+    rl = refiner_config("cpu", "rl")
+    assert (rl.expert_labels, rl.env_steps, rl.max_demos, rl.utd_ratio) == (False, 5000, 30, 1)
+    assert default_inputs(estimate_planner) == "estimate" and default_inputs(debug_planner) == "images"
+    on_estimates = refiner_config("debug", planner=estimate_planner)
+    assert on_estimates.model.inputs == "estimate" and on_estimates.model.cameras == ()
+    assert refiner_config("debug", planner=debug_planner).model.inputs == "images"
+    assert refiner_config("debug", "scratch").model.inputs == "images"  # no planner to read
 
 
 def test_rl_can_start_from_an_sft_refiner_of_the_same_planner(debug_refiner, tmp_path):
@@ -640,19 +668,21 @@ def _one_episode(method: str, planner, refiner) -> EvalConfig:
 
 def test_eval_applies_the_refiner_and_checks_it(debug_refiner, debug_planner, tmp_path):
     out, cfg = debug_refiner
-    base = _one_episode("dsdyn", debug_planner, out)
+    base = _one_episode("dsdyn-rl", debug_planner, out)
     res = evaluate.run(replace(base, out=tmp_path / "e", record_rerun=1))
     cell = json.loads((res / "results.json").read_text())["summary"]["conveyor_pick"]["1"]
     assert 0.0 <= cell["residual_under_80"] <= cell["residual_under_95"] <= 1.0
     assert len(cell["residual_saturated"]) == 8 and all(0.0 <= x <= 1.0 for x in cell["residual_saturated"])
     report = (res / "report.md").read_text()
-    assert "## Residuals" in report and "| dsdyn | conveyor_pick |" in report
+    assert "## Residuals" in report and "| dsdyn-rl | conveyor_pick |" in report
     with pytest.raises(DsdynError, match="needs --refiner"):
         evaluate.run(replace(base, refiner=None, out=tmp_path / "f"))
-    with pytest.raises(DsdynError, match="needs a sft refiner"):
+    with pytest.raises(DsdynError, match="runs a sft refiner, but"):
         evaluate.run(replace(base, method="dsdyn-sft", out=tmp_path / "g"))
     with pytest.raises(DsdynError, match="runs no refiner"):
         evaluate.run(replace(base, method="dsdyn-no-refiner", out=tmp_path / "h"))
+    with pytest.raises(DsdynError, match=r"is rl \(evaluate it with --method dsdyn-rl\)"):
+        evaluate.run(replace(base, method="dsdyn", out=tmp_path / "i"))
 
 
 def test_residual_shares_count_saturation_per_dimension():
@@ -707,9 +737,9 @@ def test_bad_rl_knobs_are_one_line_errors():
     with pytest.raises(DsdynError, match="for rl or scratch, not sft"):
         refiner_config("debug", mode="sft", success_labels=True)
     with pytest.raises(DsdynError, match="give --bc-weight W > 0"):
-        refiner_config("debug", expert_labels=True)
+        refiner_config("debug", mode="rl", expert_labels=True)
     with pytest.raises(DsdynError, match="choose one"):
-        refiner_config("debug", expert_labels=True, success_labels=True, bc_weight=1.0)
+        refiner_config("debug", mode="rl", expert_labels=True, success_labels=True, bc_weight=1.0)
     for bad in (-1.0, float("nan")):
         with pytest.raises(DsdynError, match="--shaping must be 0 or more"):
             refiner_config("debug", shaping=bad)
@@ -743,9 +773,7 @@ def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, 
     _, base = debug_refiner
     cfg = refiner_config(
         "debug",
-        mode="sft",
         inputs="estimate",
-        expert_labels=True,
         planner=estimate_planner,
         tasks=("conveyor_pick",),
         demos=base.demos,
@@ -772,7 +800,7 @@ def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, 
     valid = online["valid"].astype(bool)
     assert valid.sum() >= 20 and not np.isnan(online["label"][valid]).any()
     assert load_refiner(out)[0].cfg.inputs == "estimate"
-    res = evaluate.run(replace(_one_episode("dsdyn-sft", estimate_planner, out), out=tmp_path / "e"))
+    res = evaluate.run(replace(_one_episode("dsdyn", estimate_planner, out), out=tmp_path / "e"))
     cell = json.loads((res / "results.json").read_text())["summary"]["conveyor_pick"]["1"]
     assert 0.0 < cell["residual_mean"] <= 1.0  # the refiner acted on every step's estimate
     from dsdyn.configs.deploy import DeployConfig
@@ -790,7 +818,7 @@ def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, 
     )
     with pytest.raises(DsdynError, match="not a server"):
         deploy.run(
-            DeployConfig(planner="ws://localhost:1", refiner=out, method="dsdyn-sft", task="conveyor_pick")
+            DeployConfig(planner="ws://localhost:1", refiner=out, method="dsdyn", task="conveyor_pick")
         )
     with pytest.raises(DsdynError, match="estimate head"):
         train_refiner.run(replace(cfg, planner=base.planner, out=tmp_path / "x"))

@@ -12,7 +12,7 @@ import torch
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.configs.generate_demos import GenerateDemosConfig
 from dsdyn.configs.train_planner import planner_config
-from dsdyn.configs.train_refiner import refiner_config
+from dsdyn.configs.train_refiner import default_inputs, refiner_config
 from dsdyn.dynbench.base import scale_speeds
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.tasks import TASKS
@@ -214,9 +214,10 @@ def test_state_track_end_to_end_eval_and_refiner(state_demos, state_planner, deb
         execute=1,
     )
     train_refiner.run(rcfg)
+    assert default_inputs(state_planner) == "state"  # what a refiner on it reads unless told
     saved = json.loads((out / "model" / "config.json").read_text())
     assert saved["inputs"] == "state" and saved["cameras"] == [] and saved["state_dim"] == 16 + OBJECT_DIM
-    eval_cfg = replace(cfg, method="dsdyn", refiner=out, delays=(1,), out=tmp_path / "eval_dsdyn")
+    eval_cfg = replace(cfg, method="dsdyn-rl", refiner=out, delays=(1,), out=tmp_path / "eval_dsdyn")
     row = json.loads((evaluate.run(eval_cfg) / "results.json").read_text())["episodes"][0]
     assert "residual_under_80" in row  # the refiner acted on every step
 

@@ -38,7 +38,8 @@ def evaluate(
         help="Planner run folder (from train-planner), or openpi://host:port (a policy served by openpi).",
     ),
     refiner: Path | None = typer.Option(
-        None, help="Refiner run folder (from train-refiner), for dsdyn / dsdyn-sft."
+        None,
+        help="Refiner run folder (from train-refiner), for a method with a refiner (dsdyn, dsdyn-rl, ...).",
     ),
     tasks: str = typer.Option(
         ",".join(D.tasks),
@@ -75,8 +76,8 @@ def evaluate(
     if list_methods:
         for name, m in METHODS.items():
             planner_note = f"planner variant {m.variant}" if m.variant else "no planner"
-            if m.refiner:
-                planner_note += f", {m.refiner} refiner"
+            if m.refiners:
+                planner_note += f", {' or '.join(m.refiners)} refiner"
             typer.echo(f"{name:18s} {m.description} [{planner_note}]")
         return
     from dsdyn.stages import evaluate as stage

@@ -1,4 +1,4 @@
-"""`dsdyn train-refiner`: train the Res-Refiner on top of a frozen planner (RLPD, SFT or scratch)."""
+"""`dsdyn train-refiner`: train the Res-Refiner on top of a frozen planner (DAgger, RLPD, SFT or scratch)."""
 
 from __future__ import annotations
 
@@ -21,12 +21,14 @@ def train_refiner(
     preset: str = typer.Option("cpu", help="debug, cpu or paper."),
     mode: str = typer.Option(
         D.mode,
-        help="rl (RLPD residual), sft (labels; DAgger with --expert-labels) or scratch (no planner).",
+        help="dagger (the scripted expert labels the refiner's own episodes; the default), rl (RLPD "
+        "residual, the paper's), sft (the demonstrations' labels alone) or scratch (RL, no planner).",
     ),
     inputs: str = typer.Option(
-        "images",
-        help="images (cameras), state (object state; a planner on state) or estimate (the image planner's "
-        "estimate of the object state, from its perception; a planner with --head estimate).",
+        "auto",
+        help="auto (from the planner: state on a state planner, estimate on one with --head estimate, "
+        "else images), images (cameras), state (object state) or estimate (the image planner's "
+        "estimate of the object state, from its perception).",
     ),
     method: str | None = typer.Option(
         None, help="Eval method the planner runs as while the refiner acts (default dsdyn-no-refiner)."

@@ -7,8 +7,9 @@ from pathlib import Path
 
 from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
+from dsdyn.io.checkpoints import planner_config
 from dsdyn.models.inputs import OBJECT_DIM
-from dsdyn.models.refiner import MODES, REFINER_INPUTS, RefinerConfig
+from dsdyn.models.refiner import MODES, REFINER_INPUTS, SUPERVISED, RefinerConfig
 from dsdyn.models.rlpd import ALGORITHMS, RLPDConfig
 from dsdyn.registry import lookup
 from dsdyn.runtime.methods import canonical
@@ -30,8 +31,10 @@ class TrainRefinerConfig:
     max_demos: int = 30
     """Demonstrations per task used at most."""
     out: Path = Path("artifacts/refiner/run")
-    mode: str = "rl"
-    """rl (RLPD residual), sft (supervised on residual labels) or scratch (RL without a planner)."""
+    mode: str = "dagger"
+    """dagger (the residual fitted to the scripted expert's labels on the refiner's own episodes), rl
+    (RLPD residual, the paper's), sft (supervised on the demonstrations' residual labels) or scratch (RL
+    without a planner)."""
     init_from: Path | None = None
     """rl only: a refiner (a train-refiner output on the same planner, same preset) whose weights start
     this run, e.g. an sft refiner, so RL fine-tunes what supervision learnt (None: a new refiner)."""
@@ -96,6 +99,11 @@ class TrainRefinerConfig:
         object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
 
     @property
+    def supervised(self) -> bool:
+        """Whether the refiner is fitted to labels (dagger, sft) rather than trained by RL."""
+        return self.mode in SUPERVISED
+
+    @property
     def online(self) -> bool:
         """Whether the run acts in the environment while it learns (all but sft without expert labels)."""
         return self.mode != "sft" or self.expert_labels
@@ -143,10 +151,32 @@ REFINER_PRESETS: dict[str, TrainRefinerConfig] = {
 }
 
 
+MODE_PRESETS: dict[str, dict[str, dict]] = {
+    "dagger": {
+        "debug": {},
+        # the recipe benchmarks/refiner_recipes.sh measured as dagger-all (state and images, d = 4)
+        "cpu": {"max_demos": 200, "env_steps": 40_000, "utd_ratio": 2},
+        "paper": {},
+    },
+}
+"""What a mode changes in each preset (beside the preset's fields, which are rl's)."""
+
+
+def default_inputs(planner: Path | None) -> str:
+    """What a refiner on this planner reads by default: the object state on a state planner, the
+    perception's estimate of it on an image planner with the estimate head, else the cameras."""
+    if planner is None:
+        return "images"
+    cfg = planner_config(planner)
+    if cfg.inputs == "state":
+        return "state"
+    return "estimate" if cfg.estimates_objects else "images"
+
+
 def refiner_config(
     preset: str,
-    mode: str = "rl",
-    inputs: str = "images",
+    mode: str = "dagger",
+    inputs: str = "auto",
     bc_weight: float | None = None,
     freeze_encoder: bool | None = None,
     rlpd: dict | None = None,
@@ -158,9 +188,16 @@ def refiner_config(
     other `rlpd` fields, the refiner's act_every, and overrides (None ignored)."""
     if mode not in MODES:
         lookup(dict.fromkeys(MODES), mode, "refiner mode")
+    if inputs == "auto":
+        inputs = default_inputs(overrides.get("planner") if mode != "scratch" else None)
     if inputs not in REFINER_INPUTS:
         lookup(dict.fromkeys(REFINER_INPUTS), inputs, "refiner inputs")
     base = lookup(REFINER_PRESETS, preset, "preset")
+    base = replace(base, **MODE_PRESETS.get(mode, {}).get(preset, {}))
+    if mode == "dagger":  # the expert labels the refiner's own episodes: what makes it DAgger
+        if overrides.get("expert_labels") is False:
+            raise DsdynError("--mode dagger learns from the expert's labels; leave out --no-expert-labels")
+        overrides = {**overrides, "expert_labels": True}
     model = replace(base.model, mode=mode)
     batch = base.batch_size
     if inputs != "images":  # half the width and batch of the pixel refiner: an update is ~60 ms at 256
@@ -188,8 +225,8 @@ def refiner_config(
         )
     if not 0.0 < cfg.rlpd.discount <= 1.0:
         raise DsdynError(f"--discount must be in (0, 1], not {cfg.rlpd.discount}")
-    if cfg.rlpd.freeze_encoder and mode == "sft":
-        raise DsdynError("--freeze-encoder is for rl runs (sft trains the encoder through its loss)")
+    if cfg.rlpd.freeze_encoder and mode in SUPERVISED:
+        raise DsdynError(f"--freeze-encoder is for rl runs ({mode} trains the encoder through its loss)")
     cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     if cfg.env_steps < 1 or cfg.sft_steps < 1 or cfg.batch_size < 2 or cfg.update_every < 1:
         raise DsdynError(
@@ -203,16 +240,16 @@ def refiner_config(
         lookup(dict.fromkeys(SHAPING_TERMS), cfg.shaping_terms, "shaping terms")
     if inputs == "estimate" and mode == "scratch":
         raise DsdynError("--inputs estimate reads the planner's perception; scratch mode has no planner")
-    if cfg.success_labels and mode == "sft":
-        raise DsdynError("--success-labels labels online steps: for rl or scratch, not sft")
+    if cfg.success_labels and mode in SUPERVISED:
+        raise DsdynError(f"--success-labels labels online steps: for rl or scratch, not {mode}")
     if cfg.success_labels and cfg.expert_labels:
         raise DsdynError("--success-labels and --expert-labels both label online steps: choose one")
-    if cfg.expert_labels and mode != "sft" and cfg.rlpd.bc_weight == 0:
+    if cfg.expert_labels and mode not in SUPERVISED and cfg.rlpd.bc_weight == 0:
         raise DsdynError(
             "--expert-labels in rl are targets of the actor's anchor: give --bc-weight W > 0 (or --mode sft)"
         )
-    if mode == "sft" and not cfg.demo_labels:
-        raise DsdynError("--mode sft fits the demonstrations' labels: leave out --no-demo-labels")
+    if mode in SUPERVISED and not cfg.demo_labels:
+        raise DsdynError(f"--mode {mode} fits the demonstrations' labels: leave out --no-demo-labels")
     if not 0.0 <= cfg.offline_ratio <= 1.0:
         raise DsdynError(f"--offline-ratio must be in [0, 1], not {cfg.offline_ratio}")
     return cfg

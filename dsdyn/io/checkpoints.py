@@ -85,13 +85,19 @@ def planner_record(path: Path, kind: str) -> dict[str, str]:
     return {"kind": kind, "path": str(folder.resolve()), **hashes}
 
 
-def load_planner(path: Path, device: str = "cpu") -> tuple[FlowMatching, Normalizer]:
-    """Rebuild a planner from its folder; a missing file or wrong shapes is a CheckpointError."""
-    folder, raw = _open_checkpoint(path, "planner", FILES, KIND)
+def planner_config(path: Path) -> PlannerConfig:
+    """A planner's config from its folder, checked as `load_planner` checks it, without building it."""
+    _, raw = _open_checkpoint(path, "planner", FILES, KIND)
     # Checkpoints from before these settings pooled their images and had no auxiliary head.
     raw.setdefault("encoder", "pool")
     raw.setdefault("aux_dim", 0)
-    model = build_planner(_config(PlannerConfig, raw))
+    return _config(PlannerConfig, raw)
+
+
+def load_planner(path: Path, device: str = "cpu") -> tuple[FlowMatching, Normalizer]:
+    """Rebuild a planner from its folder; a missing file or wrong shapes is a CheckpointError."""
+    model = build_planner(planner_config(path))
+    folder = planner_folder(path)
     _load_weights(model, folder)
     normalizer = Normalizer.from_dict(json.loads((folder / "normalizer.json").read_text()))
     return model.to(device), normalizer

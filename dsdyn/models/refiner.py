@@ -29,9 +29,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-MODES = ("rl", "sft", "scratch")
-"""rl: residual RL (RLPD); sft: the same network fitted to residual labels; scratch: RL of full actions
+MODES = ("dagger", "rl", "sft", "scratch")
+"""dagger: the residual fitted to the scripted expert's labels on the refiner's own online episodes and
+on the demonstrations (Ross et al., 2011; train-refiner's default); rl: residual RL (RLPD, the paper's);
+sft: the same network fitted to the demonstrations' residual labels alone; scratch: RL of full actions
 without a planner."""
+SUPERVISED = ("dagger", "sft")
+"""The modes fitted to labels (no critic, no reward)."""
 REFINER_INPUTS = ("images", "state", "estimate")
 """What a refiner reads beside proprioception: camera images, the simulator's object state, or the image
 planner's estimate of it."""
@@ -42,7 +46,7 @@ LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
 class RefinerConfig:
     """Everything needed to rebuild a Res-Refiner (saved as the checkpoint's config.json)."""
 
-    mode: str = "rl"
+    mode: str = "dagger"
     """One of MODES."""
     inputs: str = "images"
     """images (cameras and proprioception), state (proprioception and object features, no cameras) or

@@ -46,7 +46,7 @@ def _agent_act(agent: PlannerAgent, env: DynBenchEnv, obs: dict) -> np.ndarray:
 def planner_alone(variant: str) -> str:
     """The method that runs a planner of this variant by itself (no refiner), as eval names it."""
     for name, method in METHODS.items():
-        if method.variant == variant and method.refiner is None:
+        if method.variant == variant and not method.refiners:
             return name
     raise ValueError(f"no method runs a {variant!r} planner alone")
 

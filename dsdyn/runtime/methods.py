@@ -4,8 +4,8 @@ Res-Refiner (rows of the paper).
 The planner ablations (no-flow, no-future, direct-flow, frame-stack) run without a refiner: each would
 need its own RL run on its own planner, and they isolate the planner's inputs. The one exception,
 dsdyn-no-future-rl, is the paper's "DSDyn w/o Future" (a refiner on the planner without future-state
-awareness), which the DynBench table (benchmarks/eval_table.sh) and the state track's study
-(benchmarks/latency_study.sh) train.
+awareness: the paper's RL one, or DAgger's as train-refiner makes by default), which the DynBench table
+(benchmarks/eval_table.sh) and the state track's study (benchmarks/latency_study.sh) train.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ class Method:
     """The planner variant the method needs (`train-planner --variant`)."""
     rollout: bool = False
     """Hand the planner the commanded state rolled forward over the delay (future-state awareness)."""
-    refiner: str | None = None
-    """The refiner mode the method needs (`train-refiner --mode`), or None for none."""
+    refiners: tuple[str, ...] = ()
+    """The refiner modes the method runs (`train-refiner --mode`); empty for none."""
     label: str = ""
     """Its name in the paper's tables and in our plots' legends."""
 
@@ -66,29 +66,38 @@ METHODS: dict[str, Method] = {
         label="VLASH = w/o Flow",
     ),
     "dsdyn": Method(
-        "full planner (RGB + polar flow + time shift), rolled-forward state, RL Res-Refiner",
+        "full planner (RGB + polar flow + time shift), rolled-forward state, Res-Refiner trained by "
+        "DAgger (train-refiner's default)",
         "future",
         "full",
         True,
-        "rl",
+        ("dagger",),
         label="DSDyn",
+    ),
+    "dsdyn-rl": Method(
+        "dsdyn with the paper's Res-Refiner, trained by RLPD (train-refiner --mode rl)",
+        "future",
+        "full",
+        True,
+        ("rl",),
+        label="DSDyn (RL refiner)",
     ),
     "dsdyn-sft": Method(
         "dsdyn with a refiner trained by SFT on residual labels",
         "future",
         "full",
         True,
-        "sft",
+        ("sft",),
         label="DSDyn (SFT refiner)",
     ),
     "dsdyn-no-future": Method(
         "dsdyn without time shift or roll-forward", "naive", "no-future", label="w/o Future (no refiner)"
     ),
     "dsdyn-no-future-rl": Method(
-        "dsdyn without time shift or roll-forward, with an RL refiner trained on that planner",
+        "dsdyn without time shift or roll-forward, with a Res-Refiner trained on that planner",
         "naive",
         "no-future",
-        refiner="rl",
+        refiners=("dagger", "rl"),
         label="w/o Future",
     ),
     "dsdyn-no-refiner": Method("dsdyn's planner alone", "future", "full", True, label="w/o Refiner"),

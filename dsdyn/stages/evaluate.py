@@ -132,24 +132,25 @@ def check_method(cfg: EvalConfig) -> Method:
 
 
 def check_refiner(cfg: EvalConfig, method: Method) -> None:
-    """A refiner exactly when the method has one, of its mode, trained on this very planner."""
-    if method.refiner is None:
+    """A refiner exactly when the method has one, of a mode it runs, trained on this very planner."""
+    if not method.refiners:
         if cfg.refiner is not None:
             raise DsdynError(f"method {cfg.method} runs no refiner; drop --refiner (or use --method dsdyn)")
         return
-    make = f"dsdyn train-refiner --mode {method.refiner} --planner {cfg.planner} --out <dir>"
+    modes = " or ".join(method.refiners)
+    make = f"dsdyn train-refiner --mode {method.refiners[0]} --planner {cfg.planner} --out <dir>"
     if served_by_openpi(cfg.planner):
         raise DsdynError(
             f"method {cfg.method} needs a refiner trained on a planner checkpoint, not {cfg.planner}"
         )
     if cfg.refiner is None:
-        raise DsdynError(
-            f"method {cfg.method} needs --refiner (a {method.refiner} refiner; make one with `{make}`)"
-        )
+        raise DsdynError(f"method {cfg.method} needs --refiner (a {modes} refiner; make one with `{make}`)")
     model, trained_with = load_refiner(cfg.refiner)
-    if model.cfg.mode != method.refiner:
+    if model.cfg.mode not in method.refiners:
+        runs = next((n for n, m in METHODS.items() if model.cfg.mode in m.refiners), None)
         raise DsdynError(
-            f"method {cfg.method} needs a {method.refiner} refiner, but {cfg.refiner} is {model.cfg.mode}"
+            f"method {cfg.method} runs a {modes} refiner, but {cfg.refiner} is {model.cfg.mode}"
+            + (f" (evaluate it with --method {runs})" if runs else "")
         )
     planner_hash = sha256_file(planner_folder(cfg.planner) / "model.safetensors")
     if trained_with.get("planner_sha256") != planner_hash:
@@ -237,7 +238,7 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     if method.scheme is None:
         expert = env.expert()
     else:
-        refiner = _refiner(cfg) if method.refiner else None
+        refiner = _refiner(cfg) if method.refiners else None
         agent = PlannerAgent(
             method, _policy(cfg), trial.delay, cfg.execution(trial.delay), perturbation, refiner
         )

@@ -190,7 +190,7 @@ def check_policy(cfg: GenerateDemosConfig) -> GenerateDemosConfig:
     planner = model.cfg
     name = cfg.method or planner_alone(planner.variant)
     method = lookup(METHODS, name, "method")
-    if method.scheme is None or method.refiner is not None or not planner.serves(method.variant):
+    if method.scheme is None or method.refiners or not planner.serves(method.variant):
         raise DsdynError(
             f"--method {name} does not run {cfg.policy} alone (a {planner.variant} planner): "
             f"leave --method out for {planner_alone(planner.variant)}"

@@ -1,5 +1,6 @@
-"""train-refiner: the Res-Refiner on top of a frozen planner, by RLPD (rl), SFT (sft; DAgger with
-expert labels on its own episodes) or without a planner (scratch).
+"""train-refiner: the Res-Refiner on top of a frozen planner, by DAgger (dagger: the scripted expert's
+labels on the refiner's own episodes and the demonstrations', the default), RLPD (rl), SFT on the
+demonstrations' labels (sft) or RL without a planner (scratch).
 
 The refiner acts through the same runtime as `dsdyn eval` (PlannerAgent: live flow, roll-forward,
 chunk execution at the training delay), adding its residual to every planned action. Each RL batch is
@@ -295,7 +296,7 @@ class RefinerRun:
         """One episode; while training, every step goes to the online buffer and triggers updates."""
         env = self.env(task)
         # The same per-step policy as eval and deploy, sampling while training.
-        rlpd, explores = self.cfg.rlpd, train and self.cfg.mode != "sft"  # DAgger acts as it will run
+        rlpd, explores = self.cfg.rlpd, train and not self.cfg.supervised  # DAgger acts as it will run
         noise = rlpd.exploration_noise if rlpd.algorithm == "td3" and explores else None
         generator = self.act_generator if explores else None
         actor = RefinerPolicy(
@@ -361,7 +362,7 @@ class RefinerRun:
         }
 
     def update(self) -> dict[str, float]:
-        if self.cfg.mode == "sft":  # DAgger: utd_ratio supervised steps on the labelled rows of both halves
+        if self.cfg.supervised:  # DAgger: utd_ratio supervised steps on the labelled rows of both halves
             losses = [self.sft_step()["sft_loss"] for _ in range(self.cfg.utd_ratio)]
             return {"sft_loss": float(np.mean(losses))}
         start = time.perf_counter()
@@ -634,7 +635,7 @@ def _initial_weights(cfg: TrainRefinerConfig, planner_sha: str | None) -> dict |
 
 def _normalise(cfg: TrainRefinerConfig) -> TrainRefinerConfig:
     method = lookup(METHODS, cfg.method, "method")
-    if method.scheme is None or method.refiner is not None:
+    if method.scheme is None or method.refiners:
         raise DsdynError(f"--method must be a planner method without a refiner, not {cfg.method}")
     if cfg.episode_steps is not None and cfg.episode_steps < 1:
         raise DsdynError(f"--episode-steps must be at least 1 (or left out), not {cfg.episode_steps}")
