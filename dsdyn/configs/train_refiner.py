@@ -152,14 +152,10 @@ REFINER_PRESETS: dict[str, TrainRefinerConfig] = {
 
 
 MODE_PRESETS: dict[str, dict[str, dict]] = {
-    "dagger": {
-        "debug": {},
-        # the recipe benchmarks/refiner_recipes.sh measured as dagger-all (state and images, d = 4)
-        "cpu": {"max_demos": 200, "env_steps": 40_000, "utd_ratio": 2},
-        "paper": {},
-    },
+    # the recipe benchmarks/refiner_recipes.sh measured as dagger-all (state and images, d = 4)
+    "dagger": {"cpu": {"max_demos": 200, "env_steps": 40_000, "utd_ratio": 2}},
 }
-"""What a mode changes in each preset (beside the preset's fields, which are rl's)."""
+"""What a mode changes in a preset (the presets' own fields are rl's; a preset not named keeps them)."""
 
 
 def default_inputs(planner: Path | None) -> str:
@@ -246,7 +242,8 @@ def refiner_config(
         raise DsdynError("--success-labels and --expert-labels both label online steps: choose one")
     if cfg.expert_labels and mode not in SUPERVISED and cfg.rlpd.bc_weight == 0:
         raise DsdynError(
-            "--expert-labels in rl are targets of the actor's anchor: give --bc-weight W > 0 (or --mode sft)"
+            "--expert-labels in rl are targets of the actor's anchor: "
+            "give --bc-weight W > 0 (or --mode dagger)"
         )
     if mode in SUPERVISED and not cfg.demo_labels:
         raise DsdynError(f"--mode {mode} fits the demonstrations' labels: leave out --no-demo-labels")
