@@ -28,7 +28,9 @@ def main() -> None:
         cfg = manifest["config"]
         rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line]
         rows = [r for r in rows if "success_rate" in r]
-        x = "updates" if cfg["mode"] == "sft" else "env_steps"
+        # SFT on the demonstrations alone takes no environment step: its curve counts updates
+        offline = cfg["mode"] == "sft" and not cfg.get("expert_labels")
+        x = "updates" if offline else "env_steps"
         summary[run.name] = {
             "mode": cfg["mode"],
             "tasks": cfg["tasks"],
