@@ -7,6 +7,7 @@ import threading
 import time
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -19,8 +20,10 @@ from openpi_server.websocket_policy_server import WebsocketPolicyServer
 from dsdyn.configs.deploy import DeployConfig
 from dsdyn.configs.evaluate import EvalConfig
 from dsdyn.errors import DsdynError
+from dsdyn.flow.backends import FlowSpec, make_flow
 from dsdyn.io.checkpoints import load_planner
 from dsdyn.models.policy import PlannerPolicy
+from dsdyn.runtime.openpi import ClientStream, OpenpiMapping
 from dsdyn.runtime.server import PlannerServer
 from dsdyn.runtime.wire import WireError, pack, unpack
 from dsdyn.stages import deploy, evaluate
@@ -158,3 +161,105 @@ def test_our_own_requests_still_work(served):
     reply = unpack(server.answer(pack({"obs": _observation(policy), "delay": 1, "execute": 2})))
     assert reply["actions"].shape == (policy.cfg.horizon, 8)
     assert "error" in unpack(server.answer(pack({"obs": "not a map"})))
+
+
+LIBERO = {"front": "observation/image", "wrist": "observation/wrist_image"}
+
+
+def _moving_square(size: int, x: int) -> np.ndarray:
+    frame = np.full((size, size, 3), 30, np.uint8)
+    frame[size // 3 : size // 3 + size // 4, x : x + size // 4] = (220, 180, 40)
+    return frame
+
+
+def _libero_request(policy, x: int, **extra) -> dict:
+    """What a LIBERO-style openpi client sends: 224 px images, the 8-number state, the prompt."""
+    frame = cv2.resize(_moving_square(policy.cfg.image_size, x), (224, 224), interpolation=cv2.INTER_NEAREST)
+    request = {LIBERO[c]: frame for c in policy.cfg.cameras}
+    request.update({"observation/state": np.r_[np.zeros(7), 1.0].astype(np.float32), "prompt": "pick it"})
+    return {**request, **extra}
+
+
+def _flow_of(policy, x0: int, x1: int) -> np.ndarray:
+    """The flow extract-flow computes between the two frames as the server sees them (resized back)."""
+    cfg, mapping = policy.cfg, OpenpiMapping()
+    a, b = (mapping.observation(_libero_request(policy, x), cfg.image_size)["front"] for x in (x0, x1))
+    return make_flow(FlowSpec(cfg.flow_method, cfg.flow_quality, cfg.flow_stride, cfg.flow_max_speed))(a, b)
+
+
+def test_serve_planner_computes_the_motion_stream_for_a_plain_openpi_client(served):
+    server, policy = served
+    assert policy.cfg.uses_flow  # the full planner: a request without flow used to be refused
+    client = WebsocketClientPolicy(host="127.0.0.1", port=server.port)  # one connection: one stream
+    client.infer(_libero_request(policy, 10))  # the first frame: nothing to compare with yet
+    policy.reset(7)
+    served_actions = client.infer(_libero_request(policy, 13))["actions"]
+
+    flow = _flow_of(policy, 10, 13)
+    assert np.abs(flow).max() > 1  # the square moved: the flow is not zero
+    expected = OpenpiMapping().observation(_libero_request(policy, 13), policy.cfg.image_size)
+    expected = policy.check_obs({**expected, "flow": {c: flow for c in policy.cfg.cameras}})
+    policy.reset(7)
+    assert np.allclose(served_actions, policy.infer(expected)["actions"], atol=1e-5)
+
+    # The previous frame sent under an extra key gives the same answer on a fresh connection.
+    other = WebsocketClientPolicy(host="127.0.0.1", port=server.port)
+    previous = _libero_request(policy, 10)
+    extra = {f"{LIBERO[c]}_previous": previous[LIBERO[c]] for c in policy.cfg.cameras}
+    policy.reset(7)
+    assert np.allclose(
+        other.infer(_libero_request(policy, 13, **extra))["actions"], served_actions, atol=1e-5
+    )
+
+    with pytest.raises(RuntimeError, match="observation/state must hold 8 numbers"):
+        client.infer({**_libero_request(policy, 13), "observation/state": np.zeros(7, np.float32)})
+
+
+def test_a_client_stream_scales_flow_by_the_gap_and_starts_over_on_reset(debug_planner):
+    policy = PlannerPolicy(*load_planner(debug_planner))
+    stride = policy.cfg.flow_stride
+    stream = ClientStream(policy.cfg)
+    first = stream.observation(_libero_request(policy, 10))
+    assert all(not np.any(f) for f in first["flow"].values())  # no previous frame: zero flow
+    assert np.array_equal(first["past"]["front"], first["front"])
+    over_the_stride = stream.observation(_libero_request(policy, 14))["flow"]["front"]
+    stream.observation(_libero_request(policy, 10, reset=True))  # a new episode: starts over
+    twice_the_stride = stream.observation(_libero_request(policy, 14, steps_since_previous=2 * stride))
+    assert np.allclose(twice_the_stride["flow"]["front"], over_the_stride / 2, atol=1e-6)
+    assert np.allclose(over_the_stride, _flow_of(policy, 10, 14), atol=1e-6)
+    after_reset = stream.observation(_libero_request(policy, 18, reset=True))["flow"]["front"]
+    assert not np.any(after_reset)
+    with pytest.raises(ValueError, match="steps_since_previous must be a whole number"):
+        stream.observation(_libero_request(policy, 18, steps_since_previous=0))
+
+
+@pytest.fixture(scope="module")
+def estimating_planner(debug_planner_cfg, tmp_path_factory):
+    """The headline recipe's design: the full variant with the estimate head (a few steps)."""
+    from dsdyn.configs.train_planner import planner_config
+    from dsdyn.stages import train_planner
+
+    c = debug_planner_cfg
+    out = tmp_path_factory.mktemp("planner") / "estimate"
+    cfg = planner_config("debug", head="estimate", data=c.data, cache_dir=c.cache_dir, out=out)
+    return train_planner.run(replace(cfg, steps=4, eval_every=4))
+
+
+def test_the_estimating_full_planner_answers_an_openpi_client_sending_the_measured_robot(estimating_planner):
+    policy = PlannerPolicy(*load_planner(estimating_planner))
+    assert policy.cfg.estimates_objects and policy.cfg.uses_flow
+    server = PlannerServer(policy, port=0).start()
+    try:
+        client = WebsocketClientPolicy(host="127.0.0.1", port=server.port)
+        with pytest.raises(RuntimeError, match="measured robot state, but the observation has no qpos"):
+            client.infer(_libero_request(policy, 10))
+        robot = {
+            "qpos": np.zeros(7, np.float32),
+            "gripper": np.ones(1, np.float32),
+            "ee_pos": np.zeros(3, np.float32),
+        }
+        for x in (10, 13):
+            actions = client.infer(_libero_request(policy, x, **robot))["actions"]
+            assert actions.shape == (policy.cfg.horizon, 8) and np.all(np.isfinite(actions))
+    finally:
+        server.shutdown()

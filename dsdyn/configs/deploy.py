@@ -21,7 +21,7 @@ class DeployConfig:
     """Episode seed of the simulated robot (DynBench's: evaluation seeds are 1000000 and up)."""
     planner: str = "artifacts/planner/full"
     """A planner checkpoint (runs in-process on its own thread), ws://host:port (a dsdyn planner server)
-    or openpi://host:port (a policy served by openpi; see `dsdyn.runtime.planners.OpenpiMapping`)."""
+    or openpi://host:port (a policy served by openpi; see `dsdyn.runtime.openpi.OpenpiMapping`)."""
     refiner: Path | None = None
     method: str = "dsdyn"
     """Which eval method's planner handling to follow (roll-forward on or off); its refiner is optional."""

@@ -22,7 +22,7 @@ class EvalConfig:
     another way, recorded as METHOD@SCHEME. None: the method's own."""
     planner: Path | str | None = None
     """Planner checkpoint (a train-planner output folder) or openpi://host:port (a policy served by
-    openpi, see `dsdyn.runtime.planners.OpenpiMapping`); not needed for `expert`."""
+    openpi, see `dsdyn.runtime.openpi.OpenpiMapping`); not needed for `expert`."""
     refiner: Path | None = None
     """Res-Refiner checkpoint (a train-refiner output folder), for methods with a refiner."""
     tasks: tuple[str, ...] = ("all",)

@@ -11,7 +11,6 @@ import threading
 import time
 from dataclasses import dataclass, field, fields, replace
 
-import cv2
 import numpy as np
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 from websockets.sync.client import ClientConnection, connect
@@ -21,6 +20,7 @@ from dsdyn.models.planner import VARIANTS, PlannerConfig
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import Method
+from dsdyn.runtime.openpi import OpenpiMapping
 from dsdyn.runtime.server import KIND
 from dsdyn.runtime.wire import WireError, pack, unpack
 
@@ -191,53 +191,6 @@ class RemotePlanner(AsyncPlanner):
         super().close(timeout_s)
         if self._ws is not None:
             self._ws.close()
-
-
-@dataclass(frozen=True)
-class OpenpiMapping:
-    """How a DynBench observation becomes a request to a policy served by openpi, and its reply an
-    action chunk. The defaults follow openpi's LIBERO example (`examples/libero/main.py`): the cameras
-    under `observation/image` and `observation/wrist_image`, resized to 224 x 224 uint8, the robot
-    state under `observation/state` and the instruction under `prompt`. The state is the commanded
-    joint targets and gripper command (8), rolled forward by the runtime where the scheme does so.
-    The reply's `actions` (H, >= 8) must be in DynBench's action space (7 joint-target deltas, then
-    the gripper); extra columns are dropped."""
-
-    images: tuple[tuple[str, str], ...] = (
-        ("observation/image", "front"),
-        ("observation/wrist_image", "wrist"),
-    )
-    """(request key, DynBench camera) pairs."""
-    state: str = "observation/state"
-    prompt: str = "prompt"
-    image_size: int = 224
-    """Side of the images the served policy takes (DynBench renders `render_size`; resized here)."""
-    render_size: int = 64
-
-    def request(self, obs: dict) -> dict:
-        """The served policy's observation for one DynBench observation."""
-        size = (self.image_size, self.image_size)
-        out = {
-            key: obs[camera] if obs[camera].shape[:2] == size else cv2.resize(obs[camera], size)
-            for key, camera in self.images
-        }
-        out[self.state] = np.concatenate([obs["qtarget"], obs["gripper_cmd"]]).astype(np.float32)
-        out[self.prompt] = obs["instruction"]
-        return out
-
-    def chunk(self, reply) -> np.ndarray:
-        """The (H, 8) chunk of a reply; ValueError naming what is wrong with it."""
-        if isinstance(reply, str):  # openpi's server answers a failure with its traceback, as text
-            raise RuntimeError(f"openpi server: {reply.strip().splitlines()[-1] if reply.strip() else reply}")
-        actions = np.asarray(reply.get("actions") if isinstance(reply, dict) else None)
-        if actions.ndim != 2 or actions.shape[1] < 8 or actions.dtype.kind not in "fiu":
-            raise ValueError(
-                f"the served policy must reply {{'actions': (H, 8 or more) numbers}}, not {actions.shape}"
-            )
-        actions = actions[:, :8].astype(np.float32)
-        if not np.all(np.isfinite(actions)):
-            raise FloatingPointError("the served policy replied non-finite actions")
-        return actions
 
 
 class OpenpiPolicy:

@@ -3,7 +3,10 @@
 On connect the server sends its metadata (the planner's config: cameras, image size, chunk length,
 flow settings). Messages are openpi's msgpack-numpy (`dsdyn.runtime.wire`). A request is either a
 dsdyn map {"obs": {...}, "previous": (n, 8) or absent, "delay", "execute"} or, as openpi's
-`WebsocketClientPolicy` sends it, the observation itself; either way the reply is {"actions": (H, 8),
+`WebsocketClientPolicy` sends it, the observation itself, in DynBench's keys or openpi's LIBERO ones
+(`dsdyn.runtime.openpi`); a planner's motion stream (optical flow, the past frame) is computed here
+from the frames each connection receives when a request lacks it (`ClientStream`). Either way the
+reply is {"actions": (H, 8),
 "timing_ms": the planner's per-part timings, "server_timing": {"infer_ms", "total_ms"}}. Anything wrong
 with a request is answered {"error": "..."} (dsdyn requests) or, as openpi's server does, with a text
 frame (which openpi's client raises); the connection and the server stay up either way. `GET /healthz`
@@ -25,6 +28,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import ServerConnection, serve
 
 from dsdyn.models.policy import PlannerPolicy
+from dsdyn.runtime.openpi import ClientStream
 from dsdyn.runtime.wire import WireError, pack, unpack
 
 log = logging.getLogger(__name__)
@@ -53,15 +57,17 @@ class PlannerServer:
 
     def _handle(self, ws: ServerConnection) -> None:
         ws.send(pack(self.metadata))
+        stream = ClientStream(self.policy.cfg)  # this connection's frames, for the motion stream
         try:
             for message in ws:
-                ws.send(self.answer(message))
+                ws.send(self.answer(message, stream))
         except ConnectionClosed:
             pass
 
-    def answer(self, message: bytes | str) -> bytes | str:
+    def answer(self, message: bytes | str, stream: ClientStream | None = None) -> bytes | str:
         """The reply to one request message (an error reply for anything malformed: text for an
-        openpi client, an error map otherwise)."""
+        openpi client, an error map otherwise); `stream` is the connection's (a fresh one: no
+        previous frame)."""
         start = time.perf_counter()
         self.requests += 1
         bare = False
@@ -74,7 +80,8 @@ class PlannerServer:
             bare = "obs" not in request  # openpi's client sends the observation itself
             if not bare and not isinstance(request["obs"], dict):
                 raise WireError("a request's 'obs' is a map")
-            obs = self.policy.check_obs(request if bare else request["obs"])
+            stream = stream or ClientStream(self.policy.cfg)
+            obs = self.policy.check_obs(stream.observation(request if bare else request["obs"]))
             delay, execute, previous = (0, 1, None) if bare else self._schedule(request)
             with self._lock:
                 infer_start = time.perf_counter()
