@@ -30,7 +30,7 @@ quickstart: $(STAMP)
 	$(DSDYN) eval --method dsdyn-no-refiner --scheme naive --planner $(QA)/planner --tasks $(QS_TASKS) \
 		--episodes 10 --delay 0,4 --workers 2 --out $(QA)/eval/naive --overwrite
 	$(DSDYN) eval --method dsdyn --planner $(QA)/planner --refiner $(QA)/refiner --tasks $(QS_TASKS) \
-		--episodes 10 --delay 0,4 --workers 2 --out $(QA)/eval/dsdyn --overwrite
+		--episodes 10 --delay 0,4 --workers 2 --video 2 --out $(QA)/eval/dsdyn --overwrite
 	$(DSDYN) eval report $(QA)/eval/future $(QA)/eval/naive $(QA)/eval/dsdyn --out $(QA)/eval/report --overwrite
 	$(DSDYN) profile --planner $(QA)/planner --refiner $(QA)/refiner --iters 100 --out $(QA)/profile --overwrite
 	$(DSDYN) deploy run --planner $(QA)/planner --refiner $(QA)/refiner --task conveyor_pick --duration 5 \
@@ -40,7 +40,8 @@ quickstart: $(STAMP)
 	@echo "dsdyn-no-refiner: the planner with its state rolled forward over the delay (future-state execution);"
 	@echo "  @naive: the same planner, each new chunk simply replacing the old (the baseline); dsdyn: with the"
 	@echo "  Res-Refiner (DAgger on the planner's perception, 3000 environment steps at d = 4 here; docs/refiner.md)."
-	@echo "Watch rollouts: rerun $(QA)/eval/future/rerun/*.rrd (Rerun viewer); open $(QS)/demos/<task>/*.mcap or"
+	@echo "Watch rollouts: $(QA)/eval/dsdyn/videos/*.mp4 (any video player or browser);"
+	@echo "  rerun $(QA)/eval/future/rerun/*.rrd (Rerun viewer); open $(QS)/demos/<task>/*.mcap or"
 	@echo "  $(QS)/flow/<task>/*.mcap in Foxglove (https://app.foxglove.dev, 'Open local file')."
 	@echo "Report and plots: $(QA)/eval/report/ ; planner: $(QA)/planner (curves.png); module latencies:"
 	@echo "  $(QA)/profile/profile.md; a real-time run: $(QA)/deploy.mcap ($(QA)/deploy.json)."

@@ -4,6 +4,7 @@ import copy
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -13,6 +14,7 @@ from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import sha256_file
 from dsdyn.io.plots import method_style, pyplot, save_figure
 from dsdyn.io.reports import paired_difference, row_labels, wilson, write_report
+from dsdyn.io.video import BAR
 from dsdyn.runtime.methods import METHODS
 from dsdyn.stages import evaluate
 
@@ -298,3 +300,45 @@ def test_success_vs_delay_facets_many_methods_by_family():
     assert len(split) == 2 and all(len(p) <= PANEL_SERIES for p in split)
     assert {r["method"] for r in split[1]} == {m for m in METHODS if m.startswith("dsdyn")}
     assert panels(every[:3]) == [every[:3]]
+
+
+def _decoded(path):
+    import av
+
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        return stream.codec_context.name, [f.to_ndarray(format="rgb24") for f in container.decode(stream)]
+
+
+def test_video_writes_h264_mp4s_of_the_first_episodes_per_task_at_each_delay(debug_planner, tmp_path):
+    cfg = _planner_alone(
+        debug_planner, "rolling_ball", episodes=2, delays=(0, 2), video=2, out=tmp_path / "v"
+    )
+    out = evaluate.run(cfg)
+    files = sorted((out / "videos").iterdir())
+    assert [f.name for f in files] == ["rolling_ball_d0_1000000.mp4", "rolling_ball_d2_1000000.mp4"]
+    episodes = {
+        (e["delay"], e["seed"]): e for e in json.loads((out / "results.json").read_text())["episodes"]
+    }
+    codec, frames = _decoded(files[1])
+    assert codec == "h264"
+    assert len(frames) == episodes[(2, 1000000)]["steps"] + 30  # a frame a control step, then a second held
+    side = 64 * 4  # 64 px panels scaled by 4: front, wrist, then their polar flow, under the caption bar
+    assert frames[0].shape == (BAR + side, 4 * side, 3)
+    cameras, flow = frames[20][BAR + side // 2 :, : 2 * side], frames[20][BAR + side // 2 :, 2 * side :]
+    assert cameras.std() > 5 and not np.allclose(cameras, flow, atol=30)  # images, and not the same ones
+    assert np.abs(frames[-1].astype(int) - frames[-2]).max() < 8  # the outcome held still at the end
+    same = evaluate.run(replace(cfg, video=0, out=tmp_path / "plain"))  # filming changes no result
+    plain = json.loads((same / "results.json").read_text())["episodes"]
+    assert [e["success"] for e in plain] == [e["success"] for e in episodes.values()]
+
+
+def test_a_policy_without_cameras_is_filmed_and_info_names_the_videos(tmp_path):
+    cfg = EvalConfig(
+        method="expert", tasks=("conveyor_pick",), episodes=1, delays=(0,), video=1, out=tmp_path / "e"
+    )
+    out = evaluate.run(cfg)
+    _, frames = _decoded(out / "videos" / "conveyor_pick_d0_1000000.mp4")
+    assert frames[0].shape == (BAR + 256, 512, 3)  # the two cameras, no flow
+    result = CliRunner().invoke(app, ["info", str(out)])
+    assert result.exit_code == 0 and "videos (mp4): 1 in" in result.output

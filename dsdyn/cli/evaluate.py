@@ -63,6 +63,9 @@ def evaluate(
         help="occlusion=0.2, low-light, high-light, noise, blink; state: object-noise=0.02, object-bias (m).",
     ),
     record_rerun: int = typer.Option(D.record_rerun, help="Save this many episodes as Rerun .rrd files."),
+    video: int = typer.Option(
+        D.video, help="Write mp4s of this many episodes per task (OUT/videos; cameras and flow side by side)."
+    ),
     device: str = typer.Option(D.device, help="Planner device."),
     list_methods: bool = typer.Option(False, "--list-methods", help="Print the methods and exit."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
@@ -95,6 +98,7 @@ def evaluate(
         seed=seed,
         perturb=perturb,
         record_rerun=record_rerun,
+        video=video,
         out=out,
         workers=workers,
         device=device,

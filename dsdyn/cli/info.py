@@ -110,6 +110,16 @@ def _run_info(path: Path, console: Console) -> None:
         )
     if outputs:
         console.print(f"checkpoint {path / 'model'}: {', '.join(outputs)} match the manifest")
+    for folder, pattern, what in (
+        ("videos", "*.mp4", "videos (mp4)"),
+        ("rerun", "*.rrd", "Rerun recordings"),
+    ):
+        files = sorted((path / folder).glob(pattern))
+        if files:
+            console.print(
+                f"{what}: {len(files)} in {path / folder}: {', '.join(f.name for f in files[:3])}"
+                + (", ..." if len(files) > 3 else "")
+            )
 
 
 def _schema(path: Path) -> str | None:

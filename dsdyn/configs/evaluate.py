@@ -40,6 +40,9 @@ class EvalConfig:
     """Camera perturbation, e.g. occlusion=0.2, low-light, high-light, noise, blink."""
     record_rerun: int = 0
     """Save this many episodes as Rerun recordings."""
+    video: int = 0
+    """Write mp4s of this many episodes per task (OUT/videos: the cameras and the polar flow side by
+    side, the method, delay and time in the corner, the outcome at the end)."""
     out: Path = Path("artifacts/eval/run")
     workers: int = 1
     device: str = "cpu"
@@ -54,4 +57,4 @@ class EvalConfig:
         object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
 
 
-RUN_OPTIONS = ("workers", "overwrite", "resume", "out", "device", "record_rerun")
+RUN_OPTIONS = ("workers", "overwrite", "resume", "out", "device", "record_rerun", "video")

@@ -28,6 +28,7 @@ from dsdyn.io.checkpoints import load_planner, load_refiner, planner_folder
 from dsdyn.io.plots import read_log
 from dsdyn.io.reports import summarise, write_report
 from dsdyn.io.rerun_log import RerunRecorder
+from dsdyn.io.video import EpisodeVideo
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.registry import lookup
 from dsdyn.runtime.agent import PlannerAgent, residual_shares
@@ -50,6 +51,9 @@ class Trial:
     index: int
     seed: int
     record: bool
+    """Saved as a Rerun recording."""
+    video: bool = False
+    """Written as an mp4."""
 
     @property
     def key(self) -> str:
@@ -63,7 +67,13 @@ def plan_trials(cfg: EvalConfig) -> list[Trial]:
         for delay in cfg.delays
         for i in range(cfg.episodes)
     ]
-    return [Trial(t.task, t.delay, t.index, t.seed, n < cfg.record_rerun) for n, t in enumerate(trials)]
+    # A task's videos: its first episodes at each delay in turn (N = 2 over two delays: one each).
+    filmed = {
+        t.key
+        for task in cfg.tasks
+        for t in sorted((t for t in trials if t.task == task), key=lambda t: t.index)[: cfg.video]
+    }
+    return [replace(t, record=n < cfg.record_rerun, video=t.key in filmed) for n, t in enumerate(trials)]
 
 
 def method_of(cfg: EvalConfig) -> Method:
@@ -227,11 +237,10 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     trial, cfg, out = args
     method = method_of(cfg)
     planner = None if method.scheme is None else _policy(cfg).cfg
-    env = (
-        _env(trial.task, 64, (), cfg.speed_scale)
-        if planner is None
-        else _env(trial.task, planner.image_size, planner.cameras, cfg.speed_scale)
-    )
+    size, cameras = (64, ()) if planner is None else (planner.image_size, planner.cameras)
+    if trial.video and not cameras:  # a policy that reads no camera is filmed all the same
+        cameras = ("front", "wrist")
+    env = _env(trial.task, size, cameras, cfg.speed_scale)
     obs, info = env.reset(seed=trial.seed)
     perturbation = parse_perturbation(cfg.perturb, trial.seed) if cfg.perturb else None
     agent = None
@@ -249,6 +258,12 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         if trial.record
         else None
     )
+    video = (
+        EpisodeVideo(Path(out) / "videos" / f"{trial.task}_d{trial.delay}_{trial.seed}.mp4")
+        if trial.video
+        else None
+    )
+    caption = f"{run_name(cfg)} | {trial.task} | d = {trial.delay}, K = {cfg.execution(trial.delay)}"
     start = time.perf_counter()
 
     def act(o: dict) -> np.ndarray:
@@ -257,12 +272,23 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     def on_step(o: dict, action: np.ndarray) -> None:
         if recorder is not None:
             _log_step(recorder, env.steps, o, action, agent)
+        if video is not None:
+            flows = agent.flow_images() if agent is not None else {}
+            panels = {c: o[c] for c in cameras} | {f"flow {c}": flows[c] for c in cameras if c in flows}
+            video.add(panels, f"{caption} | {env.steps / 30:.1f} s")
         if agent is not None and agent.refiner is not None:
             residuals.append(agent.last_residual)
 
-    terminated, reached = play_episode(env, obs, info, act, on_step)
+    try:
+        terminated, reached = play_episode(env, obs, info, act, on_step)
+    except BaseException:
+        if video is not None:
+            video.abandon()
+        raise
     if recorder is not None:
         recorder.finish(terminated)
+    if video is not None:
+        video.finish("success" if terminated else "failed" + (" (first stage reached)" if reached else ""))
     return {
         "key": trial.key,
         "task": trial.task,
