@@ -232,7 +232,10 @@ def test_deploy_runs_in_real_time_and_records_an_episode(debug_planner, tmp_path
     assert (
         len(ep) == summary["steps"] and ep.meta["source"] == "deploy" and ep.summary["deploy"]["chunks"] >= 2
     )
-    assert (tmp_path / "run.rrd").stat().st_size > 10_000
+    import rerun.chunk
+
+    entities = {c.entity_path for c in rerun.chunk.RrdReader(tmp_path / "run.rrd").stream()}
+    assert {"/camera/front", "/scene/ball", "/scene/link7"} <= entities  # images and the 3D scene
     with pytest.raises(DsdynError, match="one task"):
         deploy.run(DeployConfig(task="all", planner=str(debug_planner)))
     with pytest.raises(DsdynError, match="--hz and --duration must be positive"):

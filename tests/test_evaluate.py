@@ -245,6 +245,34 @@ def test_record_rerun_saves_the_first_episodes(debug_planner, tmp_path):
     files = sorted((out / "rerun").glob("*.rrd"))
     assert [f.name for f in files] == ["rolling_ball_d0_1000000.rrd"] and files[0].stat().st_size > 10_000
 
+    # The 3D scene: every geom under its body once, each body's pose per step, the TCP's planned path.
+    import rerun.chunk
+
+    chunks = list(rerun.chunk.RrdReader(files[0]).stream())
+    entities = {c.entity_path for c in chunks}
+    assert {"/scene/link7", "/scene/hand", "/scene/ball", "/scene/plan"} <= entities
+    assert any(e.startswith("/scene/hand/geom_") for e in entities)
+
+    def series(entity: str, column: str) -> dict[int, object]:
+        rows = {}
+        for batch in (c.to_record_batch() for c in chunks if c.entity_path == entity):
+            if column in batch.schema.names and "step" in batch.schema.names:
+                rows.update(zip(batch.column("step").to_pylist(), batch.column(column).to_pylist()))
+        return rows
+
+    ball = series("/scene/ball", "Transform3D:translation")
+    steps = json.loads((out / "results.json").read_text())["episodes"][0]["steps"]
+    assert sorted(ball) == list(range(steps))  # a pose per control step
+    assert np.linalg.norm(np.subtract(ball[steps - 1][0], ball[0][0])) > 0.05  # the ball rolled
+    hand, plan = (
+        series("/scene/hand", "Transform3D:translation"),
+        series("/scene/plan", "LineStrips3D:strips"),
+    )
+    step = max(plan)
+    strip = np.array(plan[step][0])
+    assert len(strip) >= 2 and strip.shape[1] == 3
+    assert np.linalg.norm(strip[0] - np.array(hand[step][0])) < 0.2  # the path starts at the hand
+
 
 def test_a_delay_beyond_the_trained_time_shifts_is_reported(debug_planner, caplog):
     """The debug planner trains shifts 0..2: a sweep to 3 says so in one line; one to 2 says nothing."""

@@ -135,6 +135,10 @@ class ChunkQueue:
         left = self.remaining(step)
         return left == 0 if self.rules.starts == "empty" else left <= delay
 
+    def queued(self, step: int) -> np.ndarray:
+        """The actions queued to run from `step` on, in order (n, 8)."""
+        return self._run(self.actions, step)
+
     def pending(self, step: int, delay: int) -> np.ndarray:
         """What the policy is handed with an observation at `step` (see `Policy`)."""
         if self.rules.hands == "queued":

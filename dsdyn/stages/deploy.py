@@ -103,6 +103,7 @@ def run(cfg: DeployConfig) -> dict[str, Any]:
                 "action/residual": controller.last_residual,
             }
             rerun.log(controller.step, images, scalars)
+            rerun.log_scene(controller.step, robot.env.model, robot.env.sim.data)
 
     interrupted = []
 

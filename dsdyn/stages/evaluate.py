@@ -36,6 +36,7 @@ from dsdyn.runtime.closed_loop import play_episode
 from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS, Method
 from dsdyn.runtime.planners import OpenpiPolicy, served_by_openpi
+from dsdyn.runtime.rollout import PandaKinematics, roll_forward
 from dsdyn.stages.common import parallel_map, track
 
 log = logging.getLogger(__name__)
@@ -271,7 +272,7 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
 
     def on_step(o: dict, action: np.ndarray) -> None:
         if recorder is not None:
-            _log_step(recorder, env.steps, o, action, agent)
+            _log_step(recorder, env, o, action, agent)
         if video is not None:
             flows = agent.flow_images() if agent is not None else {}
             panels = {c: o[c] for c in cameras} | {f"flow {c}": flows[c] for c in cameras if c in flows}
@@ -305,17 +306,36 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
     }
 
 
-def _log_step(recorder: RerunRecorder, step: int, obs: dict, action: np.ndarray, agent: PlannerAgent | None):
-    """Cameras, flow images, the latest chunk, the executed action and the residual."""
+def _log_step(
+    recorder: RerunRecorder, env: DynBenchEnv, obs: dict, action: np.ndarray, agent: PlannerAgent | None
+):
+    """Cameras, flow images, the latest chunk, the executed action and the residual; the 3D scene with
+    the TCP path of the queued actions."""
     images = {f"camera/{c}": obs[c] for c in ("front", "wrist") if c in obs}
     scalars = {"action/joint_delta": action[:7], "action/gripper": action[7:]}
+    path = None
     if agent is not None:
         images.update({f"flow/{c}": image for c, image in agent.flow_images().items()})
         if agent.executor.last_chunk is not None:
             scalars["plan/joint_delta"] = agent.executor.last_chunk[:, :7].mean(1)
         if agent.refiner is not None:
             scalars["action/residual"] = agent.last_residual
-    recorder.log(step, images, scalars)
+        # this step's action (already taken from the queue), then those queued after it
+        path = _tcp_path(obs, np.vstack([action[None], agent.executor.queue.queued(env.steps + 1)]))
+    recorder.log(env.steps, images, scalars)
+    recorder.log_scene(env.steps, env.model, env.sim.data, path)
+
+
+def _tcp_path(obs: dict, actions: np.ndarray) -> np.ndarray:
+    """(n + 1, 3): where the TCP is commanded now and after each of `actions` (forward kinematics of
+    the commanded joint targets rolled forward, as the runtime rolls the state forward)."""
+    q, gripper = obs["qtarget"], float(obs["gripper_cmd"][0])
+    targets = [q]
+    for a in actions:
+        q, gripper = roll_forward(q, gripper, a[None])
+        targets.append(q)
+    kinematics = _worker.setdefault("kinematics", PandaKinematics())
+    return kinematics.tcp(np.array(targets))[0].numpy()
 
 
 def run(cfg: EvalConfig) -> Path:
