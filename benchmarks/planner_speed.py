@@ -3,8 +3,10 @@
     python benchmarks/planner_speed.py [--steps 20] [--presets debug,cpu] [--heads transformer,estimate]
 
 For the estimate head, both phases are timed (perception at its batch, then planning on the frozen
-estimates). Training is measured through the real Trainer (memory-mapped batches, polar images, loss,
-AdamW) on a small recorded dataset; inference through PlannerPolicy.infer, the path the runtime uses.
+estimates), and the perception step part by part (drawing, reading, augmenting, each module's forward
+and backward, clipping, the optimiser) with the estimate pass that ends it (reading against the
+model). Training is measured through the real Trainer (memory-mapped batches, polar images, loss, AdamW)
+on a small recorded dataset; inference through PlannerPolicy.infer, the path the runtime uses.
 Goals for the cpu preset on 2 cores: a training step at batch 64 in at most 100 ms, a whole chunk in at most
 30 ms. Saves benchmarks/results/planner_speed.json (or --out).
 """
@@ -26,6 +28,7 @@ from dsdyn.configs.extract_flow import ExtractFlowConfig
 from dsdyn.configs.generate_demos import GenerateDemosConfig
 from dsdyn.configs.train_planner import planner_config
 from dsdyn.io.planner_data import PlannerData, build_cache
+from dsdyn.models.planner import PROPRIO_DIM
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.stages import extract_flow, generate_demos
 from dsdyn.stages.train_planner import Trainer
@@ -41,6 +44,129 @@ def timed_steps(trainer: Trainer, first: int, n: int) -> float:
     for s in range(n):
         trainer.update_step(first + 3 + s)
     return (time.perf_counter() - start) / n
+
+
+class ModuleClock:
+    """Forward wall time of named modules, from hooks, and the inputs of their last call (to time
+    each one's backward alone: `backward_ms`)."""
+
+    def __init__(self, modules: dict[str, torch.nn.Module]):
+        self.modules = modules
+        self.ms = dict.fromkeys(modules, 0.0)
+        self.inputs: dict[str, tuple] = {}
+        self._start: dict[str, float] = {}
+        self._handles = []
+        for name, module in modules.items():
+            self._handles += [
+                module.register_forward_pre_hook(lambda _, args, n=name: self._tick(n, args)),
+                module.register_forward_hook(lambda *_, n=name: self._tock(n)),
+            ]
+
+    def _tick(self, name: str, args: tuple) -> None:
+        self.inputs[name] = tuple(a.detach() if torch.is_tensor(a) else a for a in args)
+        self._start[name] = time.perf_counter()
+
+    def _tock(self, name: str) -> None:
+        self.ms[name] += (time.perf_counter() - self._start.pop(name)) * 1e3
+
+    def remove(self) -> None:
+        for h in self._handles:
+            h.remove()
+
+    def backward_ms(self, n: int) -> dict[str, float]:
+        """Each module's backward alone (ms, mean of n) on its last inputs, a gradient of ones on its
+        output: a forward and backward timed, the forward alone subtracted."""
+        out = {}
+        for name, module in self.modules.items():
+            if name not in self.inputs:
+                continue
+            args = self.inputs[name]
+            both = fwd = 0.0
+            for _ in range(n):
+                t0 = time.perf_counter()
+                with torch.no_grad():
+                    module(*args)
+                t1 = time.perf_counter()
+                y = module(*args)
+                y = y[0] if isinstance(y, tuple) else y
+                y.backward(torch.ones_like(y))
+                t2 = time.perf_counter()
+                fwd, both = fwd + t1 - t0, both + t2 - t1
+            module.zero_grad(set_to_none=True)
+            out[name] = max(0.0, both - fwd) / n * 1e3
+        return out
+
+
+def perception_parts(trainer: Trainer, n: int) -> dict[str, float]:
+    """One perception step part by part (ms, mean over n steps after 3 of warm-up): drawing the rows,
+    reading the batch, augmenting it, the loss's forward (each perception module's share) and
+    backward (each module's alone, on its inputs of the last step), gradient clipping and the
+    optimiser; their sum beside a whole step."""
+    model = trainer.model
+    modules = {}
+    for name in ("rgb_encoders", "motion_encoders", "velocity_estimator", "estimator", "selector"):
+        group = getattr(model, name, None)
+        if isinstance(group, torch.nn.ModuleList):
+            modules.update({f"{name}.{i}": m for i, m in enumerate(group)})
+        elif group is not None:
+            modules[name] = group
+    parts = dict.fromkeys(("draw", "read", "augment", "forward", "backward", "clip", "optimizer"), 0.0)
+    clock = None
+    for s in range(n + 3):
+        if s == 3:
+            clock, parts = ModuleClock(modules), dict.fromkeys(parts, 0.0)
+        t0 = time.perf_counter()
+        rows, shift, gen = trainer.draw(s)
+        t1 = time.perf_counter()
+        trainer.batch(rows, shift)  # the reads alone: what augmenting costs is the difference
+        t2 = time.perf_counter()
+        batch = trainer.batch(rows, shift, augment=gen)
+        t3 = time.perf_counter()
+        trainer.model.train()
+        loss = trainer.loss(batch, gen, True)
+        t4 = time.perf_counter()
+        trainer.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        t5 = time.perf_counter()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        t6 = time.perf_counter()
+        trainer.optimizer.step()
+        t7 = time.perf_counter()
+        for key, dt in zip(
+            parts, (t1 - t0, t2 - t1, (t3 - t2) - (t2 - t1), t4 - t3, t5 - t4, t6 - t5, t7 - t6)
+        ):
+            parts[key] += dt * 1e3
+    clock.remove()
+    out = {k: v / n for k, v in parts.items()}
+    out["sum_ms"] = sum(out.values()) - out["read"]  # a step reads once: the augmented batch
+    out["modules_forward"] = {k: v / n for k, v in clock.ms.items()}
+    out["modules_backward_alone"] = clock.backward_ms(n)
+    return out
+
+
+def estimate_pass(trainer: Trainer) -> dict[str, float]:
+    """The pass that ends perception (every frame's estimate, batches of 256, no autograd): frames
+    per second, and the share of reading the batches against running the encoders and estimator."""
+    rows = np.arange(len(trainer.data.state))
+    read = run = 0.0
+    model = trainer.model
+    model.eval()
+    with torch.no_grad():
+        for i in range(0, len(rows), 256):
+            t0 = time.perf_counter()
+            b = trainer.batch(rows[i : i + 256], np.zeros(len(rows[i : i + 256]), int))
+            t1 = time.perf_counter()
+            features = model.encode_images(b.rgb, b.motion)
+            model.estimate(features, b.objects[:, :PROPRIO_DIM])
+            t2 = time.perf_counter()
+            read, run = read + t1 - t0, run + t2 - t1
+    model.train()
+    return {
+        "frames": len(rows),
+        "frames_per_s": len(rows) / (read + run),
+        "read_ms_per_frame": read / len(rows) * 1e3,
+        "model_ms_per_frame": run / len(rows) * 1e3,
+    }
 
 
 def main() -> None:
@@ -78,6 +204,9 @@ def main() -> None:
             if trainer.perception_steps:  # the estimate head: its perception phase, then planning
                 extra["perception_step_ms"] = timed_steps(trainer, 0, args.steps) * 1e3
                 extra["perception_batch"] = cfg.perception_batch
+                extra["perception_parts_ms"] = perception_parts(trainer, args.steps)
+                extra["estimate_pass"] = estimate_pass(trainer)
+                print(f"{preset}/{head}/{variant} perception: {json.dumps(extra, indent=1)}", flush=True)
                 trainer.freeze_perception()
             step_s = timed_steps(trainer, trainer.perception_steps, args.steps)
             policy = PlannerPolicy(trainer.model, trainer.normalizer)

@@ -42,7 +42,10 @@ def mean_curve(curves: dict[str, list[tuple[int, float]]]) -> list[tuple[float, 
     """The seeds' curves averaged point by point (their evaluations fall at the same nominal steps)."""
     n = min(len(c) for c in curves.values())
     return [
-        (sum(c[i][0] for c in curves.values()) / len(curves), sum(c[i][1] for c in curves.values()) / len(curves))
+        (
+            sum(c[i][0] for c in curves.values()) / len(curves),
+            sum(c[i][1] for c in curves.values()) / len(curves),
+        )
         for i in range(n)
     ]
 
@@ -96,8 +99,8 @@ def report(summary: dict) -> str:
     lines = [
         "# The residual refiner against RL from scratch",
         "",
-        "Success (the training run's own evaluations) against environment steps, each recipe's training seeds",
-        "and their mean. Written by benchmarks/refiner_vs_scratch.py from the runs' refiner_runs.json.",
+        "Success (the training run's own evaluations) against environment steps, each recipe's training",
+        "seeds and their mean. Written by benchmarks/refiner_vs_scratch.py from the runs' refiner_runs.json.",
         "",
         "| recipe | seeds | budget (env steps) | start | peak of the mean (per seed) | env steps to "
         f"{100 * summary['target']:.0f}% (90% of the refiner's peak) |",
@@ -120,8 +123,8 @@ def report(summary: dict) -> str:
         x, y = summary["refiner_at_a_fifth_of_scratch"]
         lines += [
             "",
-            f"At {x:.0f} environment steps (a fifth of scratch's budget) the refiner's mean is {100 * y:.0f}%, "
-            f"scratch's peak in five times that {100 * s['peak']:.0f}%.",
+            f"At {x:.0f} environment steps (a fifth of scratch's budget) the refiner's mean is "
+            f"{100 * y:.0f}%, scratch's peak in five times that {100 * s['peak']:.0f}%.",
         ]
     lines += ["", f"Sources: {summary['sources']['refiner']}, {summary['sources']['scratch']}.", ""]
     return "\n".join(lines)
