@@ -43,6 +43,7 @@ COMMANDS = {
         "profile",
         "Time every module of the runtime (median, p90, p99) and derive the latency d and refiner headroom.",
     ),
+    "export": ("export", "Export a dataset for other frameworks: a LeRobotDataset v3.0 folder."),
     "info": ("info", "Print tasks, episodes, lengths, success and channels of a dataset or an episode."),
 }
 """Command -> (its module under dsdyn.cli, the one-line help `dsdyn --help` shows)."""

@@ -69,6 +69,7 @@ RUNS = {
     "dsdyn.eval-run/1": "an evaluation (eval): results.json, report.md; `dsdyn eval report` combines runs",
     "dsdyn.eval-report/1": "a combined report (eval report): report.md and plots over several eval runs",
     "dsdyn.profile-run/1": "a latency profile (profile): profile.json, profile.md",
+    "dsdyn.lerobot-export/1": "a LeRobotDataset v3.0 (export lerobot): LeRobotDataset(repo_id, root=FOLDER)",
 }
 
 
