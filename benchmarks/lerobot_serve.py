@@ -21,11 +21,10 @@ import traceback
 import numpy as np
 import torch
 import torch.nn.functional as F
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.policies import get_policy_class, make_pre_post_processors
 from openpi_client import msgpack_numpy
 from websockets.sync.server import serve
-
-from lerobot.policies import get_policy_class, make_pre_post_processors
-from lerobot.configs.policies import PreTrainedConfig
 
 KEYS = {"front": "observation/image", "wrist": "observation/wrist_image"}
 
