@@ -10,7 +10,11 @@ from dsdyn.configs.export import ExportLerobotConfig
 
 D = ExportLerobotConfig()  # every default comes from the config
 
-app = typer.Typer(help="Export a dataset for other frameworks.", no_args_is_help=True, add_completion=False)
+app = typer.Typer(
+    help="Export a dataset for other frameworks: a LeRobotDataset v3.0 folder.",
+    no_args_is_help=True,
+    add_completion=False,
+)
 
 
 @app.command("lerobot")
