@@ -53,4 +53,5 @@ done
 ours=()
 for run in future naive dsdyn; do [ -f "$QUICK/eval/$run/results.json" ] && ours+=("$QUICK/eval/$run"); done
 $D eval report "$WORK"/eval/act_* "${ours[@]}" --out "$RESULTS" --overwrite
+for method in pi05 naive; do cp "$WORK/eval/act_$method/results.json" "$RESULTS/act_$method.json"; done
 cp "$TIMES" "$RESULTS/timing.jsonl"

@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies import get_policy_class, make_pre_post_processors
 from openpi_client import msgpack_numpy
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import serve
 
 KEYS = {"front": "observation/image", "wrist": "observation/wrist_image"}
@@ -64,6 +65,12 @@ def main() -> None:
 
     def handle(ws) -> None:
         ws.send(msgpack_numpy.packb({"name": f"lerobot {cfg.type}", "checkpoint": args.checkpoint}))
+        try:
+            answer(ws)
+        except ConnectionClosed:  # a client that ends without a close frame (an eval worker exiting)
+            pass
+
+    def answer(ws) -> None:
         for message in ws:
             try:
                 start = time.perf_counter()
