@@ -263,3 +263,32 @@ def test_the_estimating_full_planner_answers_an_openpi_client_sending_the_measur
             assert actions.shape == (policy.cfg.horizon, 8) and np.all(np.isfinite(actions))
     finally:
         server.shutdown()
+
+
+class _SevenJoints(_Stub):
+    """A served policy of another robot: 7 action columns, not DynBench's 8."""
+
+    def infer(self, obs: dict) -> dict:
+        return {"actions": super().infer(obs)["actions"][:, :7]}
+
+
+def test_a_server_answering_the_wrong_action_size_is_refused_before_any_episode(tmp_path):
+    port = _free_port()
+    server = WebsocketPolicyServer(_SevenJoints(horizon=6), host="127.0.0.1", port=port, metadata={})
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    for _ in range(100):
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.1).close()
+            break
+        except OSError:
+            time.sleep(0.05)
+    cfg = EvalConfig(
+        method="naive",
+        planner=f"openpi://127.0.0.1:{port}",
+        tasks=("rolling_ball",),
+        episodes=1,
+        out=tmp_path / "e",
+    )
+    with pytest.raises(DsdynError, match=r"must reply \{'actions': \(H, 8 or more\) numbers\}, not \(6, 7\)"):
+        evaluate.run(cfg)
+    assert not (tmp_path / "e" / "results.json").exists()
