@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml scripts/setup.sh
 
 setup: $(STAMP)
 
-## The whole pipeline on two tasks with the commands' defaults, trained briefly (about 10 minutes on 2 cores):
+## The whole pipeline on two tasks with the commands' defaults, trained briefly (7 minutes on 2 cores, set up):
 ## demonstrations, flow, the estimate-head planner, a refiner, the planner under latency (its own
 ## future-state execution and naive execution as the baseline), profile and a real-time run.
 QS_TASKS := conveyor_pick,dynamic_drop
