@@ -370,3 +370,17 @@ def test_a_policy_without_cameras_is_filmed_and_info_names_the_videos(tmp_path):
     assert frames[0].shape == (BAR + 256, 512, 3)  # the two cameras, no flow
     result = CliRunner().invoke(app, ["info", str(out)])
     assert result.exit_code == 0 and "videos (mp4): 1 in" in result.output
+
+
+def test_a_video_shows_the_images_as_the_policy_saw_them(debug_planner, tmp_path):
+    cfg = _planner_alone(debug_planner, "rolling_ball", episodes=1, delays=(0,), video=1)
+    clean, dark = (
+        _decoded(
+            evaluate.run(replace(cfg, perturb=p, out=tmp_path / str(p)))
+            / "videos/rolling_ball_d0_1000000.mp4"
+        )[1]
+        for p in (None, "low-light")
+    )
+    front = slice(BAR + 40, BAR + 256), slice(0, 256)  # the front camera's panel, below its caption
+    ratio = dark[0][front].mean() / clean[0][front].mean()
+    assert 0.25 < ratio < 0.5  # low-light scales the image by 0.35

@@ -274,8 +274,11 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         if recorder is not None:
             _log_step(recorder, env, o, action, agent)
         if video is not None:
+            seen = agent.last_obs if agent is not None else o  # what the policy read (--perturb applied)
             flows = agent.flow_images() if agent is not None else {}
-            panels = {c: o[c] for c in cameras} | {f"flow {c}": flows[c] for c in cameras if c in flows}
+            panels = {c: seen.get(c, o[c]) for c in cameras} | {
+                f"flow {c}": flows[c] for c in cameras if c in flows
+            }
             video.add(panels, f"{caption} | {env.steps / 30:.1f} s")
         if agent is not None and agent.refiner is not None:
             residuals.append(agent.last_residual)
