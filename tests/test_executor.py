@@ -243,3 +243,28 @@ def test_eval_and_deploy_send_the_same_actions(method, delay):
     np.testing.assert_allclose(np.array(deployed), np.array(evaluated), atol=1e-6)
     marks = [round(float(a[0]) * 1e3) for a in evaluated]
     assert len(set(marks)) > 2  # several chunks ran, not one repeated hold
+
+
+def test_a_dark_frame_is_held_over_for_a_blink_but_a_lasting_change_of_light_is_accepted():
+    from dsdyn.runtime.agent import DarkFrameHold
+
+    hold = DarkFrameHold(("front",), ratio=0.6, max_hold=3)
+    bright, dark = np.full((4, 4, 3), 200, np.uint8), np.full((4, 4, 3), 60, np.uint8)
+    seen = [
+        hold({"front": f, "qtarget": 0})["front"]
+        for f in (bright, dark, dark, bright, dark, dark, dark, dark, dark)
+    ]
+    assert [int(f.mean()) for f in seen] == [
+        200,
+        200,
+        200,
+        200,
+        200,
+        200,
+        200,
+        60,
+        60,
+    ]  # 3 held, then accepted
+    assert hold.frames_held == 5
+    hold.reset()
+    assert int(hold({"front": dark})["front"].mean()) == 60  # a dark start is no blink

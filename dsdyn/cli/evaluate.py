@@ -62,6 +62,11 @@ def evaluate(
         None,
         help="occlusion=0.2, low-light, high-light, noise, blink; state: object-noise=0.02, object-bias (m).",
     ),
+    hold_dark_frames: bool = typer.Option(
+        False,
+        "--hold-dark-frames",
+        help="Stand a camera's last good frame in for a much darker one (a blink).",
+    ),
     record_rerun: int = typer.Option(D.record_rerun, help="Save this many episodes as Rerun .rrd files."),
     video: int = typer.Option(
         D.video, help="Write mp4s of this many episodes per task (OUT/videos; cameras and flow side by side)."
@@ -99,6 +104,7 @@ def evaluate(
         perturb=perturb,
         record_rerun=record_rerun,
         video=video,
+        hold_dark_frames=hold_dark_frames,
         out=out,
         workers=workers,
         device=device,

@@ -38,6 +38,9 @@ class EvalConfig:
     seed: int = 0
     perturb: str | None = None
     """Camera perturbation, e.g. occlusion=0.2, low-light, high-light, noise, blink."""
+    hold_dark_frames: bool = False
+    """Stand a camera's last good frame in for a much darker one, up to 6 in a row (a blink;
+    `dsdyn.runtime.agent.DarkFrameHold`)."""
     record_rerun: int = 0
     """Save this many episodes as Rerun recordings."""
     video: int = 0

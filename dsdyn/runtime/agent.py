@@ -19,6 +19,36 @@ Refiner = Callable[[dict, np.ndarray], np.ndarray]
 """refiner(observation, planned action (8,)) -> residual (8,) in env units."""
 
 
+class DarkFrameHold:
+    """Stands each camera's last good frame in for a frame much darker than it (mean brightness under
+    `ratio` of the last good one's: a blink, a flicker), for at most `max_hold` frames in a row, after
+    which the new light is accepted: the planner then reads a frame a few steps old, and the flow between
+    good frames, instead of an image unlike any it was trained on."""
+
+    def __init__(self, cameras: tuple[str, ...], ratio: float = 0.6, max_hold: int = 6):
+        self.cameras, self.ratio, self.max_hold = cameras, ratio, max_hold
+        self.reset()
+
+    def reset(self) -> None:
+        self.good: dict[str, tuple[np.ndarray, float]] = {}
+        self.held = dict.fromkeys(self.cameras, 0)
+        self.frames_held = 0
+
+    def __call__(self, obs: dict) -> dict:
+        out = dict(obs)
+        for c in self.cameras:
+            frame = obs[c]
+            level = float(frame.mean())
+            last = self.good.get(c)
+            if last is not None and level < self.ratio * last[1] and self.held[c] < self.max_hold:
+                out[c] = last[0]
+                self.held[c] += 1
+                self.frames_held += 1
+            else:
+                self.good[c], self.held[c] = (frame, level), 0
+        return out
+
+
 class PlannerAgent:
     """Turns observations into actions for a planner-based method; `reset` before every episode."""
 
@@ -30,9 +60,10 @@ class PlannerAgent:
         execute: int,
         perturbation: Perturbation | None = None,
         refiner: Refiner | None = None,
+        hold: DarkFrameHold | None = None,
     ):
         self.method, self.policy, self.delay, self.execute = method, policy, delay, execute
-        self.perturbation, self.refiner = perturbation, refiner
+        self.perturbation, self.refiner, self.hold = perturbation, refiner, hold
         self.inputs = PlannerInputs(policy.cfg)
         self.executor = ChunkExecutor(self._plan, Schedule(method.scheme, delay, execute))
         self.last_obs: dict = {}
@@ -43,6 +74,8 @@ class PlannerAgent:
         self.policy.reset(seed)  # the same noise whichever worker runs the episode
         self.inputs.reset()
         self.executor.reset()
+        if self.hold is not None:
+            self.hold.reset()
         if (reset := getattr(self.refiner, "reset", None)) is not None:
             reset()  # a refiner that holds its decisions starts the episode with a new one
 
@@ -54,6 +87,8 @@ class PlannerAgent:
         """The observation as this method's policies read it: perturbed, with the planner's motion stream."""
         if self.perturbation is not None:
             obs = self.perturbation.observe(obs, self.policy.cfg.cameras, step)
+        if self.hold is not None:
+            obs = self.hold(obs)
         return self.inputs.observe(obs)
 
     def act(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:

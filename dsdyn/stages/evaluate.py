@@ -31,7 +31,7 @@ from dsdyn.io.rerun_log import RerunRecorder
 from dsdyn.io.video import EpisodeVideo
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.registry import lookup
-from dsdyn.runtime.agent import PlannerAgent, residual_shares
+from dsdyn.runtime.agent import DarkFrameHold, PlannerAgent, residual_shares
 from dsdyn.runtime.closed_loop import play_episode
 from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS, Method
@@ -249,8 +249,10 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         expert = env.expert()
     else:
         refiner = _refiner(cfg) if method.refiners else None
+        policy = _policy(cfg)
+        hold = DarkFrameHold(policy.cfg.cameras) if cfg.hold_dark_frames else None
         agent = PlannerAgent(
-            method, _policy(cfg), trial.delay, cfg.execution(trial.delay), perturbation, refiner
+            method, policy, trial.delay, cfg.execution(trial.delay), perturbation, refiner, hold
         )
         agent.reset(trial.seed)
     residuals = []
@@ -305,6 +307,7 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         "holds": agent.executor.holds if agent else 0,
         "chunks": agent.executor.chunks if agent else 0,
         "seconds": time.perf_counter() - start,
+        **({"frames_held": agent.hold.frames_held} if agent is not None and agent.hold is not None else {}),
         **(residual_shares(residuals, _refiner(cfg).cfg.bound.numpy()) if residuals else {}),
     }
 
