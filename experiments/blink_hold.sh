@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Does standing the last good frame in for a dark one help under blinking light? The headline planner
 # alone (dsdyn-no-refiner) at delay 2, K = 5, on every task: clean, blink, and blink with
-# --hold-dark-frames, the same seeds (paired), 10 episodes a task; also noise and low-light with the hold,
-# where it should change little (low-light is dark from the first frame; noise keeps the mean).
+# --hold-dark-frames, the same seeds (paired), 10 episodes a task; also clean and low-light with the hold,
+# where it should change nothing (no sudden drop of light; low-light is dark from the first frame).
 #   experiments/blink_hold.sh WORK   (WORK: a benchmarks/planner_recipe.sh folder with planner_full)
 #   (EPISODES=10 SEED=700000 RESULTS=experiments/results/blink_hold from the environment)
 set -euo pipefail
@@ -20,6 +20,7 @@ run() {  # run NAME [eval options]
     --episodes "$EPISODES" --delay 2 --execute 5 --seed "$SEED" --workers 2 --out "$OUT/$name" --resume "$@"
 }
 run clean
+run clean_hold --hold-dark-frames
 run blink --perturb blink
 run blink_hold --perturb blink --hold-dark-frames
 run low-light_hold --perturb low-light --hold-dark-frames
@@ -40,7 +41,8 @@ summary = {
     "episodes": {n: len(r) for n, r in runs.items()},
     "frames_held_mean": {n: round(float(np.mean([e.get("frames_held", 0) for e in r.values()])), 1) for n, r in runs.items()},
     "paired": {"blink_hold - blink": paired("blink_hold", "blink"), "blink - clean": paired("blink", "clean"),
-               "blink_hold - clean": paired("blink_hold", "clean"), "low-light_hold - low-light": paired("low-light_hold", "low-light")},
+               "blink_hold - clean": paired("blink_hold", "clean"), "low-light_hold - low-light": paired("low-light_hold", "low-light"),
+               "clean_hold - clean": paired("clean_hold", "clean")},
 }
 (res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
 print(json.dumps(summary, indent=1))
