@@ -372,6 +372,12 @@ def test_a_policy_without_cameras_is_filmed_and_info_names_the_videos(tmp_path):
     assert result.exit_code == 0 and "videos (mp4): 1 in" in result.output
 
 
+def test_a_negative_number_of_videos_is_refused(tmp_path):
+    with pytest.raises(DsdynError, match="--video and --record-rerun take a number of episodes"):
+        evaluate.run(EvalConfig(method="expert", tasks=("conveyor_pick",), video=-1, out=tmp_path / "v"))
+    assert not (tmp_path / "v").exists()
+
+
 def test_a_video_shows_the_images_as_the_policy_saw_them(debug_planner, tmp_path):
     cfg = _planner_alone(debug_planner, "rolling_ball", episodes=1, delays=(0,), video=1)
     clean, dark = (

@@ -92,5 +92,7 @@ def test_an_export_refuses_to_overwrite_and_names_a_damaged_episode(exported, ti
     with pytest.raises(DsdynError, match=first.replace("/", ".")):
         export.run(ExportLerobotConfig(dataset=damaged, out=tmp_path / "x"))
     assert not (tmp_path / "x").exists()  # nothing written before every file checked out
+    with pytest.raises(DsdynError, match="--crf takes H.264's quality scale"):
+        export.run(ExportLerobotConfig(dataset=tiny_dataset, out=tmp_path / "z", crf=60))
     with pytest.raises(DsdynError, match="no episodes of rolling_can"):
         export.run(ExportLerobotConfig(dataset=tiny_dataset, out=tmp_path / "y", tasks=("rolling_can",)))

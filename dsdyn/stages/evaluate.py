@@ -395,6 +395,8 @@ def run(cfg: EvalConfig) -> Path:
 def _normalise(cfg: EvalConfig) -> EvalConfig:
     if cfg.episodes < 1:
         raise DsdynError("--episodes must be at least 1")
+    if cfg.video < 0 or cfg.record_rerun < 0:
+        raise DsdynError("--video and --record-rerun take a number of episodes, 0 or more")
     if cfg.execute < 0 or not 0.0 < cfg.speed_scale <= 5.0:
         raise DsdynError("--execute must be 0 (max(delay, 1)) or more, --speed-scale in (0, 5]")
     if not cfg.delays or any(d < 0 for d in cfg.delays):

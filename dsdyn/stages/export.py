@@ -231,6 +231,8 @@ def run(cfg: ExportLerobotConfig) -> Path:
     """Export; returns the output folder."""
     import pyarrow as pa
 
+    if not 0 <= cfg.crf <= 51:
+        raise DsdynError(f"--crf takes H.264's quality scale, 0 (lossless) to 51, not {cfg.crf}")
     source = load_dataset_manifest(cfg.dataset)
     entries = [
         e
