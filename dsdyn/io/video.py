@@ -10,6 +10,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from dsdyn.io.artifacts import temp_sibling
+
 FPS = 30  # DynBench's control rate: the video runs in real time
 BAR = 22  # px of the caption bar above the panels
 
@@ -20,19 +22,58 @@ def _text(image: np.ndarray, text: str, at: tuple[int, int], size: float) -> Non
         cv2.putText(image, text, at, cv2.FONT_HERSHEY_SIMPLEX, size, colour, width, cv2.LINE_AA)
 
 
+class H264File:
+    """One H.264 (yuv420p) mp4, written under the stages' temporary name (`temp_sibling`: what a
+    resume clears) and renamed into place by `close`; frames at pts = their index (1 / fps), the
+    stream sized by the first. `options` are libx264's (crf, preset, g)."""
+
+    def __init__(self, path: Path, fps: int, options: dict[str, str]):
+        import av
+
+        self.path, self.fps, self.options = Path(path), fps, options
+        self.tmp = temp_sibling(self.path)
+        self._container = av.open(str(self.tmp), mode="w", format="mp4")
+        self.stream = None
+        self.frames = 0
+
+    def write(self, image: np.ndarray) -> None:
+        """Append one (H, W, 3) uint8 RGB frame."""
+        import av
+
+        if self.stream is None:
+            self.stream = self._container.add_stream("libx264", rate=self.fps)
+            self.stream.height, self.stream.width = image.shape[:2]
+            self.stream.pix_fmt = "yuv420p"
+            self.stream.options = self.options
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+        frame.pts = self.frames
+        for packet in self.stream.encode(frame):
+            self._container.mux(packet)
+        self.frames += 1
+
+    def close(self) -> Path:
+        """Flush the encoder, close the file and rename it into place."""
+        if self.stream is not None:
+            for packet in self.stream.encode():
+                self._container.mux(packet)
+        self._container.close()
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def abandon(self) -> None:
+        """Close and delete the partial file."""
+        self._container.close()
+        self.tmp.unlink(missing_ok=True)
+
+
 class EpisodeVideo:
     """One episode's mp4, written to a temporary name and renamed by `finish` (a killed run leaves no
     file that looks complete). Panels are scaled up by `scale` (nearest neighbour: the pixels the
     policy saw); frames of different panel counts are padded to the first frame's width."""
 
     def __init__(self, path: Path, scale: int = 4, fps: int = FPS):
-        import av
-
         self.path, self.scale, self.fps = Path(path), scale, fps
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp.mp4")
-        self._container = av.open(str(self._tmp), mode="w")
-        self._stream = None
+        self._file = H264File(self.path, fps, {"crf": "23", "preset": "veryfast"})
         self._last: tuple[dict[str, np.ndarray], str] | None = None
 
     def _frame(self, panels: dict[str, np.ndarray], caption: str, outcome: str = "") -> np.ndarray:
@@ -51,26 +92,15 @@ class EpisodeVideo:
             at = (bar.shape[1] - width - 8, 15)
             cv2.putText(bar, outcome, at, cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
         frame = np.concatenate([bar, body])
-        if self._stream is not None:  # the first frame's size throughout (a panel not there yet: padded)
-            h, w = self._stream.height, self._stream.width
+        if self._file.stream is not None:  # the first frame's size throughout (a panel not there yet: padded)
+            h, w = self._file.stream.height, self._file.stream.width
             frame = np.pad(frame, ((0, max(0, h - frame.shape[0])), (0, max(0, w - frame.shape[1])), (0, 0)))
             return np.ascontiguousarray(frame[:h, :w])
         return np.ascontiguousarray(frame[: frame.shape[0] // 2 * 2, : frame.shape[1] // 2 * 2])
 
-    def _encode(self, frame: np.ndarray) -> None:
-        import av
-
-        if self._stream is None:
-            self._stream = self._container.add_stream("libx264", rate=self.fps)
-            self._stream.height, self._stream.width = frame.shape[:2]
-            self._stream.pix_fmt = "yuv420p"
-            self._stream.options = {"crf": "23", "preset": "veryfast"}
-        for packet in self._stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")):
-            self._container.mux(packet)
-
     def add(self, panels: dict[str, np.ndarray], caption: str) -> None:
         """One control step: `panels` (H, W, 3) uint8 RGB by label, left to right, under `caption`."""
-        self._encode(self._frame(panels, caption))
+        self._file.write(self._frame(panels, caption))
         self._last = (panels, caption)
 
     def finish(self, outcome: str, hold_s: float = 1.0) -> Path:
@@ -78,14 +108,9 @@ class EpisodeVideo:
         if self._last is not None:
             last = self._frame(*self._last, outcome=outcome)
             for _ in range(max(1, round(hold_s * self.fps))):
-                self._encode(last)
-            for packet in self._stream.encode():  # flush the encoder
-                self._container.mux(packet)
-        self._container.close()
-        os.replace(self._tmp, self.path)
-        return self.path
+                self._file.write(last)
+        return self._file.close()
 
     def abandon(self) -> None:
         """Close and delete the partial file (an episode that failed)."""
-        self._container.close()
-        self._tmp.unlink(missing_ok=True)
+        self._file.abandon()

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +36,7 @@ from dsdyn.io.artifacts import (
     write_manifest,
 )
 from dsdyn.io.episodes import load_dataset_manifest, read_episode, trainable
+from dsdyn.io.video import H264File
 
 log = logging.getLogger(__name__)
 
@@ -100,67 +100,43 @@ def merge_stats(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 class VideoFiles:
     """One camera's mp4s: episodes appended frame after frame (pts at 1 / fps), a new file once one
-    passes VIDEO_FILE_MB; each file written under a temporary name and renamed when closed."""
+    passes VIDEO_FILE_MB; each written aside and renamed when closed (`H264File`)."""
 
     def __init__(self, root: Path, key: str, fps: int, crf: int):
         self.root, self.key, self.fps, self.crf = root, key, fps, crf
-        self.file_index, self.frames = -1, 0
-        self._container = None
-
-    def _path(self, index: int) -> Path:
-        return self.root / VIDEO_PATH.format(video_key=self.key, chunk_index=0, file_index=index)
+        self.file_index = -1
+        self._file: H264File | None = None
 
     def _open(self) -> None:
-        import av
-
         self.close()
-        self.file_index, self.frames = self.file_index + 1, 0
+        self.file_index += 1
         if self.file_index >= CHUNK_SIZE:
             raise DsdynError(
                 f"more than {CHUNK_SIZE} video files of {self.key}: export fewer episodes at once"
             )
-        path = self._path(self.file_index)
+        path = self.root / VIDEO_PATH.format(video_key=self.key, chunk_index=0, file_index=self.file_index)
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.mp4")
-        self._container = av.open(str(self._tmp), mode="w")
-        self._stream = None
+        # a keyframe every 2 frames, as LeRobot encodes: any frame decodes without the episode's start
+        self._file = H264File(path, self.fps, {"crf": str(self.crf), "g": "2", "preset": "medium"})
 
     def add_episode(self, frames: np.ndarray) -> tuple[int, float, float]:
         """Append an episode's (T, H, W, 3) uint8 frames; returns (file index, from, to timestamp)."""
-        import av
-
-        if self._container is None or self._tmp.stat().st_size > VIDEO_FILE_MB * 1e6:
+        if self._file is None or self._file.tmp.stat().st_size > VIDEO_FILE_MB * 1e6:
             self._open()
-        if self._stream is None:
-            self._stream = self._container.add_stream("libx264", rate=self.fps)
-            self._stream.height, self._stream.width = frames.shape[1:3]
-            self._stream.pix_fmt = "yuv420p"
-            # a keyframe every 2 frames, as LeRobot encodes: any frame decodes without the episode's start
-            self._stream.options = {"crf": str(self.crf), "g": "2", "preset": "medium"}
-        start = self.frames
+        start = self._file.frames
         for image in frames:
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
-            frame.pts = self.frames
-            for packet in self._stream.encode(frame):
-                self._container.mux(packet)
-            self.frames += 1
-        return self.file_index, start / self.fps, self.frames / self.fps
+            self._file.write(image)
+        return self.file_index, start / self.fps, self._file.frames / self.fps
 
     def close(self) -> None:
-        if self._container is None:
-            return
-        if self._stream is not None:
-            for packet in self._stream.encode():
-                self._container.mux(packet)
-        self._container.close()
-        os.replace(self._tmp, self._path(self.file_index))
-        self._container = None
+        if self._file is not None:
+            self._file.close()
+            self._file = None
 
     def abandon(self) -> None:
-        if self._container is not None:
-            self._container.close()
-            self._tmp.unlink(missing_ok=True)
-            self._container = None
+        if self._file is not None:
+            self._file.abandon()
+            self._file = None
 
 
 def _write_parquet(table, path: Path) -> None:
