@@ -12,7 +12,9 @@
 #   (EPISODES=10 DELAYS=0,1,2,3,4 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future
 #    no-flow base direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner vlash
 #    dsdyn-frame-stack" ROBUST_EPISODES=EPISODES
-#    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment)
+#    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment;
+#    REFINER=DIR: a default refiner already trained on PLANNERS/planner_full with the table's recipe,
+#    e.g. benchmarks/refiner_recipes.sh's dagger-all-s0, linked as OUT/refiner instead of training one)
 # Planners: the cpu preset of benchmarks/planner_recipe.sh, trained in PLANNERS when missing (their stage
 # times and final metrics under RES/planners/VARIANT/). The variants
 # that differ from another only in planning share its perception (--perception-from): no-future plans
@@ -75,6 +77,10 @@ methods=(pi05 naive dynamicvla rtc vlash dsdyn dsdyn-rl dsdyn-sft dsdyn-no-refin
          dsdyn-direct-flow dsdyn-frame-stack)
 CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
 REFINE=(--task all --demos "$PLANNERS/demos" --delay 2 --execute 5 --eval-every 2000 --eval-episodes 2)
+# the default refiners (DAgger on the estimates) as benchmarks/refiner_recipes.sh measured the recipe:
+# trained at d = 4, K = 4, all nine tasks
+DEFAULT_REFINE=(--task all --demos "$PLANNERS/demos" --delay 4 --execute 4 --eval-every 10000 --eval-episodes 1)
+REFINER=${REFINER:-}
 
 done_ "$OUT/expert" || timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) \
   --delay 0 --workers "$WORKERS" --out "$OUT/expert" --resume
@@ -88,8 +94,12 @@ for variant in $VARIANTS; do
     PERCEPTION_FROM="${src:+$PLANNERS/planner_$src}" RESULTS="$RES/planners/$variant" \
     benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
   if [ "$variant" = full ]; then  # dsdyn's refiners sit on the full planner: a run without it has none
+    if [ -n "$REFINER" ] && [ ! -e "$OUT/refiner" ]; then
+      done_ "$REFINER" || { echo "REFINER=$REFINER is not a finished train-refiner output" >&2; exit 2; }
+      ln -s "$(realpath "$REFINER")" "$OUT/refiner"  # eval checks it sits on this planner
+    fi
     done_ "$OUT/refiner" || timed refiner $D train-refiner --planner "$PLANNERS/planner_full" \
-      "${REFINE[@]}" --out "$OUT/refiner" --resume
+      "${DEFAULT_REFINE[@]}" --out "$OUT/refiner" --resume
     done_ "$OUT/refiner_rl" || timed refiner_rl $D train-refiner --planner "$PLANNERS/planner_full" \
       "${REFINE[@]}" --mode rl --inputs images --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
     done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner --planner "$PLANNERS/planner_full" \
@@ -98,7 +108,7 @@ for variant in $VARIANTS; do
   fi
   if [ "$variant" = no-future ]; then  # the paper's w/o Future: the default refiner on this planner
     done_ "$OUT/refiner_no-future" || timed refiner_no-future $D train-refiner \
-      --planner "$PLANNERS/planner_no-future" --method dsdyn-no-future "${REFINE[@]}" \
+      --planner "$PLANNERS/planner_no-future" --method dsdyn-no-future "${DEFAULT_REFINE[@]}" \
       --out "$OUT/refiner_no-future" --resume
     refiner_curves "$OUT" "$RES"
   fi
