@@ -1,12 +1,15 @@
 """Flow-Planner speed: training samples/s per preset, and batch-1 inference latency per part on the CPU.
 
     python benchmarks/planner_speed.py [--steps 20] [--presets debug,cpu] [--heads transformer,estimate]
+        [--degrade 0,0.5]
 
 For the estimate head, both phases are timed (perception at its batch, then planning on the frozen
 estimates), and the perception step part by part (drawing, reading, augmenting, each module's forward
 and backward, clipping, the optimiser) with the estimate pass that ends it (reading against the
-model). Training is measured through the real Trainer (memory-mapped batches, polar images, loss, AdamW)
-on a small recorded dataset; inference through PlannerPolicy.infer, the path the runtime uses.
+model). With --degrade, each setting of train-planner --degrade is timed in turn (its cost is in the
+perception step's "augment" part). Training is measured through the real Trainer (memory-mapped
+batches, polar images, loss, AdamW) on a small recorded dataset; inference through
+PlannerPolicy.infer, the path the runtime uses.
 Goals for the cpu preset on 2 cores: a training step at batch 64 in at most 100 ms, a whole chunk in at most
 30 ms. Saves benchmarks/results/planner_speed.json (or --out).
 """
@@ -175,6 +178,7 @@ def main() -> None:
     parser.add_argument("--presets", default="debug,cpu")
     parser.add_argument("--variants", default="full,no-flow")
     parser.add_argument("--heads", default="transformer,estimate")
+    parser.add_argument("--degrade", default="0", help="train-planner --degrade settings, comma-separated")
     parser.add_argument("--out", type=Path, default=RESULTS / "planner_speed.json")
     args = parser.parse_args()
     rows: dict = {}
@@ -185,14 +189,21 @@ def main() -> None:
         )
         flow = extract_flow.run(ExtractFlowConfig(input=demos, out=tmp / "flow"))
         combos = [
-            (p, h, v)
+            (p, h, v, float(g))
             for p in args.presets.split(",")
             for h in args.heads.split(",")
             for v in args.variants.split(",")
+            for g in args.degrade.split(",")
         ]
-        for preset, head, variant in combos:
+        for preset, head, variant, degrade in combos:
             cfg = planner_config(
-                preset, variant, head=head, data=(flow,), cache_dir=tmp / "cache", out=tmp / "unused"
+                preset,
+                variant,
+                head=head,
+                data=(flow,),
+                cache_dir=tmp / "cache",
+                out=tmp / "unused",
+                degrade=degrade,
             )
             data = PlannerData.open(
                 build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed),
@@ -214,6 +225,7 @@ def main() -> None:
             timings = [policy.infer(obs)["timing_ms"] for _ in range(30)]
             latency = {k: float(np.median([t[k] for t in timings])) for k in timings[0]}
             key = f"{preset}/{variant}" if head == "transformer" else f"{preset}/{head}/{variant}"
+            key += f"/degrade{degrade:g}" if degrade else ""
             rows[key] = {
                 **extra,
                 "batch_size": cfg.batch_size,

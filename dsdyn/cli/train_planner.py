@@ -87,6 +87,11 @@ def train_planner(
     image_shift: int | None = typer.Option(
         None, help=f"Random-shift augmentation in pixels ({shown('image_shift', False)})."
     ),
+    degrade: float | None = typer.Option(
+        None,
+        help="Share of training samples with degraded camera images (light, flicker, noise, occluders; "
+        f"their flow from the degraded frames; {shown('degrade', False)}).",
+    ),
     init: Path | None = typer.Option(
         D.init,
         help="Start from the weights of this planner checkpoint (same preset, variant and head), e.g. "
@@ -126,6 +131,7 @@ def train_planner(
         rollout_every=rollout_every,
         rollout_episodes=rollout_episodes,
         image_shift=image_shift,
+        degrade=degrade,
         init=init,
         perception_from=perception_from,
         seed=seed,

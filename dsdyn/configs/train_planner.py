@@ -63,6 +63,11 @@ class TrainPlannerConfig:
     image_shift: int = 4
     """Random-shift augmentation: each camera image (and its motion image, by the same amount) moves
     by up to this many pixels each way, edges replicated (DrQ; 0 for none)."""
+    degrade: float = 0.0
+    """Share of the image batches' samples whose camera images are degraded (light, contrast, flicker,
+    sensor noise, occluders: `dsdyn.models.degrade`, not eval --perturb's conditions), their motion
+    stream computed again from the degraded frames; with the estimate head, in the perception phase
+    (0: clean images only)."""
     aux_weight: float = 1.0
     """Weight of the auxiliary loss (the target's relative position and velocity regressed from the
     prefix, in normalised units) beside the flow-matching loss; used when the model has an aux head."""
@@ -118,6 +123,7 @@ LEGACY = {
     "perception_from": None,
     "zero_shift": None,
     "estimate_noise": 1.0,
+    "degrade": 0.0,
 }
 """What settings were before they existed (runs made then lack them): no shift, no auxiliary loss, the
 planner's estimates noised."""
@@ -361,6 +367,10 @@ def planner_config(
     cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
     if inputs == "state" and cfg.image_shift:
         raise DsdynError("--image-shift is for image planners; a planner on state sees no images")
+    if inputs == "state" and cfg.degrade:
+        raise DsdynError("--degrade is for image planners; a planner on state sees no images")
+    if not 0 <= cfg.degrade <= 1:
+        raise DsdynError(f"--degrade is a share of the samples, between 0 and 1, not {cfg.degrade}")
     if cfg.steps < 1 or cfg.batch_size < 1:
         raise DsdynError("--steps and --batch-size must be positive")
     if head == "estimate" and (cfg.perception_steps < 1 or cfg.perception_batch < 1):

@@ -8,8 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from dsdyn.flow.backends import FlowSpec, make_flow
 from dsdyn.io.planner_data import PlannerData, shift_indices
 from dsdyn.models.augment import draw_shifts, shift_images
+from dsdyn.models.degrade import DegradeRange, degrade_pairs
 from dsdyn.models.inputs import motion_input, rgb_input
 from dsdyn.models.locate import keypoint_labels, slot_targets
 from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, PlannerConfig
@@ -60,6 +62,9 @@ class BatchSource:
     they make (it reads the trainer's cfg, data, normaliser, device and, once perception is frozen,
     its estimates)."""
 
+    degrade_range: DegradeRange = DegradeRange()
+    """What `degraded` draws from."""
+
     def batch(
         self,
         rows: np.ndarray,
@@ -68,10 +73,11 @@ class BatchSource:
         images: bool = True,
     ) -> Batch:
         """Gather samples: images and motion (or object features) at t, state at t + d, actions
-        t + d .. t + d + H - 1. With `augment`, each sample's cameras are randomly shifted (the motion
-        image with its camera). Once perception is frozen, `objects` hold its estimates (with
-        `augment`, plus noise that makes them as wrong as on held-out episodes) and `images=False`
-        skips reading the images."""
+        t + d .. t + d + H - 1. With `augment`, a share `degrade` of the samples get degraded images
+        (their motion computed from the degraded frames, see `degraded`) and each sample's cameras are
+        randomly shifted (the motion image with its camera). Once perception is frozen, `objects` hold
+        its estimates (with `augment`, plus noise that makes them as wrong as on held-out episodes)
+        and `images=False` skips reading the images."""
         d, m = self.data, self.mcfg
         order = np.argsort(rows)  # sorted reads from the memory map are much faster
         rows, shift = rows[order], shift[order]
@@ -84,7 +90,12 @@ class BatchSource:
         images = images and d.rgb is not None
         motion = motion_rows(d, m, rows, dev) if images else None
         state = torch.from_numpy(np.array(d.state[start + state_step])).to(dev)
-        rgb = rgb_input(torch.from_numpy(np.array(d.rgb[rows])).to(dev)) if images else None
+        rgb = None
+        if images:
+            frames = np.array(d.rgb[rows])
+            if augment is not None and self.cfg.degrade > 0:
+                frames, motion = self.degraded(rows, frames, motion, augment)
+            rgb = rgb_input(torch.from_numpy(frames).to(dev))
         objects = None
         if d.objects is not None:
             objects = self.normalizer.objects(torch.from_numpy(d.objects[rows]).to(dev))
@@ -133,6 +144,45 @@ class BatchSource:
             ),
             shift=torch.from_numpy(state_step - step).to(dev),  # the drawn shift, cut at the episode's end
         )
+
+    def degraded(
+        self, rows: np.ndarray, frames: np.ndarray, motion: torch.Tensor | None, augment: torch.Generator
+    ) -> tuple[np.ndarray, torch.Tensor | None]:
+        """A share `degrade` of the samples with degraded camera images (`dsdyn.models.degrade`), and
+        their motion stream made again from the degraded frames as the runtime would see them: the
+        flow between the degraded frames t - stride and t (zero before the stride, as live), or the
+        degraded past frame. `frames` (B, C, H, W, 3) uint8 and `motion` are the clean ones."""
+        d, m = self.data, self.mcfg
+        rng = np.random.default_rng(int(torch.randint(2**62, (1,), generator=augment)))
+        picked = np.flatnonzero(rng.random(len(rows)) < self.cfg.degrade)
+        if not len(picked):
+            return frames, motion
+        step = d.step[rows[picked]]
+        past = np.array(d.rgb[self.starts[d.episode[rows[picked]]] + np.maximum(step - m.flow_stride, 0)])
+        shape = past.shape  # (P, C, H, W, 3)
+        now, past = degrade_pairs(
+            frames[picked].reshape(-1, *shape[2:]), past.reshape(-1, *shape[2:]), rng, self.degrade_range
+        )
+        frames = frames.copy()
+        frames[picked] = now.reshape(shape)
+        kind = VARIANTS[m.variant].motion
+        if motion is None or kind == "none":
+            return frames, motion
+        if kind == "past":
+            new = motion_input(m.variant, m.flow_max_speed, past=torch.from_numpy(past.reshape(shape)))
+        else:
+            if getattr(self, "_flow", None) is None:  # OpenCV's DIS, made once per process
+                self._flow = make_flow(
+                    FlowSpec(m.flow_method, m.flow_quality, m.flow_stride, m.flow_max_speed)
+                )
+            flow = np.zeros((*now.shape[:3], 2), np.float32)
+            for i in np.flatnonzero(np.repeat(step >= m.flow_stride, shape[1])):
+                flow[i] = self._flow(past[i], now[i])
+            flow = torch.from_numpy(flow.reshape(*shape[:4], 2))
+            new = motion_input(m.variant, m.flow_max_speed, flow=flow)
+        motion = motion.clone()
+        motion[torch.from_numpy(picked).to(motion.device)] = new.to(motion.device, motion.dtype)
+        return frames, motion
 
     def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
         """This process's sample rows and shifts for a step, and its generator for noise and time."""

@@ -1,0 +1,80 @@
+"""Degraded camera images for training (`train-planner --degrade`): the perception learns what a bad
+frame looks like, and so does the motion stream, whose flow is computed from the degraded frames.
+
+Each degraded sample draws, for each camera:
+- light: a gain log-uniform in [0.4, 1.7] with a contrast in [0.7, 1.3] around the image's mean; with
+  probability 0.3 the past frame (the other end of the flow) gets its own gain, a flicker;
+- sensor noise: Gaussian, std uniform in [0, 6] grey levels, fresh for each frame;
+- with probability 0.5, one to three ellipses of random colour and size, together up to half the
+  image, the same in both frames (a thing between camera and scene).
+
+These are not `eval --perturb`'s conditions (`dsdyn.flow.perturb`): what those test lies outside this
+range or has another shape. Held out: the light of low-light (0.35), high-light (1.8) and blink
+(0.3), the noise's std of 12, the occluder's shape (a mid-grey square: here ellipses of any colour)
+and the 70% occlusion (here at most half the image). A degraded planner that does well there has
+learnt more than the training conditions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DegradeRange:
+    """The training distribution of image degradations (see the module's docstring)."""
+
+    gain: tuple[float, float] = (0.4, 1.7)
+    contrast: tuple[float, float] = (0.7, 1.3)
+    flicker: float = 0.3
+    noise: tuple[float, float] = (0.0, 6.0)
+    occlude: float = 0.5
+    occluders: int = 3
+    occluded_area: float = 0.5
+
+
+def degrade_pairs(
+    now: np.ndarray, past: np.ndarray, rng: np.random.Generator, spec: DegradeRange = DegradeRange()
+) -> tuple[np.ndarray, np.ndarray]:
+    """Degraded copies of frame pairs: `now` and `past` (N, H, W, 3) uint8, pair i the same camera at
+    steps t and t - stride. The occluders and the contrast are shared by a pair, the noise is not, the
+    gain is unless the pair flickers. Returns (now, past) uint8."""
+    n, h, w = now.shape[:3]
+    lo, hi = np.log(spec.gain)
+    gain_now = np.exp(rng.uniform(lo, hi, n))
+    gain_past = np.where(rng.random(n) < spec.flicker, np.exp(rng.uniform(lo, hi, n)), gain_now)
+    contrast = rng.uniform(*spec.contrast, n)
+    noise = rng.uniform(*spec.noise, n)
+    mask, colour = _occluders(n, h, w, rng, spec)
+
+    def apply(frames: np.ndarray, gain: np.ndarray) -> np.ndarray:
+        x = frames.astype(np.float32)
+        mean = x.mean(axis=(1, 2, 3), keepdims=True)
+        x = (mean + contrast[:, None, None, None] * (x - mean)) * gain[:, None, None, None]
+        x += rng.standard_normal(x.shape, dtype=np.float32) * noise[:, None, None, None]
+        x = np.where(mask[..., None], colour[:, None, None, :], x)
+        return np.clip(x + 0.5, 0, 255).astype(np.uint8)
+
+    return apply(now, gain_now), apply(past, gain_past)
+
+
+def _occluders(
+    n: int, h: int, w: int, rng: np.random.Generator, spec: DegradeRange
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per pair: a (H, W) mask of the ellipses (none for pairs drawn unoccluded) and their colour (3,)."""
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    mask = np.zeros((n, h, w), bool)
+    count = rng.integers(1, spec.occluders + 1, n) * (rng.random(n) < spec.occlude)
+    area = rng.uniform(0.05, spec.occluded_area, n)  # of the image, split among the pair's ellipses
+    for i in np.flatnonzero(count):
+        for _ in range(count[i]):
+            aspect = np.exp(rng.uniform(-0.7, 0.7))
+            # an ellipse of semi-axes a, b has area pi a b: this one covers area / count of the image
+            ab = area[i] / count[i] * h * w / np.pi
+            a, b = np.sqrt(ab * aspect), np.sqrt(ab / aspect)
+            cy, cx = rng.uniform(0, h), rng.uniform(0, w)
+            mask[i] |= ((ys - cy) / b) ** 2 + ((xs - cx) / a) ** 2 <= 1.0
+    colour = rng.uniform(0, 255, (n, 3)).astype(np.float32)
+    return mask, colour

@@ -1,0 +1,108 @@
+"""The summary of experiments/robust_perception.sh: success under each image condition at delay 2 for
+today's full planner, the degraded-trained full planner and the degraded-trained no-flow planner,
+with the paired differences that answer the questions (what degraded training adds, what the motion
+stream adds under degradation, what holding the last good frame adds), the bar (every condition at
+least clean - 10 points, 70% occlusion clean - 15) and the clean cost at delay 0.
+
+    python experiments/robust_perception.py OUT RESULTS   (OUT: the script's work folder)
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from dsdyn.io.reports import paired_difference
+
+PLANNERS = {
+    "full": "today's full planner",
+    "full_degrade": "full, --degrade",
+    "no-flow_degrade": "no-flow, --degrade",
+}
+CONDITIONS = ["clean", "blink", "blink_hold", "high-light", "low-light", "noise",
+              "occlusion=0.2", "occlusion=0.5", "occlusion=0.7"]  # fmt: skip
+
+
+def main(out: Path, res: Path) -> None:
+    runs = {
+        f"{p}/{c}": json.loads((out / p / c / "results.json").read_text())["episodes"]
+        for p in PLANNERS
+        for c in [*CONDITIONS, "clean_d0"]
+        if (out / p / c / "results.json").exists()
+    }
+
+    def success(name: str) -> float:
+        return round(100 * sum(r["success"] for r in runs[name]) / len(runs[name]), 1)
+
+    def paired(a: str, b: str) -> list[float] | None:
+        if a not in runs or b not in runs:
+            return None
+        d = paired_difference(runs[a], runs[b])
+        return [round(100 * d["mean"], 1), *(round(100 * x, 1) for x in d["ci95"])]
+
+    table = {p: {c: success(f"{p}/{c}") for c in CONDITIONS if f"{p}/{c}" in runs} for p in PLANNERS}
+    summary = {
+        "delay": 2,
+        "episodes": {name: len(rows) for name, rows in runs.items()},
+        "success": table,
+        "degraded_minus_today": {c: paired(f"full_degrade/{c}", f"full/{c}") for c in CONDITIONS},
+        "flow_minus_no_flow_degraded": {
+            c: paired(f"full_degrade/{c}", f"no-flow_degrade/{c}") for c in CONDITIONS
+        },
+        "condition_minus_clean": {
+            p: {c: paired(f"{p}/{c}", f"{p}/clean") for c in CONDITIONS[1:]} for p in PLANNERS
+        },
+        "bar_met": {p: bar(row, "blink") for p, row in table.items() if "clean" in row},
+        "bar_met_with_hold": {p: bar(row, "blink_hold") for p, row in table.items() if "blink_hold" in row},
+        "clean_d0": {
+            "full": success("full/clean_d0") if "full/clean_d0" in runs else None,
+            "full_degrade": success("full_degrade/clean_d0") if "full_degrade/clean_d0" in runs else None,
+            "paired": paired("full_degrade/clean_d0", "full/clean_d0"),
+        },
+    }
+    res.mkdir(parents=True, exist_ok=True)
+    (res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (res / "summary.md").write_text(markdown(summary))
+    print(markdown(summary))
+
+
+def bar(row: dict[str, float], blink: str) -> bool:
+    """Every condition at least clean - 10 points, 70% occlusion clean - 15 (blink measured as `blink`:
+    blink, or blink_hold with the last good frame held)."""
+    conditions = [c for c in CONDITIONS[1:] if c not in ("blink", "blink_hold")] + [blink]
+    return all(row[c] >= row["clean"] - (15 if c == "occlusion=0.7" else 10) for c in conditions if c in row)
+
+
+def markdown(s: dict) -> str:
+    def cell(v) -> str:
+        return "-" if v is None else f"{v[0]:+.1f} [{v[1]:+.1f}, {v[2]:+.1f}]"
+
+    lines = [
+        "# Perception trained on degraded images: the planner alone at delay 2",
+        "",
+        "Written by experiments/robust_perception.py from experiments/robust_perception.sh's eval runs.",
+        "Success (%) on the same seeds in every cell (10 a task, 90 a cell); blink_hold is blink with",
+        "eval --hold-dark-frames.",
+        "",
+        "| planner | " + " | ".join(CONDITIONS) + " | bar met | with the hold |",
+        "|---|" + "---|" * (len(CONDITIONS) + 2),
+    ]
+    for p, row in s["success"].items():
+        values = " | ".join(f"{row[c]:.1f}" if c in row else "-" for c in CONDITIONS)
+        bars = f"{s['bar_met'].get(p, '-')} | {s['bar_met_with_hold'].get(p, '-')}"
+        lines.append(f"| {PLANNERS[p]} | {values} | {bars} |")
+    lines += ["", "Paired differences, points [95% interval]:", "", "| condition | degraded - today | "
+              "flow - no-flow (both degraded) |", "|---|---|---|"]  # fmt: skip
+    for c in CONDITIONS:
+        lines.append(
+            f"| {c} | {cell(s['degraded_minus_today'][c])} | {cell(s['flow_minus_no_flow_degraded'][c])} |"
+        )
+    d0 = s["clean_d0"]
+    lines += ["", f"Clean at delay 0: today's {d0['full']}%, degraded {d0['full_degrade']}%, "
+              f"paired {cell(d0['paired'])}.", ""]  # fmt: skip
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]), Path(sys.argv[2]))

@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# Perception trained on degraded images (train-planner --degrade): the planner alone at delay 2, K = 5,
+# on every task, under the DynBench table's image conditions, on the same seeds (paired): today's full
+# planner (WORK/planner_full), the same recipe with --degrade DEGRADE, and the no-flow planner with it
+# (does the motion stream help under degradation?); blink also with --hold-dark-frames; and the clean
+# cost at delay 0 (EPISODES0 a task) of the degraded full planner against today's.
+#   experiments/robust_perception.sh WORK   (WORK: a benchmarks/planner_recipe.sh folder: demos, flow,
+#   cache, planner_full)
+#   (DEGRADE=0.5 EPISODES=10 EPISODES0=50 SEED=800000 WORKERS=2
+#    RESULTS=experiments/results/robust_perception from the environment)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source benchmarks/lib.sh  # done_, timed, $D, $PY
+SRC=${1:?usage: experiments/robust_perception.sh WORK}
+DEGRADE=${DEGRADE:-0.5}
+EPISODES=${EPISODES:-10}
+EPISODES0=${EPISODES0:-50}
+SEED=${SEED:-800000}
+WORKERS=${WORKERS:-2}
+RESULTS=${RESULTS:-experiments/results/robust_perception}
+OUT=$SRC/robust_perception
+mkdir -p "$OUT" "$RESULTS"
+TIMES=$OUT/timing.jsonl  # lib.sh's timed: a line per stage, its log at $WORK/NAME.log
+WORK=$OUT
+CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
+
+for variant in full no-flow; do
+  out=$OUT/planner_${variant}_degrade
+  done_ "$out" || timed "planner_${variant}_degrade" $D train-planner --data "$SRC/flow" \
+    --preset cpu --variant "$variant" --degrade "$DEGRADE" --cache-dir "$SRC/cache" --out "$out" --resume
+done
+evaluate() {  # evaluate PLANNER NAME DELAY EPISODES [eval options]
+  local planner=$1 name=$2 delay=$3 episodes=$4 method
+  shift 4
+  method=$($PY -c "import json, sys; from dsdyn.runtime.closed_loop import planner_alone
+print(planner_alone(json.load(open(sys.argv[1]))['variant']))" "$planner/model/config.json")
+  [ -f "$OUT/$name/results.json" ] || timed "eval_${name//\//_}" $D eval --method "$method" \
+    --planner "$planner" --tasks all --episodes "$episodes" --delay "$delay" --execute 5 --seed "$SEED" \
+    --workers "$WORKERS" --out "$OUT/$name" --resume "$@"
+}
+for p in full full_degrade no-flow_degrade; do
+  planner=$OUT/planner_$p
+  [ "$p" = full ] && planner=$SRC/planner_full
+  evaluate "$planner" "$p/clean" 2 "$EPISODES"
+  for c in "${CONDITIONS[@]}"; do evaluate "$planner" "$p/$c" 2 "$EPISODES" --perturb "$c"; done
+  [ "$p" = no-flow_degrade ] || evaluate "$planner" "$p/blink_hold" 2 "$EPISODES" --perturb blink --hold-dark-frames
+done
+evaluate "$SRC/planner_full" full/clean_d0 0 "$EPISODES0"
+evaluate "$OUT/planner_full_degrade" full_degrade/clean_d0 0 "$EPISODES0"
+$PY experiments/robust_perception.py "$OUT" "$RESULTS"
+cp "$TIMES" "$RESULTS/timing.jsonl"
