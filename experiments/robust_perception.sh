@@ -24,11 +24,11 @@ TIMES=$OUT/timing.jsonl  # lib.sh's timed: a line per stage, its log at $WORK/NA
 WORK=$OUT
 CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
 
-for variant in full no-flow; do
-  out=$OUT/planner_${variant}_degrade
-  done_ "$out" || timed "planner_${variant}_degrade" $D train-planner --data "$SRC/flow" \
-    --preset cpu --variant "$variant" --degrade "$DEGRADE" --cache-dir "$SRC/cache" --out "$out" --resume
-done
+train() {  # train VARIANT: the cpu-preset planner of that variant with --degrade, on SRC's data
+  local out=$OUT/planner_$1_degrade
+  done_ "$out" || timed "planner_$1_degrade" $D train-planner --data "$SRC/flow" --preset cpu --variant "$1" \
+    --degrade "$DEGRADE" --cache-dir "$SRC/cache" --out "$out" --resume
+}
 evaluate() {  # evaluate PLANNER NAME DELAY EPISODES [eval options]
   local planner=$1 name=$2 delay=$3 episodes=$4 method
   shift 4
@@ -38,13 +38,19 @@ print(planner_alone(json.load(open(sys.argv[1]))['variant']))" "$planner/model/c
     --planner "$planner" --tasks all --episodes "$episodes" --delay "$delay" --execute 5 --seed "$SEED" \
     --workers "$WORKERS" --out "$OUT/$name" --resume "$@"
 }
-for p in full full_degrade no-flow_degrade; do
-  planner=$OUT/planner_$p
-  [ "$p" = full ] && planner=$SRC/planner_full
-  evaluate "$planner" "$p/clean" 2 "$EPISODES"
-  for c in "${CONDITIONS[@]}"; do evaluate "$planner" "$p/$c" 2 "$EPISODES" --perturb "$c"; done
-  [ "$p" = no-flow_degrade ] || evaluate "$planner" "$p/blink_hold" 2 "$EPISODES" --perturb blink --hold-dark-frames
-done
+sweep() {  # sweep NAME PLANNER: clean and every condition at delay 2 (and blink with the hold)
+  evaluate "$2" "$1/clean" 2 "$EPISODES"
+  for c in "${CONDITIONS[@]}"; do evaluate "$2" "$1/$c" 2 "$EPISODES" --perturb "$c"; done
+  [ "$1" = no-flow_degrade ] || evaluate "$2" "$1/blink_hold" 2 "$EPISODES" --perturb blink --hold-dark-frames
+}
+# in the order that answers the most first: degraded training against today's, then the motion
+# stream's part, then the clean cost
+train full
+sweep full_degrade "$OUT/planner_full_degrade"
+sweep full "$SRC/planner_full"
+$PY experiments/robust_perception.py "$OUT" "$RESULTS"
+train no-flow
+sweep no-flow_degrade "$OUT/planner_no-flow_degrade"
 evaluate "$SRC/planner_full" full/clean_d0 0 "$EPISODES0"
 evaluate "$OUT/planner_full_degrade" full_degrade/clean_d0 0 "$EPISODES0"
 $PY experiments/robust_perception.py "$OUT" "$RESULTS"
