@@ -4,11 +4,12 @@ cache (images and motion at t, state at t + d, actions from t + d), augmented an
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import torch
 
-from dsdyn.flow.backends import FlowSpec, make_flow
+from dsdyn.flow.backends import FlowBackend, FlowSpec, make_flow
 from dsdyn.io.planner_data import PlannerData, shift_indices
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.degrade import DegradeRange, degrade_pairs
@@ -171,18 +172,20 @@ class BatchSource:
         if kind == "past":
             new = motion_input(m.variant, m.flow_max_speed, past=torch.from_numpy(past.reshape(shape)))
         else:
-            if getattr(self, "_flow", None) is None:  # OpenCV's DIS, made once per process
-                self._flow = make_flow(
-                    FlowSpec(m.flow_method, m.flow_quality, m.flow_stride, m.flow_max_speed)
-                )
             flow = np.zeros((*now.shape[:3], 2), np.float32)
             for i in np.flatnonzero(np.repeat(step >= m.flow_stride, shape[1])):
-                flow[i] = self._flow(past[i], now[i])
+                flow[i] = self.flow_backend(past[i], now[i])
             flow = torch.from_numpy(flow.reshape(*shape[:4], 2))
             new = motion_input(m.variant, m.flow_max_speed, flow=flow)
         motion = motion.clone()
         motion[torch.from_numpy(picked).to(motion.device)] = new.to(motion.device, motion.dtype)
         return frames, motion
+
+    @cached_property
+    def flow_backend(self) -> FlowBackend:
+        """The flow extract-flow computed the cache's with (made once per process)."""
+        m = self.mcfg
+        return make_flow(FlowSpec(m.flow_method, m.flow_quality, m.flow_stride, m.flow_max_speed))
 
     def draw(self, step: int) -> tuple[np.ndarray, np.ndarray, torch.Generator]:
         """This process's sample rows and shifts for a step, and its generator for noise and time."""
