@@ -565,6 +565,14 @@ def test_dagger_fits_the_experts_labels_on_its_own_episodes(debug_refiner, debug
     assert load_refiner(out)[0].cfg.mode == "dagger"
     with pytest.raises(DsdynError, match=r"is dagger \(evaluate it with --method dsdyn\)"):
         evaluate.run(replace(_one_episode("dsdyn-sft", debug_planner, out), out=tmp_path / "e"))
+    # DAgger as it was spelt before --mode dagger is DAgger too
+    legacy = refiner_config("debug", "sft", **same, expert_labels=True, out=tmp_path / "l", eval_episodes=0)
+    legacy = train_refiner.run(legacy)
+    assert load_refiner(legacy)[0].cfg.mode == "sft"
+    with pytest.raises(DsdynError, match=r"is dagger \(evaluate it with --method dsdyn\)"):
+        evaluate.run(replace(_one_episode("dsdyn-sft", debug_planner, legacy), out=tmp_path / "f"))
+    ran = evaluate.run(replace(_one_episode("dsdyn", debug_planner, legacy), out=tmp_path / "g"))
+    assert json.loads((ran / "results.json").read_text())["method"] == "dsdyn"
     with pytest.raises(DsdynError, match="leave out --no-expert-labels"):
         refiner_config("debug", expert_labels=False)
     with pytest.raises(DsdynError, match="leave out --no-demo-labels"):

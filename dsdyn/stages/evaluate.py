@@ -142,6 +142,15 @@ def check_method(cfg: EvalConfig) -> Method:
     return method
 
 
+def trained_mode(refiner: Path, mode: str) -> str:
+    """How a refiner was trained: its model's mode, except that a train-refiner run of `--mode sft
+    --expert-labels` (DAgger as it was spelt before `--mode dagger`: the same training) is dagger."""
+    run = Path(refiner) / "config.json"  # a run folder's config (a model folder's has no such field)
+    if mode == "sft" and run.is_file() and json.loads(run.read_text()).get("expert_labels"):
+        return "dagger"
+    return mode
+
+
 def check_refiner(cfg: EvalConfig, method: Method) -> None:
     """A refiner exactly when the method has one, of a mode it runs, trained on this very planner."""
     if not method.refiners:
@@ -157,10 +166,11 @@ def check_refiner(cfg: EvalConfig, method: Method) -> None:
     if cfg.refiner is None:
         raise DsdynError(f"method {cfg.method} needs --refiner (a {modes} refiner; make one with `{make}`)")
     model, trained_with = load_refiner(cfg.refiner)
-    if model.cfg.mode not in method.refiners:
-        runs = next((n for n, m in METHODS.items() if model.cfg.mode in m.refiners), None)
+    mode = trained_mode(cfg.refiner, model.cfg.mode)
+    if mode not in method.refiners:
+        runs = next((n for n, m in METHODS.items() if mode in m.refiners), None)
         raise DsdynError(
-            f"method {cfg.method} runs a {modes} refiner, but {cfg.refiner} is {model.cfg.mode}"
+            f"method {cfg.method} runs a {modes} refiner, but {cfg.refiner} is {mode}"
             + (f" (evaluate it with --method {runs})" if runs else "")
         )
     planner_hash = sha256_file(planner_folder(cfg.planner) / "model.safetensors")
