@@ -2,7 +2,7 @@
 #   done_ DIR            a finished stage: DIR has its manifest (stages write it last)
 #   timed NAME cmd...    run a stage with its log at $WORK/NAME.log; append its wall time to $TIMES
 #                        (a JSON line); on failure, name the log and show its tail
-#   refiner_curves OUT RES  the learning curves of every finished OUT/refiner_* run, into RES
+#   refiner_curves OUT RES  the learning curves of every finished OUT/refiner and OUT/refiner_* run, into RES
 # shellcheck shell=bash
 [ -x .venv/bin/dsdyn ] || make setup
 D=.venv/bin/dsdyn
@@ -17,6 +17,6 @@ timed() {
 }
 refiner_curves() {
   local runs=() r
-  for r in "$1"/refiner_*/; do done_ "$r" && runs+=("${r%/}"); done
+  for r in "$1"/refiner/ "$1"/refiner_*/; do done_ "$r" && runs+=("${r%/}"); done
   $PY benchmarks/refiner_curves.py "$2" "${runs[@]}"
 }
