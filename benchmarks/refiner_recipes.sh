@@ -111,8 +111,9 @@ train() {  # train NAME SEED
     --eval-every "${EVAL_EVERY:-2500}" --eval-episodes "${EVAL_EPISODES:-3}" --resume $(recipe "$1")
 }
 refiner_method() {  # the eval method of a refiner: the first that runs its mode (dsdyn for DAgger, ...)
-  $PY -c 'import json, sys; from dsdyn.runtime.methods import METHODS; mode = json.load(open(sys.argv[1]))["mode"]
-print(next(n for n, m in METHODS.items() if mode in m.refiners))' "$1/model/config.json"
+  $PY -c 'import json, sys; from dsdyn.runtime.methods import METHODS; from dsdyn.stages.evaluate import trained_mode
+mode = trained_mode(sys.argv[1], json.load(open(sys.argv[1] + "/model/config.json"))["mode"])
+print(next(n for n, m in METHODS.items() if mode in m.refiners))' "$1"
 }
 evaluate() {  # evaluate NAME SEEDBASE DELAYS [REFINER]: the planner alone without a refiner
   local out=$WORK/eval/$1 method=dsdyn-no-refiner refiner=() tasks=$TASKS
