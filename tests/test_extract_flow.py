@@ -129,17 +129,3 @@ def test_cli_extract_flow_and_info(tiny_dataset, tmp_path):
 def test_a_flow_dataset_given_as_demos_is_named(tiny_flow, tmp_path):
     with pytest.raises(DsdynError, match="not a demonstration dataset.*dsdyn generate-demos"):
         extract_flow.run(ExtractFlowConfig(input=tiny_flow, out=tmp_path / "z"))
-
-
-def _threads(_) -> tuple[int, int]:
-    import cv2
-    import torch
-
-    return torch.get_num_threads(), cv2.getNumThreads()
-
-
-def test_pool_workers_run_torch_and_opencv_on_one_thread():
-    # two workers at the libraries' default of a thread per core stall each other on 2 cores
-    from dsdyn.stages.common import parallel_map
-
-    assert set(parallel_map(_threads, [0, 1], workers=2)) == {(1, 1)}

@@ -23,10 +23,8 @@ R = TypeVar("R")
 def parallel_map(fn: Callable[[T], R], items: list[T], workers: int, threads: int = 1) -> Iterator[R]:
     """fn over items in `workers` processes (in completion order; callers key results themselves).
 
-    spawn, not fork: each worker opens its own MuJoCo, OpenGL and OpenCV state, and runs torch and
-    OpenCV on one thread, since the workers already fill the cores (at their default of one thread per
-    core, two workers on 2 cores stall each other). With one worker, `threads` > 1 overlaps work that
-    releases the GIL (OpenCV, image codecs, compression).
+    spawn, not fork: each worker opens its own MuJoCo, OpenGL and OpenCV state. With one worker,
+    `threads` > 1 overlaps work that releases the GIL (OpenCV, image codecs, compression).
     """
     if workers <= 1 and threads > 1 and len(items) > 1:
         with ThreadPoolExecutor(threads) as pool:
@@ -35,17 +33,8 @@ def parallel_map(fn: Callable[[T], R], items: list[T], workers: int, threads: in
     if workers <= 1 or len(items) <= 1:
         yield from map(fn, items)
         return
-    with mp.get_context("spawn").Pool(min(workers, len(items)), initializer=one_thread) as pool:
+    with mp.get_context("spawn").Pool(min(workers, len(items))) as pool:
         yield from pool.imap_unordered(fn, items)
-
-
-def one_thread() -> None:
-    """Torch and OpenCV on one thread in this process (a pool worker's initializer)."""
-    import cv2
-    import torch
-
-    torch.set_num_threads(1)
-    cv2.setNumThreads(1)
 
 
 def progress() -> Progress:
