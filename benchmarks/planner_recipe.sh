@@ -10,7 +10,7 @@
 #   (DEMOS=100 TRIALS=50 WORKERS=2 EVAL=1 HEAD=estimate, and empty for train-planner's and generate-demos'
 #   defaults: STEPS PERCEPTION_STEPS KEYPOINTS KEYPOINT_CAMERAS NOISE TASK_NOISE PERCEPTION_FROM RESULTS;
 #   SHIFT_INPUT=1 / MOTION_VELOCITY=1 pass --shift-input / --motion-velocity, which the preset has on already.
-#   From the environment. EVAL=0 stops after training; NOISE and TASK_NOISE are generate-demos'
+#   From the environment. TRAIN=0 stops after the flow, EVAL=0 after training; NOISE and TASK_NOISE are generate-demos'
 #   --action-noise and --task-noise; KEYPOINTS and KEYPOINT_CAMERAS train-planner's --keypoint-weight and
 #   --keypoint-cameras.)
 set -euo pipefail
@@ -41,6 +41,7 @@ clock() {  # clock NAME command...: run it, keep its wall time (printed to the t
 done_ "$WORK/demos" || clock demos $D generate-demos --task all --episodes "$DEMOS" --out "$WORK/demos" \
   ${NOISE:+--action-noise "$NOISE"} ${TASK_NOISE:+--task-noise "$TASK_NOISE"} --workers "$WORKERS" --resume
 done_ "$WORK/flow" || clock flow $D extract-flow --in "$WORK/demos" --out "$WORK/flow" --workers "$WORKERS" --resume
+[ "${TRAIN:-1}" = 1 ] || exit 0
 train=()  # train-planner's options from the environment
 [ -n "${STEPS:-}" ] && train+=(--steps "$STEPS")
 [ -n "${KEYPOINTS:-}" ] && train+=(--keypoint-weight "$KEYPOINTS")

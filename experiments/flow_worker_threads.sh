@@ -2,7 +2,7 @@
 # extract-flow --workers 2 with its pool workers on one thread (this tree) against the same command at
 # BASE, whose workers ran OpenCV and torch at their defaults: ROUNDS alternating rounds on TASKS x
 # EPISODES demonstrations, wall seconds each, saved as JSON. Measured at 5acbc7f against 0c7ad18: 0.98x,
-# no gain (OpenCV's DIS at batch 1 keeps to about one core anyway), so the initializer was taken out again.
+# no gain, so the initializer was taken out again.
 #   git checkout 5acbc7f && experiments/flow_worker_threads.sh 0c7ad18
 #   (TASKS=conveyor_pick,rolling_ball,conveyor_sort EPISODES=12 ROUNDS=2
 #    RESULTS=experiments/results/flow_worker_threads.json from the environment)

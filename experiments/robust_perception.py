@@ -5,6 +5,11 @@ stream adds under degradation, what holding the last good frame adds), the bar (
 least clean - 10 points, 70% occlusion clean - 15) and the clean cost at delay 0.
 
     python experiments/robust_perception.py OUT RESULTS   (OUT: the script's work folder)
+
+Where the script did not evaluate today's planner (no planner_full in its folder), the committed
+evaluations of the same recipe on the same seeds stand in: the DynBench table's planner alone (clean at
+delay 2, paired per episode; each condition's success from the table's summary, unpaired) and the
+recipe's evaluation at delay 0.
 """
 
 from __future__ import annotations
@@ -20,6 +25,8 @@ PLANNERS = {
     "full_degrade": "full, --degrade",
     "no-flow_degrade": "no-flow, --degrade",
 }
+TABLE = Path("benchmarks/results/eval_table_default")
+RECIPE_D0 = Path("benchmarks/results/planner_recipe/defaults_full/results.json")
 CONDITIONS = ["clean", "blink", "blink_hold", "high-light", "low-light", "noise",
               "occlusion=0.2", "occlusion=0.5", "occlusion=0.7"]  # fmt: skip
 
@@ -31,6 +38,10 @@ def main(out: Path, res: Path) -> None:
         for c in [*CONDITIONS, "clean_d0"]
         if (out / p / c / "results.json").exists()
     }
+    committed = "full/clean" not in runs
+    if committed:
+        runs["full/clean"] = [r for r in episodes(TABLE / "methods" / "dsdyn-no-refiner.json") if r["delay"] == 2]
+        runs["full/clean_d0"] = episodes(RECIPE_D0)
 
     def success(name: str) -> float:
         return round(100 * sum(r["success"] for r in runs[name]) / len(runs[name]), 1)
@@ -42,8 +53,12 @@ def main(out: Path, res: Path) -> None:
         return [round(100 * d["mean"], 1), *(round(100 * x, 1) for x in d["ci95"])]
 
     table = {p: {c: success(f"{p}/{c}") for c in CONDITIONS if f"{p}/{c}" in runs} for p in PLANNERS}
+    if committed:  # the table's conditions: success only, no episodes committed
+        robust = json.loads((TABLE / "summary.json").read_text())["robustness"]["dsdyn-no-refiner"]
+        table["full"].update({c: round(100 * v["success"], 1) for c, v in robust.items() if c != "clean"})
     summary = {
         "delay": 2,
+        "today": f"committed: {TABLE} and {RECIPE_D0}" if committed else "evaluated here",
         "episodes": {name: len(rows) for name, rows in runs.items()},
         "success": table,
         "degraded_minus_today": {c: paired(f"full_degrade/{c}", f"full/{c}") for c in CONDITIONS},
@@ -67,6 +82,14 @@ def main(out: Path, res: Path) -> None:
     print(markdown(summary))
 
 
+def episodes(path: Path) -> list[dict]:
+    """The episodes of an eval results.json, or of a committed one with its outcomes as columns and rows."""
+    result = json.loads(path.read_text())
+    if "episodes" in result:
+        return result["episodes"]
+    return [dict(zip(result["outcomes"]["columns"], row)) for row in result["outcomes"]["rows"]]
+
+
 def bar(row: dict[str, float], blink: str) -> bool:
     """Every condition at least clean - 10 points, 70% occlusion clean - 15 (blink measured as `blink`:
     blink, or blink_hold with the last good frame held)."""
@@ -83,7 +106,7 @@ def markdown(s: dict) -> str:
         "",
         "Written by experiments/robust_perception.py from experiments/robust_perception.sh's eval runs.",
         "Success (%) on the same seeds in every cell (10 a task, 90 a cell); blink_hold is blink with",
-        "eval --hold-dark-frames.",
+        "eval --hold-dark-frames. Today's planner: " + s["today"] + " (its conditions unpaired where committed).",
         "",
         "| planner | " + " | ".join(CONDITIONS) + " | bar met | with the hold |",
         "|---|" + "---|" * (len(CONDITIONS) + 2),

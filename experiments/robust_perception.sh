@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
 # Perception trained on degraded images (train-planner --degrade): the planner alone at delay 2, K = 5,
-# on every task, under the DynBench table's image conditions, on the same seeds (paired): today's full
-# planner (WORK/planner_full), the same recipe with --degrade DEGRADE, and the no-flow planner with it
-# (does the motion stream help under degradation?); blink also with --hold-dark-frames; and the clean
-# cost at delay 0 (EPISODES0 a task) of the degraded full planner against today's.
-#   experiments/robust_perception.sh WORK   (WORK: a benchmarks/planner_recipe.sh folder: demos, flow,
-#   cache, planner_full)
-#   (DEGRADE=0.5 EPISODES=10 EPISODES0=50 SEED=800000 WORKERS=2
-#    RESULTS=experiments/results/robust_perception from the environment)
+# on every task, under the DynBench table's image conditions and on its seeds (the table's protocol,
+# paired): the headline recipe with --degrade DEGRADE, and the no-flow planner with it (does the motion
+# stream help under degradation?); blink also with --hold-dark-frames; and the clean cost at delay 0
+# (EPISODES0 a task, benchmarks/planner_recipe.sh's evaluation).
+# Today's planner is WORK/planner_full where it exists (swept here too); otherwise the committed
+# evaluations of the same recipe on the same seeds stand in for it: the table's
+# (benchmarks/results/eval_table_default) and the recipe's at delay 0 (planner_recipe/defaults_full).
+#   experiments/robust_perception.sh WORK   (WORK: a benchmarks/planner_recipe.sh folder; its
+#   demonstrations and flow are made first where missing)
+#   (DEGRADE=0.5 EPISODES=10 EPISODES0=50 SEED=0 WORKERS=2 RESULTS=experiments/results/robust_perception
+#    from the environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, timed, $D, $PY
@@ -15,7 +18,7 @@ SRC=${1:?usage: experiments/robust_perception.sh WORK}
 DEGRADE=${DEGRADE:-0.5}
 EPISODES=${EPISODES:-10}
 EPISODES0=${EPISODES0:-50}
-SEED=${SEED:-800000}
+SEED=${SEED:-0}
 WORKERS=${WORKERS:-2}
 RESULTS=${RESULTS:-experiments/results/robust_perception}
 OUT=$SRC/robust_perception
@@ -24,6 +27,7 @@ TIMES=$OUT/timing.jsonl  # lib.sh's timed: a line per stage, its log at $WORK/NA
 WORK=$OUT
 CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
 
+done_ "$SRC/flow" || timed demos_and_flow env TRAIN=0 WORKERS="$WORKERS" benchmarks/planner_recipe.sh "$SRC"
 train() {  # train VARIANT: the cpu-preset planner of that variant with --degrade, on SRC's data
   local out=$OUT/planner_$1_degrade
   done_ "$out" || timed "planner_$1_degrade" $D train-planner --data "$SRC/flow" --preset cpu --variant "$1" \
@@ -43,15 +47,17 @@ sweep() {  # sweep NAME PLANNER: clean and every condition at delay 2 (and blink
   for c in "${CONDITIONS[@]}"; do evaluate "$2" "$1/$c" 2 "$EPISODES" --perturb "$c"; done
   [ "$1" = no-flow_degrade ] || evaluate "$2" "$1/blink_hold" 2 "$EPISODES" --perturb blink --hold-dark-frames
 }
-# in the order that answers the most first: degraded training against today's, then the motion
-# stream's part, then the clean cost
+summary() { $PY experiments/robust_perception.py "$OUT" "$RESULTS" && cp "$TIMES" "$RESULTS/timing.jsonl"; }
+# in the order that answers the most first: degraded training against today's and its clean cost,
+# then the motion stream's part
 train full
 sweep full_degrade "$OUT/planner_full_degrade"
-sweep full "$SRC/planner_full"
-$PY experiments/robust_perception.py "$OUT" "$RESULTS"
+evaluate "$OUT/planner_full_degrade" full_degrade/clean_d0 0 "$EPISODES0"
+if [ -d "$SRC/planner_full" ]; then
+  sweep full "$SRC/planner_full"
+  evaluate "$SRC/planner_full" full/clean_d0 0 "$EPISODES0"
+fi
+summary
 train no-flow
 sweep no-flow_degrade "$OUT/planner_no-flow_degrade"
-evaluate "$SRC/planner_full" full/clean_d0 0 "$EPISODES0"
-evaluate "$OUT/planner_full_degrade" full_degrade/clean_d0 0 "$EPISODES0"
-$PY experiments/robust_perception.py "$OUT" "$RESULTS"
-cp "$TIMES" "$RESULTS/timing.jsonl"
+summary
