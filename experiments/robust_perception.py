@@ -23,8 +23,10 @@ from dsdyn.io.reports import paired_difference
 PLANNERS = {
     "full": "today's full planner",
     "full_degrade": "full, --degrade",
+    "full_degrade-s1": "full, --degrade, training seed 1",
     "no-flow_degrade": "no-flow, --degrade",
 }
+DEGRADED_FULL = [p for p in PLANNERS if p.startswith("full_degrade")]
 TABLE = Path("benchmarks/results/eval_table_default")
 RECIPE_D0 = Path("benchmarks/results/planner_recipe/defaults_full/results.json")
 CONDITIONS = ["clean", "blink", "blink_hold", "high-light", "low-light", "noise",
@@ -61,7 +63,9 @@ def main(out: Path, res: Path) -> None:
         "today": f"committed: {TABLE} and {RECIPE_D0}" if committed else "evaluated here",
         "episodes": {name: len(rows) for name, rows in runs.items()},
         "success": table,
-        "degraded_minus_today": {c: paired(f"full_degrade/{c}", f"full/{c}") for c in CONDITIONS},
+        "degraded_minus_today": {
+            p: {c: paired(f"{p}/{c}", f"full/{c}") for c in CONDITIONS} for p in DEGRADED_FULL
+        },
         "flow_minus_no_flow_degraded": {
             c: paired(f"full_degrade/{c}", f"no-flow_degrade/{c}") for c in CONDITIONS
         },
@@ -71,9 +75,12 @@ def main(out: Path, res: Path) -> None:
         "bar_met": {p: bar(row, "blink") for p, row in table.items() if "clean" in row},
         "bar_met_with_hold": {p: bar(row, "blink_hold") for p, row in table.items() if "blink_hold" in row},
         "clean_d0": {
-            "full": success("full/clean_d0") if "full/clean_d0" in runs else None,
-            "full_degrade": success("full_degrade/clean_d0") if "full_degrade/clean_d0" in runs else None,
-            "paired": paired("full_degrade/clean_d0", "full/clean_d0"),
+            p: {
+                "success": success(f"{p}/clean_d0"),
+                "minus_today": None if p == "full" else paired(f"{p}/clean_d0", "full/clean_d0"),
+            }
+            for p in ["full", *DEGRADED_FULL]
+            if f"{p}/clean_d0" in runs
         },
     }
     res.mkdir(parents=True, exist_ok=True)
@@ -115,15 +122,17 @@ def markdown(s: dict) -> str:
         values = " | ".join(f"{row[c]:.1f}" if c in row else "-" for c in CONDITIONS)
         bars = f"{s['bar_met'].get(p, '-')} | {s['bar_met_with_hold'].get(p, '-')}"
         lines.append(f"| {PLANNERS[p]} | {values} | {bars} |")
-    lines += ["", "Paired differences, points [95% interval]:", "", "| condition | degraded - today | "
-              "flow - no-flow (both degraded) |", "|---|---|---|"]  # fmt: skip
+    lines += ["", "Paired differences, points [95% interval] (against today's: clean only where it is committed):",
+              "", "| condition | " + " | ".join(f"{PLANNERS[p]} - today" for p in DEGRADED_FULL)
+              + " | flow - no-flow (both degraded) |", "|---|" + "---|" * (len(DEGRADED_FULL) + 1)]  # fmt: skip
     for c in CONDITIONS:
-        lines.append(
-            f"| {c} | {cell(s['degraded_minus_today'][c])} | {cell(s['flow_minus_no_flow_degraded'][c])} |"
-        )
-    d0 = s["clean_d0"]
-    lines += ["", f"Clean at delay 0: today's {d0['full']}%, degraded {d0['full_degrade']}%, "
-              f"paired {cell(d0['paired'])}.", ""]  # fmt: skip
+        today = " | ".join(cell(s["degraded_minus_today"][p][c]) for p in DEGRADED_FULL)
+        lines.append(f"| {c} | {today} | {cell(s['flow_minus_no_flow_degraded'][c])} |")
+    lines += ["", "Clean at delay 0 (50 a task, 450 paired episodes):", ""]
+    for p, d in s["clean_d0"].items():
+        versus = "" if d["minus_today"] is None else f", {cell(d['minus_today'])} against today's"
+        lines.append(f"- {PLANNERS[p]}: {d['success']}%{versus}")
+    lines.append("")
     return "\n".join(lines)
 
 

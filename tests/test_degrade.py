@@ -89,3 +89,10 @@ def test_degrade_is_refused_outside_its_range_and_on_state():
         planner_config("cpu", degrade=1.5)
     with pytest.raises(DsdynError, match="image planners"):
         planner_config("cpu", inputs="state", degrade=0.5)
+
+
+def test_the_default_image_planner_trains_on_degraded_images_and_the_state_planner_does_not():
+    assert planner_config("cpu").degrade == 0.5 and planner_config("paper").degrade == 0.5
+    assert planner_config("cpu", head="transformer").degrade == 0.0  # not measured there
+    assert planner_config("cpu", inputs="state").degrade == 0.0
+    assert planner_config("cpu", degrade=0.0).degrade == 0.0  # clean only, on request

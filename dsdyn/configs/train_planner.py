@@ -67,7 +67,7 @@ class TrainPlannerConfig:
     """Share of the image batches' samples whose camera images are degraded (light, contrast, flicker,
     sensor noise, occluders: `dsdyn.models.degrade`, not eval --perturb's conditions), their motion
     stream computed again from the degraded frames; with the estimate head, in the perception phase
-    (0: clean images only)."""
+    (0: clean images only; the estimate head's cpu and paper presets: 0.5)."""
     aux_weight: float = 1.0
     """Weight of the auxiliary loss (the target's relative position and velocity regressed from the
     prefix, in normalised units) beside the flow-matching loss; used when the model has an aux head."""
@@ -253,6 +253,7 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
         save_every=1000,
         rollout_every=3000,
         rollout_episodes=3,
+        degrade=0.5,  # clean success kept, every degraded condition better (robust_perception.sh)
     ),
     "paper": TrainPlannerConfig(
         model=_estimate_model(
@@ -269,6 +270,7 @@ ESTIMATE_PRESETS: dict[str, TrainPlannerConfig] = {
         save_every=2000,
         rollout_every=5000,
         rollout_episodes=5,
+        degrade=0.5,
         device="cuda",
     ),
 }
