@@ -42,7 +42,9 @@ def main(out: Path, res: Path) -> None:
     }
     committed = "full/clean" not in runs
     if committed:
-        runs["full/clean"] = [r for r in episodes(TABLE / "methods" / "dsdyn-no-refiner.json") if r["delay"] == 2]
+        runs["full/clean"] = [
+            r for r in episodes(TABLE / "methods" / "dsdyn-no-refiner.json") if r["delay"] == 2
+        ]
         runs["full/clean_d0"] = episodes(RECIPE_D0)
 
     def success(name: str) -> float:
@@ -67,7 +69,7 @@ def main(out: Path, res: Path) -> None:
             p: {c: paired(f"{p}/{c}", f"full/{c}") for c in CONDITIONS} for p in DEGRADED_FULL
         },
         "flow_minus_no_flow_degraded": {
-            c: paired(f"full_degrade/{c}", f"no-flow_degrade/{c}") for c in CONDITIONS
+            p: {c: paired(f"{p}/{c}", f"no-flow_degrade/{c}") for c in CONDITIONS} for p in DEGRADED_FULL
         },
         "condition_minus_clean": {
             p: {c: paired(f"{p}/{c}", f"{p}/clean") for c in CONDITIONS[1:]} for p in PLANNERS
@@ -113,7 +115,9 @@ def markdown(s: dict) -> str:
         "",
         "Written by experiments/robust_perception.py from experiments/robust_perception.sh's eval runs.",
         "Success (%) on the same seeds in every cell (10 a task, 90 a cell); blink_hold is blink with",
-        "eval --hold-dark-frames. Today's planner: " + s["today"] + " (its conditions unpaired where committed).",
+        "eval --hold-dark-frames. Today's planner: "
+        + s["today"]
+        + " (its conditions unpaired where committed).",
         "",
         "| planner | " + " | ".join(CONDITIONS) + " | bar met | with the hold |",
         "|---|" + "---|" * (len(CONDITIONS) + 2),
@@ -122,12 +126,22 @@ def markdown(s: dict) -> str:
         values = " | ".join(f"{row[c]:.1f}" if c in row else "-" for c in CONDITIONS)
         bars = f"{s['bar_met'].get(p, '-')} | {s['bar_met_with_hold'].get(p, '-')}"
         lines.append(f"| {PLANNERS[p]} | {values} | {bars} |")
-    lines += ["", "Paired differences, points [95% interval] (against today's: clean only where it is committed):",
-              "", "| condition | " + " | ".join(f"{PLANNERS[p]} - today" for p in DEGRADED_FULL)
-              + " | flow - no-flow (both degraded) |", "|---|" + "---|" * (len(DEGRADED_FULL) + 1)]  # fmt: skip
+    header = [f"{PLANNERS[p]} - today" for p in DEGRADED_FULL]
+    header += [f"{PLANNERS[p]} - no-flow, --degrade" for p in DEGRADED_FULL]
+    lines += [
+        "",
+        "Paired differences, points [95% interval] (against today's: clean only where it is committed):",
+        "",
+        "| condition | " + " | ".join(header) + " |",
+        "|---|" + "---|" * len(header),
+    ]
     for c in CONDITIONS:
-        today = " | ".join(cell(s["degraded_minus_today"][p][c]) for p in DEGRADED_FULL)
-        lines.append(f"| {c} | {today} | {cell(s['flow_minus_no_flow_degraded'][c])} |")
+        cells = [
+            cell(s[k][p][c])
+            for k in ("degraded_minus_today", "flow_minus_no_flow_degraded")
+            for p in DEGRADED_FULL
+        ]
+        lines.append(f"| {c} | " + " | ".join(cells) + " |")
     lines += ["", "Clean at delay 0 (50 a task, 450 paired episodes):", ""]
     for p, d in s["clean_d0"].items():
         versus = "" if d["minus_today"] is None else f", {cell(d['minus_today'])} against today's"
