@@ -1,12 +1,12 @@
 """The summary of experiments/robust_perception.sh: success under each image condition at delay 2 for
-today's full planner, the degraded-trained full planner and the degraded-trained no-flow planner,
+the clean-trained full planner, the degraded-trained full planner and the degraded-trained no-flow planner,
 with the paired differences that answer the questions (what degraded training adds, what the motion
 stream adds under degradation, what holding the last good frame adds), the bar (every condition at
 least clean - 10 points, 70% occlusion clean - 15) and the clean cost at delay 0.
 
     python experiments/robust_perception.py OUT RESULTS   (OUT: the script's work folder)
 
-Where the script did not evaluate today's planner (no planner_full in its folder), the committed
+Where the script did not evaluate the clean-trained planner (no planner_full in its folder), the committed
 evaluations of the same recipe on the same seeds stand in: the DynBench table's planner alone (clean at
 delay 2, paired per episode; each condition's success from the table's summary, unpaired) and the
 recipe's evaluation at delay 0.
@@ -21,7 +21,7 @@ from pathlib import Path
 from dsdyn.io.reports import paired_difference
 
 PLANNERS = {
-    "full": "today's full planner",
+    "full": "full, clean images",
     "full_degrade": "full, --degrade",
     "full_degrade-s1": "full, --degrade, training seed 1",
     "no-flow_degrade": "no-flow, --degrade",
@@ -62,10 +62,10 @@ def main(out: Path, res: Path) -> None:
         table["full"].update({c: round(100 * v["success"], 1) for c, v in robust.items() if c != "clean"})
     summary = {
         "delay": 2,
-        "today": f"committed: {TABLE} and {RECIPE_D0}" if committed else "evaluated here",
+        "clean_trained": f"committed: {TABLE} and {RECIPE_D0}" if committed else "evaluated here",
         "episodes": {name: len(rows) for name, rows in runs.items()},
         "success": table,
-        "degraded_minus_today": {
+        "degraded_minus_clean": {
             p: {c: paired(f"{p}/{c}", f"full/{c}") for c in CONDITIONS} for p in DEGRADED_FULL
         },
         "flow_minus_no_flow_degraded": {
@@ -79,7 +79,7 @@ def main(out: Path, res: Path) -> None:
         "clean_d0": {
             p: {
                 "success": success(f"{p}/clean_d0"),
-                "minus_today": None if p == "full" else paired(f"{p}/clean_d0", "full/clean_d0"),
+                "minus_clean": None if p == "full" else paired(f"{p}/clean_d0", "full/clean_d0"),
             }
             for p in ["full", *DEGRADED_FULL]
             if f"{p}/clean_d0" in runs
@@ -115,8 +115,8 @@ def markdown(s: dict) -> str:
         "",
         "Written by experiments/robust_perception.py from experiments/robust_perception.sh's eval runs.",
         "Success (%) on the same seeds in every cell (10 a task, 90 a cell); blink_hold is blink with",
-        "eval --hold-dark-frames. Today's planner: "
-        + s["today"]
+        "eval --hold-dark-frames. The clean-trained planner: "
+        + s["clean_trained"]
         + " (its conditions unpaired where committed).",
         "",
         "| planner | " + " | ".join(CONDITIONS) + " | bar met | with the hold |",
@@ -126,11 +126,11 @@ def markdown(s: dict) -> str:
         values = " | ".join(f"{row[c]:.1f}" if c in row else "-" for c in CONDITIONS)
         bars = f"{s['bar_met'].get(p, '-')} | {s['bar_met_with_hold'].get(p, '-')}"
         lines.append(f"| {PLANNERS[p]} | {values} | {bars} |")
-    header = [f"{PLANNERS[p]} - today" for p in DEGRADED_FULL]
+    header = [f"{PLANNERS[p]} - clean images" for p in DEGRADED_FULL]
     header += [f"{PLANNERS[p]} - no-flow, --degrade" for p in DEGRADED_FULL]
     lines += [
         "",
-        "Paired differences, points [95% interval] (against today's: clean only where it is committed):",
+        "Paired differences, points [95% interval] (against clean images: clean only where committed):",
         "",
         "| condition | " + " | ".join(header) + " |",
         "|---|" + "---|" * len(header),
@@ -138,13 +138,13 @@ def markdown(s: dict) -> str:
     for c in CONDITIONS:
         cells = [
             cell(s[k][p][c])
-            for k in ("degraded_minus_today", "flow_minus_no_flow_degraded")
+            for k in ("degraded_minus_clean", "flow_minus_no_flow_degraded")
             for p in DEGRADED_FULL
         ]
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
     lines += ["", "Clean at delay 0 (50 a task, 450 paired episodes):", ""]
     for p, d in s["clean_d0"].items():
-        versus = "" if d["minus_today"] is None else f", {cell(d['minus_today'])} against today's"
+        versus = "" if d["minus_clean"] is None else f", {cell(d['minus_clean'])} against clean images"
         lines.append(f"- {PLANNERS[p]}: {d['success']}%{versus}")
     lines.append("")
     return "\n".join(lines)

@@ -5,7 +5,7 @@
 # stream help under degradation?); blink also with --hold-dark-frames; and the clean cost at delay 0
 # (EPISODES0 a task, benchmarks/planner_recipe.sh's evaluation). The full planner with --degrade is
 # trained with each of TRAIN_SEEDS (train-planner --seed; seed s > 0 in folders named full_degrade-sS).
-# Today's planner is WORK/planner_full where it exists (swept here too); otherwise the committed
+# The clean-trained planner is WORK/planner_full where it exists (swept here too); otherwise the committed
 # evaluations of the same recipe on the same seeds stand in for it: the table's
 # (benchmarks/results/eval_table_default) and the recipe's at delay 0 (planner_recipe/defaults_full).
 #   experiments/robust_perception.sh WORK   (WORK: a benchmarks/planner_recipe.sh folder; its
@@ -51,7 +51,7 @@ sweep() {  # sweep NAME PLANNER: clean and every condition at delay 2 (and blink
   [ "$1" = no-flow_degrade ] || evaluate "$2" "$1/blink_hold" 2 "$EPISODES" --perturb blink --hold-dark-frames
 }
 summary() { $PY experiments/robust_perception.py "$OUT" "$RESULTS" && cp "$TIMES" "$RESULTS/timing.jsonl"; }
-# in the order that answers the most first: degraded training against today's and its clean cost,
+# in the order that answers the most first: degraded training against clean and its clean cost,
 # then the motion stream's part
 train full
 sweep full_degrade "$OUT/planner_full_degrade"
