@@ -23,10 +23,19 @@ from dsdyn.io.reports import paired_difference
 PLANNERS = {
     "full": "full, clean images",
     "full_degrade": "full, --degrade",
-    "full_degrade-s1": "full, --degrade, training seed 1",
     "no-flow_degrade": "no-flow, --degrade",
 }
-DEGRADED_FULL = [p for p in PLANNERS if p.startswith("full_degrade")]
+"""The planners' folders and labels; the degraded full planner's other training seeds (full_degrade-sS,
+the script's TRAIN_SEEDS) are found in the work folder."""
+
+
+def label(planner: str) -> str:
+    """A planner folder's label in the tables."""
+    if planner.startswith("full_degrade-s"):
+        return f"full, --degrade, training seed {planner.removeprefix('full_degrade-s')}"
+    return PLANNERS[planner]
+
+
 TABLE = Path("benchmarks/results/eval_table_default")
 RECIPE_D0 = Path("benchmarks/results/planner_recipe/defaults_full/results.json")
 CONDITIONS = ["clean", "blink", "blink_hold", "high-light", "low-light", "noise",
@@ -34,9 +43,12 @@ CONDITIONS = ["clean", "blink", "blink_hold", "high-light", "low-light", "noise"
 
 
 def main(out: Path, res: Path) -> None:
+    seeds = sorted(d.name for d in out.glob("full_degrade-s*") if d.is_dir())
+    planners = ["full", "full_degrade", *seeds, "no-flow_degrade"]
+    degraded_full = ["full_degrade", *seeds]
     runs = {
         f"{p}/{c}": json.loads((out / p / c / "results.json").read_text())["episodes"]
-        for p in PLANNERS
+        for p in planners
         for c in [*CONDITIONS, "clean_d0"]
         if (out / p / c / "results.json").exists()
     }
@@ -56,7 +68,7 @@ def main(out: Path, res: Path) -> None:
         d = paired_difference(runs[a], runs[b])
         return [round(100 * d["mean"], 1), *(round(100 * x, 1) for x in d["ci95"])]
 
-    table = {p: {c: success(f"{p}/{c}") for c in CONDITIONS if f"{p}/{c}" in runs} for p in PLANNERS}
+    table = {p: {c: success(f"{p}/{c}") for c in CONDITIONS if f"{p}/{c}" in runs} for p in planners}
     if committed:  # the table's conditions: success only, no episodes committed
         robust = json.loads((TABLE / "summary.json").read_text())["robustness"]["dsdyn-no-refiner"]
         table["full"].update({c: round(100 * v["success"], 1) for c, v in robust.items() if c != "clean"})
@@ -66,13 +78,13 @@ def main(out: Path, res: Path) -> None:
         "episodes": {name: len(rows) for name, rows in runs.items()},
         "success": table,
         "degraded_minus_clean": {
-            p: {c: paired(f"{p}/{c}", f"full/{c}") for c in CONDITIONS} for p in DEGRADED_FULL
+            p: {c: paired(f"{p}/{c}", f"full/{c}") for c in CONDITIONS} for p in degraded_full
         },
         "flow_minus_no_flow_degraded": {
-            p: {c: paired(f"{p}/{c}", f"no-flow_degrade/{c}") for c in CONDITIONS} for p in DEGRADED_FULL
+            p: {c: paired(f"{p}/{c}", f"no-flow_degrade/{c}") for c in CONDITIONS} for p in degraded_full
         },
         "condition_minus_clean": {
-            p: {c: paired(f"{p}/{c}", f"{p}/clean") for c in CONDITIONS[1:]} for p in PLANNERS
+            p: {c: paired(f"{p}/{c}", f"{p}/clean") for c in CONDITIONS[1:]} for p in planners
         },
         "bar_met": {p: bar(row, "blink") for p, row in table.items() if "clean" in row},
         "bar_met_with_hold": {p: bar(row, "blink_hold") for p, row in table.items() if "blink_hold" in row},
@@ -81,7 +93,7 @@ def main(out: Path, res: Path) -> None:
                 "success": success(f"{p}/clean_d0"),
                 "minus_clean": None if p == "full" else paired(f"{p}/clean_d0", "full/clean_d0"),
             }
-            for p in ["full", *DEGRADED_FULL]
+            for p in ["full", *degraded_full]
             if f"{p}/clean_d0" in runs
         },
     }
@@ -125,9 +137,10 @@ def markdown(s: dict) -> str:
     for p, row in s["success"].items():
         values = " | ".join(f"{row[c]:.1f}" if c in row else "-" for c in CONDITIONS)
         bars = f"{s['bar_met'].get(p, '-')} | {s['bar_met_with_hold'].get(p, '-')}"
-        lines.append(f"| {PLANNERS[p]} | {values} | {bars} |")
-    header = [f"{PLANNERS[p]} - clean images" for p in DEGRADED_FULL]
-    header += [f"{PLANNERS[p]} - no-flow, --degrade" for p in DEGRADED_FULL]
+        lines.append(f"| {label(p)} | {values} | {bars} |")
+    degraded_full = list(s["degraded_minus_clean"])
+    header = [f"{label(p)} - clean images" for p in degraded_full]
+    header += [f"{label(p)} - no-flow, --degrade" for p in degraded_full]
     lines += [
         "",
         "Paired differences, points [95% interval] (against clean images: clean only where committed):",
@@ -139,13 +152,13 @@ def markdown(s: dict) -> str:
         cells = [
             cell(s[k][p][c])
             for k in ("degraded_minus_clean", "flow_minus_no_flow_degraded")
-            for p in DEGRADED_FULL
+            for p in degraded_full
         ]
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
     lines += ["", "Clean at delay 0 (50 a task, 450 paired episodes):", ""]
     for p, d in s["clean_d0"].items():
         versus = "" if d["minus_clean"] is None else f", {cell(d['minus_clean'])} against clean images"
-        lines.append(f"- {PLANNERS[p]}: {d['success']}%{versus}")
+        lines.append(f"- {label(p)}: {d['success']}%{versus}")
     lines.append("")
     return "\n".join(lines)
 
