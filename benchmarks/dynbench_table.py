@@ -54,6 +54,7 @@ CONTRASTS = (  # pairs of rows that differ in one part, reported as "A minus B" 
     ("dsdyn", "dsdyn-no-future-rl"),  # future-state awareness, both with the default refiner
 )
 NO_FLOW = "vlash"  # dsdyn without flow
+RANKED_AT_LEAST = 5  # methods shared with the paper before its rank correlation is worth printing
 SATURATION_TASKS = ("dynamic_stack", "mobile_pour")
 DIMENSIONS = ("j1", "j2", "j3", "j4", "j5", "j6", "j7", "gripper")
 
@@ -433,7 +434,7 @@ def main() -> None:
     if len([n for n in runs if n != "expert"]) >= 3:
         summary["cheaper"] = cheaper(runs)
     ours = [n for n in PAPER if n in runs]
-    if len(ours) >= 3:
+    if len(ours) >= RANKED_AT_LEAST:
         summary["rank_correlation"] = {
             "methods": len(ours),
             "rho": spearman(

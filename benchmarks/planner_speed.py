@@ -149,18 +149,19 @@ def perception_parts(trainer: Trainer, n: int) -> dict[str, float]:
 
 
 def estimate_pass(trainer: Trainer) -> dict[str, float]:
-    """The pass that ends perception (every frame's estimate, batches of 256, no autograd): frames
-    per second, and the share of reading the batches against running the encoders and estimator.
-    Timed on a second pass over the frames (the first sets up oneDNN's kernels for each batch size)."""
+    """The pass that ends perception (every frame's estimate at the perception's batch size, no
+    autograd, as `Trainer.estimate_rows` runs it): frames per second, and the share of reading the
+    batches against running the encoders and estimator. Timed on a second pass over the frames (the
+    first sets up oneDNN's kernels for each batch size)."""
     rows = np.arange(len(trainer.data.state))
-    model = trainer.model
+    model, step = trainer.model, trainer.cfg.perception_batch
     model.eval()
     with torch.no_grad():
         for _ in range(2):
             read = run = 0.0
-            for i in range(0, len(rows), 256):
+            for i in range(0, len(rows), step):
                 t0 = time.perf_counter()
-                b = trainer.batch(rows[i : i + 256], np.zeros(len(rows[i : i + 256]), int))
+                b = trainer.batch(rows[i : i + step], np.zeros(len(rows[i : i + step]), int))
                 t1 = time.perf_counter()
                 features = model.encode_images(b.rgb, b.motion)
                 model.estimate(features, b.objects[:, :PROPRIO_DIM])

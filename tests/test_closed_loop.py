@@ -5,8 +5,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import torch
 
 from dsdyn.dynbench.env import DynBenchEnv
+from dsdyn.io.checkpoints import load_planner
 from dsdyn.models.planner import PlannerConfig
 from dsdyn.runtime.closed_loop import closed_loop, planner_alone, play_episode
 from dsdyn.stages import train_planner
@@ -75,3 +77,15 @@ def test_training_logs_closed_loop_success_and_trivial_baselines(debug_planner_c
     assert last["val_target_pos_err_cm"] > 0 and last["val_target_pos_err_mean_cm"] > 1.0
     final = json.loads((out / "manifest.json").read_text())["final"]
     assert final["rollout_success"] == last["rollout_success"]
+
+
+def test_the_closed_loop_checks_during_training_change_no_weight(debug_planner_cfg, tmp_path):
+    """`--rollout-every 0` is only cheaper: every random draw of a step is seeded by the step, so the
+    checks' episodes in between leave the weights as they would be without them."""
+    cfg = replace(debug_planner_cfg, steps=6, eval_every=3, rollout_episodes=1)
+    checked = train_planner.run(replace(cfg, out=tmp_path / "checked", rollout_every=3))
+    plain = train_planner.run(replace(cfg, out=tmp_path / "plain", rollout_every=0))
+    rows = [json.loads(line) for line in (checked / "metrics.jsonl").read_text().splitlines()]
+    assert any("rollout_success" in r for r in rows)
+    a, b = load_planner(checked / "model")[0].state_dict(), load_planner(plain / "model")[0].state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

@@ -71,6 +71,8 @@ def test_summary_pairs_methods_and_keeps_outcomes(table, tmp_path, monkeypatch):
     assert gain["0"]["mean"] == 0 and gain["2"]["mean"] == pytest.approx(-0.5)  # loses d=2's successes
     md = (res / "summary.md").read_text()
     assert "| dsdyn-no-future-rl | dsdyn-no-future |" in md
+    # Four of the paper's methods: too few for its rank correlation to mean anything, so none is given
+    assert "rank_correlation" not in summary and "Spearman rank correlation" not in md
     future = summary["refiner_gain"]["dsdyn_minus_dsdyn-no-future-rl"]  # both refined: the paper's ablation
     assert future["mean"] == pytest.approx(4 / 16) and "- dsdyn minus dsdyn-no-future-rl: +25.0" in md
 

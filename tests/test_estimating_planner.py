@@ -2,6 +2,7 @@
 
 import copy
 import json
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -38,7 +39,9 @@ def _split(state):
 def test_perception_trains_first_then_freezes_while_the_planner_trains(est_cfg, tmp_path):
     cfg = replace(est_cfg, perception_steps=10, eval_every=5, save_every=100)
     short = train_planner.run(replace(cfg, steps=5, out=tmp_path / "short"))
+    start = time.perf_counter()
     long = train_planner.run(replace(cfg, steps=15, out=tmp_path / "long"))
+    wall = time.perf_counter() - start
     (seen_a, plan_a), (seen_b, plan_b) = _split(_state(short)), _split(_state(long))
     assert all(torch.equal(seen_a[k], seen_b[k]) for k in seen_a)  # frozen after step 10
     assert not all(torch.equal(plan_a[k], plan_b[k]) for k in plan_a)  # the planner kept training
@@ -54,6 +57,25 @@ def test_perception_trains_first_then_freezes_while_the_planner_trains(est_cfg, 
     # The final metrics hold the planner's validation and the perception report of the freeze.
     wanted = {"val_joint_mae_rad", "val_joint_mae_previous_rad", "perception_val_target_pos_err_cm"}
     assert wanted <= set(final)
+    # Where the time went: each phase apart, inside the run's own wall time.
+    manifest = json.loads((long / "manifest.json").read_text())
+    seconds = manifest["seconds"]
+    assert seconds["from_step"] == 0
+    parts = {"perception", "estimate_pass", "planning", "validation", "checkpoints"}
+    assert parts <= set(seconds) and all(seconds[p] > 0 for p in parts)
+    assert sum(seconds[p] for p in parts) <= wall
+
+
+def test_the_estimate_pass_reads_the_same_at_any_batch_size(est_cfg):
+    """The pass that ends perception runs at the perception's batch size: the estimates of every frame
+    must not depend on it (the last, short batch included)."""
+    cfg = replace(est_cfg, val_fraction=0)
+    data = train_planner._open_data(cfg, 0, 1)
+    rows = np.arange(min(40, len(data.state)))
+    small = Trainer(replace(cfg, perception_batch=7), data, 0, 1).estimate_rows(rows)
+    whole = Trainer(replace(cfg, perception_batch=64), data, 0, 1).estimate_rows(rows)
+    assert small.shape == (len(rows), cfg.model.object_dim - PROPRIO_DIM)
+    np.testing.assert_allclose(small, whole, atol=1e-5)
 
 
 def test_perception_fits_the_object_state_of_its_frames(est_cfg, tmp_path):

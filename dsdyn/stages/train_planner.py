@@ -13,6 +13,8 @@ import logging
 import math
 import os
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -359,12 +361,15 @@ def run(cfg: TrainPlannerConfig) -> Path:
         if rank == 0:
             log.info("resuming %s at step %d", out, start_step)
 
-    metrics = _train_loop(trainer, out, start_step, rank)
+    watch = Stopwatch()
+    metrics = _train_loop(trainer, out, start_step, rank, watch)
     if rank == 0 and not metrics:  # resumed at its last step (killed after the final checkpoint)
         metrics = trainer.evaluate(trainer.total_steps)
     _barrier(world)
     if rank == 0:
-        save_checkpoint(trainer, out, trainer.total_steps)
+        with watch("checkpoints"):
+            save_checkpoint(trainer, out, trainer.total_steps)
+        log.info("where the time went: %s", watch)
         write_manifest(
             out,
             "dsdyn.planner-run/1",
@@ -379,6 +384,7 @@ def run(cfg: TrainPlannerConfig) -> Path:
             + ([] if cfg.perception_from is None else [planner_record(cfg.perception_from, "perception")]),
             world_size=world,
             final=metrics,
+            seconds={"from_step": start_step, **watch.rounded()},
             outputs={f: sha256_file(out / "model" / f) for f in FILES},
         )
         plot_curves(out / "metrics.jsonl", out / "curves.png")
@@ -431,7 +437,31 @@ def _init_input(init: Path | None) -> list[dict[str, str]]:
     return [] if init is None else [planner_record(init, "init")]
 
 
-def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict[str, Any]:
+class Stopwatch:
+    """Wall seconds of a run's parts, summed over their calls: `with watch("planning"): ...`."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, part: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[part] = self.seconds.get(part, 0.0) + time.perf_counter() - start
+
+    def rounded(self) -> dict[str, float]:
+        return {part: round(s, 3) for part, s in self.seconds.items()}
+
+    def __str__(self) -> str:
+        return ", ".join(f"{part} {s:.0f} s" for part, s in self.seconds.items()) or "nothing timed"
+
+
+def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int, watch: Stopwatch) -> dict[str, Any]:
+    """The optimiser steps from `start_step`, with validation, closed-loop checks and checkpoints on
+    their schedules; `watch` gets each part's wall time (perception and planning steps, the estimate
+    pass between them, validation, rollouts, checkpoints). Returns the last metrics."""
     cfg = trainer.cfg
     metrics: dict[str, Any] = {}
     columns = (
@@ -447,7 +477,12 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict
         bar = progress.add_task("train", total=total, completed=start_step, loss="-", rate="-")
         tick, losses = time.perf_counter(), []
         for step in range(start_step, total):
-            losses.append(trainer.update_step(step))
+            perceiving = trainer.perceiving(step)
+            if trainer.mcfg.estimates_objects and not perceiving and trainer.estimates is None:
+                with watch("estimate_pass"):  # what update_step would do first, timed apart
+                    trainer.freeze_perception()
+            with watch("perception" if perceiving else "planning"):
+                losses.append(trainer.update_step(step))
             done = step + 1
             rollout_now = (
                 cfg.rollout_every > 0
@@ -466,10 +501,12 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict
                 progress.update(bar, loss=f"{row['train_loss']:.3f}", rate=f"{rate:.0f}")
                 if rank == 0:
                     if done % cfg.eval_every == 0 or done == total or done == trainer.perception_steps:
-                        metrics = trainer.evaluate(done)
+                        with watch("validation"):
+                            metrics = trainer.evaluate(done)
                         row.update(metrics)
                     if rollout_now:
-                        row.update(trainer.rollouts())
+                        with watch("rollouts"):
+                            row.update(trainer.rollouts())
                         metrics = {**metrics, **{k: v for k, v in row.items() if k.startswith("rollout_")}}
                         log.info(
                             "step %d: closed-loop success %.2f, first stage %.2f",
@@ -480,7 +517,8 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int) -> dict
                     _append(out / "metrics.jsonl", row)
                 tick, losses = time.perf_counter(), []
             if rank == 0 and done % cfg.save_every == 0 and done < total:
-                save_checkpoint(trainer, out, done)
+                with watch("checkpoints"):
+                    save_checkpoint(trainer, out, done)
             progress.advance(bar)
     return metrics
 

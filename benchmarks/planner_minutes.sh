@@ -1,0 +1,66 @@
+#!/usr/bin/env bash
+# Success against training minutes: the headline planner (WORK/planner_full, benchmarks/planner_recipe.sh's)
+# against the same recipe with fewer perception steps, each trained on WORK's demonstrations and flow
+# and run alone at delay 0 on the same TRIALS seeds a task (paired). Per run: its training time part by
+# part (train-planner's manifest, "seconds") and its paired difference with the headline; saved to
+# RES/summary.json and printed.
+#   benchmarks/planner_minutes.sh WORK [PERCEPTION_STEPS...]   (default: 1500)
+#   (TRIALS=50 WORKERS=2 ROLLOUT_EVERY=0 RES=benchmarks/results/planner_minutes from the environment;
+#   ROLLOUT_EVERY is the shorter runs' --rollout-every: the closed-loop checks during training, which
+#   change no weight)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source benchmarks/lib.sh  # done_, timed, $D, $PY
+WORK=${1:?usage: benchmarks/planner_minutes.sh WORK [PERCEPTION_STEPS...]}
+shift
+STEPS=("$@")
+[ ${#STEPS[@]} -gt 0 ] || STEPS=(1500)
+TRIALS=${TRIALS:-50}
+WORKERS=${WORKERS:-2}
+ROLLOUT_EVERY=${ROLLOUT_EVERY:-0}
+RES=${RES:-benchmarks/results/planner_minutes}
+OUT=$WORK/minutes
+mkdir -p "$OUT" "$RES"
+TIMES=$OUT/timing.jsonl
+done_ "$WORK/planner_full" || { echo "no headline planner at $WORK/planner_full: run benchmarks/planner_recipe.sh $WORK" >&2; exit 2; }
+alone() {  # alone PLANNER NAME: the planner alone at delay 0, TRIALS seeds a task, at $OUT/NAME
+  done_ "$OUT/$2" || timed "eval_$2" $D eval --method dsdyn-no-refiner --planner "$1" --tasks all \
+    --episodes "$TRIALS" --delay 0 --workers "$WORKERS" --out "$OUT/$2" --resume
+}
+alone "$WORK/planner_full" headline
+runs=()
+for p in "${STEPS[@]}"; do
+  name=perception$p
+  done_ "$OUT/planner_$name" || timed "planner_$name" $D train-planner --data "$WORK/flow" \
+    --out "$OUT/planner_$name" --preset cpu --variant full --perception-steps "$p" \
+    --rollout-every "$ROLLOUT_EVERY" --cache-dir "$WORK/cache" --resume
+  alone "$OUT/planner_$name" "$name"
+  runs+=("$name")
+done
+$PY - "$OUT" "$RES" "$WORK/planner_full" "${runs[@]}" <<'PY'
+import json, sys
+from pathlib import Path
+from dsdyn.io.reports import paired_difference
+
+out, res, headline, runs = Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]), sys.argv[4:]
+def episodes(path):
+    return json.loads((path / "results.json").read_text())["episodes"]
+def planner(path):
+    m = json.loads((path / "manifest.json").read_text())
+    return {"perception_steps": m["config"]["perception_steps"], "steps": m["config"]["steps"],
+            "rollout_every": m["config"]["rollout_every"], "seconds": m.get("seconds"),
+            "git_revision": m["git_revision"],
+            "val_target_pos_err_cm": m["final"].get("perception_val_target_pos_err_cm")}
+base = episodes(out / "headline")
+summary = {"headline": {**planner(headline), "success": sum(r["success"] for r in base) / len(base), "trials": len(base)}}
+for name in runs:
+    rows = episodes(out / name)
+    summary[name] = {**planner(out / f"planner_{name}"), "success": sum(r["success"] for r in rows) / len(rows),
+                     "trials": len(rows), "minus_headline": paired_difference(rows, base)}
+(res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+for name, s in summary.items():
+    diff = s.get("minus_headline")
+    print(f"{name}: {s['success']:.1%} of {s['trials']}" + (
+        f", {100 * diff['mean']:+.1f} [{100 * diff['ci95'][0]:+.1f}, {100 * diff['ci95'][1]:+.1f}] against the headline"
+        if diff else "") + f"; trained: {s['seconds']}")
+PY
