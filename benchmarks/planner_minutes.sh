@@ -3,9 +3,10 @@
 # against the same recipe with fewer perception steps, each trained on WORK's demonstrations and flow
 # and run alone at delay 0 on the same TRIALS seeds a task (paired). Per run: its training time part by
 # part (train-planner's manifest, "seconds") and its paired difference with the headline; saved to
-# RES/summary.json and printed.
+# RES/seedSEED.json and printed.
 #   benchmarks/planner_minutes.sh WORK [PERCEPTION_STEPS...]   (default: 1500)
-#   (TRIALS=50 WORKERS=2 ROLLOUT_EVERY=0 RES=benchmarks/results/planner_minutes from the environment;
+#   (TRIALS=50 SEED=0 WORKERS=2 ROLLOUT_EVERY=0 RES=benchmarks/results/planner_minutes from the environment;
+#   SEED is eval's --seed: 0 the seeds the recipe was chosen on, another range for a report;
 #   ROLLOUT_EVERY is the shorter runs' --rollout-every: the closed-loop checks during training, which
 #   change no weight)
 set -euo pipefail
@@ -16,16 +17,18 @@ shift
 STEPS=("$@")
 [ ${#STEPS[@]} -gt 0 ] || STEPS=(1500)
 TRIALS=${TRIALS:-50}
+SEED=${SEED:-0}
 WORKERS=${WORKERS:-2}
 ROLLOUT_EVERY=${ROLLOUT_EVERY:-0}
 RES=${RES:-benchmarks/results/planner_minutes}
 OUT=$WORK/minutes
-mkdir -p "$OUT" "$RES"
+EVALS=$OUT/seed$SEED  # the evaluations of one seed range
+mkdir -p "$EVALS" "$RES"
 TIMES=$OUT/timing.jsonl
 done_ "$WORK/planner_full" || { echo "no headline planner at $WORK/planner_full: run benchmarks/planner_recipe.sh $WORK" >&2; exit 2; }
-alone() {  # alone PLANNER NAME: the planner alone at delay 0, TRIALS seeds a task, at $OUT/NAME
-  done_ "$OUT/$2" || timed "eval_$2" $D eval --method dsdyn-no-refiner --planner "$1" --tasks all \
-    --episodes "$TRIALS" --delay 0 --workers "$WORKERS" --out "$OUT/$2" --resume
+alone() {  # alone PLANNER NAME: the planner alone at delay 0, TRIALS seeds a task, at $EVALS/NAME
+  done_ "$EVALS/$2" || timed "eval_seed${SEED}_$2" $D eval --method dsdyn-no-refiner --planner "$1" \
+    --tasks all --episodes "$TRIALS" --seed "$SEED" --delay 0 --workers "$WORKERS" --out "$EVALS/$2" --resume
 }
 alone "$WORK/planner_full" headline
 runs=()
@@ -37,27 +40,28 @@ for p in "${STEPS[@]}"; do
   alone "$OUT/planner_$name" "$name"
   runs+=("$name")
 done
-$PY - "$OUT" "$RES" "$WORK/planner_full" "${runs[@]}" <<'PY'
+$PY - "$OUT" "$EVALS" "$RES/seed$SEED.json" "$WORK/planner_full" "${runs[@]}" <<'PY'
 import json, sys
 from pathlib import Path
 from dsdyn.io.reports import paired_difference
 
-out, res, headline, runs = Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]), sys.argv[4:]
+out, evals, path, headline = Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4])
+runs = sys.argv[5:]
 def episodes(path):
     return json.loads((path / "results.json").read_text())["episodes"]
 def planner(path):
     m = json.loads((path / "manifest.json").read_text())
     return {"perception_steps": m["config"]["perception_steps"], "steps": m["config"]["steps"],
             "rollout_every": m["config"]["rollout_every"], "seconds": m.get("seconds"),
-            "git_revision": m["git_revision"],
+            "git_revision": m["git_revision"], "weights_sha256": m.get("outputs", {}).get("model.safetensors"),
             "val_target_pos_err_cm": m["final"].get("perception_val_target_pos_err_cm")}
-base = episodes(out / "headline")
+base = episodes(evals / "headline")
 summary = {"headline": {**planner(headline), "success": sum(r["success"] for r in base) / len(base), "trials": len(base)}}
 for name in runs:
-    rows = episodes(out / name)
+    rows = episodes(evals / name)
     summary[name] = {**planner(out / f"planner_{name}"), "success": sum(r["success"] for r in rows) / len(rows),
                      "trials": len(rows), "minus_headline": paired_difference(rows, base)}
-(res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+path.write_text(json.dumps(summary, indent=1) + "\n")
 for name, s in summary.items():
     diff = s.get("minus_headline")
     print(f"{name}: {s['success']:.1%} of {s['trials']}" + (
