@@ -1,14 +1,16 @@
 """Flow-Planner speed: training samples/s per preset, and batch-1 inference latency per part on the CPU.
 
     python benchmarks/planner_speed.py [--steps 20] [--presets debug,cpu] [--heads transformer,estimate]
-        [--degrade 0,0.5] [--memory-format channels_last,contiguous]
+        [--degrade 0,0.5] [--memory-format channels_last,contiguous] [--encoders eager,compiled]
 
 For the estimate head, both phases are timed (perception at its batch, then planning on the frozen
 estimates), and the perception step part by part (drawing, reading, augmenting, each module's forward
 and backward, clipping, the optimiser) with the estimate pass that ends it (reading against the
-model). With --degrade, each setting of train-planner --degrade is timed in turn (its cost is in the
-perception step's "augment" part); with --memory-format contiguous the encoders train in the default
-memory layout instead of the trainer's channels-last one (a same-run reference). Training is measured
+model, at the perception's batch size and at 256), and the step's CPU time by kind of operation
+(convolutions, their backward, GELU, GroupNorm, the rest). With --degrade, each setting of
+train-planner --degrade is timed in turn (its cost is in the perception step's "augment" part); with
+--memory-format contiguous the encoders train in the default memory layout instead of the trainer's
+channels-last one, with --encoders compiled through torch.compile (same-run references). Training is measured
 through the real Trainer (memory-mapped batches, polar images, loss, AdamW) on a small recorded
 dataset; inference through PlannerPolicy.infer, the path the runtime uses.
 Goals for the cpu preset on 2 cores: a training step at batch 64 in at most 100 ms, a whole chunk in at most
@@ -33,6 +35,7 @@ from dsdyn.configs.generate_demos import GenerateDemosConfig
 from dsdyn.configs.train_planner import planner_config
 from dsdyn.io.planner_data import PlannerData, build_cache
 from dsdyn.models.planner import PROPRIO_DIM
+from dsdyn.models.planner.encoders import SpatialSoftmax
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.stages import extract_flow, generate_demos
 from dsdyn.stages.train_planner import Trainer
@@ -148,13 +151,37 @@ def perception_parts(trainer: Trainer, n: int) -> dict[str, float]:
     return out
 
 
-def estimate_pass(trainer: Trainer) -> dict[str, float]:
+OP_FAMILIES = {  # aten ops of a perception step, by what they belong to
+    "convolution_backward": ("convolution_backward",),
+    "convolution": ("mkldnn_convolution", "convolution", "_convolution"),
+    "gelu": ("gelu", "gelu_backward"),
+    "group_norm": ("native_group_norm", "native_group_norm_backward", "group_norm"),
+}
+
+
+def perception_ops(trainer: Trainer, first: int, n: int) -> dict[str, float]:
+    """The share of a perception step's CPU time (torch.profiler, self time of each aten op over n
+    steps from step `first`) in convolutions, their backward, GELU (both passes), GroupNorm (both
+    passes) and everything else."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for s in range(first, first + n):
+            trainer.update_step(s)
+    self_us = {e.key.removeprefix("aten::"): e.self_cpu_time_total for e in prof.key_averages()}
+    total = sum(self_us.values())
+    shares = {family: sum(self_us.get(op, 0.0) for op in ops) / total for family, ops in OP_FAMILIES.items()}
+    shares["other"] = 1.0 - sum(shares.values())
+    return shares
+
+
+def estimate_pass(trainer: Trainer, step: int | None = None) -> dict[str, float]:
     """The pass that ends perception (every frame's estimate at the perception's batch size, no
     autograd, as `Trainer.estimate_rows` runs it): frames per second, and the share of reading the
     batches against running the encoders and estimator. Timed on a second pass over the frames (the
     first sets up oneDNN's kernels for each batch size)."""
     rows = np.arange(len(trainer.data.state))
-    model, step = trainer.model, trainer.cfg.perception_batch
+    model, step = trainer.model, step or trainer.cfg.perception_batch
     model.eval()
     with torch.no_grad():
         for _ in range(2):
@@ -189,6 +216,12 @@ def main() -> None:
         help="the estimate head's encoder layout in training, comma-separated: channels_last (the "
         "trainer's) and/or contiguous (the default layout, for a same-run reference)",
     )
+    parser.add_argument(
+        "--encoders",
+        default="eager",
+        help="the estimate head's encoders in training, comma-separated: eager (the trainer's) and/or "
+        "compiled (torch.compile on each, measured after its compilation)",
+    )
     parser.add_argument("--out", type=Path, default=RESULTS / "planner_speed.json")
     args = parser.parse_args()
     rows: dict = {}
@@ -205,8 +238,9 @@ def main() -> None:
             for v in args.variants.split(",")
             for g in args.degrade.split(",")
             for m in args.memory_format.split(",")
+            for e in args.encoders.split(",")
         ]
-        for preset, head, variant, degrade, memory in combos:
+        for preset, head, variant, degrade, memory, encoders in combos:
             cfg = planner_config(
                 preset,
                 variant,
@@ -226,12 +260,21 @@ def main() -> None:
                 trainer.model.to(memory_format=torch.contiguous_format)
             elif memory != "channels_last":
                 parser.error(f"--memory-format takes channels_last or contiguous, not {memory}")
+            if encoders == "compiled":
+                for module in trainer.model.modules():
+                    if isinstance(module, SpatialSoftmax):
+                        module.compile()
+            elif encoders != "eager":
+                parser.error(f"--encoders takes eager or compiled, not {encoders}")
             extra = {}
             if trainer.perception_steps:  # the estimate head: its perception phase, then planning
-                extra["perception_step_ms"] = timed_steps(trainer, 0, args.steps) * 1e3
+                timed_steps(trainer, 0, 3)  # the compiled encoders compile here
+                extra["perception_step_ms"] = timed_steps(trainer, 3, args.steps) * 1e3
                 extra["perception_batch"] = cfg.perception_batch
                 extra["perception_parts_ms"] = perception_parts(trainer, args.steps)
+                extra["perception_op_shares"] = perception_ops(trainer, args.steps + 6, 5)
                 extra["estimate_pass"] = estimate_pass(trainer)
+                extra["estimate_pass_at_256"] = estimate_pass(trainer, 256)
                 print(f"{preset}/{head}/{variant} perception: {json.dumps(extra, indent=1)}", flush=True)
                 trainer.freeze_perception()
             step_s = timed_steps(trainer, trainer.perception_steps, args.steps)
@@ -242,6 +285,7 @@ def main() -> None:
             key = f"{preset}/{variant}" if head == "transformer" else f"{preset}/{head}/{variant}"
             key += f"/degrade{degrade:g}" if degrade else ""
             key += "/contiguous" if memory == "contiguous" else ""
+            key += "/compiled" if encoders == "compiled" else ""
             rows[key] = {
                 **extra,
                 "batch_size": cfg.batch_size,
