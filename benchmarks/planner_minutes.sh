@@ -5,8 +5,13 @@
 # part (train-planner's manifest, "seconds") and its paired difference with the headline; saved to
 # RES/seedSEED.json and printed.
 #   benchmarks/planner_minutes.sh WORK [PERCEPTION_STEPS...]   (default: 1500)
-#   (TRIALS=50 SEED=0 WORKERS=2 ROLLOUT_EVERY=0 RES=benchmarks/results/planner_minutes from the environment;
-#   SEED is eval's --seed: 0 the seeds the recipe was chosen on, another range for a report;
+#   (TRIALS=50 SEED=0 TRAIN_SEEDS=0 WORKERS=2 ROLLOUT_EVERY=0 RES=benchmarks/results/planner_minutes from
+#   the environment; SEED is eval's --seed: 0 the seeds the recipe was chosen on, another range for a
+#   report; TRAIN_SEEDS are train-planner's --seed, each run named perceptionP, or perceptionP_seedS
+#   for S > 0, every one paired with the headline: to rank recipes over training seeds, give the
+#   headline's 3000 among the steps for the seeds it has not been trained on, e.g.
+#   TRAIN_SEEDS="1 2" benchmarks/planner_minutes.sh WORK 1000 3000; the summary averages each
+#   recipe over its seeds;
 #   ROLLOUT_EVERY is the shorter runs' --rollout-every: the closed-loop checks during training, which
 #   change no weight)
 set -euo pipefail
@@ -18,6 +23,7 @@ STEPS=("$@")
 [ ${#STEPS[@]} -gt 0 ] || STEPS=(1500)
 TRIALS=${TRIALS:-50}
 SEED=${SEED:-0}
+TRAIN_SEEDS=${TRAIN_SEEDS:-0}
 WORKERS=${WORKERS:-2}
 ROLLOUT_EVERY=${ROLLOUT_EVERY:-0}
 RES=${RES:-benchmarks/results/planner_minutes}
@@ -32,13 +38,16 @@ alone() {  # alone PLANNER NAME: the planner alone at delay 0, TRIALS seeds a ta
 }
 alone "$WORK/planner_full" headline
 runs=()
-for p in "${STEPS[@]}"; do
-  name=perception$p
-  done_ "$OUT/planner_$name" || timed "planner_$name" $D train-planner --data "$WORK/flow" \
-    --out "$OUT/planner_$name" --preset cpu --variant full --perception-steps "$p" \
-    --rollout-every "$ROLLOUT_EVERY" --cache-dir "$WORK/cache" --resume
-  alone "$OUT/planner_$name" "$name"
-  runs+=("$name")
+for seed in $TRAIN_SEEDS; do
+  for p in "${STEPS[@]}"; do
+    name=perception$p
+    [ "$seed" = 0 ] || name+=_seed$seed
+    done_ "$OUT/planner_$name" || timed "planner_$name" $D train-planner --data "$WORK/flow" \
+      --out "$OUT/planner_$name" --preset cpu --variant full --perception-steps "$p" --seed "$seed" \
+      --rollout-every "$ROLLOUT_EVERY" --cache-dir "$WORK/cache" --resume
+    alone "$OUT/planner_$name" "$name"
+    runs+=("$name")
+  done
 done
 $PY - "$OUT" "$EVALS" "$RES/seed$SEED.json" "$WORK/planner_full" "${runs[@]}" <<'PY'
 import json, sys
@@ -52,6 +61,7 @@ def episodes(path):
 def planner(path):
     m = json.loads((path / "manifest.json").read_text())
     return {"perception_steps": m["config"]["perception_steps"], "steps": m["config"]["steps"],
+            "training_seed": m["seed"],
             "rollout_every": m["config"]["rollout_every"], "seconds": m.get("seconds"),
             "git_revision": m["git_revision"], "weights_sha256": m.get("outputs", {}).get("model.safetensors"),
             "val_target_pos_err_cm": m["final"].get("perception_val_target_pos_err_cm")}
@@ -61,10 +71,21 @@ for name in runs:
     rows = episodes(evals / name)
     summary[name] = {**planner(out / f"planner_{name}"), "success": sum(r["success"] for r in rows) / len(rows),
                      "trials": len(rows), "minus_headline": paired_difference(rows, base)}
+recipes = {}  # perception steps -> the success of each training seed (the headline: seed 0 of 3000)
+for s in summary.values():
+    recipes.setdefault(s["perception_steps"], {})[s["training_seed"]] = s["success"]
+summary["recipes"] = {
+    str(p): {"training_seeds": sorted(by), "mean_success": sum(by.values()) / len(by)}
+    for p, by in sorted(recipes.items())
+}
 path.write_text(json.dumps(summary, indent=1) + "\n")
 for name, s in summary.items():
+    if name == "recipes":
+        continue
     diff = s.get("minus_headline")
     print(f"{name}: {s['success']:.1%} of {s['trials']}" + (
         f", {100 * diff['mean']:+.1f} [{100 * diff['ci95'][0]:+.1f}, {100 * diff['ci95'][1]:+.1f}] against the headline"
         if diff else "") + f"; trained: {s['seconds']}")
+for p, r in summary["recipes"].items():
+    print(f"perception {p} steps: {r['mean_success']:.1%} over training seeds {r['training_seeds']}")
 PY
