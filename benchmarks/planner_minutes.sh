@@ -65,11 +65,16 @@ def planner(path):
             "rollout_every": m["config"]["rollout_every"], "seconds": m.get("seconds"),
             "git_revision": m["git_revision"], "weights_sha256": m.get("outputs", {}).get("model.safetensors"),
             "val_target_pos_err_cm": m["final"].get("perception_val_target_pos_err_cm")}
+stages = {}  # the training stages' wall seconds (lib.sh's timed), start-up and data loading included
+for line in (out / "timing.jsonl").read_text().splitlines() if (out / "timing.jsonl").is_file() else []:
+    row = json.loads(line)
+    stages[row["stage"]] = stages.get(row["stage"], 0) + row["seconds"]
 base = episodes(evals / "headline")
 summary = {"headline": {**planner(headline), "success": sum(r["success"] for r in base) / len(base), "trials": len(base)}}
 for name in runs:
     rows = episodes(evals / name)
-    summary[name] = {**planner(out / f"planner_{name}"), "success": sum(r["success"] for r in rows) / len(rows),
+    summary[name] = {**planner(out / f"planner_{name}"), "stage_seconds": stages.get(f"planner_{name}"),
+                     "success": sum(r["success"] for r in rows) / len(rows),
                      "trials": len(rows), "minus_headline": paired_difference(rows, base)}
 recipes = {}  # perception steps -> the success of each training seed (the headline: seed 0 of 3000)
 for s in summary.values():
