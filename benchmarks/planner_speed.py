@@ -232,7 +232,7 @@ def main() -> None:
         )
         flow = extract_flow.run(ExtractFlowConfig(input=demos, out=tmp / "flow"))
         combos = [
-            (p, h, v, float(g), m)
+            (p, h, v, float(g), m, e)
             for p in args.presets.split(",")
             for h in args.heads.split(",")
             for v in args.variants.split(",")
