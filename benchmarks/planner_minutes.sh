@@ -3,7 +3,7 @@
 # against the same recipe with fewer perception steps, each trained on WORK's demonstrations and flow
 # and run alone at delay 0 on the same TRIALS seeds a task (paired). Per run: its training time part by
 # part (train-planner's manifest, "seconds") and its paired difference with the headline; saved to
-# RES/seedSEED.json and printed.
+# RES/seedSEED.json and printed, with every run of WORK evaluated on those seeds before.
 #   benchmarks/planner_minutes.sh WORK [PERCEPTION_STEPS...]   (default: 1500)
 #   (TRIALS=50 SEED=0 TRAIN_SEEDS=0 WORKERS=2 ROLLOUT_EVERY=0 RES=benchmarks/results/planner_minutes from
 #   the environment; SEED is eval's --seed: 0 the seeds the recipe was chosen on, another range for a
@@ -37,7 +37,6 @@ alone() {  # alone PLANNER NAME: the planner alone at delay 0, TRIALS seeds a ta
     --tasks all --episodes "$TRIALS" --seed "$SEED" --delay 0 --workers "$WORKERS" --out "$EVALS/$2" --resume
 }
 alone "$WORK/planner_full" headline
-runs=()
 for seed in $TRAIN_SEEDS; do
   for p in "${STEPS[@]}"; do
     name=perception$p
@@ -46,16 +45,18 @@ for seed in $TRAIN_SEEDS; do
       --out "$OUT/planner_$name" --preset cpu --variant full --perception-steps "$p" --seed "$seed" \
       --rollout-every "$ROLLOUT_EVERY" --cache-dir "$WORK/cache" --resume
     alone "$OUT/planner_$name" "$name"
-    runs+=("$name")
   done
 done
-$PY - "$OUT" "$EVALS" "$RES/seed$SEED.json" "$WORK/planner_full" "${runs[@]}" <<'PY'
+$PY - "$OUT" "$EVALS" "$RES/seed$SEED.json" "$WORK/planner_full" <<'PY'
 import json, sys
 from pathlib import Path
 from dsdyn.io.reports import paired_difference
 
 out, evals, path, headline = Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4])
-runs = sys.argv[5:]
+runs = sorted(  # every run of WORK evaluated on these seeds, this invocation's and earlier ones
+    d.name.removeprefix("planner_") for d in out.glob("planner_perception*")
+    if (d / "manifest.json").is_file() and (evals / d.name.removeprefix("planner_") / "manifest.json").is_file()
+)
 def episodes(path):
     return json.loads((path / "results.json").read_text())["episodes"]
 def planner(path):
