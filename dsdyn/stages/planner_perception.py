@@ -22,9 +22,9 @@ class PerceptionPhase:
     @torch.no_grad()
     def estimate_rows(self, rows: np.ndarray) -> np.ndarray:
         """The estimated part of the object features (normalised) of the sorted frames `rows`, at the
-        perception's batch size: on a CPU a frame costs half as much at 64 as at 256 (the cpu preset's
-        estimate pass over every frame: 2.0 against 3.9 ms, the same estimates to the bit), where
-        each of the encoders' 33 MB activations comes fresh from the operating system."""
+        perception's batch size: on a CPU a frame costs about half as much at 64 as at 256 (the cpu
+        preset on 2 cores: 1.9 against 3.4 ms, `benchmarks/results/planner_speed_ops.json`; the same
+        estimates), where each of the encoders' 33 MB activations comes fresh from the operating system."""
         self.model.eval()
         out = []
         step = self.cfg.perception_batch
