@@ -851,3 +851,40 @@ def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, 
         train_refiner.run(replace(cfg, planner=base.planner, out=tmp_path / "x"))
     with pytest.raises(DsdynError, match="scratch mode has no planner"):
         refiner_config("debug", mode="scratch", inputs="estimate")
+
+
+def test_the_planner_and_a_refiner_on_estimates_read_the_images_once_a_step(estimate_planner, debug_refiner):
+    """Where the refiner decides on the estimate and the planner plans at the same step, the agent reads
+    the images once for both: one perception pass a step instead of one more at every chunk, with the
+    same actions to float rounding."""
+    from dsdyn.io.checkpoints import load_planner
+    from dsdyn.io.episodes import iter_episodes
+    from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
+    from dsdyn.runtime.agent import PlannerAgent
+    from dsdyn.runtime.methods import METHODS
+
+    _, base = debug_refiner
+    policy = PlannerPolicy(*load_planner(estimate_planner))
+    cfg = refiner_config("debug", inputs="estimate", planner=estimate_planner)
+    refiner = RefinerPolicy(Refiner(cfg.model), perception=policy.estimate_objects)
+    ep = next(iter_episodes(base.demos, tasks=("conveyor_pick",), cameras=policy.cfg.cameras))
+    reads = []
+    features = policy._image_features
+    policy._image_features = lambda observations, timing: (
+        reads.append(len(observations)) or features(observations, timing)
+    )
+    actions, passes = {}, {}
+    for share in (True, False):
+        agent = PlannerAgent(METHODS["dsdyn"], policy, 1, 3, refiner=refiner, share_estimate=share)
+        assert agent.share_estimate is share
+        agent.reset(ep.meta["seed"])
+        reads.clear()
+        actions[share] = [
+            agent.act(t, train_refiner.demo_observation(ep, t), float(ep.state["gripper_cmd"][t, 0]))
+            for t in range(9)
+        ]
+        passes[share] = (sum(reads), agent.executor.chunks)
+    assert passes[True] == (9, 3) and passes[False] == (9 + 3, 3)
+    assert np.allclose(actions[True], actions[False], atol=1e-4)
+    alone = PlannerAgent(METHODS["dsdyn-no-refiner"], policy, 1, 3)
+    assert not alone.share_estimate  # nothing to share without a refiner on estimates

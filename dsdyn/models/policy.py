@@ -396,9 +396,16 @@ class RefinerPolicy:
     def __call__(self, obs: dict, planned: np.ndarray) -> np.ndarray:
         return self.residual(obs, planned)
 
+    @property
+    def reads_estimate_next(self) -> bool:
+        """Whether the next call decides on the perception's estimate (a refiner on estimates, at a
+        decision step): `PlannerAgent` then reads it once for the refiner and the planner."""
+        return self.cfg.inputs == "estimate" and self._calls % self.cfg.act_every == 0
+
     def inputs(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:
-        """`refiner_inputs` of an observation, with the perception's estimate for a refiner on estimates."""
-        if self.perception is not None and self.cfg.inputs == "estimate":
+        """`refiner_inputs` of an observation, with the perception's estimate for a refiner on estimates
+        (`obs["estimate"]` where the caller has read it already)."""
+        if self.perception is not None and self.cfg.inputs == "estimate" and "estimate" not in obs:
             obs = dict(obs, estimate=self.perception(obs))
         return refiner_inputs(obs, self.cfg)
 

@@ -61,6 +61,7 @@ class PlannerAgent:
         perturbation: Perturbation | None = None,
         refiner: Refiner | None = None,
         hold: DarkFrameHold | None = None,
+        share_estimate: bool = True,
     ):
         self.method, self.policy, self.delay, self.execute = method, policy, delay, execute
         self.perturbation, self.refiner, self.hold = perturbation, refiner, hold
@@ -69,6 +70,11 @@ class PlannerAgent:
         self.last_obs: dict = {}
         self.last_planned = np.zeros(8, np.float32)
         self.last_residual = np.zeros(8, np.float32)
+        self.share_estimate = (
+            share_estimate and policy.cfg.estimates_objects and hasattr(refiner, "reads_estimate_next")
+        )
+        """Whether a refiner on estimates and the planner read the images once at a step where both
+        decide (False: each reads them itself, as before; benchmarks/agent_step.py's reference)."""
 
     def reset(self, seed: int) -> None:
         self.policy.reset(seed)  # the same noise whichever worker runs the episode
@@ -97,6 +103,11 @@ class PlannerAgent:
     def act_observed(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:
         """`act` on an observation `observe` already made of this step (the refiner's offline buffer
         observes a whole demonstration first, to read it with the perception in batches)."""
+        if self.share_estimate and self.refiner.reads_estimate_next and "estimate" not in obs:
+            # one reading of the images for both: the refiner decides on it, and the planner, when it
+            # plans at this step, takes it instead of reading them again (in eval and train-refiner
+            # a step costs one perception pass instead of two at every chunk)
+            obs = dict(obs, estimate=self.policy.estimate_objects(obs))
         self.last_obs = obs
         hold = np.r_[np.zeros(7), gripper_cmd].astype(np.float32)
         planned = self.executor.act(step, obs, hold)

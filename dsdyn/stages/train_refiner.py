@@ -16,6 +16,7 @@ import logging
 import math
 import time
 from dataclasses import asdict, replace
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -104,9 +105,9 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
     # the frames the refiner reads, or those its planner's perception reads for a refiner on estimates
     cameras = policy.cfg.cameras if model.cfg.inputs == "estimate" else model.cfg.cameras
     for task in cfg.tasks:
-        found = list(iter_episodes(cfg.demos, tasks=(task,), cameras=cameras, images=bool(cameras)))[
-            : cfg.max_demos
-        ]
+        # islice: the demonstrations past max_demos are never read (nor their PNGs decoded)
+        read = iter_episodes(cfg.demos, tasks=(task,), cameras=cameras, images=bool(cameras))
+        found = list(islice(read, cfg.max_demos))
         if not found:
             raise DsdynError(
                 f"{cfg.demos} has no successful {task} demonstrations; record some with generate-demos"
