@@ -1,13 +1,17 @@
 """Optical flow: speed of extract-flow against the raw OpenCV call, and accuracy against simulator
 ground truth, per backend and task.
 
-    python benchmarks/flow_speed.py [--episodes 2] [--skip-accuracy]
+    python benchmarks/flow_speed.py [--episodes 10] [--accuracy-episodes 2] [--skip-accuracy]
 
-Speed: a small dataset is recorded, then `extract-flow` runs over it; its camera frames per second
-(everything: decoding PNGs, flow, polar previews, writing MCAP) are compared with the bare OpenCV
-flow calls on the same grey frames in the same run. Accuracy: expert episodes of every task are
-rendered with depth and segmentation; true flow (dsdyn.dynbench.flow_truth) is compared with each
-backend's on the moving target's pixels and on the static background, front camera.
+Speed: a small dataset is recorded (EPISODES a task, three tasks), then `extract-flow` runs over it with
+its defaults (one process, two threads, polar previews on the first 3 episodes of each task), and again
+with previews on every episode and on none; its camera frames per second (everything: decoding PNGs,
+flow, polar previews, writing MCAP) are compared with the bare OpenCV flow calls on the same grey frames
+in the same run (OpenCV's default threads: both cores), each the best of three. At 100 episodes a task,
+the recipe's datasets, 3% of the episodes carry previews: between the defaults here and none. Accuracy:
+expert episodes of every task (--accuracy-episodes) are rendered with depth and segmentation; true flow
+(dsdyn.dynbench.flow_truth) is compared with each backend's on the moving target's pixels and on the
+static background, front camera.
 Saves benchmarks/results/flow_speed.json and benchmarks/results/flow_accuracy.json.
 """
 
@@ -36,6 +40,7 @@ from dsdyn.io.flow_episodes import preview_images, write_flow_episode
 from dsdyn.stages import extract_flow, generate_demos
 
 RESULTS = Path(__file__).parent / "results"
+ROUNDS = 3  # each rate is the best of three runs: one run of a second or two is noisy here
 BACKENDS = [("dis", "ultrafast"), ("dis", "fast"), ("dis", "medium"), ("farneback", "medium")]
 
 
@@ -58,36 +63,48 @@ def speed(episodes: int) -> dict:
                 for ep in clips
                 for cam in ("front", "wrist")
             ]
-            start = time.perf_counter()
-            pairs = 0
-            for seq in grays:
-                for t in range(spec.stride, len(seq)):
-                    backend.flow_gray(seq[t - spec.stride], seq[t])
-                    pairs += 1
-            raw = time.perf_counter() - start
+            pairs = sum(max(0, len(seq) - spec.stride) for seq in grays)
+            raw = min(_timed(_bare, backend, grays, spec.stride) for _ in range(ROUNDS))
             frames = sum(len(seq) for seq in grays)
-            cfg = ExtractFlowConfig(input=demos, out=Path(tmp) / f"flow_{method}_{quality}", flow=spec)
-            start = time.perf_counter()
-            extract_flow.run(cfg)
-            stage = time.perf_counter() - start
             key = f"{method}-{quality}"
+            seconds = {}
+            for name, previews in (("", 3), ("_all_previews", None), ("_no_previews", 0)):
+                runs = []
+                for r in range(ROUNDS):
+                    out = Path(tmp) / f"flow_{method}_{quality}{name}_{r}"
+                    cfg = ExtractFlowConfig(input=demos, out=out, flow=spec, previews=previews)
+                    runs.append(_timed(extract_flow.run, cfg))
+                seconds[name] = min(runs)
             # Both rates count the same frame pairs (the first `stride` frames of a clip have none).
-            rows[key] = {
-                "camera_frames": frames,
-                "frame_pairs": pairs,
-                "raw_opencv_frames_per_s": pairs / raw,
-                "extract_flow_frames_per_s": pairs / stage,
-                "ratio_to_raw": raw / stage,
-            }
+            rows[key] = {"camera_frames": frames, "frame_pairs": pairs}
+            rows[key]["raw_opencv_frames_per_s"] = pairs / raw
+            for name, stage in seconds.items():
+                rows[key][f"extract_flow{name}_frames_per_s"] = pairs / stage
+                rows[key][f"ratio_to_raw{name}"] = raw / stage
+            stage = seconds[""]
             print(
-                f"{key:18s} raw OpenCV {pairs / raw:8.0f} frames/s   "
-                f"extract-flow {pairs / stage:7.0f} frames/s   ratio {raw / stage:.2f}",
+                f"{key:18s} raw OpenCV {pairs / raw:8.0f} frames/s   extract-flow {pairs / stage:7.0f} "
+                f"frames/s   ratio {raw / stage:.2f} (previews on all {raw / seconds['_all_previews']:.2f}, "
+                f"none {raw / seconds['_no_previews']:.2f})",
                 flush=True,
             )
             rows[key]["parts_s"] = parts(sorted(demos.rglob("*.mcap")), spec, Path(tmp) / f"parts_{key}")
             rows[key]["parts_s"]["bare_opencv_flow"] = raw
-            rows[key]["parts_s"]["stage_total_threaded"] = stage
+            rows[key]["parts_s"]["stage_total_threaded"] = seconds["_all_previews"]
     return rows
+
+
+def _timed(fn, *args) -> float:
+    start = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - start
+
+
+def _bare(backend, grays: list[list[np.ndarray]], stride: int) -> None:
+    """The bare OpenCV calls over every frame pair of the clips."""
+    for seq in grays:
+        for t in range(stride, len(seq)):
+            backend.flow_gray(seq[t - stride], seq[t])
 
 
 def parts(sources: list[Path], spec: FlowSpec, out: Path) -> dict[str, float]:
@@ -172,7 +189,8 @@ def _summarise(cell: dict) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--episodes", type=int, default=2)
+    parser.add_argument("--episodes", type=int, default=10, help="episodes a task, speed")
+    parser.add_argument("--accuracy-episodes", type=int, default=2, help="episodes a task, accuracy")
     parser.add_argument("--skip-accuracy", action="store_true")
     args = parser.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -182,7 +200,7 @@ def main() -> None:
     )
     if args.skip_accuracy:
         return
-    acc = accuracy(args.episodes)
+    acc = accuracy(args.accuracy_episodes)
     print(f"\n{'backend/stride':28s} {'true px':>8s} {'EPE target':>11s} {'AE target':>10s} {'EPE bg':>8s}")
     for key, r in acc["overall"].items():
         print(

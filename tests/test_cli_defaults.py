@@ -57,6 +57,8 @@ def test_cli_defaults_are_the_configs(path):
         want = _as_cli(defaults[field])
         if isinstance(want, Path) or isinstance(cli, Path):
             cli, want = str(cli), str(want)
+        if isinstance(cli, str) and isinstance(want, int):  # a number the option takes as text (or 'all')
+            want = str(want)
         if cli != want:
             drifted.append(f"--{param.name}: CLI {cli!r}, config {want!r}")
         checked += 1

@@ -129,3 +129,27 @@ def test_cli_extract_flow_and_info(tiny_dataset, tmp_path):
 def test_a_flow_dataset_given_as_demos_is_named(tiny_flow, tmp_path):
     with pytest.raises(DsdynError, match="not a demonstration dataset.*dsdyn generate-demos"):
         extract_flow.run(ExtractFlowConfig(input=tiny_flow, out=tmp_path / "z"))
+
+
+def _topics(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return {c.topic for c in make_reader(f).get_summary().channels.values()}
+
+
+def test_previews_go_to_the_first_episodes_of_each_task_and_change_no_flow(tiny_dataset, tiny_flow, tmp_path):
+    out = tmp_path / "flow"
+    extract_flow.run(ExtractFlowConfig(input=tiny_dataset, out=out, previews=1))
+    for task in ("conveyor_pick", "dynamic_drop"):
+        first, second = (f"{task}/episode_00000{i}.mcap" for i in (0, 1))
+        assert {"/flow/front/preview", "/flow/wrist/preview"} <= _topics(out / first)
+        assert not any(t.endswith("/preview") for t in _topics(out / second))
+        assert "/flow/front/preview" in _topics(tiny_flow / second)  # the default: the first 3 a task
+        ours = read_flow_episode(out / second, tiny_dataset, images=False)
+        theirs = read_flow_episode(tiny_flow / second, tiny_dataset, images=False)
+        assert np.array_equal(ours.flow["front"], theirs.flow["front"])
+    result = CliRunner().invoke(
+        app, ["extract-flow", "--data", str(tiny_dataset), "--out", str(tmp_path / "x"), "--previews", "some"]
+    )
+    assert result.exit_code != 0 and "--previews takes a number of episodes a task" in str(result.exception)

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from dsdyn.configs.extract_flow import ExtractFlowConfig
+from dsdyn.errors import DsdynError
 from dsdyn.flow.backends import FlowSpec
 
 D = ExtractFlowConfig()  # every default comes from the config
@@ -22,6 +23,10 @@ def extract_flow(
     max_speed: float = typer.Option(
         FlowSpec.max_speed, help="Flow (px per stride) at full polar brightness."
     ),
+    previews: str = typer.Option(
+        str(D.previews),
+        help="Episodes of each task that also carry the polar flow as images for Foxglove, or 'all'.",
+    ),
     workers: int = typer.Option(D.workers, help="Worker processes (results do not depend on it)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Keep complete flow episodes, redo the rest."),
@@ -34,12 +39,28 @@ def extract_flow(
         out=out,
         flow=FlowSpec(method, quality, stride, max_speed),
         cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()),
+        previews=preview_count(previews),
         workers=workers,
         overwrite=overwrite,
         resume=resume,
     )
     path = stage.run(cfg)
-    typer.echo(f"wrote {path}  (inspect: dsdyn info {path}; view /flow/<camera>/preview in Foxglove)")
+    shown = {None: "every episode", 0: ""}.get(cfg.previews, f"the first {cfg.previews} of each task")
+    view = f"; view /flow/<camera>/preview in Foxglove ({shown})" if shown else ""
+    typer.echo(f"wrote {path}  (inspect: dsdyn info {path}{view})")
+
+
+def preview_count(text: str) -> int | None:
+    """--previews: a whole number of episodes a task, 0 or more, or 'all' (None)."""
+    if text.strip().lower() == "all":
+        return None
+    try:
+        count = int(text)
+    except ValueError:
+        count = -1
+    if count < 0:
+        raise DsdynError(f"--previews takes a number of episodes a task (0 or more) or 'all', not {text!r}")
+    return count
 
 
 def register(app: typer.Typer) -> None:

@@ -19,6 +19,10 @@ class ExtractFlowConfig:
     flow: FlowSpec = field(default_factory=FlowSpec)
     """Backend, quality, stride and the polar map's normalising speed."""
     cameras: tuple[str, ...] = ("front", "wrist")
+    previews: int | None = 3
+    """Episodes of each task (the first ones) that also carry the polar-mapped flow as JPEG images, to
+    watch in Foxglove; None: every episode. Training reads the raw flow only; a preview costs about a
+    fifth of the stage's time a frame (benchmarks/flow_speed.py)."""
     workers: int = 1
     overwrite: bool = False
     resume: bool = False

@@ -50,8 +50,8 @@ def write_flow_episode(
     summary: dict[str, Any],
     control_hz: int = 30,
 ) -> None:
-    """Write one flow episode atomically. flows: camera -> (T, H, W, 2); previews: camera -> T PNGs;
-    summary: frames and mean magnitude per camera."""
+    """Write one flow episode atomically. flows: camera -> (T, H, W, 2); previews: camera -> T JPEGs,
+    or empty for an episode without previews; summary: frames and mean magnitude per camera."""
     tmp = temp_sibling(Path(path))
     try:
         with open(tmp, "wb") as f:
@@ -68,14 +68,17 @@ def write_flow_episode(
                 raw = writer.register_channel(
                     f"/flow/{cam}", RAW_ENCODING, 0, metadata={"shape": ",".join(map(str, flow.shape[1:]))}
                 )
-                prev = writer.register_channel(f"/flow/{cam}/preview", "protobuf", image_schema)
+                shown = previews.get(cam)
+                if shown:
+                    prev = writer.register_channel(f"/flow/{cam}/preview", "protobuf", image_schema)
                 half = flow.astype("<f2")
                 for t in range(len(flow)):
                     stamp = t * _NS // control_hz
                     writer.add_message(raw, stamp, half[t].tobytes(), stamp)
-                    msg = CompressedImage(frame_id=cam, format="jpeg", data=previews[cam][t])
-                    msg.timestamp.FromNanoseconds(stamp)
-                    writer.add_message(prev, stamp, msg.SerializeToString(), stamp)
+                    if shown:
+                        msg = CompressedImage(frame_id=cam, format="jpeg", data=shown[t])
+                        msg.timestamp.FromNanoseconds(stamp)
+                        writer.add_message(prev, stamp, msg.SerializeToString(), stamp)
             end = summary["frames"] * _NS // control_hz
             writer.add_message(summary_ch, end, json.dumps(summary).encode(), 0)
             writer.finish()

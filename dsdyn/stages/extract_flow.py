@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from dsdyn.configs.extract_flow import RUN_OPTIONS, ExtractFlowConfig
@@ -31,16 +32,22 @@ FLOWSET_SCHEMA = "dsdyn.flowset/1"
 
 
 def flow_episode(
-    source: Path, dest: Path, entry: dict[str, Any], spec: FlowSpec, cameras: tuple[str, ...]
+    source: Path,
+    dest: Path,
+    entry: dict[str, Any],
+    spec: FlowSpec,
+    cameras: tuple[str, ...],
+    previews: bool = True,
 ) -> dict[str, Any]:
-    """Compute and write the flow of one source episode; returns its manifest entry."""
+    """Compute and write the flow of one source episode (with its polar previews, if `previews`);
+    returns its manifest entry."""
     start = time.perf_counter()
     verify_file(source, entry.get("sha256"), "redo it with `dsdyn generate-demos --resume` on its dataset")
     images = read_frames(source, cameras)
     backend = make_flow(spec)
     flows = {cam: backend.sequence(images[cam]) for cam in cameras}
     frames = len(images[cameras[0]])
-    previews = {cam: preview_images(flows[cam], spec.max_speed) for cam in cameras}
+    shown = {cam: preview_images(flows[cam], spec.max_speed) for cam in cameras} if previews else {}
     magnitude = {cam: float(np.hypot(f[..., 0], f[..., 1]).mean()) for cam, f in flows.items()}
     meta = {
         "source_file": entry["file"],
@@ -50,7 +57,7 @@ def flow_episode(
         "flow": config_dict(spec),
         "cameras": list(cameras),
     }
-    write_flow_episode(dest, meta, flows, previews, {"frames": frames, "mean_magnitude": magnitude})
+    write_flow_episode(dest, meta, flows, shown, {"frames": frames, "mean_magnitude": magnitude})
     return _entry(entry, dest, frames, magnitude, time.perf_counter() - start)
 
 
@@ -93,9 +100,19 @@ def existing_entry(
     return _entry(source, dest, summary["frames"], summary["mean_magnitude"], 0.0)
 
 
-def _work(args: tuple[str, str, dict[str, Any], FlowSpec, tuple[str, ...]]) -> dict[str, Any]:
-    source_root, out, entry, spec, cameras = args
-    return flow_episode(Path(source_root) / entry["file"], Path(out) / entry["file"], entry, spec, cameras)
+def _work(args: tuple[str, str, dict[str, Any], FlowSpec, tuple[str, ...], bool]) -> dict[str, Any]:
+    source_root, out, entry, spec, cameras, previews = args
+    # One OpenCV thread a call: the episodes run two at a time already (threads or processes), and
+    # two DIS calls of two threads each on two cores contend for them.
+    cv2.setNumThreads(1)
+    return flow_episode(
+        Path(source_root) / entry["file"], Path(out) / entry["file"], entry, spec, cameras, previews
+    )
+
+
+def shows_preview(entry: dict[str, Any], previews: int | None) -> bool:
+    """Whether this source episode's flow carries previews: the first `previews` of each task."""
+    return previews is None or entry["index"] < previews
 
 
 def run(cfg: ExtractFlowConfig) -> Path:
@@ -123,12 +140,18 @@ def run(cfg: ExtractFlowConfig) -> Path:
             entries[entry["file"]] = done
 
     start = time.perf_counter()
-    work = [(str(source_root), str(out), e, cfg.flow, cfg.cameras) for e in todo]
+    work = [
+        (str(source_root), str(out), e, cfg.flow, cfg.cameras, shows_preview(e, cfg.previews)) for e in todo
+    ]
     # Two threads per process: flow, PNG decoding, JPEG encoding and LZ4 release the GIL, so one
     # episode's decoding overlaps another's flow (1.4x on 2 cores, benchmarks/flow_speed.py).
-    results = parallel_map(_work, work, cfg.workers, threads=2)
-    for entry in track(results, len(source["episodes"]), len(entries), "flow"):
-        entries[entry["file"]] = entry
+    threads = cv2.getNumThreads()
+    try:
+        results = parallel_map(_work, work, cfg.workers, threads=2)
+        for entry in track(results, len(source["episodes"]), len(entries), "flow"):
+            entries[entry["file"]] = entry
+    finally:
+        cv2.setNumThreads(threads)  # _work's setting, where episodes ran in this process
     seconds = time.perf_counter() - start
 
     ordered = [entries[e["file"]] for e in source["episodes"]]
