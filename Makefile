@@ -42,7 +42,8 @@ quickstart: $(STAMP)
 	@echo "  Res-Refiner (DAgger on the planner's perception, 3000 environment steps at d = 4 here; docs/refiner.md)."
 	@echo "Watch rollouts: $(QA)/eval/dsdyn/videos/*.mp4 (any video player or browser);"
 	@echo "  rerun $(QA)/eval/future/rerun/*.rrd (Rerun viewer); open $(QS)/demos/<task>/*.mcap or"
-	@echo "  $(QS)/flow/<task>/*.mcap in Foxglove (https://app.foxglove.dev, 'Open local file')."
+	@echo "  $(QS)/flow/<task>/episode_00000[0-2].mcap (with flow previews) in Foxglove (https://app.foxglove.dev,"
+	@echo "  'Open local file')."
 	@echo "Report and plots: $(QA)/eval/report/ ; planner: $(QA)/planner (curves.png); module latencies:"
 	@echo "  $(QA)/profile/profile.md; a real-time run: $(QA)/deploy.mcap ($(QA)/deploy.json)."
 
