@@ -102,8 +102,9 @@ def existing_entry(
 
 def _work(args: tuple[str, str, dict[str, Any], FlowSpec, tuple[str, ...], bool]) -> dict[str, Any]:
     source_root, out, entry, spec, cameras, previews = args
-    # One OpenCV thread a call: the episodes run two at a time already (threads or processes), and
-    # two DIS calls of two threads each on two cores contend for them.
+    # One OpenCV thread a call: the episodes run two at a time already (threads or processes), so
+    # two DIS calls of two threads each would share two cores (at scale, 900 episodes with --workers
+    # 2: 1960 against 1860 camera frames/s, one run each, within this machine's drift).
     cv2.setNumThreads(1)
     return flow_episode(
         Path(source_root) / entry["file"], Path(out) / entry["file"], entry, spec, cameras, previews
