@@ -369,7 +369,7 @@ class RefinerPolicy:
     @torch.no_grad()
     def residual(self, obs: dict, planned: np.ndarray) -> np.ndarray:
         """This step's residual: a new decision every `act_every` calls, the last one held between."""
-        self.decided = self._calls % self.cfg.act_every == 0
+        self.decided = self._decides_next
         self._calls += 1
         if not self.decided:
             return self._held
@@ -397,10 +397,15 @@ class RefinerPolicy:
         return self.residual(obs, planned)
 
     @property
+    def _decides_next(self) -> bool:
+        """Whether the next call takes a new decision (every `cfg.act_every` calls)."""
+        return self._calls % self.cfg.act_every == 0
+
+    @property
     def reads_estimate_next(self) -> bool:
         """Whether the next call decides on the perception's estimate (a refiner on estimates, at a
         decision step): `PlannerAgent` then reads it once for the refiner and the planner."""
-        return self.cfg.inputs == "estimate" and self._calls % self.cfg.act_every == 0
+        return self.cfg.inputs == "estimate" and self._decides_next
 
     def inputs(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:
         """`refiner_inputs` of an observation, with the perception's estimate for a refiner on estimates
