@@ -522,3 +522,28 @@ def test_policy_rtc_freezes_the_prefix_and_follows_the_plan():
     guided = policy.infer(obs, previous=plan, delay=2, execute=3)["actions"]
     assert np.array_equal(guided[:2], plan[:2])
     assert np.abs(guided[2:4] - plan[2:4]).mean() < np.abs(free[2:4] - plan[2:4]).mean()
+
+
+def test_the_cache_holds_the_columns_asked_for_and_adds_others_whole(
+    debug_planner_cfg, tmp_path, monkeypatch
+):
+    """build_cache decodes only the columns asked for (a polar planner's cache has no raw flow), in
+    worker processes that each write their own rows, the same bytes as one process; a later call that
+    asks for another column adds it to the same folder, leaving no partial file behind."""
+    from dsdyn.io import planner_data
+
+    cfg = debug_planner_cfg
+    monkeypatch.setattr(planner_data, "EPISODES_PER_WORKER", 1)  # the tiny dataset split among workers
+    where = (cfg.data, cfg.model.cameras)
+    settings = (False, cfg.model.flow_max_speed)
+    folder = build_cache(*where, tmp_path / "two", *settings, columns=("polar", "objects"), workers=2)
+    assert not (folder / "flow.npy").exists() and PlannerData.open(folder).flow is None
+    serial = build_cache(*where, tmp_path / "one", *settings, columns=("flow", "polar", "objects"))
+    for column in ("rgb", "polar", "state", "action", "episode", "step", "objects"):
+        assert np.array_equal(np.load(folder / f"{column}.npy"), np.load(serial / f"{column}.npy")), column
+    assert build_cache(*where, tmp_path / "two", *settings, columns=("flow",), workers=2) == folder
+    assert np.array_equal(np.load(folder / "flow.npy"), np.load(serial / "flow.npy"))
+    assert sorted(p.name for p in folder.iterdir()) == sorted(p.name for p in serial.iterdir())
+    assert json.loads((folder / "meta.json").read_text())["episodes"] == PlannerData.open(serial).episodes
+    with pytest.raises(ValueError, match="unknown cache columns"):
+        build_cache(*where, tmp_path / "two", *settings, columns=("depth",))

@@ -20,14 +20,30 @@ import torch
 
 from dsdyn.dynbench.tasks import TASKS, make_task
 from dsdyn.flow.encode import polar_rgb
-from dsdyn.io.artifacts import sha256_file
+from dsdyn.io.artifacts import sha256_file, verify_file
 from dsdyn.io.episodes import iter_episodes, read_episode, trainable
-from dsdyn.io.flow_episodes import iter_flow_episodes, load_flow_manifest
+from dsdyn.io.flow_episodes import load_flow_manifest, read_flow_episode, read_flow_meta
 from dsdyn.models.inputs import OBJECT_DIM, object_features
+from dsdyn.models.planner.config import VARIANTS, PlannerConfig
 from dsdyn.models.tokenizer import tokenize
+from dsdyn.stages.common import parallel_map
 
-CACHE_VERSION = 2
-ARRAYS = ("rgb", "flow", "polar", "state", "action", "episode", "step")
+CACHE_VERSION = 3
+ARRAYS = ("rgb", "state", "action", "episode", "step")
+"""The columns every cache has; `COLUMNS` adds those only some planners read, each built when first
+asked for (a polar planner's cache holds no raw flow, 2.7 of 8.7 GB on the 900 demonstrations)."""
+COLUMNS = ("flow", "polar", "aux", "objects")
+MOTION = ("flow", "polar")
+EPISODES_PER_WORKER = 100
+"""A worker process costs a few seconds to start (its imports): fewer episodes each run in one."""
+
+
+def cache_columns(model: PlannerConfig) -> tuple[str, ...]:
+    """The `COLUMNS` an image planner of this config trains on: its motion input, as cached, and the
+    targets of its heads."""
+    motion = {"polar": ("polar",), "direct": ("flow",)}.get(VARIANTS[model.variant].motion, ())
+    heads = (("aux",) if model.aux_dim > 0 else ()) + (("objects",) if model.estimates_objects else ())
+    return motion + heads
 
 
 def state_vector(qtarget: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
@@ -66,79 +82,201 @@ def build_cache(
     cache_root: Path,
     include_failed: bool = False,
     max_speed: float = 4.0,
+    columns: tuple[str, ...] = MOTION,
+    workers: int = 1,
 ) -> Path:
-    """Decode the datasets into `cache_root/<key>/` unless that cache exists; returns its folder.
+    """Decode the datasets into `cache_root/<key>/` unless that cache exists, with `columns` (of
+    `COLUMNS`) besides `ARRAYS`, in `workers` processes; returns its folder.
 
-    Besides raw flow the cache keeps its polar image (float16, from the same `polar_rgb` the runtime
-    calls), which would otherwise cost a tenth of every CPU training step.
+    Besides raw flow the cache can keep its polar image (float16, from the same `polar_rgb` the runtime
+    calls), which would otherwise cost a tenth of every CPU training step. The folder appears only
+    when complete, and so does each column added to it later (`add_columns`).
     """
+    unknown = set(columns) - set(COLUMNS)
+    if unknown:
+        raise ValueError(f"unknown cache columns {sorted(unknown)}; choose from {COLUMNS}")
     key = cache_key(data, cameras, include_failed, max_speed)
     folder = Path(cache_root) / key
     if (folder / "meta.json").is_file():
-        return folder
-    manifests = [load_flow_manifest(d) for d in data]
-    entries = [e for m in manifests for e in m["episodes"] if trainable(e, include_failed)]
-    if not entries:
+        return add_columns(folder, columns, workers)
+    parts = _cache_parts(data, include_failed)
+    if not parts:
         raise ValueError("no successful episodes in " + ", ".join(map(str, data)))
-    n = sum(e["frames"] for e in entries)
     tmp = folder.with_name(f".{key}.{os.getpid()}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    arrays = None
-    episodes, row = [], 0
-    tasks: list[str] = []
-    for d in data:
-        for ep in iter_flow_episodes(d, include_failed=include_failed, cameras=cameras):
-            t = len(ep)
-            if arrays is None:
-                h, w = ep.images[cameras[0]].shape[1:3]
-                shapes = {
-                    "rgb": ((n, len(cameras), h, w, 3), np.uint8),
-                    "flow": ((n, len(cameras), h, w, 2), np.float16),
-                    "polar": ((n, len(cameras), 3, h, w), np.float16),
-                    "state": ((n, 8), np.float32),
-                    "action": ((n, 8), np.float32),
-                    "episode": ((n,), np.int32),
-                    "step": ((n,), np.int32),
-                }
-                arrays = {
-                    k: np.lib.format.open_memmap(tmp / f"{k}.npy", "w+", dt, s)
-                    for k, (s, dt) in shapes.items()
-                }
-            arrays["rgb"][row : row + t] = np.stack([ep.images[c] for c in cameras], axis=1)
-            flow = np.stack([ep.flow[c] for c in cameras], axis=1)  # (T, C, H, W, 2)
-            arrays["flow"][row : row + t] = flow
-            with torch.no_grad():
-                polar = polar_rgb(torch.from_numpy(flow).float().permute(0, 1, 4, 2, 3), max_speed)
-            arrays["polar"][row : row + t] = polar.numpy()
-            arrays["state"][row : row + t] = state_vector(ep.state["qtarget"], ep.state["gripper_cmd"])
-            arrays["action"][row : row + t] = ep.actions
-            arrays["episode"][row : row + t] = len(episodes)
-            arrays["step"][row : row + t] = np.arange(t)
-            if ep.task not in tasks:
-                tasks.append(ep.task)
-            episodes.append(episode_entry(ep, row))
-            row += t
-    for a in arrays.values():
-        a.flush()
-    (tmp / "meta.json").write_text(
-        json.dumps(
-            {
-                "version": CACHE_VERSION,
-                "cameras": list(cameras),
-                "frames": row,
-                "tasks": tasks,
-                "episodes": episodes,
-                "data": [str(d) for d in data],
-            },
-            indent=1,
-        )
-    )
+    first = parts[0]
+    h, w = read_episode(first["source"], cameras=cameras[:1]).images[cameras[0]].shape[1:3]
+    meta = {
+        "version": CACHE_VERSION,
+        "cameras": list(cameras),
+        "image_size": [h, w],
+        "max_speed": max_speed,
+        "frames": sum(p["frames"] for p in parts),
+        "data": [str(d) for d in data],
+        "include_failed": include_failed,
+    }
+    names = (*ARRAYS, *columns)
+    episodes = _fill(tmp, meta, parts, names, {c: f"{c}.npy" for c in names}, workers)
+    tasks = list(dict.fromkeys(e["task"] for e in episodes))
+    (tmp / "meta.json").write_text(json.dumps(meta | {"tasks": tasks, "episodes": episodes}, indent=1))
     if folder.exists():  # another process finished first; theirs is identical
         shutil.rmtree(tmp)
-    else:
-        os.replace(tmp, folder)
+        return add_columns(folder, columns, workers)
+    os.replace(tmp, folder)
     return folder
+
+
+def add_columns(folder: Path, columns: tuple[str, ...], workers: int = 1) -> Path:
+    """Add the `columns` a cache folder lacks, in one pass over its episodes (their images read only
+    when a column needs them); each file appears whole or not at all. Returns the folder."""
+    folder = Path(folder)
+    missing = [c for c in columns if not (folder / f"{c}.npy").is_file()]
+    if not missing:
+        return folder
+    meta = json.loads((folder / "meta.json").read_text())
+    parts = _cache_parts(tuple(Path(d) for d in meta["data"]), meta["include_failed"])
+    files = {c: f".{c}.npy.{os.getpid()}.tmp" for c in missing}
+    try:
+        _fill(folder, meta, parts, tuple(missing), files, workers)
+        for c, name in files.items():
+            os.replace(folder / name, folder / f"{c}.npy")
+    finally:
+        for name in files.values():
+            (folder / name).unlink(missing_ok=True)
+    return folder
+
+
+def _cache_parts(data: tuple[Path, ...], include_failed: bool) -> list[dict]:
+    """The trainable episodes of the flow datasets in manifest order, each with its flow file, source
+    episode, sha256 and first row in the cache."""
+    parts, row = [], 0
+    for d in data:
+        manifest = load_flow_manifest(d)
+        source_root = Path(manifest["source"]["path"])
+        for e in manifest["episodes"]:
+            if trainable(e, include_failed):
+                flow = Path(d) / e["file"]
+                parts.append(
+                    {
+                        "flow": str(flow),
+                        "source": source_root / read_flow_meta(flow)[0]["source_file"],
+                        "source_root": str(source_root),
+                        "sha256": e.get("sha256"),
+                        "frames": e["frames"],
+                        "start": row,
+                        "task": e["task"],
+                    }
+                )
+                row += e["frames"]
+    return parts
+
+
+def _shapes(meta: dict) -> dict[str, tuple[tuple[int, ...], type]]:
+    n, c, (h, w) = meta["frames"], len(meta["cameras"]), meta["image_size"]
+    return {
+        "rgb": ((n, c, h, w, 3), np.uint8),
+        "flow": ((n, c, h, w, 2), np.float16),
+        "polar": ((n, c, 3, h, w), np.float16),
+        "state": ((n, 8), np.float32),
+        "action": ((n, 8), np.float32),
+        "episode": ((n,), np.int32),
+        "step": ((n,), np.int32),
+        "aux": ((n, 6), np.float32),
+        "objects": ((n, OBJECT_DIM), np.float32),
+    }
+
+
+def _fill(
+    folder: Path, meta: dict, parts: list[dict], columns: tuple[str, ...], files: dict[str, str], workers: int
+) -> list[dict]:
+    """Write `columns` of every episode into `folder / files[column]` (created here), the episodes
+    split among `workers` processes that each write their own rows; returns the episode table."""
+    workers = min(workers, max(1, len(parts) // EPISODES_PER_WORKER))
+    shapes = _shapes(meta)
+    for c in columns:
+        shape, dtype = shapes[c]
+        np.lib.format.open_memmap(folder / files[c], "w+", dtype, shape).flush()
+    indexed = [dict(p, index=i) for i, p in enumerate(parts)]
+    # contiguous runs of episodes, several per worker so that an uneven one does not leave a core idle
+    size = max(1, len(indexed) // (4 * max(1, workers)))
+    # a process per core, a thread per process (more would spin against each other: 1.7x slower)
+    threads = 1 if workers > 1 else torch.get_num_threads()
+    jobs = [
+        (str(folder), meta, indexed[i : i + size], columns, files, threads)
+        for i in range(0, len(indexed), size)
+    ]
+    episodes = [e for rows in parallel_map(_fill_part, jobs, workers) for e in rows]
+    return sorted(episodes, key=lambda e: e["start"])
+
+
+def _fill_part(job: tuple[str, dict, list[dict], tuple[str, ...], dict[str, str], int]) -> list[dict]:
+    """`_fill`'s work on a run of episodes (in a worker process): their rows of every column."""
+    folder, meta, parts, columns, files, threads = job
+    torch.set_num_threads(threads)
+    cameras, max_speed = tuple(meta["cameras"]), meta["max_speed"]
+    out = {c: _RowWriter(Path(folder) / files[c]) for c in columns}
+    images = "rgb" in columns
+    episodes = []
+    for p in parts:
+        fix = f"redo it with `dsdyn extract-flow --out {Path(p['flow']).parents[1]} --resume`"
+        if set(columns) & set(MOTION):
+            verify_file(Path(p["flow"]), p["sha256"], fix)
+            ep = read_flow_episode(Path(p["flow"]), Path(p["source_root"]), cameras=cameras, images=images)
+        else:  # state columns: the source episode without images
+            ep = read_episode(Path(p["source"]), cameras=cameras, images=False)
+        if len(ep) != p["frames"]:
+            raise ValueError(f"{p['flow']}: {len(ep)} frames, its manifest says {p['frames']}; {fix}")
+        for c in columns:
+            out[c].write(p["start"], _column(c, ep, p, cameras, max_speed))
+        episodes.append(episode_entry(ep, p["start"]))
+    for w in out.values():
+        w.close()
+    return episodes
+
+
+class _RowWriter:
+    """Writes rows into an existing .npy file in place with plain file writes: a quarter of the time
+    of assigning through a memory map here (a fault on every fresh page, then a flush)."""
+
+    def __init__(self, path: Path):
+        header = np.load(path, mmap_mode="r")
+        self.offset, self.row, self.dtype = header.offset, header[0].nbytes, header.dtype
+        self.fd = os.open(path, os.O_WRONLY)
+
+    def write(self, start: int, rows: np.ndarray) -> None:
+        data = np.ascontiguousarray(rows, self.dtype)
+        os.pwrite(self.fd, data.data, self.offset + start * self.row)
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
+def _column(name: str, ep, part: dict, cameras: tuple[str, ...], max_speed: float) -> np.ndarray:
+    """One episode's rows of a cache column."""
+    st = ep.state
+    if name == "rgb":
+        return np.stack([ep.images[c] for c in cameras], axis=1)
+    if name in MOTION:
+        flow = np.stack([ep.flow[c] for c in cameras], axis=1)  # (T, C, H, W, 2)
+        if name == "flow":
+            return flow
+        with torch.no_grad():  # cast to float16 by torch: a tenth of numpy's time
+            return polar_rgb(torch.from_numpy(flow).float().permute(0, 1, 4, 2, 3), max_speed).half().numpy()
+    if name == "state":
+        return state_vector(st["qtarget"], st["gripper_cmd"])
+    if name == "action":
+        return ep.actions
+    if name == "episode":
+        return np.full(len(ep), part["index"], np.int32)
+    if name == "step":
+        return np.arange(len(ep), dtype=np.int32)
+    if name == "aux":
+        return target_state(ep.privileged, st["ee_pos"], part["task"])
+    if name == "objects":
+        context = make_task(part["task"]).context(ep.meta["params"])
+        return object_features(st["qpos"], st["gripper"], st["ee_pos"], ep.privileged, context)
+    raise ValueError(f"unknown cache column {name!r}")
 
 
 def available_memory() -> int | None:
@@ -152,9 +290,6 @@ def available_memory() -> int | None:
     return None
 
 
-AUX = "aux.npy"
-
-
 def target_state(privileged: np.ndarray, ee_pos: np.ndarray, task: str) -> np.ndarray:
     """(T, 6): the task's moving body's position relative to the TCP (m) and its velocity (m/s),
     from an episode's privileged object state (10 numbers per tracked body: pos, quat, vel)."""
@@ -164,46 +299,6 @@ def target_state(privileged: np.ndarray, ee_pos: np.ndarray, task: str) -> np.nd
     return np.concatenate([body[:, :3] - ee_pos, body[:, 7:10]], axis=1).astype(np.float32)
 
 
-def ensure_aux(folder: Path) -> Path:
-    """Add the auxiliary targets (`target_state` of every frame) to a cache folder that lacks them."""
-    return _ensure_column(
-        folder, AUX, 6, lambda ep, e: target_state(ep.privileged, ep.state["ee_pos"], e["task"])
-    )
-
-
-OBJECTS = "objects.npy"
-
-
-def ensure_objects(folder: Path) -> Path:
-    """Add the object features of every frame (`object_features`: what the estimating planner
-    learns to see) to a cache folder that lacks them."""
-
-    def features(ep, e: dict) -> np.ndarray:
-        st = ep.state
-        context = make_task(e["task"]).context(ep.meta["params"])
-        return object_features(st["qpos"], st["gripper"], st["ee_pos"], ep.privileged, context)
-
-    return _ensure_column(folder, OBJECTS, OBJECT_DIM, features)
-
-
-def _ensure_column(folder: Path, name: str, width: int, of_episode) -> Path:
-    """The (frames, width) array `name` of a cache folder, computed per episode by `of_episode(ep,
-    entry)` from the episodes' state (no images) when missing; the file appears whole or not at all."""
-    path = Path(folder) / name
-    if path.is_file():
-        return path
-    meta = json.loads((Path(folder) / "meta.json").read_text())
-    out = np.zeros((meta["frames"], width), np.float32)
-    for e in meta["episodes"]:
-        ep = read_episode(Path(e["file"]), images=False)
-        out[e["start"] : e["start"] + e["length"]] = of_episode(ep, e)
-    tmp = path.with_name(f".{name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        np.save(f, out)
-    os.replace(tmp, path)
-    return path
-
-
 @dataclass
 class PlannerData:
     """Training arrays and the episode table: memory-mapped images and flow for the image planner
@@ -211,10 +306,6 @@ class PlannerData:
 
     rgb: np.ndarray | None
     """(N, C, H, W, 3) uint8."""
-    flow: np.ndarray | None
-    """(N, C, H, W, 2) float16, pixels per stride."""
-    polar: np.ndarray | None
-    """(N, C, 3, H, W) float16, the polar flow image."""
     state: np.ndarray
     action: np.ndarray
     episode: np.ndarray
@@ -222,6 +313,10 @@ class PlannerData:
     episodes: list[dict]
     tasks: list[str]
     cameras: tuple[str, ...]
+    flow: np.ndarray | None = None
+    """(N, C, H, W, 2) float16, pixels per stride (a cache built with the "flow" column)."""
+    polar: np.ndarray | None = None
+    """(N, C, 3, H, W) float16, the polar flow image (a cache built with the "polar" column)."""
     aux: np.ndarray | None = None
     """(N, 6) float32 auxiliary targets (see `target_state`), when asked for."""
     objects: np.ndarray | None = None
@@ -259,15 +354,20 @@ class PlannerData:
         return cls(rgb=None, flow=None, polar=None, **arrays, episodes=episodes, tasks=tasks, cameras=())
 
     @classmethod
-    def open(cls, folder: Path, aux: bool = False, objects: bool = False) -> PlannerData:
-        """A cache folder's arrays, memory-mapped; with `aux` / `objects` the auxiliary targets and
-        the object features too (computed from the episodes the first time)."""
-        meta = json.loads((Path(folder) / "meta.json").read_text())
-        arrays = {k: np.load(Path(folder) / f"{k}.npy", mmap_mode="r") for k in ARRAYS}
+    def open(cls, folder: Path, aux: bool = False, objects: bool = False, workers: int = 1) -> PlannerData:
+        """A cache folder's arrays, memory-mapped (the motion columns it has); with `aux` / `objects`
+        the auxiliary targets and the object features too (added to the folder the first time)."""
+        folder = Path(folder)
+        add_columns(folder, ("aux",) * aux + ("objects",) * objects, workers)
+        meta = json.loads((folder / "meta.json").read_text())
+        arrays = {k: np.load(folder / f"{k}.npy", mmap_mode="r") for k in ARRAYS}
+        arrays |= {
+            k: np.load(folder / f"{k}.npy", mmap_mode="r") for k in MOTION if (folder / f"{k}.npy").is_file()
+        }
         if aux:
-            arrays["aux"] = np.load(ensure_aux(folder))
+            arrays["aux"] = np.load(folder / "aux.npy")
         if objects:
-            arrays["objects"] = np.load(ensure_objects(folder))
+            arrays["objects"] = np.load(folder / "objects.npy")
         return cls(**arrays, episodes=meta["episodes"], tasks=meta["tasks"], cameras=tuple(meta["cameras"]))
 
     def warm(self, names: tuple[str, ...], budget: float = 0.7) -> int:
@@ -342,5 +442,6 @@ def planner_training_data(planner: Path, cfg, objects: bool = False) -> tuple[Pl
         Path(run["cache_dir"]),
         run["include_failed"],
         cfg.flow_max_speed,
+        columns=cache_columns(cfg),
     )
     return PlannerData.open(folder, objects=objects), run

@@ -45,7 +45,7 @@ from dsdyn.io.checkpoints import (
 )
 from dsdyn.io.episodes import load_dataset_manifest
 from dsdyn.io.flow_episodes import load_flow_manifest
-from dsdyn.io.planner_data import PlannerData, build_cache, ensure_aux, ensure_objects, shift_indices
+from dsdyn.io.planner_data import MOTION, PlannerData, build_cache, cache_columns, shift_indices
 from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.models.locate import fit_geometry
 from dsdyn.models.normalizer import Normalizer
@@ -289,21 +289,18 @@ def _open_data(cfg: TrainPlannerConfig, rank: int, world: int) -> PlannerData:
     built by process 0 while the others wait (images)."""
     if cfg.model.inputs == "state":
         return PlannerData.from_demos(tuple(cfg.data), cfg.include_failed)
+    columns = cache_columns(cfg.model)
     cache = (tuple(cfg.data), cfg.model.cameras, cfg.cache_dir, cfg.include_failed, cfg.model.flow_max_speed)
-    if rank == 0:
-        build_cache(*cache)
-    _barrier(world)
-    if rank == 0 and cfg.model.aux_dim:
-        ensure_aux(build_cache(*cache))
-    if rank == 0 and cfg.model.estimates_objects:
-        ensure_objects(build_cache(*cache))
+    if rank == 0:  # decoding every episode is a one-off pass: every core of this machine on it
+        build_cache(*cache, columns=columns, workers=min(8, os.cpu_count() or 1))
     _barrier(world)
     data = PlannerData.open(
-        build_cache(*cache), aux=cfg.model.aux_dim > 0, objects=cfg.model.estimates_objects
+        build_cache(*cache, columns=columns), aux=cfg.model.aux_dim > 0, objects=cfg.model.estimates_objects
     )
-    motion = {"polar": ("polar",), "direct": ("flow",)}.get(VARIANTS[cfg.model.variant].motion, ())
     start = time.perf_counter()
-    if read := data.warm(("rgb", *motion)):  # the images every step (or perception) reads at random
+    if read := data.warm(
+        ("rgb", *(c for c in columns if c in MOTION))
+    ):  # the images every step (or perception) reads at random
         log.info("read %.1f GB of the cache into memory in %.0f s", read / 1e9, time.perf_counter() - start)
     return data
 
