@@ -200,7 +200,7 @@ def _fill(
     indexed = [dict(p, index=i) for i, p in enumerate(parts)]
     # contiguous runs of episodes, several per worker so that an uneven one does not leave a core idle
     size = max(1, len(indexed) // (4 * max(1, workers)))
-    # a process per core, a thread per process (more would spin against each other: 1.7x slower)
+    # a process per core, a thread per process (two a process spun against each other: 2.5x slower)
     threads = 1 if workers > 1 else torch.get_num_threads()
     jobs = [
         (str(folder), meta, indexed[i : i + size], columns, files, threads)
