@@ -130,6 +130,9 @@ def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_pa
     cfg = _planner_alone(debug_planner, episodes=2, delays=(0, 2))
     one = evaluate.run(replace(cfg, out=tmp_path / "one"))
     two = evaluate.run(replace(cfg, out=tmp_path / "two", workers=2))
+    # one at a time: the same episodes (each has its own sampling noise; this planner has no
+    # perception to batch, so stepping them side by side changes nothing, not even rounding)
+    alone = evaluate.run(replace(cfg, out=tmp_path / "alone", lockstep=1))
 
     def rows(out):
         return [
@@ -137,30 +140,45 @@ def test_planner_eval_is_identical_for_one_and_two_workers(debug_planner, tmp_pa
             for r in json.loads((out / "results.json").read_text())["episodes"]
         ]
 
-    assert rows(one) == rows(two) and len(rows(one)) == 4
+    assert rows(one) == rows(two) == rows(alone) and len(rows(one)) == 4
     assert [r[3] for r in rows(one)] == [0, 0, 2, 2]  # the delay-2 episodes wait for their first chunk
 
 
 def test_resume_does_not_redo_finished_episodes(debug_planner, tmp_path, monkeypatch):
-    cfg = _planner_alone(debug_planner, "rolling_ball", episodes=3, delays=(1,), out=tmp_path / "r")
-    real = evaluate.run_trial
+    cfg = _planner_alone(
+        debug_planner, "rolling_ball", episodes=3, delays=(1,), out=tmp_path / "r", lockstep=1
+    )
+    real = evaluate.run_trials
     calls = []
 
     def flaky(args):
-        calls.append(args[0].key)
+        calls.append([t.key for t in args[0]])
         if len(calls) == 3:
             raise KeyboardInterrupt
         return real(args)
 
-    monkeypatch.setattr(evaluate, "run_trial", flaky)
+    monkeypatch.setattr(evaluate, "run_trials", flaky)
     with pytest.raises(KeyboardInterrupt):
         evaluate.run(cfg)
     assert not (tmp_path / "r/results.json").exists()
-    monkeypatch.setattr(evaluate, "run_trial", real)
+    monkeypatch.setattr(evaluate, "run_trials", real)
     out = evaluate.run(replace(cfg, resume=True))
     whole = evaluate.run(replace(cfg, out=tmp_path / "whole"))
     load = lambda p: json.loads((p / "results.json").read_text())["episodes"]  # noqa: E731
     assert [(r["key"], r["steps"]) for r in load(out)] == [(r["key"], r["steps"]) for r in load(whole)]
+
+
+def test_eval_steps_the_episodes_of_one_task_and_delay_side_by_side_in_fixed_groups():
+    cfg = EvalConfig(tasks=("conveyor_pick", "rolling_ball"), episodes=10, delays=(0, 2))
+    trials = evaluate.plan_trials(cfg)
+    groups = evaluate.trial_groups(trials, 4)
+    assert [len(g) for g in groups] == [4, 3, 3] * 4  # as even as 10 divides
+    assert all(len({(t.task, t.delay) for t in g}) == 1 for g in groups)
+    assert sorted(t.key for g in groups for t in g) == sorted(t.key for t in trials)
+    assert [len(g) for g in evaluate.trial_groups(trials, 10)] == [10] * 4
+    assert evaluate.trial_groups(trials, 4) == groups  # by the trial list alone
+    with pytest.raises(DsdynError, match="--lockstep"):
+        evaluate.run(replace(cfg, lockstep=0))
 
 
 def test_bad_method_planner_and_seeds_are_clear_errors(debug_planner, tmp_path):

@@ -888,3 +888,49 @@ def test_the_planner_and_a_refiner_on_estimates_read_the_images_once_a_step(esti
     assert np.allclose(actions[True], actions[False], atol=1e-4)
     alone = PlannerAgent(METHODS["dsdyn-no-refiner"], policy, 1, 3)
     assert not alone.share_estimate  # nothing to share without a refiner on estimates
+
+
+def test_episodes_stepped_side_by_side_read_the_perception_in_one_batch_a_step(estimate_planner):
+    """play_lockstep: three episodes of dsdyn (a refiner on estimates) read the planner's perception in
+    one batch of three a step, each with its own noise and refiner state, and act as each would alone
+    to float rounding."""
+    from dsdyn.dynbench.env import DynBenchEnv
+    from dsdyn.io.checkpoints import load_planner
+    from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
+    from dsdyn.runtime.agent import PlannerAgent
+    from dsdyn.runtime.closed_loop import Lane, play_episode, play_lockstep
+    from dsdyn.runtime.methods import METHODS
+
+    policy = PlannerPolicy(*load_planner(estimate_planner))
+    cfg = refiner_config("debug", inputs="estimate", planner=estimate_planner)
+    refiner = RefinerPolicy(Refiner(cfg.model), perception=policy.estimate_objects)
+    seeds, steps = (11, 12, 13), 30
+    reads = []
+    features = policy._image_features
+    policy._image_features = lambda observations, timing: (
+        reads.append(len(observations)) or features(observations, timing)
+    )
+
+    def lane(seed: int, actions: list) -> Lane:
+        env = DynBenchEnv("conveyor_pick", cameras=policy.cfg.cameras, time_limit=steps)
+        agent = PlannerAgent(
+            METHODS["dsdyn"], policy.with_own_noise(), 2, 3, refiner=refiner.with_own_episode()
+        )
+        agent.reset(seed)
+        obs, info = env.reset(seed=seed)
+        return Lane(env, agent, obs, info, on_step=lambda o, a: actions.append(a))
+
+    alone = {seed: [] for seed in seeds}
+    for seed in seeds:
+        one = lane(seed, alone[seed])
+        act = lambda o, one=one: one.agent.act(one.env.steps, o, one.env.gripper_cmd)  # noqa: E731
+        play_episode(one.env, one.obs, one.info, act, one.on_step)
+    assert reads == [1] * 3 * steps  # alone: a pass of one frame a step
+    reads.clear()
+    together = {seed: [] for seed in seeds}
+    outcomes = play_lockstep([lane(seed, together[seed]) for seed in seeds], policy.estimate_objects_batch)
+    assert reads == [3] * steps  # side by side: a pass of three frames a step
+    assert outcomes == [(False, False)] * 3  # 30 steps are too few for the task
+    for seed in seeds:
+        assert len(together[seed]) == steps and np.allclose(together[seed], alone[seed], atol=1e-4)
+    assert not np.allclose(alone[11], alone[12], atol=1e-3)  # the episodes differ: nothing was shared

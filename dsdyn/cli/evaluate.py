@@ -57,6 +57,11 @@ def evaluate(
     speed_scale: float = typer.Option(D.speed_scale, help="Every object speed times this (difficulty axis)."),
     seed: int = typer.Option(D.seed, help="Episode i uses seed 1000000 + seed + i."),
     workers: int = typer.Option(D.workers, help="Worker processes (results do not depend on it)."),
+    lockstep: int = typer.Option(
+        D.lockstep,
+        help="Episodes of a task and delay a worker steps side by side, the planner's perception read in "
+        "one batch (1: one at a time; results differ by float rounding).",
+    ),
     out: Path = typer.Option(D.out, help="Output folder."),
     perturb: str | None = typer.Option(
         None,
@@ -107,6 +112,7 @@ def evaluate(
         hold_dark_frames=hold_dark_frames,
         out=out,
         workers=workers,
+        lockstep=lockstep,
         device=device,
         overwrite=overwrite,
         resume=resume,

@@ -5,6 +5,7 @@ observations come from."""
 from __future__ import annotations
 
 import contextlib
+import copy
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -54,6 +55,13 @@ class PlannerPolicy:
     def reset(self, seed: int) -> None:
         """Reseed the sampling noise (eval does it per episode, so any worker gives the same episode)."""
         self.generator.manual_seed(seed)
+
+    def with_own_noise(self) -> PlannerPolicy:
+        """This policy with a sampling generator of its own, the model and normaliser shared: what each
+        of several episodes stepped side by side in one process plans with."""
+        twin = copy.copy(self)
+        twin.generator = torch.Generator(device=self.device)
+        return twin
 
     def close(self) -> None:
         """Nothing to release (a served policy's client closes its connection here)."""
@@ -395,6 +403,13 @@ class RefinerPolicy:
 
     def __call__(self, obs: dict, planned: np.ndarray) -> np.ndarray:
         return self.residual(obs, planned)
+
+    def with_own_episode(self) -> RefinerPolicy:
+        """This refiner with an episode's state of its own (decision count, held residual, noise), the
+        model shared: what each of several episodes stepped side by side in one process refines with."""
+        twin = copy.copy(self)
+        twin.reset()
+        return twin
 
     @property
     def _decides_next(self) -> bool:

@@ -89,6 +89,14 @@ class PlannerAgent:
         call = planner_call(self.method, obs, pending, self.delay, self.execute)
         return self.policy.infer(**call)["actions"]
 
+    def reads_images_at(self, step: int) -> bool:
+        """Whether `act_observed` at `step` runs the planner's perception (`estimate_objects`): a refiner
+        on estimates deciding, or the planner planning. A caller stepping several episodes together
+        reads their observations in one batch and hands each its `obs["estimate"]` (`play_lockstep`)."""
+        if not self.policy.cfg.estimates_objects:
+            return False
+        return getattr(self.refiner, "reads_estimate_next", False) or self.executor.plans_at(step)
+
     def observe(self, step: int, obs: dict) -> dict:
         """The observation as this method's policies read it: perturbed, with the planner's motion stream."""
         if self.perturbation is not None:

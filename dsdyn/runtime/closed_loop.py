@@ -3,7 +3,9 @@ train-planner runs on fixed seeds while it trains (offline action error says lit
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
@@ -37,6 +39,66 @@ def play_episode(
         reached = reached or info[milestone] >= 0.5
         if terminated or truncated:
             return bool(terminated), bool(reached)
+
+
+@dataclass
+class Lane:
+    """One of several episodes stepped side by side (`play_lockstep`): its reset env, the agent that
+    acts in it, and what that episode's caller sees of each step."""
+
+    env: DynBenchEnv
+    agent: PlannerAgent
+    obs: dict
+    info: dict
+    on_step: Callable[[dict, np.ndarray], None] | None = None
+    seconds: float = 0.0
+    """This episode's share of the time spent: its own observing, acting and simulating, and an equal
+    share of each batched perception it took part in."""
+
+
+def play_lockstep(
+    lanes: list[Lane], perceive: Callable[[list[dict]], np.ndarray] | None = None
+) -> list[tuple[bool, bool]]:
+    """Run reset episodes side by side, one control step of each in turn, to their ends; returns
+    (success, first stage reached) of each, in order (as `play_episode` would give each one alone).
+
+    With `perceive` (the planner's `estimate_objects_batch`), the observations whose agents read the
+    planner's perception at a step are read in one batch (a batch of 8-16 costs a quarter to a third as
+    much a frame as one at a time on a CPU) and handed to the agents as `obs["estimate"]`. A batch's
+    estimates are not bit-identical to one frame's, so an episode's outcome depends on which episodes
+    it ran beside: callers fix the groups by the episodes alone (eval: by its trial list)."""
+    outcomes: list[tuple[bool, bool] | None] = [None] * len(lanes)
+    reached = [lane.info[lane.env.task.milestone] >= 0.5 for lane in lanes]
+    live = list(range(len(lanes)))
+    while live:
+        seen = {}
+        for i in live:
+            lane, start = lanes[i], time.perf_counter()
+            seen[i] = lane.agent.observe(lane.env.steps, lane.obs)
+            lane.seconds += time.perf_counter() - start
+        need = [
+            i for i in live if perceive is not None and lanes[i].agent.reads_images_at(lanes[i].env.steps)
+        ]
+        if need:
+            start = time.perf_counter()
+            estimates = perceive([seen[i] for i in need])
+            share = (time.perf_counter() - start) / len(need)
+            for i, estimate in zip(need, estimates):
+                seen[i] = dict(seen[i], estimate=estimate)
+                lanes[i].seconds += share
+        for i in live:
+            lane, start = lanes[i], time.perf_counter()
+            env = lane.env
+            action = lane.agent.act_observed(env.steps, seen[i], env.gripper_cmd)
+            if lane.on_step is not None:
+                lane.on_step(lane.obs, action)
+            lane.obs, _, terminated, truncated, info = env.step(action)
+            reached[i] = reached[i] or info[env.task.milestone] >= 0.5
+            if terminated or truncated:
+                outcomes[i] = (bool(terminated), bool(reached[i]))
+            lane.seconds += time.perf_counter() - start
+        live = [i for i in live if outcomes[i] is None]
+    return outcomes
 
 
 def _agent_act(agent: PlannerAgent, env: DynBenchEnv, obs: dict) -> np.ndarray:

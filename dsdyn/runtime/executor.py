@@ -230,12 +230,18 @@ class ChunkExecutor:
         self.last_chunk = flight.chunk
         self.in_flight = None
 
+    def plans_at(self, step: int) -> bool:
+        """Whether `act` at control step `step` calls the policy (what a caller that reads several
+        episodes' observations together asks first). It takes in a chunk due by then, as `act` would
+        first thing at that step."""
+        if self.in_flight is not None and step >= self.in_flight.ready_step:
+            self._arrive(step)
+        return self.in_flight is None and self.queue.due(step, self.schedule.delay)
+
     def act(self, step: int, obs: dict, hold: np.ndarray) -> np.ndarray:
         """The action for control step `step`, given the observation at that step; `hold` (8) is what
         the arm does when no planned action is available (zero deltas, the last gripper command)."""
-        if self.in_flight is not None and step >= self.in_flight.ready_step:
-            self._arrive(step)
-        if self.in_flight is None and self.queue.due(step, self.schedule.delay):
+        if self.plans_at(step):
             self._start(step, obs)
             if self.in_flight.ready_step <= step:  # no latency: usable at once
                 self._arrive(step)

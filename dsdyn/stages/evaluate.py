@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +34,7 @@ from dsdyn.io.video import EpisodeVideo
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.registry import lookup
 from dsdyn.runtime.agent import DarkFrameHold, PlannerAgent, residual_shares
-from dsdyn.runtime.closed_loop import play_episode
+from dsdyn.runtime.closed_loop import Lane, play_episode, play_lockstep
 from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS, Method
 from dsdyn.runtime.planners import OpenpiPolicy, served_by_openpi
@@ -235,76 +237,140 @@ def _refiner(cfg: EvalConfig) -> RefinerPolicy:
     return _worker[key]
 
 
-def _env(task: str, size: int, cameras: tuple[str, ...], speed_scale: float) -> DynBenchEnv:
-    """The worker's environment of a task (rendering only the cameras the policy reads)."""
-    key = ("env", task, size, cameras, speed_scale)
+def _env(task: str, size: int, cameras: tuple[str, ...], speed_scale: float, slot: int = 0) -> DynBenchEnv:
+    """The worker's environment of a task (rendering only the cameras the policy reads); `slot`: which
+    of the episodes stepped side by side it is."""
+    key = ("env", task, size, cameras, speed_scale, slot)
     if key not in _worker:
+        for other in [k for k in _worker if k[0] == "env" and k[1] != task]:
+            _worker.pop(other).close()  # one task's envs at a time: `lockstep` of them, not nine times that
         _worker[key] = DynBenchEnv(task, image_size=size, cameras=cameras, speed_scale=speed_scale)
     return _worker[key]
 
 
-def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
-    """One episode of the method; returns its result row."""
-    trial, cfg, out = args
+def trial_groups(trials: list[Trial], size: int) -> list[tuple[Trial, ...]]:
+    """The episodes eval steps side by side: consecutive trials of one task and delay (they plan at the
+    same steps), in groups of at most `size`, as even as they divide. Fixed by the trial list alone,
+    so results depend neither on --workers nor on where a resumed run stopped."""
+    runs: dict[tuple[str, int], list[Trial]] = {}
+    for t in trials:
+        runs.setdefault((t.task, t.delay), []).append(t)
+    groups = []
+    for run in runs.values():
+        n = -(-len(run) // max(1, size))
+        groups += [tuple(run[i::n]) for i in range(n)]
+    return groups
+
+
+@dataclass
+class _Episode:
+    """One trial under way: its env, agent and recorders, and the residuals it applied."""
+
+    trial: Trial
+    env: DynBenchEnv
+    agent: PlannerAgent | None
+    expert: Any
+    cameras: tuple[str, ...]
+    recorder: RerunRecorder | None
+    video: EpisodeVideo | None
+    residuals: list[np.ndarray]
+
+
+def _begin(trial: Trial, cfg: EvalConfig, out: str, slot: int) -> tuple[_Episode, dict, dict]:
+    """A trial's episode, reset; and its first observation and info."""
     method = method_of(cfg)
     planner = None if method.scheme is None else _policy(cfg).cfg
     size, cameras = (64, ()) if planner is None else (planner.image_size, planner.cameras)
     if trial.video and not cameras:  # a policy that reads no camera is filmed all the same
         cameras = ("front", "wrist")
-    env = _env(trial.task, size, cameras, cfg.speed_scale)
+    env = _env(trial.task, size, cameras, cfg.speed_scale, slot)
     obs, info = env.reset(seed=trial.seed)
     perturbation = parse_perturbation(cfg.perturb, trial.seed) if cfg.perturb else None
-    agent = None
+    agent = expert = None
     if method.scheme is None:
         expert = env.expert()
     else:
-        refiner = _refiner(cfg) if method.refiners else None
+        refiner = _refiner(cfg).with_own_episode() if method.refiners else None
         policy = _policy(cfg)
+        if isinstance(policy, PlannerPolicy):
+            policy = policy.with_own_noise()
         hold = DarkFrameHold(policy.cfg.cameras) if cfg.hold_dark_frames else None
         agent = PlannerAgent(
             method, policy, trial.delay, cfg.execution(trial.delay), perturbation, refiner, hold
         )
         agent.reset(trial.seed)
-    residuals = []
-    recorder = (
-        RerunRecorder(Path(out) / "rerun" / f"{trial.task}_d{trial.delay}_{trial.seed}.rrd", "dsdyn-eval")
-        if trial.record
-        else None
-    )
-    video = (
-        EpisodeVideo(Path(out) / "videos" / f"{trial.task}_d{trial.delay}_{trial.seed}.mp4")
-        if trial.video
-        else None
-    )
-    caption = f"{run_name(cfg)} | {trial.task} | d = {trial.delay}, K = {cfg.execution(trial.delay)}"
-    start = time.perf_counter()
+    name = f"{trial.task}_d{trial.delay}_{trial.seed}"
+    recorder = RerunRecorder(Path(out) / "rerun" / f"{name}.rrd", "dsdyn-eval") if trial.record else None
+    video = EpisodeVideo(Path(out) / "videos" / f"{name}.mp4") if trial.video else None
+    return _Episode(trial, env, agent, expert, cameras, recorder, video, []), obs, info
 
-    def act(o: dict) -> np.ndarray:
-        return env.expert_action(expert) if agent is None else agent.act(env.steps, o, env.gripper_cmd)
+
+def _on_step(ep: _Episode, caption: str) -> Callable[[dict, np.ndarray], None]:
+    """What an episode records of each step (the observation and the action chosen for it)."""
+    env, agent = ep.env, ep.agent
 
     def on_step(o: dict, action: np.ndarray) -> None:
-        if recorder is not None:
-            _log_step(recorder, env, o, action, agent)
-        if video is not None:
+        if ep.recorder is not None:
+            _log_step(ep.recorder, env, o, action, agent)
+        if ep.video is not None:
             seen = agent.last_obs if agent is not None else o  # what the policy read (--perturb applied)
             flows = agent.flow_images() if agent is not None else {}
-            panels = {c: seen.get(c, o[c]) for c in cameras} | {
-                f"flow {c}": flows[c] for c in cameras if c in flows
+            panels = {c: seen.get(c, o[c]) for c in ep.cameras} | {
+                f"flow {c}": flows[c] for c in ep.cameras if c in flows
             }
-            video.add(panels, f"{caption} | {env.steps / 30:.1f} s")
+            ep.video.add(panels, f"{caption} | {env.steps / 30:.1f} s")
         if agent is not None and agent.refiner is not None:
-            residuals.append(agent.last_residual)
+            ep.residuals.append(agent.last_residual)
 
+    return on_step
+
+
+def run_trials(args: tuple[tuple[Trial, ...], EvalConfig, str]) -> list[dict[str, Any]]:
+    """A group of episodes of the method (`trial_groups`), stepped side by side with the planner's
+    perception read in one batch a step (`play_lockstep`); returns their result rows."""
+    trials, cfg, out = args
+    started = [_begin(t, cfg, out, slot) for slot, t in enumerate(trials)]
+    episodes = [ep for ep, _, _ in started]
     try:
-        terminated, reached = play_episode(env, obs, info, act, on_step)
+        if episodes[0].agent is None:  # the expert: one episode after another
+            outcomes, seconds = [], []
+            for ep, obs, info in started:
+                start = time.perf_counter()
+                act = partial(_expert_act, ep)
+                outcomes.append(play_episode(ep.env, obs, info, act, _on_step(ep, _caption(cfg, ep.trial))))
+                seconds.append(time.perf_counter() - start)
+        else:
+            lanes = [
+                Lane(ep.env, ep.agent, obs, info, _on_step(ep, _caption(cfg, ep.trial)))
+                for ep, obs, info in started
+            ]
+            policy = _policy(cfg)
+            lockstep = isinstance(policy, PlannerPolicy) and policy.cfg.estimates_objects
+            outcomes = play_lockstep(lanes, policy.estimate_objects_batch if lockstep else None)
+            seconds = [lane.seconds for lane in lanes]
     except BaseException:
-        if video is not None:
-            video.abandon()
+        for ep in episodes:
+            if ep.video is not None:
+                ep.video.abandon()
         raise
-    if recorder is not None:
-        recorder.finish(terminated)
-    if video is not None:
-        video.finish("success" if terminated else "failed" + (" (first stage reached)" if reached else ""))
+    return [_finish(ep, cfg, *o, s) for ep, o, s in zip(episodes, outcomes, seconds)]
+
+
+def _expert_act(ep: _Episode, obs: dict) -> np.ndarray:
+    return ep.env.expert_action(ep.expert)
+
+
+def _caption(cfg: EvalConfig, trial: Trial) -> str:
+    return f"{run_name(cfg)} | {trial.task} | d = {trial.delay}, K = {cfg.execution(trial.delay)}"
+
+
+def _finish(ep: _Episode, cfg: EvalConfig, terminated: bool, reached: bool, seconds: float) -> dict[str, Any]:
+    """An episode's result row, its recordings closed."""
+    trial, env, agent = ep.trial, ep.env, ep.agent
+    if ep.recorder is not None:
+        ep.recorder.finish(terminated)
+    if ep.video is not None:
+        ep.video.finish("success" if terminated else "failed" + (" (first stage reached)" if reached else ""))
     return {
         "key": trial.key,
         "task": trial.task,
@@ -316,9 +382,9 @@ def run_trial(args: tuple[Trial, EvalConfig, str]) -> dict[str, Any]:
         "time_to_success_s": env.steps / 30 if terminated else None,
         "holds": agent.executor.holds if agent else 0,
         "chunks": agent.executor.chunks if agent else 0,
-        "seconds": time.perf_counter() - start,
+        "seconds": seconds,
         **({"frames_held": agent.hold.frames_held} if agent is not None and agent.hold is not None else {}),
-        **(residual_shares(residuals, _refiner(cfg).cfg.bound.numpy()) if residuals else {}),
+        **(residual_shares(ep.residuals, _refiner(cfg).cfg.bound.numpy()) if ep.residuals else {}),
     }
 
 
@@ -365,16 +431,19 @@ def run(cfg: EvalConfig) -> Path:
     done = _load_done(out / EPISODES) if cfg.resume else {}
     # Rewrite the log with only the complete rows, so a line torn by a kill is not appended to.
     (out / EPISODES).write_text("".join(json.dumps(r) + "\n" for r in done.values()))
-    todo = [t for t in trials if t.key not in done]
-    work = [(t, cfg, str(out)) for t in todo]
+    # a group with an episode left to run runs whole, so that its episodes run beside the same ones
+    todo = [g for g in trial_groups(trials, cfg.lockstep) if any(t.key not in done for t in g)]
+    work = [(g, cfg, str(out)) for g in todo]
     rows = dict(done)
     threads = torch.get_num_threads()  # in-process episodes run the policy on one thread
     try:
         with open(out / EPISODES, "a") as log_file:
-            results = parallel_map(run_trial, work, cfg.workers)
-            for row in track(results, len(trials), len(done), f"eval {run_name(cfg)}"):
-                rows[row["key"]] = row
-                log_file.write(json.dumps(row) + "\n")
+            results = parallel_map(run_trials, work, cfg.workers)
+            for group in track(results, len(todo), 0, f"eval {run_name(cfg)} ({len(trials)} episodes)"):
+                for row in group:
+                    if row["key"] not in rows:
+                        rows[row["key"]] = row
+                        log_file.write(json.dumps(row) + "\n")
                 log_file.flush()
     finally:
         torch.set_num_threads(threads)
@@ -403,8 +472,8 @@ def run(cfg: EvalConfig) -> Path:
 
 
 def _normalise(cfg: EvalConfig) -> EvalConfig:
-    if cfg.episodes < 1:
-        raise DsdynError("--episodes must be at least 1")
+    if cfg.episodes < 1 or cfg.lockstep < 1:
+        raise DsdynError("--episodes and --lockstep must be at least 1")
     if cfg.video < 0 or cfg.record_rerun < 0:
         raise DsdynError("--video and --record-rerun take a number of episodes, 0 or more")
     if cfg.execute < 0 or not 0.0 < cfg.speed_scale <= 5.0:
