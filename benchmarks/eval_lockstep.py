@@ -1,18 +1,18 @@
 """How much eval gains from stepping the episodes of a task and delay side by side (`--lockstep`, the
 planner's perception read in one batch a step) against one episode at a time (`--lockstep 1`, the
-reference), on the same planner, refiner and seeds, in one process on one thread.
+reference), on the same planner, refiner and seeds, each process on one thread.
 
     python benchmarks/eval_lockstep.py [--planner artifacts/quickstart/planner]
         [--refiner artifacts/quickstart/refiner] [--tasks conveyor_pick,dynamic_drop] [--episodes 10]
-        [--delays 4] [--lockstep 10] [--methods dsdyn,dsdyn-no-refiner]
+        [--delays 4] [--execute 4] [--lockstep 10] [--methods dsdyn,dsdyn-no-refiner] [--workers 1]
         [--out benchmarks/results/eval_lockstep.json]
 
 The defaults are `make quickstart`'s planner and refiner (the default preset's perception, trained
 briefly: the time a step costs does not depend on how well it was trained). For each method, both
-settings run in turn (the reference first); prints and saves the milliseconds a control step costs
-(episode seconds over control steps), their ratio, each whole eval's seconds, and how many episodes
-have the same outcome (batched estimates differ from one frame's by float rounding, so a few
-outcomes may differ).
+settings run in turn (the reference first), in `--workers` processes (the table runs 2); prints and
+saves the milliseconds a control step costs (episode seconds over control steps), their ratio, each
+whole eval's seconds, and how many episodes have the same outcome (batched estimates differ from one
+frame's by float rounding, so a few outcomes may differ).
 """
 
 from __future__ import annotations
@@ -41,7 +41,9 @@ def main() -> None:
     parser.add_argument("--tasks", default="conveyor_pick,dynamic_drop")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--delays", default="4")
+    parser.add_argument("--execute", type=int, default=4)
     parser.add_argument("--lockstep", type=int, default=10)
+    parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--methods", default="dsdyn,dsdyn-no-refiner")
     parser.add_argument("--out", type=Path, default=RESULTS / "eval_lockstep.json")
     args = parser.parse_args()
@@ -56,7 +58,8 @@ def main() -> None:
                 tasks=tuple(args.tasks.split(",")),
                 episodes=args.episodes,
                 delays=tuple(int(d) for d in args.delays.split(",")),
-                execute=4,
+                execute=args.execute,
+                workers=args.workers,
             )
             episodes, wall = {}, {}
             for lockstep in (1, args.lockstep):
@@ -87,6 +90,8 @@ def main() -> None:
         "planner": str(args.planner),
         "tasks": args.tasks,
         "delays": args.delays,
+        "execute": args.execute,
+        "workers": args.workers,
         "threads": 1,
         "rows": rows,
     }

@@ -50,8 +50,8 @@ class EvalConfig:
     workers: int = 1
     lockstep: int = 10
     """Episodes of one task and delay that a worker steps side by side, the planner's perception read
-    in one batch for them at each step (`dsdyn.runtime.closed_loop.play_lockstep`): at 10, 1.65x fewer
-    seconds a control step on one CPU thread (`benchmarks/eval_lockstep.py`). The groups are fixed by
+    in one batch for them at each step (`dsdyn.runtime.closed_loop.play_lockstep`): at 10, 1.26-1.65x fewer
+    seconds a control step on a CPU (`benchmarks/eval_lockstep.py`). The groups are fixed by
     the trial list, so results do not depend on --workers; they differ from another `lockstep` by
     float rounding. 1: one episode at a time."""
     device: str = "cpu"
