@@ -106,7 +106,7 @@ def build_cache(
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     first = parts[0]
-    h, w = read_episode(first["source"], cameras=cameras[:1]).images[cameras[0]].shape[1:3]
+    h, w = read_episode(_source(first), cameras=cameras[:1]).images[cameras[0]].shape[1:3]
     meta = {
         "version": CACHE_VERSION,
         "cameras": list(cameras),
@@ -148,8 +148,8 @@ def add_columns(folder: Path, columns: tuple[str, ...], workers: int = 1) -> Pat
 
 
 def _cache_parts(data: tuple[Path, ...], include_failed: bool) -> list[dict]:
-    """The trainable episodes of the flow datasets in manifest order, each with its flow file, source
-    episode, sha256 and first row in the cache."""
+    """The trainable episodes of the flow datasets in manifest order, each with its flow file, the
+    source dataset's folder, sha256 and first row in the cache (from the manifests alone)."""
     parts, row = [], 0
     for d in data:
         manifest = load_flow_manifest(d)
@@ -160,7 +160,6 @@ def _cache_parts(data: tuple[Path, ...], include_failed: bool) -> list[dict]:
                 parts.append(
                     {
                         "flow": str(flow),
-                        "source": source_root / read_flow_meta(flow)[0]["source_file"],
                         "source_root": str(source_root),
                         "sha256": e.get("sha256"),
                         "frames": e["frames"],
@@ -170,6 +169,11 @@ def _cache_parts(data: tuple[Path, ...], include_failed: bool) -> list[dict]:
                 )
                 row += e["frames"]
     return parts
+
+
+def _source(part: dict) -> Path:
+    """The source episode (images, state) of a `_cache_parts` entry, as its flow file names it."""
+    return Path(part["source_root"]) / read_flow_meta(Path(part["flow"]))[0]["source_file"]
 
 
 def _shapes(meta: dict) -> dict[str, tuple[tuple[int, ...], type]]:
@@ -224,7 +228,7 @@ def _fill_part(job: tuple[str, dict, list[dict], tuple[str, ...], dict[str, str]
             verify_file(Path(p["flow"]), p["sha256"], fix)
             ep = read_flow_episode(Path(p["flow"]), Path(p["source_root"]), cameras=cameras, images=images)
         else:  # state columns: the source episode without images
-            ep = read_episode(Path(p["source"]), cameras=cameras, images=False)
+            ep = read_episode(_source(p), cameras=cameras, images=False)
         if len(ep) != p["frames"]:
             raise ValueError(f"{p['flow']}: {len(ep)} frames, its manifest says {p['frames']}; {fix}")
         for c in columns:
