@@ -162,12 +162,23 @@ def load_flow_manifest(root: Path) -> dict[str, Any]:
     return load_manifest(root, "dsdyn.flowset/1", "flow dataset", "dsdyn extract-flow")
 
 
+def redo_flow(root: Path) -> str:
+    """What to run when a flow dataset's episode is damaged or unlike its manifest."""
+    return f"redo it with `dsdyn extract-flow --out {root} --resume`"
+
+
+def read_listed_flow_episode(root: Path, entry: dict[str, Any], source_root: Path, **kwargs) -> Episode:
+    """The episode of a flow dataset's manifest entry (`read_flow_episode`), refused as damaged when
+    its sha256 is not the manifest's."""
+    path = Path(root) / entry["file"]
+    verify_file(path, entry.get("sha256"), redo_flow(root))
+    return read_flow_episode(path, source_root, **kwargs)
+
+
 def iter_flow_episodes(root: Path, include_failed: bool = False, **kwargs) -> Iterator[Episode]:
     """Episodes of a flow dataset with images and flow, in manifest order (failed ones left out)."""
     manifest = load_flow_manifest(root)
     source_root = Path(manifest["source"]["path"])
     for entry in manifest["episodes"]:
         if trainable(entry, include_failed):
-            path = Path(root) / entry["file"]
-            verify_file(path, entry.get("sha256"), f"redo it with `dsdyn extract-flow --out {root} --resume`")
-            yield read_flow_episode(path, source_root, **kwargs)
+            yield read_listed_flow_episode(root, entry, source_root, **kwargs)

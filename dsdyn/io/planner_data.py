@@ -20,9 +20,9 @@ import torch
 
 from dsdyn.dynbench.tasks import TASKS, make_task
 from dsdyn.flow.encode import polar_rgb
-from dsdyn.io.artifacts import sha256_file, verify_file
+from dsdyn.io.artifacts import sha256_file
 from dsdyn.io.episodes import iter_episodes, read_episode, trainable
-from dsdyn.io.flow_episodes import load_flow_manifest, read_flow_episode, read_flow_meta
+from dsdyn.io.flow_episodes import load_flow_manifest, read_flow_meta, read_listed_flow_episode, redo_flow
 from dsdyn.models.inputs import OBJECT_DIM, object_features
 from dsdyn.models.planner.config import VARIANTS, PlannerConfig
 from dsdyn.models.tokenizer import tokenize
@@ -148,32 +148,23 @@ def add_columns(folder: Path, columns: tuple[str, ...], workers: int = 1) -> Pat
 
 
 def _cache_parts(data: tuple[Path, ...], include_failed: bool) -> list[dict]:
-    """The trainable episodes of the flow datasets in manifest order, each with its flow file, the
-    source dataset's folder, sha256 and first row in the cache (from the manifests alone)."""
+    """The trainable episodes of the flow datasets in manifest order: each one's manifest entry
+    (file, sha256, frames, task) with its dataset's folder, the source dataset's folder and its first
+    row in the cache (from the manifests alone)."""
     parts, row = [], 0
     for d in data:
         manifest = load_flow_manifest(d)
-        source_root = Path(manifest["source"]["path"])
+        source_root = str(manifest["source"]["path"])
         for e in manifest["episodes"]:
             if trainable(e, include_failed):
-                flow = Path(d) / e["file"]
-                parts.append(
-                    {
-                        "flow": str(flow),
-                        "source_root": str(source_root),
-                        "sha256": e.get("sha256"),
-                        "frames": e["frames"],
-                        "start": row,
-                        "task": e["task"],
-                    }
-                )
+                parts.append(dict(e, root=str(d), source_root=source_root, start=row))
                 row += e["frames"]
     return parts
 
 
 def _source(part: dict) -> Path:
     """The source episode (images, state) of a `_cache_parts` entry, as its flow file names it."""
-    return Path(part["source_root"]) / read_flow_meta(Path(part["flow"]))[0]["source_file"]
+    return Path(part["source_root"]) / read_flow_meta(Path(part["root"]) / part["file"])[0]["source_file"]
 
 
 def _shapes(meta: dict) -> dict[str, tuple[tuple[int, ...], type]]:
@@ -201,7 +192,7 @@ def _fill(
     for c in columns:
         shape, dtype = shapes[c]
         np.lib.format.open_memmap(folder / files[c], "w+", dtype, shape).flush()
-    indexed = [dict(p, index=i) for i, p in enumerate(parts)]
+    indexed = [dict(p, episode=i) for i, p in enumerate(parts)]  # its row in the episode table
     # contiguous runs of episodes, several per worker so that an uneven one does not leave a core idle
     size = max(1, len(indexed) // (4 * max(1, workers)))
     # a process per core, a thread per process (two a process spun against each other: 2.5x slower)
@@ -223,14 +214,15 @@ def _fill_part(job: tuple[str, dict, list[dict], tuple[str, ...], dict[str, str]
     images = "rgb" in columns
     episodes = []
     for p in parts:
-        fix = f"redo it with `dsdyn extract-flow --out {Path(p['flow']).parents[1]} --resume`"
         if set(columns) & set(MOTION):
-            verify_file(Path(p["flow"]), p["sha256"], fix)
-            ep = read_flow_episode(Path(p["flow"]), Path(p["source_root"]), cameras=cameras, images=images)
+            ep = read_listed_flow_episode(p["root"], p, p["source_root"], cameras=cameras, images=images)
         else:  # state columns: the source episode without images
             ep = read_episode(_source(p), cameras=cameras, images=False)
         if len(ep) != p["frames"]:
-            raise ValueError(f"{p['flow']}: {len(ep)} frames, its manifest says {p['frames']}; {fix}")
+            where = Path(p["root"]) / p["file"]
+            raise ValueError(
+                f"{where}: {len(ep)} frames, its manifest says {p['frames']}; {redo_flow(p['root'])}"
+            )
         for c in columns:
             out[c].write(p["start"], _column(c, ep, p, cameras, max_speed))
         episodes.append(episode_entry(ep, p["start"]))
@@ -272,7 +264,7 @@ def _column(name: str, ep, part: dict, cameras: tuple[str, ...], max_speed: floa
     if name == "action":
         return ep.actions
     if name == "episode":
-        return np.full(len(ep), part["index"], np.int32)
+        return np.full(len(ep), part["episode"], np.int32)
     if name == "step":
         return np.arange(len(ep), dtype=np.int32)
     if name == "aux":
