@@ -7,8 +7,9 @@ Speed: a small dataset is recorded (EPISODES a task, three tasks), then `extract
 its defaults (one process, two threads, polar previews on the first 3 episodes of each task), and again
 with previews on every episode and on none; its camera frames per second (everything: decoding PNGs,
 flow, polar previews, writing MCAP) are compared with the bare OpenCV flow calls on the same grey frames
-in the same run (OpenCV's default threads: both cores), each the best of three. At 100 episodes a task,
-the recipe's datasets, 3% of the episodes carry previews: between the defaults here and none. Accuracy:
+in the same run (OpenCV's default threads: both cores), each the best of three rounds that alternate
+the reference and the stage's settings. At 100 episodes a task, the recipe's datasets, 3% of the
+episodes carry previews: between the defaults here and none. Accuracy:
 expert episodes of every task (--accuracy-episodes) are rendered with depth and segmentation; true flow
 (dsdyn.dynbench.flow_truth) is compared with each backend's on the moving target's pixels and on the
 static background, front camera.
@@ -40,7 +41,7 @@ from dsdyn.io.flow_episodes import preview_images, write_flow_episode
 from dsdyn.stages import extract_flow, generate_demos
 
 RESULTS = Path(__file__).parent / "results"
-ROUNDS = 3  # each rate is the best of three runs: one run of a second or two is noisy here
+ROUNDS = 3  # each rate is the best of three runs: one run of a few seconds is noisy here
 BACKENDS = [("dis", "ultrafast"), ("dis", "fast"), ("dis", "medium"), ("farneback", "medium")]
 
 
@@ -64,17 +65,19 @@ def speed(episodes: int) -> dict:
                 for cam in ("front", "wrist")
             ]
             pairs = sum(max(0, len(seq) - spec.stride) for seq in grays)
-            raw = min(_timed(_bare, backend, grays, spec.stride) for _ in range(ROUNDS))
             frames = sum(len(seq) for seq in grays)
             key = f"{method}-{quality}"
-            seconds = {}
-            for name, previews in (("", 3), ("_all_previews", None), ("_no_previews", 0)):
-                runs = []
-                for r in range(ROUNDS):
+            # The rounds alternate (reference, then each stage setting): the reference's own speed
+            # drifts by a quarter between minutes on this machine, so each setting meets the same drift.
+            runs: dict[str, list[float]] = {}
+            for r in range(ROUNDS):
+                runs.setdefault("raw", []).append(_timed(_bare, backend, grays, spec.stride))
+                for name, previews in (("", 3), ("_all_previews", None), ("_no_previews", 0)):
                     out = Path(tmp) / f"flow_{method}_{quality}{name}_{r}"
                     cfg = ExtractFlowConfig(input=demos, out=out, flow=spec, previews=previews)
-                    runs.append(_timed(extract_flow.run, cfg))
-                seconds[name] = min(runs)
+                    runs.setdefault(name, []).append(_timed(extract_flow.run, cfg))
+            raw = min(runs.pop("raw"))
+            seconds = {name: min(t) for name, t in runs.items()}
             # Both rates count the same frame pairs (the first `stride` frames of a clip have none).
             rows[key] = {"camera_frames": frames, "frame_pairs": pairs}
             rows[key]["raw_opencv_frames_per_s"] = pairs / raw

@@ -2,13 +2,15 @@
 
 import json
 
+import cv2
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from dsdyn.dynbench.env import DynBenchEnv
-from dsdyn.io import EpisodeError, EpisodeWriter, read_episode, read_summary
+from dsdyn.io import EpisodeError, EpisodeWriter, episodes, read_episode, read_summary
 
 
 def _record(path, steps=6, image_format="png"):
@@ -55,6 +57,33 @@ def test_jpeg_is_close_but_not_exact(tmp_path):
     ep = read_episode(tmp_path / "ep.mcap", cameras=("front",))
     diff = np.abs(ep.images["front"][0].astype(int) - kept[0][0]["front"].astype(int))
     assert 0 < diff.mean() < 12 and "wrist" not in ep.images
+    # the codec's own RGB output is the reversed BGR decoding, pixel for pixel, and contiguous
+    with open(tmp_path / "ep.mcap", "rb") as f:
+        data = next(make_reader(f).iter_messages(topics=["/camera/front"]))[2].data
+    jpeg = np.frombuffer(CompressedImage.FromString(data).data, np.uint8)
+    assert np.array_equal(ep.images["front"][0], cv2.imdecode(jpeg, cv2.IMREAD_COLOR)[..., ::-1])
+    assert ep.images["front"].flags.c_contiguous
+
+
+def test_an_episode_is_read_in_one_pass_over_the_file(tmp_path, monkeypatch):
+    """The meta, summary, state and frames come from one walk of the file's chunks (an episode is
+    about one chunk: a second walk would decompress and parse all of it again)."""
+    path = tmp_path / "ep.mcap"
+    kept = _record(path, steps=3)
+    walks = []
+    real = episodes.make_reader
+
+    def counting(f):
+        reader = real(f)
+        iterate = reader.iter_messages
+        reader.iter_messages = lambda *a, **k: walks.append(k.get("topics")) or iterate(*a, **k)
+        return reader
+
+    monkeypatch.setattr(episodes, "make_reader", counting)
+    ep = read_episode(path)
+    frames = episodes.read_frames(path, ("wrist",))
+    assert len(walks) == 2 and walks[0] is None and "/camera/wrist" in walks[1]
+    assert np.array_equal(frames["wrist"], ep.images["wrist"]) and len(ep) == len(kept)
 
 
 def test_plain_mcap_reader_sees_foxglove_images(tmp_path):

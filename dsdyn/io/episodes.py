@@ -20,7 +20,7 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -41,6 +41,7 @@ SCHEMA = "dsdyn.episode/1"
 PROFILE = "dsdyn"
 STATE_KEYS = ("qpos", "qtarget", "gripper", "gripper_cmd", "ee_pos", "ee_quat")
 _NS = 1_000_000_000
+_REGENERATE = "regenerate it with --resume"
 _ARRAY = {"type": "array", "items": {"type": "number"}}
 _JSON_SCHEMAS = {
     "/robot/state": {
@@ -181,10 +182,12 @@ def encode_image(rgb: np.ndarray, image_format: str = "png", png_level: int = 3)
 
 
 def decode_image(data: bytes) -> np.ndarray:
-    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
+    """(H, W, 3) uint8 RGB, contiguous: the codec writes RGB itself (no BGR array and reversed view to
+    copy again when frames are stacked)."""
+    rgb = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR_RGB)
+    if rgb is None:
         raise ValueError("undecodable image")
-    return bgr[..., ::-1]
+    return rgb
 
 
 @dataclass
@@ -252,30 +255,55 @@ def _open_reader(path: Path, profile: str = PROFILE):
     return f, reader
 
 
-def read_meta_and_summary(
-    path: Path, profile: str, prefix: str, schema: str, fix: str
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The JSON `<prefix>/meta` and `<prefix>/summary` messages of a file, checked: a missing meta
-    or wrong schema is a foreign file, a missing summary a truncated one; `fix` says what to run."""
+class FileMessages(NamedTuple):
+    """What one pass over a dsdyn MCAP file read: its checked meta and summary, the data of every
+    message on the topics asked for (topic -> in file order) and each channel's metadata."""
+
+    meta: dict[str, Any]
+    summary: dict[str, Any]
+    data: dict[str, list[bytes]]
+    channel_metadata: dict[str, dict[str, str]]
+
+
+def read_messages(
+    path: Path, profile: str, prefix: str, schema: str, fix: str, topics: list[str] | None = ()
+) -> FileMessages:
+    """The JSON `<prefix>/meta` and `<prefix>/summary` messages of a file, checked (a missing meta or
+    wrong schema is a foreign file, a missing summary a truncated one; `fix` says what to run), with the
+    messages of `topics` (None: every topic), all in one pass: a file is usually one chunk, so each
+    further pass would decompress and walk the whole of it again."""
+    wanted = None if topics is None else [f"{prefix}/meta", f"{prefix}/summary", *topics]
+    data: dict[str, list[bytes]] = {t: [] for t in wanted or ()}
     f, reader = _open_reader(path, profile)
-    found: dict[str, Any] = {}
     with f:
         try:
-            for _, channel, message in reader.iter_messages(topics=[f"{prefix}/meta", f"{prefix}/summary"]):
-                found[channel.topic] = json.loads(message.data)
+            # File order is step order for each topic (the writers append step by step); skipping the
+            # time sort saves a third of the read time.
+            for _, channel, message in reader.iter_messages(topics=wanted, log_time_order=False):
+                data.setdefault(channel.topic, []).append(message.data)
+            metadata = {ch.topic: dict(ch.metadata) for ch in reader.get_summary().channels.values()}
+            meta, summary = (data.pop(f"{prefix}/{k}", None) for k in ("meta", "summary"))
+            meta, summary = (json.loads(m[0]) if m else None for m in (meta, summary))
         except UNREADABLE as exc:
             raise EpisodeError(f"{path}: corrupted file ({exc}); {fix}") from exc
-    meta, summary = found.get(f"{prefix}/meta"), found.get(f"{prefix}/summary")
     if meta is None or meta.get("schema") != schema:
         raise EpisodeError(f"{path}: not a {schema} file (no or wrong {prefix}/meta)")
     if summary is None:
         raise EpisodeError(f"{path}: truncated file (no {prefix}/summary); {fix}")
-    return meta, summary
+    return FileMessages(meta, summary, data, metadata)
+
+
+def read_meta_and_summary(
+    path: Path, profile: str, prefix: str, schema: str, fix: str
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The checked meta and summary of a file alone (`read_messages`)."""
+    found = read_messages(path, profile, prefix, schema, fix)
+    return found.meta, found.summary
 
 
 def read_summary(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Episode metadata and summary only, without decoding frames (cheap validity check)."""
-    return read_meta_and_summary(path, PROFILE, "/episode", SCHEMA, "regenerate it with --resume")
+    """Episode metadata and summary only, without decoding frames (a validity check)."""
+    return read_meta_and_summary(path, PROFILE, "/episode", SCHEMA, _REGENERATE)
 
 
 def topic_counts(path: Path) -> dict[str, int]:
@@ -288,64 +316,49 @@ def topic_counts(path: Path) -> dict[str, int]:
         return {ch.topic: counts.get(cid, 0) for cid, ch in sorted(summary.channels.items())}
 
 
+def _camera_frames(
+    path: Path, found: FileMessages, cameras: tuple[str, ...], decode: bool = True
+) -> dict[str, list[np.ndarray]]:
+    """The decoded images of `cameras` from one read of an episode (none where not `decode`), refused
+    when the episode lacks one of them or is damaged."""
+    have = found.meta.get("cameras", ())
+    missing = [c for c in cameras if c not in have]
+    if missing:
+        raise EpisodeError(f"{path}: no camera {', '.join(missing)} (it has {', '.join(have)})")
+    try:
+        return {
+            c: [decode_image(CompressedImage.FromString(m).data) for m in found.data.get(f"/camera/{c}", ())]
+            for c in (cameras if decode else ())
+        }
+    except UNREADABLE as exc:
+        raise EpisodeError(f"{path}: corrupted episode ({exc}); {_REGENERATE}") from exc
+
+
 def read_frames(path: Path, cameras: tuple[str, ...]) -> dict[str, np.ndarray]:
     """Only the camera images of an episode, camera -> (T, H, W, 3) uint8 (what flow needs)."""
-    meta, summary = read_summary(path)
-    missing = [c for c in cameras if c not in meta.get("cameras", ())]
-    if missing:
-        raise EpisodeError(
-            f"{path}: no camera {', '.join(missing)} (it has {', '.join(meta.get('cameras', ()))})"
-        )
-    frames: dict[str, list[np.ndarray]] = {c: [] for c in cameras}
-    f, reader = _open_reader(path)
-    with f:
-        try:
-            for _, channel, message in reader.iter_messages(
-                topics=[f"/camera/{c}" for c in cameras], log_time_order=False
-            ):
-                image = decode_image(CompressedImage.FromString(message.data).data)
-                frames[channel.topic[len("/camera/") :]].append(image)
-        except UNREADABLE as exc:
-            raise EpisodeError(f"{path}: corrupted episode ({exc}); regenerate it with --resume") from exc
-    if any(len(v) != summary["steps"] for v in frames.values()):
+    found = read_messages(path, PROFILE, "/episode", SCHEMA, _REGENERATE, [f"/camera/{c}" for c in cameras])
+    frames = _camera_frames(path, found, tuple(cameras))
+    if any(len(v) != found.summary["steps"] for v in frames.values()):
         raise EpisodeError(f"{path}: camera frames do not match the summary; regenerate it")
     return {c: np.stack(v) for c, v in frames.items()}
 
 
 def read_episode(path: Path, cameras: tuple[str, ...] | None = None, images: bool = True) -> Episode:
-    """Read and decode one episode; a missing, truncated or foreign file raises EpisodeError."""
-    meta, summary = read_summary(path)
-    cams = tuple(meta.get("cameras", ())) if cameras is None else tuple(cameras)
-    missing = [c for c in cams if c not in meta.get("cameras", ())]
-    if missing:
-        raise EpisodeError(
-            f"{path}: no camera {', '.join(missing)} (it has {', '.join(meta.get('cameras', ()))})"
-        )
-    topics = ["/robot/state", "/action", "/object/state"] + ([f"/camera/{c}" for c in cams] if images else [])
-    frames: dict[str, list[np.ndarray]] = {c: [] for c in cams} if images else {}
-    states: list[dict] = []
-    actions: list[list[float]] = []
-    objects: list[dict] = []
-    f, reader = _open_reader(path)
-    with f:
-        try:
-            # File order is step order for each topic (the writer appends step by step); skipping the
-            # time sort saves a third of the read time.
-            for _, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
-                topic = channel.topic
-                if topic.startswith("/camera/"):
-                    frames[topic[len("/camera/") :]].append(
-                        decode_image(CompressedImage.FromString(message.data).data)
-                    )
-                elif topic == "/robot/state":
-                    states.append(json.loads(message.data))
-                elif topic == "/action":
-                    actions.append(json.loads(message.data)["action"])
-                else:
-                    objects.append(json.loads(message.data))
-        except UNREADABLE as exc:
-            raise EpisodeError(f"{path}: corrupted episode ({exc}); regenerate it with --resume") from exc
-    n = summary["steps"]
+    """Read and decode one episode, in one pass over the file; a missing, truncated or foreign file
+    raises EpisodeError. cameras: None for every camera of the episode."""
+    state_topics = ["/robot/state", "/action", "/object/state"]
+    if images and cameras is None:
+        topics = None  # every camera, whichever the episode has
+    else:
+        topics = state_topics + ([f"/camera/{c}" for c in cameras] if images else [])
+    found = read_messages(path, PROFILE, "/episode", SCHEMA, _REGENERATE, topics)
+    cams = tuple(found.meta.get("cameras", ())) if cameras is None else tuple(cameras)
+    frames = _camera_frames(path, found, cams, decode=images)
+    try:
+        states, actions, objects = ([json.loads(m) for m in found.data.get(t, ())] for t in state_topics)
+    except UNREADABLE as exc:
+        raise EpisodeError(f"{path}: corrupted episode ({exc}); {_REGENERATE}") from exc
+    n = found.summary["steps"]
     lengths = {"state": len(states), "action": len(actions), "object": len(objects)}
     lengths.update({f"camera {c}": len(v) for c, v in frames.items()})
     if any(v != n for v in lengths.values()):
@@ -353,11 +366,11 @@ def read_episode(path: Path, cameras: tuple[str, ...] | None = None, images: boo
     diag_keys = objects[0]["diagnostics"].keys() if objects else ()
     return Episode(
         path=Path(path),
-        meta=meta,
-        summary=summary,
+        meta=found.meta,
+        summary=found.summary,
         images={c: np.stack(v) if v else np.zeros((0, 0, 0, 3), np.uint8) for c, v in frames.items()},
         state={k: np.array([s[k] for s in states], np.float32).reshape(n, -1) for k in STATE_KEYS},
-        actions=np.array(actions, np.float32).reshape(n, -1),
+        actions=np.array([a["action"] for a in actions], np.float32).reshape(n, -1),
         privileged=np.array([o["privileged"] for o in objects], np.float32).reshape(n, -1),
         success_per_step=np.array([o["success"] for o in objects], bool),
         diagnostics={k: np.array([o["diagnostics"][k] for o in objects], np.float32) for k in diag_keys},

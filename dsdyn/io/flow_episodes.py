@@ -20,18 +20,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
 from dsdyn.io.artifacts import file_sha256, load_manifest, temp_sibling, verify_file
 from dsdyn.io.episodes import (
-    UNREADABLE,
     Episode,
     EpisodeError,
-    _open_reader,
     encode_image,
     read_episode,
+    read_messages,
     read_meta_and_summary,
     trainable,
 )
@@ -40,6 +40,7 @@ FLOW_SCHEMA = "dsdyn.flow/1"
 FLOW_PROFILE = "dsdyn.flow"
 RAW_ENCODING = "dsdyn.f16"
 _NS = 1_000_000_000
+_RERUN = "re-run extract-flow --resume"
 
 
 def write_flow_episode(
@@ -71,7 +72,8 @@ def write_flow_episode(
                 shown = previews.get(cam)
                 if shown:
                     prev = writer.register_channel(f"/flow/{cam}/preview", "protobuf", image_schema)
-                half = flow.astype("<f2")
+                # the bytes of flow.astype("<f2") (x86 and ARM are little-endian), in half the time
+                half = torch.from_numpy(np.ascontiguousarray(flow, np.float32)).half().numpy()
                 for t in range(len(flow)):
                     stamp = t * _NS // control_hz
                     writer.add_message(raw, stamp, half[t].tobytes(), stamp)
@@ -87,10 +89,6 @@ def write_flow_episode(
         tmp.unlink(missing_ok=True)
 
 
-def _corrupt(path: Path, exc: Exception) -> EpisodeError:
-    return EpisodeError(f"{path}: corrupted flow episode ({exc}); re-run extract-flow --resume")
-
-
 def preview_images(flow: np.ndarray, max_speed: float) -> list[bytes]:
     """Polar-mapped previews of a (T, H, W, 2) flow clip, as JPEG: they are for eyes (the raw flow
     channel is what training reads), and JPEG encodes several times faster than PNG."""
@@ -101,44 +99,42 @@ def preview_images(flow: np.ndarray, max_speed: float) -> list[bytes]:
 
 def read_flow_meta(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """Metadata and summary of a flow episode (raises EpisodeError for a bad file)."""
-    return read_meta_and_summary(path, FLOW_PROFILE, "/flow", FLOW_SCHEMA, "re-run extract-flow --resume")
+    return read_meta_and_summary(path, FLOW_PROFILE, "/flow", FLOW_SCHEMA, _RERUN)
 
 
-def read_flow(path: Path, cameras: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
-    """Raw flow per camera as (T, H, W, 2) float32."""
-    meta, summary = read_flow_meta(path)
+def _read_flow(path: Path, cameras: tuple[str, ...] | None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """A flow episode's meta and raw flow per camera, (T, H, W, 2) float32, in one pass over the file."""
+    # None: every camera's flow, which the meta names (read whole; the previews are few)
+    topics = None if cameras is None else [f"/flow/{c}" for c in cameras]
+    meta, summary, data, metadata = read_messages(path, FLOW_PROFILE, "/flow", FLOW_SCHEMA, _RERUN, topics)
     cams = tuple(meta["cameras"]) if cameras is None else tuple(cameras)
     missing = [c for c in cams if c not in meta["cameras"]]
     if missing:
         raise EpisodeError(
             f"{path}: no flow for camera {', '.join(missing)} (it has {', '.join(meta['cameras'])})"
         )
-    frames: dict[str, list[np.ndarray]] = {c: [] for c in cams}
-    f, reader = _open_reader(path, FLOW_PROFILE)
-    with f:
+    out = {}
+    for c in cams:
+        shape = tuple(int(s) for s in metadata[f"/flow/{c}"]["shape"].split(","))
         try:
-            for _, channel, message in reader.iter_messages(
-                topics=[f"/flow/{c}" for c in cams], log_time_order=False
-            ):
-                shape = tuple(int(s) for s in channel.metadata["shape"].split(","))
-                frames[channel.topic[len("/flow/") :]].append(
-                    np.frombuffer(message.data, "<f2").reshape(shape)
-                )
-        except UNREADABLE as exc:
-            raise EpisodeError(
-                f"{path}: corrupted flow episode ({exc}); re-run extract-flow --resume"
-            ) from exc
-    out = {c: np.stack(v).astype(np.float32) for c, v in frames.items()}
+            out[c] = np.frombuffer(b"".join(data[f"/flow/{c}"]), "<f2").reshape(-1, *shape).astype(np.float32)
+        except ValueError as exc:
+            raise EpisodeError(f"{path}: corrupted flow episode ({exc}); {_RERUN}") from exc
     if any(len(v) != summary["frames"] for v in out.values()):
-        raise EpisodeError(f"{path}: flow frames do not match the summary; re-run extract-flow --resume")
-    return out
+        raise EpisodeError(f"{path}: flow frames do not match the summary; {_RERUN}")
+    return meta, out
+
+
+def read_flow(path: Path, cameras: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """Raw flow per camera as (T, H, W, 2) float32."""
+    return _read_flow(path, cameras)[1]
 
 
 def read_flow_episode(
     path: Path, source_root: Path, cameras: tuple[str, ...] | None = None, images: bool = True
 ) -> Episode:
     """The source episode (images, states, actions) with `.flow[camera]` attached, checked by sha256."""
-    meta, _ = read_flow_meta(path)
+    meta, flow = _read_flow(path, cameras)
     source = Path(source_root) / meta["source_file"]
     if not source.is_file():
         raise EpisodeError(
@@ -150,7 +146,7 @@ def read_flow_episode(
             "re-run extract-flow (--overwrite)"
         )
     episode = read_episode(source, cameras=cameras, images=images)
-    episode.flow = read_flow(path, cameras)
+    episode.flow = flow
     episode.flow_meta = meta
     if any(len(v) != len(episode) for v in episode.flow.values()):
         raise EpisodeError(f"{path}: flow has other length than {source}; re-run extract-flow --overwrite")

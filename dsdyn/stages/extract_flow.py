@@ -48,7 +48,7 @@ def flow_episode(
     flows = {cam: backend.sequence(images[cam]) for cam in cameras}
     frames = len(images[cameras[0]])
     shown = {cam: preview_images(flows[cam], spec.max_speed) for cam in cameras} if previews else {}
-    magnitude = {cam: float(np.hypot(f[..., 0], f[..., 1]).mean()) for cam, f in flows.items()}
+    magnitude = {cam: mean_speed(f) for cam, f in flows.items()}
     meta = {
         "source_file": entry["file"],
         "source_sha256": entry["sha256"],
@@ -59,6 +59,13 @@ def flow_episode(
     }
     write_flow_episode(dest, meta, flows, shown, {"frames": frames, "mean_magnitude": magnitude})
     return _entry(entry, dest, frames, magnitude, time.perf_counter() - start)
+
+
+def mean_speed(flow: np.ndarray) -> float:
+    """Mean |flow| (pixels per stride) of a (..., 2) flow: OpenCV's magnitude, a sixth of the time of
+    np.hypot on the interleaved (dx, dy) (within a float32 rounding of it)."""
+    dx, dy = (np.ascontiguousarray(flow[..., i]).reshape(-1, 1) for i in (0, 1))
+    return float(cv2.magnitude(dx, dy).mean())
 
 
 def _entry(
