@@ -3,16 +3,12 @@ planner (live flow, the planner's chunks, for a refiner on estimates the percept
 every step), as `train-refiner` does before its first environment step.
 
     python benchmarks/refiner_offline_buffer.py WORK [--tasks conveyor_pick,rolling_ball,mobile_pour]
-        [--max-demos 12] [--rounds 2] [--workers 1] [--out benchmarks/results/refiner_offline_buffer.json]
+        [--max-demos 12] [--rounds 2] [--out benchmarks/results/refiner_offline_buffer.json]
 
 WORK is a benchmarks/planner_recipe.sh folder (WORK/planner_full, WORK/demos). The refiner is the
 cpu preset's default (DAgger, d = 4, K = 4, inputs from the planner). Prints and saves the seconds of
 each round, rows per second and a checksum of the planned actions (equal across commits that only
-make it faster). To compare two commits, run this from each on the same WORK, alternating. With
---workers N (train-refiner --workers), N processes against one in the same run, rounds alternating,
-every field of every row compared (saved to refiner_offline_buffer_workers.json; the demonstrations
-must number at least train_refiner.DEMOS_PER_WORKER a worker, e.g. --max-demos 40 on three tasks for
-two).
+make it faster). To compare two commits, run this from each on the same WORK, alternating.
 """
 
 from __future__ import annotations
@@ -43,14 +39,8 @@ def main() -> None:
     parser.add_argument("--tasks", default="conveyor_pick,rolling_ball,mobile_pour")
     parser.add_argument("--max-demos", type=int, default=12, help="demonstrations a task")
     parser.add_argument("--rounds", type=int, default=2)
-    parser.add_argument(
-        "--workers", type=int, default=1, help="above 1: timed against one process, rounds alternating"
-    )
-    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--out", type=Path, default=RESULTS / "refiner_offline_buffer.json")
     args = parser.parse_args()
-    if args.out is None:
-        name = "refiner_offline_buffer" + ("_workers" if args.workers > 1 else "")
-        args.out = RESULTS / f"{name}.json"
     cfg = refiner_config(
         "cpu",
         planner=args.work / "planner_full",
@@ -62,62 +52,27 @@ def main() -> None:
     )
     cfg = replace(cfg, max_demos=args.max_demos)
     policy = PlannerPolicy(*load_planner(cfg.planner), seed=cfg.seed)
-    if args.workers > 1:
-        result = against_one_process(args, cfg, policy)
-    else:
-        seconds, rows, checksum = [], 0, 0.0
-        for _ in range(args.rounds):
-            start = time.perf_counter()
-            buffer = train_refiner.offline_buffer(cfg, Refiner(cfg.model), policy)
-            seconds.append(time.perf_counter() - start)
-            rows = int(buffer.size)
-            checksum = float(np.abs(buffer.planned[:rows]).sum())
-        result = {
-            "dsdyn": dsdyn.__version__,
-            "torch_threads": torch.get_num_threads(),
-            "work": str(args.work),
-            "tasks": list(cfg.tasks),
-            "max_demos": args.max_demos,
-            "inputs": cfg.model.inputs,
-            "rows": rows,
-            "seconds": seconds,
-            "rows_per_s": rows / min(seconds),
-            "planned_abs_sum": checksum,
-        }
-    write_json_atomic(args.out, result)
-    print(json.dumps(result, indent=1))
-
-
-def against_one_process(args, cfg, policy) -> dict:
-    """train-refiner --workers: the buffer stepped by `args.workers` processes against one, alternating
-    rounds, and the largest difference of each field between them."""
-    seconds: dict[int, list[float]] = {1: [], args.workers: []}
-    buffers = {}
+    seconds, rows, checksum = [], 0, 0.0
     for _ in range(args.rounds):
-        for workers in seconds:
-            start = time.perf_counter()
-            buffers[workers] = train_refiner.offline_buffer(cfg, Refiner(cfg.model), policy, workers=workers)
-            seconds[workers].append(time.perf_counter() - start)
-    one, many = buffers[1].rows(), buffers[args.workers].rows()
-    if len(one["valid"]) != len(many["valid"]):
-        raise SystemExit(f"{len(many['valid'])} rows against {len(one['valid'])}")
-    # the largest difference of each field (NaN where both are: rows without a label)
-    largest = {k: float(np.nanmax(np.abs(one[k].astype(np.float64) - many[k]), initial=0.0)) for k in one}
-    best = {w: min(t) for w, t in seconds.items()}
-    return {
+        start = time.perf_counter()
+        buffer = train_refiner.offline_buffer(cfg, Refiner(cfg.model), policy)
+        seconds.append(time.perf_counter() - start)
+        rows = int(buffer.size)
+        checksum = float(np.abs(buffer.planned[:rows]).sum())
+    result = {
         "dsdyn": dsdyn.__version__,
         "torch_threads": torch.get_num_threads(),
         "work": str(args.work),
         "tasks": list(cfg.tasks),
         "max_demos": args.max_demos,
-        "demonstrations": len(train_refiner._demonstrations(cfg)),
         "inputs": cfg.model.inputs,
-        "rows": len(one["valid"]),
-        "seconds": {f"workers_{w}": t for w, t in seconds.items()},
-        "speedup": best[1] / best[args.workers],
-        "largest_difference": largest,
-        "planned_abs_sum": float(np.abs(one["planned"]).sum()),
+        "rows": rows,
+        "seconds": seconds,
+        "rows_per_s": rows / min(seconds),
+        "planned_abs_sum": checksum,
     }
+    write_json_atomic(args.out, result)
+    print(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":

@@ -767,36 +767,6 @@ def estimate_planner(debug_planner_cfg, tmp_path_factory):
     return train_planner.run(replace(cfg, perception_steps=4, steps=4, eval_every=4))
 
 
-def test_the_offline_buffer_stepped_in_two_processes_holds_the_same_rows(
-    estimate_planner, debug_refiner, tmp_path, monkeypatch
-):
-    """train-refiner --workers: each process steps a run of the demonstrations with its own planner
-    and one torch thread; the rows are those of one process in the same order, the perception's
-    estimates and what follows from them (planned actions, labels) to float rounding (one thread sums
-    in another order than two), the rest byte for byte."""
-    from dsdyn.io.checkpoints import load_planner
-    from dsdyn.io.replay import FIELDS
-    from dsdyn.models.policy import PlannerPolicy
-
-    _, base = debug_refiner
-    cfg = refiner_config(
-        "debug", inputs="estimate", planner=estimate_planner, tasks=("conveyor_pick", "dynamic_drop"),
-        demos=base.demos, out=tmp_path / "r", delay=1, execute=3, max_demos=2,
-    )  # fmt: skip
-    policy = PlannerPolicy(*load_planner(estimate_planner), seed=cfg.seed)
-    one = train_refiner.offline_buffer(cfg, Refiner(cfg.model), policy, workers=1)
-    monkeypatch.setattr(train_refiner, "DEMOS_PER_WORKER", 1)  # two processes, even for 4 demonstrations
-    two = train_refiner.offline_buffer(cfg, Refiner(cfg.model), policy, workers=2)
-    assert two.size == one.size and one.done[: one.size].sum() == 4
-    rows = {k: (getattr(one, k)[: one.size], getattr(two, k)[: two.size]) for k in FIELDS}
-    for k in ("images", "reward", "done", "valid"):
-        assert np.array_equal(*rows[k]), k
-    assert np.array_equal(rows["state"][0][:, :16], rows["state"][1][:, :16])  # the measured robot state
-    for k in ("state", "planned", "u", "label"):
-        assert np.allclose(*rows[k], atol=1e-4, equal_nan=True), k
-    assert np.abs(rows["planned"][0]).sum() > 0 and np.abs(rows["state"][0][:, 16:]).sum() > 0
-
-
 def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, debug_refiner, tmp_path):
     """--inputs estimate: the state refiner's network on the image planner's estimate of the objects.
     Each offline row's object part is the perception's estimate at that step of the demonstration (its

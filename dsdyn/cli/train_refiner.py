@@ -101,9 +101,6 @@ def train_refiner(
         None, help="Cut episodes at this many steps (default: each task's time limit)."
     ),
     device: str | None = typer.Option(None, help="cpu or cuda (default: the preset's)."),
-    workers: int = typer.Option(
-        D.workers, help="Processes stepping the demonstrations into the offline buffer (0: one per core)."
-    ),
     seed: int = typer.Option(D.seed),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT."),
@@ -150,7 +147,6 @@ def train_refiner(
         eval_episodes=eval_episodes,
         episode_steps=episode_steps,
         device=device,
-        workers=workers,
         seed=seed,
         overwrite=overwrite,
         resume=resume,

@@ -92,10 +92,6 @@ class TrainRefinerConfig:
     save_every: int = 1000
     seed: int = 0
     device: str = "cpu"
-    workers: int = 0
-    """Processes that step the demonstrations into the offline buffer, before the first update (the
-    same rows whatever the number, to float rounding in the perception's estimates); 0: one per CPU
-    core, up to 8."""
     overwrite: bool = False
     resume: bool = False
 
@@ -115,7 +111,7 @@ class TrainRefinerConfig:
 
 SHAPING_TERMS = ("progress", "stages")
 
-RUN_OPTIONS = ("overwrite", "resume", "out", "device", "workers", "env_steps", "sft_steps")
+RUN_OPTIONS = ("overwrite", "resume", "out", "device", "env_steps", "sft_steps")
 """Fields that may differ on --resume (how far and where the run goes, not what it makes)."""
 
 _BOUNDS = {"action_low": tuple(map(float, S.ACTION_LOW)), "action_high": tuple(map(float, S.ACTION_HIGH))}

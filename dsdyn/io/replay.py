@@ -73,20 +73,6 @@ class ReplayBuffer:
             self.label[i] = label
         self._append(next_images, next_state, next_planned)
 
-    def rows(self) -> dict[str, np.ndarray]:
-        """The used rows, field by field (what `extend` appends to another buffer)."""
-        return {k: getattr(self, k)[: self.size] for k in FIELDS}
-
-    def extend(self, rows: dict[str, np.ndarray]) -> None:
-        """Append whole episodes' rows (another buffer's `rows()`), as if they had been added here."""
-        n = len(rows["valid"])
-        if self.size + n > self.capacity:
-            raise DsdynError(f"replay buffer full ({self.capacity} rows)")
-        for k in FIELDS:
-            getattr(self, k)[self.size : self.size + n] = rows[k]
-        self.size += n
-        self._open = n > 0
-
     def label_episode(self, first: int) -> None:
         """Label each transition of the episode whose first row is `first` (the latest) with the u it
         took: filtered BC's labels, once the episode is known to have succeeded."""
@@ -131,7 +117,7 @@ class ReplayBuffer:
     def save(self, path: Path) -> None:
         """The used rows, atomically (uncompressed .npz: images barely compress and speed matters)."""
         with atomic_path(Path(path)) as tmp, open(tmp, "wb") as f:
-            np.savez(f, **self.rows())
+            np.savez(f, **{k: getattr(self, k)[: self.size] for k in FIELDS})
 
     def load(self, path: Path) -> None:
         try:

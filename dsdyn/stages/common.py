@@ -20,11 +20,8 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 
-def parallel_map(
-    fn: Callable[[T], R], items: list[T], workers: int, threads: int = 1, ordered: bool = False
-) -> Iterator[R]:
-    """fn over items in `workers` processes, in completion order (callers key results themselves) or,
-    where `ordered`, in the items' order.
+def parallel_map(fn: Callable[[T], R], items: list[T], workers: int, threads: int = 1) -> Iterator[R]:
+    """fn over items in `workers` processes (in completion order; callers key results themselves).
 
     spawn, not fork: each worker opens its own MuJoCo, OpenGL and OpenCV state. With one worker,
     `threads` > 1 overlaps work that releases the GIL (OpenCV, image codecs, compression).
@@ -37,7 +34,7 @@ def parallel_map(
         yield from map(fn, items)
         return
     with mp.get_context("spawn").Pool(min(workers, len(items))) as pool:
-        yield from (pool.imap if ordered else pool.imap_unordered)(fn, items)
+        yield from pool.imap_unordered(fn, items)
 
 
 def progress() -> Progress:

@@ -14,9 +14,9 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
 from dataclasses import asdict, replace
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,6 @@ from dsdyn.io.artifacts import (
     MANIFEST,
     begin_output,
     sha256_file,
-    verify_file,
     write_manifest,
 )
 from dsdyn.io.checkpoints import (
@@ -46,7 +45,7 @@ from dsdyn.io.checkpoints import (
     planner_folder,
     save_refiner,
 )
-from dsdyn.io.episodes import Episode, load_dataset_manifest, read_episode, trainable
+from dsdyn.io.episodes import Episode, iter_episodes, load_dataset_manifest
 from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
 from dsdyn.models.inputs import OBJECT_DIM
@@ -57,7 +56,7 @@ from dsdyn.registry import lookup
 from dsdyn.runtime.agent import PlannerAgent, residual_shares
 from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS
-from dsdyn.stages.common import parallel_map, truncate_log
+from dsdyn.stages.common import truncate_log
 
 log = logging.getLogger(__name__)
 EVAL_SEEDS = REFINER_SEED_BASE + 90_000_000
@@ -91,14 +90,7 @@ def demo_observation(ep: Episode, t: int, context: np.ndarray | None = None) -> 
     return obs
 
 
-DEMOS_PER_WORKER = 50
-"""The fewest demonstrations worth another process in `offline_buffer` (a worker's start, its imports
-and its own planner, costs a few seconds: about 50 demonstrations' worth of stepping)."""
-
-
-def offline_buffer(
-    cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolicy | None, workers: int = 1
-) -> ReplayBuffer:
+def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolicy | None) -> ReplayBuffer:
     """Demonstrations as refiner transitions, with residual labels.
 
     A demonstration step's label is the expert's action minus the frozen planner's action at that
@@ -108,59 +100,19 @@ def offline_buffer(
     "planner's action at step t" is what the executor would have run at t had the expert's
     observations come in. In scratch mode the label is the expert action itself. Reward 1 and done on
     the last step of each (successful) demonstration.
-
-    With `workers` > 1 (and a planner on the CPU) the demonstrations are split in that many runs of
-    consecutive ones, each stepped in its own process with its own copy of the planner and one torch
-    thread. The rows come in the same order (each episode's planner noise is seeded by the episode, as
-    in eval) and are the same but for float rounding in the perception's estimates and what follows
-    from them, planned actions and labels: one thread sums in another order than two.
     """
-    demos = _demonstrations(cfg)
-    workers = min(workers, len(demos) // DEMOS_PER_WORKER) if policy is None or cfg.device == "cpu" else 1
-    if workers <= 1:
-        return _demo_rows(cfg, model, policy, demos)
-    cut = np.linspace(0, len(demos), workers + 1).astype(int)
-    jobs = [(cfg, demos[i:j]) for i, j in zip(cut[:-1], cut[1:])]
-    parts = list(parallel_map(_demo_rows_worker, jobs, workers, ordered=True))
-    buffer = ReplayBuffer(sum(len(r["valid"]) for r in parts), image_shape(model.cfg), model.cfg.state_dim, 8)
-    for rows in parts:
-        buffer.extend(rows)
-    return buffer
-
-
-def _demonstrations(cfg: TrainRefinerConfig) -> list[tuple[Path, str | None]]:
-    """The demonstrations `offline_buffer` steps through, (path, sha256): the first `max_demos`
-    trainable ones of each task, in manifest order (those past it are never read)."""
-    entries = load_dataset_manifest(cfg.demos)["episodes"]
-    found = []
+    episodes = []
+    # the frames the refiner reads, or those its planner's perception reads for a refiner on estimates
+    cameras = policy.cfg.cameras if model.cfg.inputs == "estimate" else model.cfg.cameras
     for task in cfg.tasks:
-        listed = [e for e in entries if e["task"] == task and trainable(e)]
-        if not listed:
+        # islice: the demonstrations past max_demos are never read (nor their PNGs decoded)
+        read = iter_episodes(cfg.demos, tasks=(task,), cameras=cameras, images=bool(cameras))
+        found = list(islice(read, cfg.max_demos))
+        if not found:
             raise DsdynError(
                 f"{cfg.demos} has no successful {task} demonstrations; record some with generate-demos"
             )
-        found += [(Path(cfg.demos) / e["file"], e.get("sha256")) for e in listed[: cfg.max_demos]]
-    return found
-
-
-def _demo_rows_worker(job: tuple[TrainRefinerConfig, list]) -> dict[str, np.ndarray]:
-    """`_demo_rows` of some demonstrations in a worker process: its own planner, one torch thread."""
-    cfg, demos = job
-    torch.set_num_threads(1)
-    buffer = _demo_rows(cfg, Refiner(cfg.model), _planner_policy(cfg), demos)
-    return buffer.rows()
-
-
-def _demo_rows(
-    cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolicy | None, demos: list
-) -> ReplayBuffer:
-    """The offline rows of `demos` ((path, sha256), in order): all read, then stepped one by one."""
-    # the frames the refiner reads, or those its planner's perception reads for a refiner on estimates
-    cameras = policy.cfg.cameras if model.cfg.inputs == "estimate" else model.cfg.cameras
-    episodes = []
-    for path, sha256 in demos:
-        verify_file(path, sha256, f"redo it with `dsdyn generate-demos --out {cfg.demos} --resume`")
-        episodes.append(read_episode(path, cameras=cameras, images=bool(cameras)))
+        episodes += found
     rows = sum(len(e) + 1 for e in episodes)
     labels = cfg.demo_labels
     buffer = ReplayBuffer(rows, image_shape(model.cfg), model.cfg.state_dim, 8)
@@ -301,7 +253,7 @@ class RefinerRun:
         self.online = (
             ReplayBuffer(rows, image_shape(cfg.model), cfg.model.state_dim, 8) if cfg.online else None
         )
-        self.offline = offline_buffer(cfg, self.model, policy, cfg.workers or min(8, os.cpu_count() or 1))
+        self.offline = offline_buffer(cfg, self.model, policy)
         self.env_steps = self.updates = self.episodes = 0
         self.envs: dict[str, DynBenchEnv] = {}
         self.seconds = {"env": 0.0, "update": 0.0, "eval": 0.0}
