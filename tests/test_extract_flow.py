@@ -13,7 +13,13 @@ from dsdyn.configs.extract_flow import ExtractFlowConfig
 from dsdyn.errors import DsdynError
 from dsdyn.flow import FlowSpec, make_flow
 from dsdyn.io import EpisodeError, OutputExists, read_episode
-from dsdyn.io.flow_episodes import iter_flow_episodes, read_flow_episode, read_flow_meta
+from dsdyn.io.flow_episodes import (
+    iter_flow_episodes,
+    read_flow,
+    read_flow_episode,
+    read_flow_meta,
+    write_flow_episode,
+)
 from dsdyn.stages import extract_flow
 
 
@@ -64,6 +70,16 @@ def test_resume_after_a_killed_run_gives_the_same_flow(tiny_dataset, tiny_flow, 
         read_flow_meta(cut)
     extract_flow.run(ExtractFlowConfig(input=tiny_dataset, out=out, resume=True))
     assert _hashes(out) == _hashes(tiny_flow)
+
+
+def test_a_flow_file_missing_a_cameras_flow_is_a_one_line_error(tmp_path):
+    """Its meta names two cameras, its messages hold one: refused by name, whichever camera is read."""
+    path = tmp_path / "f.mcap"
+    flow = np.ones((3, 4, 4, 2), np.float32)
+    write_flow_episode(path, {"cameras": ["front", "wrist"]}, {"front": flow}, {}, {"frames": 3})
+    assert np.array_equal(read_flow(path, ("front",))["front"], flow)
+    with pytest.raises(EpisodeError, match=r"f\.mcap: corrupted flow episode .*/flow/wrist.*--resume"):
+        read_flow(path)
 
 
 def test_corrupted_input_episode_is_named(tiny_dataset, tmp_path):

@@ -115,10 +115,10 @@ def _read_flow(path: Path, cameras: tuple[str, ...] | None) -> tuple[dict[str, A
         )
     out = {}
     for c in cams:
-        shape = tuple(int(s) for s in metadata[f"/flow/{c}"]["shape"].split(","))
-        try:
+        try:  # a channel without its shape, or messages that do not fill whole frames of it
+            shape = tuple(int(s) for s in metadata[f"/flow/{c}"]["shape"].split(","))
             out[c] = np.frombuffer(b"".join(data[f"/flow/{c}"]), "<f2").reshape(-1, *shape).astype(np.float32)
-        except ValueError as exc:
+        except (KeyError, ValueError) as exc:
             raise EpisodeError(f"{path}: corrupted flow episode ({exc}); {_RERUN}") from exc
     if any(len(v) != summary["frames"] for v in out.values()):
         raise EpisodeError(f"{path}: flow frames do not match the summary; {_RERUN}")
