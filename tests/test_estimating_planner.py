@@ -12,6 +12,7 @@ import torch
 from dsdyn.configs.train_planner import planner_config
 from dsdyn.errors import DsdynError
 from dsdyn.io.checkpoints import load_planner
+from dsdyn.io.estimates import ESTIMATES
 from dsdyn.models.planner import PROPRIO_DIM, EstimatingPlanner, build_planner
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.stages import train_planner
@@ -121,6 +122,16 @@ def test_a_kill_in_the_planning_phase_resumes_to_the_same_weights(est_cfg, tmp_p
     train_planner.run(replace(cfg, out=tmp_path / "killed", resume=True))  # from step 8: estimates redone
     a, b = _state(whole), _state(tmp_path / "killed")
     assert all(torch.equal(a[k], b[k]) for k in a)
+    # the estimate pass kept for the refiner: the same after the kill, and a finished run without the
+    # file (trained before it was kept) gets it back from --resume, its weights untouched
+    saved = tmp_path / "killed" / ESTIMATES
+    first = dict(np.load(whole / ESTIMATES))
+    assert first["estimates"].shape[0] == first["lengths"].sum() and len(first["sources"][0]) == 64
+    assert all(np.array_equal(first[k], v) for k, v in np.load(saved).items())
+    saved.unlink()
+    train_planner.run(replace(cfg, out=tmp_path / "killed", resume=True))
+    assert all(np.array_equal(first[k], v) for k, v in np.load(saved).items())
+    assert all(torch.equal(a[k], v) for k, v in _state(tmp_path / "killed").items())
 
 
 def test_the_planner_trains_on_its_estimates_with_the_noise_asked_for(est_cfg):

@@ -853,6 +853,67 @@ def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, 
         refiner_config("debug", mode="scratch", inputs="estimate")
 
 
+def test_the_offline_buffer_reads_the_planners_estimate_pass(
+    estimate_planner, debug_refiner, tmp_path, monkeypatch
+):
+    """train-planner keeps its estimate pass beside the checkpoint; the refiner's offline buffer takes
+    the demonstrations' estimates from there (the same rows as reading them live, to the recorded
+    flow's float16), without the perception; a damaged file, or one of another perception, is refused."""
+    from dsdyn.io.artifacts import sha256_file
+    from dsdyn.io.checkpoints import load_planner
+    from dsdyn.io.episodes import iter_episodes
+    from dsdyn.io.estimates import ESTIMATES, load_estimates, perception_digest
+    from dsdyn.models.planner import PROPRIO_DIM
+    from dsdyn.models.policy import PlannerPolicy
+
+    _, base = debug_refiner
+    manifest = json.loads((estimate_planner / "manifest.json").read_text())
+    assert manifest["outputs"][ESTIMATES] == sha256_file(estimate_planner / ESTIMATES)
+    cfg = refiner_config(
+        "debug",
+        inputs="estimate",
+        planner=estimate_planner,
+        tasks=("conveyor_pick",),
+        demos=base.demos,
+        out=tmp_path / "r",
+        delay=1,
+        execute=3,
+    )
+    policy = PlannerPolicy(*load_planner(estimate_planner))
+    live = train_refiner.offline_buffer(cfg, Refiner(cfg.model), policy)
+    saved = load_estimates(estimate_planner, policy.model)
+    eps = list(iter_episodes(base.demos, tasks=("conveyor_pick",), images=False))[: cfg.max_demos]
+    assert all(saved.of(sha256_file(e.path), len(e)) is not None for e in eps)
+    assert saved.of("0" * 64, len(eps[0])) is None and saved.of(sha256_file(eps[0].path), 3) is None
+    with monkeypatch.context() as m:  # the perception is not run at all
+        m.setattr(PlannerPolicy, "estimate_objects_batch", lambda *a: pytest.fail("perception ran"))
+        looked_up = train_refiner.offline_buffer(cfg, Refiner(cfg.model), policy, saved)
+    n = live.size
+    assert looked_up.size == n > 2 * len(eps)
+    estimated = slice(16 + PROPRIO_DIM, None)  # after the refiner's proprioception, the robot part: exact
+    robot = slice(None, 16 + PROPRIO_DIM)  # exact but for the live path's normalising and back
+    assert np.allclose(looked_up.state[:n, robot], live.state[:n, robot], atol=1e-5)
+    assert np.abs(looked_up.state[:n, estimated] - live.state[:n, estimated]).max() < 1e-4
+    assert np.abs(looked_up.state[:n, estimated]).max() > 0.1  # not a comparison of zeros
+    assert np.allclose(looked_up.planned[:n], live.planned[:n], atol=1e-4)
+    assert np.allclose(looked_up.u[:n], live.u[:n], atol=1e-4)
+    # the stage loads them by default, and not when told not to
+    assert train_refiner.planner_estimates(cfg, policy) is not None
+    assert train_refiner.planner_estimates(replace(cfg, planner_estimates=False), policy) is None
+    copy = tmp_path / "copy"
+    shutil.copytree(estimate_planner, copy)
+    other = PlannerPolicy(*load_planner(copy)).model
+    next(other.perception()[0].parameters()).data.add_(1e-3)
+    assert perception_digest(other) != perception_digest(policy.model)
+    with pytest.raises(DsdynError, match="another perception.*--no-planner-estimates"):
+        load_estimates(copy, other)
+    (copy / ESTIMATES).write_bytes(b"not a zip")
+    with pytest.raises(DsdynError, match="unreadable planner estimates"):
+        load_estimates(copy, policy.model)
+    (copy / ESTIMATES).unlink()
+    assert load_estimates(copy, policy.model) is None
+
+
 def test_the_planner_and_a_refiner_on_estimates_read_the_images_once_a_step(estimate_planner, debug_refiner):
     """Where the refiner decides on the estimate and the planner plans at the same step, the agent reads
     the images once for both: one perception pass a step instead of one more at every chunk, with the

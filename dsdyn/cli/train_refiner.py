@@ -93,6 +93,12 @@ def train_refiner(
     update_every: int | None = typer.Option(None, help="Environment steps per update round."),
     batch_size: int | None = typer.Option(None, help="Batch size (half offline, half online)."),
     max_demos: int | None = typer.Option(None, help="Demonstrations per task used at most."),
+    planner_estimates: bool | None = typer.Option(
+        None,
+        "--planner-estimates/--no-planner-estimates",
+        help="Read the demonstrations' estimates from the planner's estimate pass (its estimates.npz) "
+        "instead of making them again (default on).",
+    ),
     eval_every: int | None = typer.Option(
         None, help="Environment (sft: gradient) steps between evaluations."
     ),
@@ -138,6 +144,7 @@ def train_refiner(
         update_every=update_every,
         batch_size=batch_size,
         max_demos=max_demos,
+        planner_estimates=planner_estimates,
         success_labels=success_labels,
         expert_labels=expert_labels,
         demo_labels=demo_labels,

@@ -30,6 +30,10 @@ class TrainRefinerConfig:
     """Demonstrations for the offline half of each batch (generate-demos output)."""
     max_demos: int = 30
     """Demonstrations per task used at most."""
+    planner_estimates: bool = True
+    """For a planner with the estimate head: take the demonstrations' estimates from the planner's
+    own estimate pass (the `estimates.npz` train-planner keeps beside its checkpoint, where it has
+    one) instead of making the flow again and reading every frame through the perception."""
     out: Path = Path("artifacts/refiner/run")
     mode: str = "dagger"
     """dagger (the residual fitted to the scripted expert's labels on the refiner's own episodes), rl

@@ -389,10 +389,11 @@ def trainable(entry: dict[str, Any], include_failed: bool = False) -> bool:
     return entry["success"] or include_failed or entry.get("driver") == "policy"
 
 
-def iter_episodes(
-    root: Path, include_failed: bool = False, tasks: tuple[str, ...] | None = None, **read_kwargs
-) -> Iterator[Episode]:
-    """Episodes of a dataset in manifest order; failed expert episodes are left out by default."""
+def listed_episodes(
+    root: Path, include_failed: bool = False, tasks: tuple[str, ...] | None = None
+) -> Iterator[tuple[dict[str, Any], Path]]:
+    """(manifest entry, path) of a dataset's episodes in manifest order, each file checked against
+    its recorded sha256 as it comes; failed expert episodes are left out by default."""
     manifest = load_dataset_manifest(root)
     for entry in manifest["episodes"]:
         if trainable(entry, include_failed) and (tasks is None or entry["task"] in tasks):
@@ -400,4 +401,12 @@ def iter_episodes(
             verify_file(
                 path, entry.get("sha256"), f"redo it with `dsdyn generate-demos --out {root} --resume`"
             )
-            yield read_episode(path, **read_kwargs)
+            yield entry, path
+
+
+def iter_episodes(
+    root: Path, include_failed: bool = False, tasks: tuple[str, ...] | None = None, **read_kwargs
+) -> Iterator[Episode]:
+    """Episodes of a dataset in manifest order (`listed_episodes`), read with `read_kwargs`."""
+    for _, path in listed_episodes(root, include_failed, tasks):
+        yield read_episode(path, **read_kwargs)

@@ -162,6 +162,12 @@ def _cache_parts(data: tuple[Path, ...], include_failed: bool) -> list[dict]:
     return parts
 
 
+def source_hashes(data: tuple[Path, ...], include_failed: bool) -> list[str | None]:
+    """The sha256 of each cache episode's demonstration file (as extract-flow recorded it), in the
+    cache's episode order (from the flow manifests alone)."""
+    return [p.get("source_sha256") for p in _cache_parts(tuple(data), include_failed)]
+
+
 def _source(part: dict) -> Path:
     """The source episode (images, state) of a `_cache_parts` entry, as its flow file names it."""
     return Path(part["source_root"]) / read_flow_meta(Path(part["root"]) / part["file"])[0]["source_file"]

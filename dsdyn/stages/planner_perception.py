@@ -4,11 +4,14 @@ from the frozen encoders, their errors on held-out frames, and the freeze that e
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from dsdyn.dynbench.tasks import TASKS
+from dsdyn.io.estimates import save_estimates
+from dsdyn.io.planner_data import source_hashes
 from dsdyn.models.locate import SLOTS
 from dsdyn.models.planner import PROPRIO_DIM
 
@@ -37,6 +40,20 @@ class PerceptionPhase:
             )
         self.model.train()
         return np.concatenate(out) if out else np.zeros((0, self.mcfg.object_dim - PROPRIO_DIM), np.float32)
+
+    def save_estimates(self, path: Path) -> None:
+        """The estimate pass's estimates, unnormalised, by demonstration, for the refiner's offline
+        buffer (`dsdyn.io.estimates`)."""
+        sources = source_hashes(self.cfg.data, self.cfg.include_failed)
+        if len(sources) != len(self.starts):
+            raise ValueError(
+                f"{len(sources)} episodes in the flow manifests, {len(self.starts)} in the cache"
+            )
+        std, mean = (
+            np.asarray(a, np.float32)[PROPRIO_DIM:]
+            for a in (self.normalizer.objects_std, self.normalizer.objects_mean)
+        )
+        save_estimates(path, self.model, sources, self.starts, self.lengths, self.estimates * std + mean)
 
     def perception_errors(self, rows: np.ndarray, est: np.ndarray) -> dict[str, float]:
         """How far the estimates of sorted frames `rows` are from the truth: the moving target's

@@ -44,6 +44,7 @@ from dsdyn.io.checkpoints import (
     save_resume,
 )
 from dsdyn.io.episodes import load_dataset_manifest
+from dsdyn.io.estimates import ESTIMATES
 from dsdyn.io.flow_episodes import load_flow_manifest
 from dsdyn.io.planner_data import MOTION, PlannerData, build_cache, cache_columns, shift_indices
 from dsdyn.io.plots import pyplot, read_log, save_figure
@@ -362,6 +363,8 @@ def run(cfg: TrainPlannerConfig) -> Path:
     metrics = _train_loop(trainer, out, start_step, rank, watch)
     if rank == 0 and not metrics:  # resumed at its last step (killed after the final checkpoint)
         metrics = trainer.evaluate(trainer.total_steps)
+    if rank == 0 and trainer.estimates is not None and not (out / ESTIMATES).is_file():
+        trainer.save_estimates(out / ESTIMATES)  # a run from before they were kept, resumed at its end
     _barrier(world)
     if rank == 0:
         with watch("checkpoints"):
@@ -382,7 +385,10 @@ def run(cfg: TrainPlannerConfig) -> Path:
             world_size=world,
             final=metrics,
             seconds={"from_step": start_step, **watch.rounded()},
-            outputs={f: sha256_file(out / "model" / f) for f in FILES},
+            outputs={
+                **{f: sha256_file(out / "model" / f) for f in FILES},
+                **({ESTIMATES: sha256_file(out / ESTIMATES)} if (out / ESTIMATES).is_file() else {}),
+            },
         )
         plot_curves(out / "metrics.jsonl", out / "curves.png")
         _print_summary(metrics, out)
@@ -478,6 +484,8 @@ def _train_loop(trainer: Trainer, out: Path, start_step: int, rank: int, watch: 
             if trainer.mcfg.estimates_objects and not perceiving and trainer.estimates is None:
                 with watch("estimate_pass"):  # what update_step would do first, timed apart
                     trainer.freeze_perception()
+                    if rank == 0:  # for the refiner's offline buffer
+                        trainer.save_estimates(out / ESTIMATES)
             with watch("perception" if perceiving else "planning"):
                 losses.append(trainer.update_step(step))
             done = step + 1

@@ -45,7 +45,8 @@ from dsdyn.io.checkpoints import (
     planner_folder,
     save_refiner,
 )
-from dsdyn.io.episodes import Episode, iter_episodes, load_dataset_manifest
+from dsdyn.io.episodes import Episode, listed_episodes, load_dataset_manifest, read_episode
+from dsdyn.io.estimates import PlannerEstimates, load_estimates
 from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
 from dsdyn.models.inputs import OBJECT_DIM
@@ -90,7 +91,12 @@ def demo_observation(ep: Episode, t: int, context: np.ndarray | None = None) -> 
     return obs
 
 
-def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolicy | None) -> ReplayBuffer:
+def offline_buffer(
+    cfg: TrainRefinerConfig,
+    model: Refiner,
+    policy: PlannerPolicy | None,
+    estimates: PlannerEstimates | None = None,
+) -> ReplayBuffer:
     """Demonstrations as refiner transitions, with residual labels.
 
     A demonstration step's label is the expert's action minus the frozen planner's action at that
@@ -100,25 +106,41 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
     "planner's action at step t" is what the executor would have run at t had the expert's
     observations come in. In scratch mode the label is the expert action itself. Reward 1 and done on
     the last step of each (successful) demonstration.
+
+    With `estimates` (the planner's estimate pass, `dsdyn.io.estimates`), a demonstration the planner
+    trained on takes its perception's estimates from there, and neither the flow nor the planner's
+    frames are made or read for it (only the refiner's own cameras, if it has any).
     """
-    episodes = []
-    # the frames the refiner reads, or those its planner's perception reads for a refiner on estimates
-    cameras = policy.cfg.cameras if model.cfg.inputs == "estimate" else model.cfg.cameras
+    listed = []
     for task in cfg.tasks:
         # islice: the demonstrations past max_demos are never read (nor their PNGs decoded)
-        read = iter_episodes(cfg.demos, tasks=(task,), cameras=cameras, images=bool(cameras))
-        found = list(islice(read, cfg.max_demos))
+        found = list(islice(listed_episodes(cfg.demos, tasks=(task,)), cfg.max_demos))
         if not found:
             raise DsdynError(
                 f"{cfg.demos} has no successful {task} demonstrations; record some with generate-demos"
             )
-        episodes += found
+        listed += found
+    # the frames the refiner reads, or those its planner's perception reads for a refiner on estimates
+    cameras = policy.cfg.cameras if model.cfg.inputs == "estimate" else model.cfg.cameras
+    episodes, saved = [], []
+    for entry, path in listed:
+        known = estimates is not None and estimates.of(entry.get("sha256"), entry["length"]) is not None
+        read = model.cfg.cameras if known else cameras
+        episodes.append(read_episode(path, cameras=read, images=bool(read)))
+        saved.append(entry.get("sha256") if known else None)
+    if estimates is not None:
+        log.info(
+            "offline buffer: %d of %d demonstrations read from %s",
+            sum(map(bool, saved)),
+            len(saved),
+            estimates.path,
+        )
     rows = sum(len(e) + 1 for e in episodes)
     labels = cfg.demo_labels
     buffer = ReplayBuffer(rows, image_shape(model.cfg), model.cfg.state_dim, 8)
     agent = _agent(cfg, policy, None) if policy is not None else None
     every = model.cfg.act_every  # a row per decision of the refiner, its label the mean over its steps
-    for ep in episodes:
+    for ep, sha in zip(episodes, saved):
         if agent is not None:
             agent.reset(ep.meta["seed"])
         task = make_task(ep.task)
@@ -126,12 +148,16 @@ def offline_buffer(cfg: TrainRefinerConfig, model: Refiner, policy: PlannerPolic
         shaped = Shaping(task, cfg.shaping, cfg.rlpd.discount, ep.diagnostics_at(0), cfg.shaping_terms)
         # each step as the runtime sees it (with its motion stream), then the planner's action there
         observed = [demo_observation(ep, t, context) for t in range(len(ep))]
-        if agent is not None:
-            observed = [agent.observe(t, obs) for t, obs in enumerate(observed)]
-        if model.cfg.inputs == "estimate":  # what the perception reads of each step, batched over the
-            # episode; the planner reads the same estimates instead of its images at each chunk
-            estimates = policy.estimate_objects_batch(observed)
-            observed = [dict(o, estimate=e) for o, e in zip(observed, estimates)]
+        if sha is not None:  # the perception's reading of each step, from the planner's estimate pass
+            read = estimates.observation_estimates(sha, observed)
+            observed = [dict(o, estimate=e) for o, e in zip(observed, read)]
+        else:
+            if agent is not None:
+                observed = [agent.observe(t, obs) for t, obs in enumerate(observed)]
+            if model.cfg.inputs == "estimate":  # what the perception reads of each step, batched over
+                # the episode; the planner reads the same estimates instead of its images at each chunk
+                read = policy.estimate_objects_batch(observed)
+                observed = [dict(o, estimate=e) for o, e in zip(observed, read)]
         if agent is None:
             planned_at = [np.zeros(8, np.float32)] * len(ep)
         else:
@@ -253,7 +279,10 @@ class RefinerRun:
         self.online = (
             ReplayBuffer(rows, image_shape(cfg.model), cfg.model.state_dim, 8) if cfg.online else None
         )
-        self.offline = offline_buffer(cfg, self.model, policy)
+        self.estimates = planner_estimates(cfg, policy)
+        start = time.perf_counter()
+        self.offline = offline_buffer(cfg, self.model, policy, self.estimates)
+        self.buffer_seconds = time.perf_counter() - start
         self.env_steps = self.updates = self.episodes = 0
         self.envs: dict[str, DynBenchEnv] = {}
         self.seconds = {"env": 0.0, "update": 0.0, "eval": 0.0}
@@ -486,6 +515,7 @@ def run(cfg: TrainRefinerConfig) -> Path:
         "env_step_ms": 1e3 * run_.seconds["env"] / max(1, run_.env_steps) if cfg.online else None,
         "eval_s": run_.seconds["eval"],
         "wall_s": sum(run_.seconds.values()),
+        "offline_buffer_s": run_.buffer_seconds,
     }
     inputs = {
         "demos_manifest_sha256": sha256_file(Path(cfg.demos) / MANIFEST),
@@ -493,6 +523,7 @@ def run(cfg: TrainRefinerConfig) -> Path:
         "init_from_sha256": sha256_file(planner_folder(cfg.init_from) / "model.safetensors")
         if cfg.init_from
         else None,
+        "planner_estimates_sha256": sha256_file(run_.estimates.path) if run_.estimates else None,
     }
     outputs = {f: sha256_file(out / "model" / f) for f in REFINER_FILES}
     write_manifest(
@@ -611,6 +642,14 @@ def _planner_policy(cfg: TrainRefinerConfig) -> PlannerPolicy | None:
             f"--execute {cfg.execute} exceeds the planner's chunk of {model.cfg.horizon} actions"
         )
     return PlannerPolicy(model, normalizer, device=cfg.device, seed=cfg.seed)
+
+
+def planner_estimates(cfg: TrainRefinerConfig, policy: PlannerPolicy | None) -> PlannerEstimates | None:
+    """The planner's saved estimates for the offline buffer (--planner-estimates, a planner with the
+    estimate head that saved them), else None."""
+    if not cfg.planner_estimates or policy is None or not policy.cfg.estimates_objects:
+        return None
+    return load_estimates(cfg.planner, policy.model)
 
 
 def _initial_weights(cfg: TrainRefinerConfig, planner_sha: str | None) -> dict | None:

@@ -1,0 +1,126 @@
+"""The perception's estimates of every training frame, kept by train-planner beside its checkpoint.
+
+A planner with the estimate head reads the objects of every frame of its training data once, when its
+perception freezes (its estimate pass), and plans from those estimates. `train-refiner` steps the same
+demonstrations through the same frozen perception for its offline buffer; with this file it looks them
+up instead of making the flow again and reading every frame through the encoders (most of the
+buffer's time). Layout of `<planner run>/estimates.npz`:
+
+    perception   sha256 of the frozen perception's weights (`perception_digest`): the file belongs
+                 to the checkpoint whose encoders and estimator have exactly these weights
+    sources      (E,) the sha256 of each episode's demonstration file (the dataset manifest's)
+    starts       (E,) its first row;  lengths  (E,) its frames
+    estimates    (N, object_dim - PROPRIO_DIM) float32, the estimated part of the object features in
+                 the units of `observed_objects` (the robot part is the measured state, not stored)
+
+The estimates were read from extract-flow's recorded flow (float16), not from flow made live: on the
+DynBench demonstrations the two give estimates within a few 1e-5 of each other, the moving target's
+position the same (`experiments/recorded_flow_estimates.py`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dsdyn.errors import DsdynError
+from dsdyn.io.artifacts import atomic_path
+from dsdyn.io.checkpoints import planner_folder
+from dsdyn.models.inputs import measured_robot
+from dsdyn.models.planner import PROPRIO_DIM
+
+ESTIMATES = "estimates.npz"
+KEYS = ("perception", "sources", "starts", "lengths", "estimates")
+
+
+def estimates_path(planner: Path) -> Path:
+    """Where a planner's estimates live: its training run's folder (beside `model/`), given that folder
+    or the model folder itself."""
+    return planner_folder(planner).parent / ESTIMATES
+
+
+def perception_digest(model: torch.nn.Module) -> str:
+    """sha256 over the names and bytes of the perception's parameters and buffers (the encoders and
+    the estimator: `model.perception()`), in a fixed order."""
+    digest = hashlib.sha256()
+    for i, module in enumerate(model.perception()):
+        for name, tensor in sorted(module.state_dict().items()):
+            digest.update(f"{i}.{name}".encode())
+            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def save_estimates(
+    path: Path,
+    model: torch.nn.Module,
+    sources: list[str],
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    estimates: np.ndarray,
+) -> None:
+    """Write the file atomically (see the module docstring for what each array holds)."""
+    if not len(sources) == len(starts) == len(lengths):
+        raise ValueError("one source, start and length per episode")
+    with atomic_path(Path(path)) as tmp, open(tmp, "wb") as f:
+        np.savez(
+            f,
+            perception=np.array(perception_digest(model)),
+            sources=np.array(sources),
+            starts=np.asarray(starts, np.int64),
+            lengths=np.asarray(lengths, np.int64),
+            estimates=np.asarray(estimates, np.float32),
+        )
+
+
+class PlannerEstimates:
+    """A planner's saved estimates, by demonstration (`of`)."""
+
+    def __init__(self, path: Path, arrays: dict[str, np.ndarray]):
+        self.path = path
+        self.values = arrays["estimates"]
+        self.index = {
+            str(s): (int(a), int(n))
+            for s, a, n in zip(arrays["sources"], arrays["starts"], arrays["lengths"])
+        }
+
+    def of(self, sha256: str | None, length: int) -> np.ndarray | None:
+        """(length, D) estimated part of the demonstration with this file hash, or None where the
+        planner did not train on it (or on an episode of another length under that hash)."""
+        start, n = self.index.get(sha256, (0, -1))
+        return self.values[start : start + n] if n == length else None
+
+    def observation_estimates(self, sha256: str | None, observations: list[dict]) -> np.ndarray | None:
+        """What `PlannerPolicy.estimate_objects_batch` reads of a demonstration's observations, from the
+        file: the measured robot state of each, then its saved estimated part (None: not in the file)."""
+        part = self.of(sha256, len(observations))
+        if part is None:
+            return None
+        robot = np.stack([measured_robot(o) for o in observations])
+        return np.concatenate([robot, part], axis=1).astype(np.float32)
+
+
+def load_estimates(planner: Path, model: torch.nn.Module) -> PlannerEstimates | None:
+    """The estimates saved beside `planner` (None when it has none: a planner without the estimate
+    head, or trained before they were saved). A damaged file, or one written by another perception
+    than this model's, is a DsdynError saying what to do."""
+    path = estimates_path(planner)
+    if not path.is_file():
+        return None
+    fix = "delete it or train the refiner with --no-planner-estimates"
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in KEYS}
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+        raise DsdynError(f"{path}: unreadable planner estimates ({exc}); {fix}") from exc
+    if str(arrays["perception"]) != perception_digest(model):
+        raise DsdynError(f"{path}: estimates of another perception than {planner_folder(planner)}'s; {fix}")
+    width = model.cfg.object_dim - PROPRIO_DIM
+    if arrays["estimates"].ndim != 2 or arrays["estimates"].shape[1] != width:
+        raise DsdynError(
+            f"{path}: estimates of {arrays['estimates'].shape[1:]} values a frame, not {width}; {fix}"
+        )
+    return PlannerEstimates(path, arrays)
