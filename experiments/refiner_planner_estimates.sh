@@ -34,7 +34,7 @@ for way in live planner-estimates; do
       --episodes "$EPISODES" --delay "$DELAYS" --execute 5 --workers "$WORKERS" --out "$OUT/eval_$way" \
       --overwrite > "$OUT/eval_$way.log" 2>&1
 done
-.venv/bin/python - "$OUT" <<'PY'
+.venv/bin/python - "$OUT" "$EPISODES" "$DELAYS" "$PLANNER" <<'PY'
 import json, sys
 from pathlib import Path
 from dsdyn.io.reports import paired_difference
@@ -44,7 +44,7 @@ runs = {w: json.loads((out / f"refiner_{w}" / "manifest.json").read_text()) for 
 key = lambda r: (r["task"], r["seed"], r["delay"])
 live = {key(r): r["success"] for r in eps["live"]}
 result = {
-    "command": "experiments/refiner_planner_estimates.sh " + str(out.parent),
+    "command": f"EPISODES={sys.argv[2]} DELAYS={sys.argv[3]} experiments/refiner_planner_estimates.sh {out.parent} {sys.argv[4]}",
     "machine": "2 CPU cores, no GPU",
     "episodes": len(live),
     "success": {w: sum(r["success"] for r in e) / len(e) for w, e in eps.items()},

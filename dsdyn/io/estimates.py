@@ -57,7 +57,7 @@ def perception_digest(model: torch.nn.Module) -> str:
 def save_estimates(
     path: Path,
     model: torch.nn.Module,
-    sources: list[str],
+    sources: list[str | None],
     starts: np.ndarray,
     lengths: np.ndarray,
     estimates: np.ndarray,
@@ -69,7 +69,7 @@ def save_estimates(
         np.savez(
             f,
             perception=np.array(perception_digest(model)),
-            sources=np.array(sources),
+            sources=np.array([s or "" for s in sources]),  # "": a flow dataset that did not record it
             starts=np.asarray(starts, np.int64),
             lengths=np.asarray(lengths, np.int64),
             estimates=np.asarray(estimates, np.float32),

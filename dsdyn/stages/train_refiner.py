@@ -122,17 +122,17 @@ def offline_buffer(
         listed += found
     # the frames the refiner reads, or those its planner's perception reads for a refiner on estimates
     cameras = policy.cfg.cameras if model.cfg.inputs == "estimate" else model.cfg.cameras
-    episodes, saved = [], []
+    episodes, from_file = [], []  # from_file: each demonstration's sha256 where the file has its estimates
     for entry, path in listed:
         known = estimates is not None and estimates.of(entry.get("sha256"), entry["length"]) is not None
         read = model.cfg.cameras if known else cameras
         episodes.append(read_episode(path, cameras=read, images=bool(read)))
-        saved.append(entry.get("sha256") if known else None)
+        from_file.append(entry.get("sha256") if known else None)
     if estimates is not None:
         log.info(
             "offline buffer: %d of %d demonstrations read from %s",
-            sum(map(bool, saved)),
-            len(saved),
+            sum(map(bool, from_file)),
+            len(from_file),
             estimates.path,
         )
     rows = sum(len(e) + 1 for e in episodes)
@@ -140,7 +140,7 @@ def offline_buffer(
     buffer = ReplayBuffer(rows, image_shape(model.cfg), model.cfg.state_dim, 8)
     agent = _agent(cfg, policy, None) if policy is not None else None
     every = model.cfg.act_every  # a row per decision of the refiner, its label the mean over its steps
-    for ep, sha in zip(episodes, saved):
+    for ep, sha in zip(episodes, from_file):
         if agent is not None:
             agent.reset(ep.meta["seed"])
         task = make_task(ep.task)
