@@ -403,18 +403,22 @@ def test_a_frozen_encoder_stays_as_it_started_while_the_critic_learns():
 @pytest.fixture(scope="module")
 def debug_refiner(debug_planner, tiny_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("refiner") / "rl"
-    cfg = refiner_config(
+    cfg = _debug_config(debug_planner, tiny_dataset, out, mode="rl", env_steps=40)
+    return train_refiner.run(cfg), cfg
+
+
+def _debug_config(planner, demos, out, **overrides):
+    """The debug preset's refiner on conveyor_pick at d = 1, K = 3."""
+    return refiner_config(
         "debug",
-        mode="rl",
-        planner=debug_planner,
+        planner=planner,
         tasks=("conveyor_pick",),
-        demos=tiny_dataset,
+        demos=demos,
         out=out,
-        env_steps=40,
         delay=1,
         execute=3,
+        **overrides,
     )
-    return train_refiner.run(cfg), cfg
 
 
 def test_train_refiner_writes_a_checkpoint_curve_and_manifest(debug_refiner):
@@ -767,21 +771,6 @@ def estimate_planner(debug_planner_cfg, tmp_path_factory):
     return train_planner.run(replace(cfg, perception_steps=4, steps=4, eval_every=4))
 
 
-def _on_estimates(planner, demos, out, **overrides):
-    """The debug preset's refiner on an estimate planner's perception, conveyor_pick, d = 1, K = 3."""
-    return refiner_config(
-        "debug",
-        inputs="estimate",
-        planner=planner,
-        tasks=("conveyor_pick",),
-        demos=demos,
-        out=out,
-        delay=1,
-        execute=3,
-        **overrides,
-    )
-
-
 def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, debug_refiner, tmp_path):
     """--inputs estimate: the state refiner's network on the image planner's estimate of the objects.
     Each offline row's object part is the perception's estimate at that step of the demonstration (its
@@ -796,7 +785,9 @@ def test_a_refiner_on_estimates_reads_the_planners_perception(estimate_planner, 
     from dsdyn.runtime.methods import METHODS
 
     _, base = debug_refiner
-    cfg = _on_estimates(estimate_planner, base.demos, tmp_path / "r", env_steps=30, eval_episodes=0)
+    cfg = _debug_config(
+        estimate_planner, base.demos, tmp_path / "r", inputs="estimate", env_steps=30, eval_episodes=0
+    )
     assert cfg.model.cameras == () and cfg.model.state_dim == 16 + OBJECT_DIM
     policy = PlannerPolicy(*load_planner(estimate_planner))
     offline = train_refiner.offline_buffer(cfg, Refiner(cfg.model), policy)
@@ -873,7 +864,7 @@ def test_the_offline_buffer_reads_the_planners_estimate_pass(
     _, base = debug_refiner
     manifest = json.loads((estimate_planner / "manifest.json").read_text())
     assert manifest["outputs"][ESTIMATES] == sha256_file(estimate_planner / ESTIMATES)
-    cfg = _on_estimates(estimate_planner, base.demos, tmp_path / "r")
+    cfg = _debug_config(estimate_planner, base.demos, tmp_path / "r", inputs="estimate")
     policy = PlannerPolicy(*load_planner(estimate_planner))
     live = train_refiner.offline_buffer(cfg, Refiner(cfg.model), policy)
     saved = load_estimates(estimate_planner, policy.model)
