@@ -886,6 +886,14 @@ def test_the_offline_buffer_reads_the_planners_estimate_pass(
     # the stage loads them by default, and not when told not to
     assert train_refiner.planner_estimates(cfg, policy) is not None
     assert train_refiner.planner_estimates(replace(cfg, planner_estimates=False), policy) is None
+    # a refiner run begun before the option existed built its buffer live: it resumes only so
+    old = tmp_path / "old"
+    shutil.copytree(debug_refiner[0], old)
+    settings = json.loads((old / "config.json").read_text())
+    del settings["planner_estimates"]
+    (old / "config.json").write_text(json.dumps(settings))
+    with pytest.raises(DsdynError, match=r"different settings \(planner_estimates\)"):
+        train_refiner.run(replace(debug_refiner[1], out=old, resume=True))
     copy = tmp_path / "copy"
     shutil.copytree(estimate_planner, copy)
     other = PlannerPolicy(*load_planner(copy)).model

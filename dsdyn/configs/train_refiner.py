@@ -117,6 +117,9 @@ SHAPING_TERMS = ("progress", "stages")
 
 RUN_OPTIONS = ("overwrite", "resume", "out", "device", "env_steps", "sft_steps")
 """Fields that may differ on --resume (how far and where the run goes, not what it makes)."""
+LEGACY = {"planner_estimates": False}
+"""What a setting was in effect before it existed, where its default differs now (a run folder made
+then did not record it): such a run resumes to the same result only as it began."""
 
 _BOUNDS = {"action_low": tuple(map(float, S.ACTION_LOW)), "action_high": tuple(map(float, S.ACTION_HIGH))}
 

@@ -25,7 +25,7 @@ import torch
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from dsdyn.configs.train_refiner import REFINER_SEED_BASE, RUN_OPTIONS, TrainRefinerConfig
+from dsdyn.configs.train_refiner import LEGACY, REFINER_SEED_BASE, RUN_OPTIONS, TrainRefinerConfig
 from dsdyn.dynbench.base import Task
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.spec import clip_action
@@ -125,8 +125,8 @@ def offline_buffer(
     episodes, from_file = [], []  # from_file: each demonstration's sha256 where the file has its estimates
     for entry, path in listed:
         known = estimates is not None and estimates.of(entry.get("sha256"), entry["length"]) is not None
-        read = model.cfg.cameras if known else cameras
-        episodes.append(read_episode(path, cameras=read, images=bool(read)))
+        seen = model.cfg.cameras if known else cameras
+        episodes.append(read_episode(path, cameras=seen, images=bool(seen)))
         from_file.append(entry.get("sha256") if known else None)
     if estimates is not None:
         log.info(
@@ -488,7 +488,7 @@ def run(cfg: TrainRefinerConfig) -> Path:
     policy = _planner_policy(cfg)  # a wrong planner or init fails before the output folder is touched
     planner_sha = sha256_file(planner_folder(cfg.planner) / "model.safetensors") if policy else None
     init = _initial_weights(cfg, planner_sha)
-    settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="refiner training")
+    settings = begin_output(out, cfg, run_options=RUN_OPTIONS, what="refiner training", legacy=LEGACY)
     trained_with = {
         "planner": str(cfg.planner) if policy else None,
         "planner_sha256": planner_sha,
