@@ -93,14 +93,12 @@ class PlannerEstimates:
         start, n = self.index.get(sha256, (0, -1))
         return self.values[start : start + n] if n == length else None
 
-    def observation_estimates(self, sha256: str | None, observations: list[dict]) -> np.ndarray | None:
-        """What `PlannerPolicy.estimate_objects_batch` reads of a demonstration's observations, from the
-        file: the measured robot state of each, then its saved estimated part (None: not in the file)."""
-        part = self.of(sha256, len(observations))
-        if part is None:
-            return None
-        robot = np.stack([measured_robot(o) for o in observations])
-        return np.concatenate([robot, part], axis=1).astype(np.float32)
+
+def with_measured_robot(part: np.ndarray, observations: list[dict]) -> np.ndarray:
+    """What `PlannerPolicy.estimate_objects_batch` reads of a demonstration's observations, given the
+    file's estimated part of them (`PlannerEstimates.of`): the measured robot state of each, then it."""
+    robot = np.stack([measured_robot(o) for o in observations])
+    return np.concatenate([robot, part], axis=1).astype(np.float32)
 
 
 def load_estimates(planner: Path, model: torch.nn.Module) -> PlannerEstimates | None:

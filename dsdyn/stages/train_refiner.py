@@ -46,7 +46,7 @@ from dsdyn.io.checkpoints import (
     save_refiner,
 )
 from dsdyn.io.episodes import Episode, listed_episodes, load_dataset_manifest, read_episode
-from dsdyn.io.estimates import PlannerEstimates, load_estimates
+from dsdyn.io.estimates import PlannerEstimates, load_estimates, with_measured_robot
 from dsdyn.io.plots import pyplot, read_log, save_figure
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
 from dsdyn.models.inputs import OBJECT_DIM
@@ -122,16 +122,16 @@ def offline_buffer(
         listed += found
     # the frames the refiner reads, or those its planner's perception reads for a refiner on estimates
     cameras = policy.cfg.cameras if model.cfg.inputs == "estimate" else model.cfg.cameras
-    episodes, from_file = [], []  # from_file: each demonstration's sha256 where the file has its estimates
+    episodes, from_file = [], []  # from_file: each demonstration's estimated part from the file, or None
     for entry, path in listed:
-        known = estimates is not None and estimates.of(entry.get("sha256"), entry["length"]) is not None
-        seen = model.cfg.cameras if known else cameras
+        part = estimates.of(entry.get("sha256"), entry["length"]) if estimates is not None else None
+        seen = model.cfg.cameras if part is not None else cameras
         episodes.append(read_episode(path, cameras=seen, images=bool(seen)))
-        from_file.append(entry.get("sha256") if known else None)
+        from_file.append(part)
     if estimates is not None:
         log.info(
             "offline buffer: %d of %d demonstrations read from %s",
-            sum(map(bool, from_file)),
+            sum(p is not None for p in from_file),
             len(from_file),
             estimates.path,
         )
@@ -140,7 +140,7 @@ def offline_buffer(
     buffer = ReplayBuffer(rows, image_shape(model.cfg), model.cfg.state_dim, 8)
     agent = _agent(cfg, policy, None) if policy is not None else None
     every = model.cfg.act_every  # a row per decision of the refiner, its label the mean over its steps
-    for ep, sha in zip(episodes, from_file):
+    for ep, part in zip(episodes, from_file):
         if agent is not None:
             agent.reset(ep.meta["seed"])
         task = make_task(ep.task)
@@ -148,8 +148,8 @@ def offline_buffer(
         shaped = Shaping(task, cfg.shaping, cfg.rlpd.discount, ep.diagnostics_at(0), cfg.shaping_terms)
         # each step as the runtime sees it (with its motion stream), then the planner's action there
         observed = [demo_observation(ep, t, context) for t in range(len(ep))]
-        if sha is not None:  # the perception's reading of each step, from the planner's estimate pass
-            read = estimates.observation_estimates(sha, observed)
+        if part is not None:  # the perception's reading of each step, from the planner's estimate pass
+            read = with_measured_robot(part, observed)
             observed = [dict(o, estimate=e) for o, e in zip(observed, read)]
         else:
             if agent is not None:
