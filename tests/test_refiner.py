@@ -516,11 +516,19 @@ TD3_HELD = {
 }
 
 
-@pytest.mark.parametrize("rlpd, act_every", [({}, 1), (TD3_HELD, 2)], ids=["sac", "td3-held"])
-def test_resume_continues_with_the_replay_buffer(debug_refiner, tmp_path, rlpd, act_every):
+@pytest.mark.parametrize(
+    "rlpd, act_every, lockstep",
+    [({}, 1, 1), (TD3_HELD, 2, 1), ({}, 1, 3)],
+    ids=["sac", "td3-held", "lockstep"],
+)
+def test_resume_continues_with_the_replay_buffer(debug_refiner, tmp_path, rlpd, act_every, lockstep):
     _, cfg = debug_refiner
     cfg = replace(
-        cfg, eval_episodes=0, rlpd=replace(cfg.rlpd, **rlpd), model=replace(cfg.model, act_every=act_every)
+        cfg,
+        eval_episodes=0,
+        rlpd=replace(cfg.rlpd, **rlpd),
+        model=replace(cfg.model, act_every=act_every),
+        lockstep=lockstep,
     )
     first = train_refiner.run(replace(cfg, out=tmp_path / "r", env_steps=20))
     size_before = np.load(first / "resume" / "online.npz")["valid"].shape[0]
@@ -660,9 +668,11 @@ def test_bad_inputs_are_clear_errors(debug_refiner, tmp_path):
         train_refiner.run(replace(cfg, out=debug_refiner[0]))
     with pytest.raises(DsdynError, match="--episode-steps must be at least 1"):
         train_refiner.run(replace(cfg, episode_steps=0, out=tmp_path / "e"))
+    with pytest.raises(DsdynError, match="--lockstep must be at least 1"):
+        train_refiner.run(replace(cfg, lockstep=0, out=tmp_path / "f"))
     with pytest.raises(CheckpointError, match="not a dsdyn.refiner/1 checkpoint"):
         load_refiner(cfg.planner)
-    assert not (tmp_path / "a").exists() and not (tmp_path / "e").exists()  # refused before any output
+    assert not any((tmp_path / n).exists() for n in "aef")  # refused before any output
 
 
 def _one_episode(method: str, planner, refiner) -> EvalConfig:
@@ -989,3 +999,34 @@ def test_episodes_stepped_side_by_side_read_the_perception_in_one_batch_a_step(e
     for seed in seeds:
         assert len(together[seed]) == steps and np.allclose(together[seed], alone[seed], atol=1e-4)
     assert not np.allclose(alone[11], alone[12], atol=1e-3)  # the episodes differ: nothing was shared
+
+
+def test_train_refiner_steps_its_episodes_side_by_side(estimate_planner, debug_refiner, tmp_path):
+    """--lockstep 3: three DAgger episodes on estimates read the planner's perception in one batch of
+    three a step; each episode's rows reach the online buffer whole, in episode order, once it ends
+    (the first as that episode alone would write it, to float rounding); the update rounds are those
+    the steps made due (past learning_starts), and a wave's last row carries the latest losses."""
+    _, base = debug_refiner
+    cfg = _debug_config(
+        estimate_planner, base.demos, tmp_path / "r", inputs="estimate", episode_steps=12, learning_starts=5
+    )
+    policy = train_refiner._planner_policy(cfg)
+    run_ = train_refiner.RefinerRun(cfg, policy)
+    reads = []
+    features = policy._image_features
+    policy._image_features = lambda observations, timing: (
+        reads.append(len(observations)) or features(observations, timing)
+    )
+    rows = run_.play([("conveyor_pick", 5), ("conveyor_pick", 6), ("conveyor_pick", 7)], train=True)
+    assert reads == [3] * 13  # an action at each of the 12 steps and after the last, all three at once
+    assert [r["steps"] for r in rows] == [12] * 3 and run_.env_steps == 36 and run_.episodes == 3
+    assert run_.updates == (36 - 4) * cfg.utd_ratio and "sft_loss" in rows[-1]
+    buf = run_.online
+    assert buf.size == 3 * 13 and len(run_.envs["conveyor_pick"]) == 3
+    valid = buf.valid[: buf.size].reshape(3, 13)
+    assert valid[:, :12].all() and not valid[:, 12].any()  # each episode's final row starts no transition
+    alone = train_refiner.RefinerRun(cfg, policy)
+    alone.episode("conveyor_pick", 5, train=True)
+    # its first two rows (before any update), as the episode alone wrote them; the three differ
+    assert np.allclose(alone.online.state[:2], buf.state[:2], atol=1e-4)
+    assert not np.allclose(buf.state[:13], buf.state[13:26], atol=1e-3)

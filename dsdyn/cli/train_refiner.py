@@ -91,6 +91,11 @@ def train_refiner(
     execute: int | None = typer.Option(None, help="Execution horizon K (default 5)."),
     utd_ratio: int | None = typer.Option(None, help="Critic updates per update round."),
     update_every: int | None = typer.Option(None, help="Environment steps per update round."),
+    lockstep: int | None = typer.Option(
+        None,
+        help="Online and evaluation episodes stepped side by side, the planner's perception read in one "
+        "batch (1: one at a time).",
+    ),
     batch_size: int | None = typer.Option(None, help="Batch size (half offline, half online)."),
     max_demos: int | None = typer.Option(None, help="Demonstrations per task used at most."),
     planner_estimates: bool | None = typer.Option(
@@ -142,6 +147,7 @@ def train_refiner(
         execute=execute,
         utd_ratio=utd_ratio,
         update_every=update_every,
+        lockstep=lockstep,
         batch_size=batch_size,
         max_demos=max_demos,
         planner_estimates=planner_estimates,

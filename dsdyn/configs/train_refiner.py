@@ -76,6 +76,10 @@ class TrainRefinerConfig:
     """Simulated planner latency during training (control steps)."""
     execute: int = 5
     """Execution horizon K of the planner's chunks."""
+    lockstep: int = 1
+    """Online (and evaluation) episodes stepped side by side, the planner's perception read in one batch
+    for them at each step, as `eval --lockstep` does; each episode's rows join the online buffer when it
+    ends, and the update rounds due at a step run once all have acted. 1: one episode at a time."""
     batch_size: int = 256
     offline_ratio: float = 0.5
     """Share of each batch drawn from the demonstrations."""

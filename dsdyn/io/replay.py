@@ -36,6 +36,11 @@ class ReplayBuffer:
         self.size = 0
         self._open = False  # whether the last row awaits its step
 
+    @property
+    def shapes(self) -> tuple[tuple[int, ...], int, int]:
+        """(image_shape, state_dim, action_dim): what another buffer of these rows is made with."""
+        return self.images.shape[1:], self.state.shape[1], self.planned.shape[1]
+
     def __len__(self) -> int:
         """Number of transitions."""
         return int(self.valid[: self.size].sum())
@@ -72,6 +77,17 @@ class ReplayBuffer:
         if label is not None:
             self.label[i] = label
         self._append(next_images, next_state, next_planned)
+
+    def extend(self, other: ReplayBuffer) -> None:
+        """Append `other`'s rows (closed episodes: an episode stepped beside others, kept apart until
+        it ended so that this buffer's rows stay in episode order)."""
+        n = other.size
+        if self.size + n > self.capacity:
+            raise DsdynError(f"replay buffer full ({self.capacity} rows)")
+        for k in FIELDS:
+            getattr(self, k)[self.size : self.size + n] = getattr(other, k)[:n]
+        self.size += n
+        self._open = False
 
     def label_episode(self, first: int) -> None:
         """Label each transition of the episode whose first row is `first` (the latest) with the u it

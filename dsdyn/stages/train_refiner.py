@@ -72,10 +72,16 @@ class ScratchAgent:
     def reset(self, seed: int) -> None:
         pass
 
+    def reads_images_at(self, step: int) -> bool:
+        return False  # no planner, no perception to read in a batch
+
     def observe(self, step: int, obs: dict) -> dict:
         return obs
 
     def act(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:
+        return self.act_observed(step, obs, gripper_cmd)
+
+    def act_observed(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:
         return clip_action(self.refiner(obs, np.zeros(8, np.float32))).astype(np.float32)
 
 
@@ -260,6 +266,103 @@ def _agent(cfg: TrainRefinerConfig, policy: PlannerPolicy, refiner: RefinerPolic
     return PlannerAgent(METHODS[cfg.method], policy, cfg.delay, cfg.execute, refiner=refiner)
 
 
+class _Lane:
+    """One episode of `RefinerRun.play`: its environment, agent, refiner, the expert beside it and the
+    rows it adds. A step is `observe`, then `act` (the refiner decides; a decision ends the previous
+    one's row), then `step` (the environment). Its rows go straight to the online buffer when it runs
+    alone (sampled as soon as they are stepped); beside others, to a buffer of its own until it ends,
+    so that the online buffer's rows stay in episode order."""
+
+    def __init__(self, run: RefinerRun, env: DynBenchEnv, seed: int, train: bool, alone: bool):
+        cfg, rlpd = run.cfg, run.cfg.rlpd
+        explores = train and not cfg.supervised  # DAgger acts as it will run
+        noise = rlpd.exploration_noise if rlpd.algorithm == "td3" and explores else None
+        # The same per-step policy as eval and deploy, sampling while training.
+        self.actor = RefinerPolicy(
+            run.model,
+            cfg.device,
+            run.act_generator if explores else None,
+            noise,
+            rlpd.exploration_hold,
+            run.perception,
+        )
+        self.agent = run.agent(self.actor)
+        self.env, self.train, self.planned = env, train, run.policy is not None
+        self.obs, diag = env.reset(seed=seed)
+        self.agent.reset(seed)
+        self.shaped = Shaping(env.task, cfg.shaping, rlpd.discount, diag, cfg.shaping_terms)
+        self.teacher = ExpertLabels(env, run.model) if train and cfg.expert_labels else None
+        if train:
+            self.rows = run.online if alone else ReplayBuffer(env.time_limit + 2, *run.online.shapes)
+            self.first_row = self.rows.size
+        self.residuals: list[np.ndarray] = []
+        self.info: dict[str, float] = {}
+        """The latest update's losses while this episode ran."""
+        self.at: int | None = None
+        """The run's environment steps after this episode's latest step (None before its first)."""
+        self.started = self.finished = self.terminated = self.truncated = False
+
+    def reads_images(self) -> bool:
+        return self.agent.reads_images_at(self.env.steps)
+
+    def observe(self) -> dict:
+        return self.agent.observe(self.env.steps, self.obs)
+
+    def act(self, seen: dict) -> bool:
+        """The action for this step (`seen` is `observe`'s, with the perception's estimate where the
+        caller read it); whether it followed a step of this episode (when updates may be due)."""
+        actor = self.actor
+        self.action = self.agent.act_observed(self.env.steps, seen, self.env.gripper_cmd)
+        if not self.started:
+            self.started = True
+            if self.train:
+                self.rows.start(*actor.last[:3])
+            self.u = actor.last[3]  # the refiner's latest decision, held until its next (act_every steps)
+            return False
+        if self.train and actor.decided:  # a decision ends the previous one's row
+            label = self.teacher.row() if self.teacher is not None else None
+            self.rows.step(self.u, self.shaped.reward(), False, *actor.last[:3], label=label)
+            self.u = actor.last[3]
+        return True
+
+    def step(self) -> bool:
+        """Take the action in the environment (or end an episode its time limit cut); whether it did."""
+        if self.truncated:
+            self.finished = True
+            return False
+        if self.planned:
+            self.residuals.append(self.agent.last_residual)
+        if self.teacher is not None:
+            self.teacher.observe(self.agent.last_planned if self.planned else None)
+        self.obs, _, self.terminated, self.truncated, diag = self.env.step(self.action)
+        self.shaped.step(diag)
+        if self.terminated:
+            self.finished = True
+            if self.train:
+                images, state = self.actor.inputs(self.agent.observe(self.env.steps, self.obs))
+                label = self.teacher.row() if self.teacher is not None else None
+                reward = 1.0 + self.shaped.reward()
+                self.rows.step(self.u, reward, True, images, state, np.zeros(8, np.float32), label=label)
+        return True
+
+    def commit(self, online: ReplayBuffer, success_labels: bool) -> None:
+        """A finished training episode's rows into the online buffer (filtered BC's labels with them)."""
+        if self.terminated and success_labels:  # filtered BC: what worked is a label
+            self.rows.label_episode(self.first_row)
+        if self.rows is not online:
+            online.extend(self.rows)
+
+    def result(self) -> dict[str, Any]:
+        bound = self.actor.cfg.bound.numpy()
+        return {
+            "success": bool(self.terminated),
+            "steps": self.env.steps,
+            **residual_shares(self.residuals, bound),
+            **(self.teacher.stats() if self.teacher is not None else {}),
+            **self.info,
+        }
+
+
 class RefinerRun:
     """Model, learner, buffers, generators and counters of one training run."""
 
@@ -284,22 +387,22 @@ class RefinerRun:
         self.offline = offline_buffer(cfg, self.model, policy, self.estimates)
         self.buffer_seconds = time.perf_counter() - start
         self.env_steps = self.updates = self.episodes = 0
-        self.envs: dict[str, DynBenchEnv] = {}
+        self.envs: dict[str, list[DynBenchEnv]] = {}
         self.seconds = {"env": 0.0, "update": 0.0, "eval": 0.0}
         """Wall time of acting in training episodes, of updates, and of evaluation episodes."""
-        self.bound = cfg.model.bound.numpy()
         self.perception = policy.estimate_objects if cfg.model.inputs == "estimate" else None
 
-    def env(self, task: str) -> DynBenchEnv:
-        if task not in self.envs:
+    def env(self, task: str, k: int = 0) -> DynBenchEnv:
+        """The k-th environment of a task (one for each of its episodes stepped side by side)."""
+        envs = self.envs.setdefault(task, [])
+        while len(envs) <= k:
             size = self.policy.cfg.image_size if self.policy is not None else 64
             cameras = tuple(
                 dict.fromkeys(self.cfg.model.cameras + (self.policy.cfg.cameras if self.policy else ()))
             )
-            self.envs[task] = DynBenchEnv(
-                task, image_size=size, cameras=cameras, time_limit=self.cfg.episode_steps
-            )
-        return self.envs[task]
+            env = DynBenchEnv(task, image_size=size, cameras=cameras, time_limit=self.cfg.episode_steps)
+            envs.append(env)
+        return envs[k]
 
     def agent(self, actor: RefinerPolicy) -> PlannerAgent | ScratchAgent:
         return ScratchAgent(actor) if self.policy is None else _agent(self.cfg, self.policy, actor)
@@ -324,73 +427,59 @@ class RefinerRun:
 
     # --- acting -----------------------------------------------------------------------------
     def episode(self, task: str, seed: int, train: bool) -> dict[str, Any]:
-        """One episode; while training, every step goes to the online buffer and triggers updates."""
-        env = self.env(task)
-        # The same per-step policy as eval and deploy, sampling while training.
-        rlpd, explores = self.cfg.rlpd, train and not self.cfg.supervised  # DAgger acts as it will run
-        noise = rlpd.exploration_noise if rlpd.algorithm == "td3" and explores else None
-        generator = self.act_generator if explores else None
-        actor = RefinerPolicy(
-            self.model, self.cfg.device, generator, noise, rlpd.exploration_hold, self.perception
-        )
-        agent = self.agent(actor)
-        obs, diag = env.reset(seed=seed)
-        agent.reset(seed)
-        shaped = Shaping(env.task, self.cfg.shaping, self.cfg.rlpd.discount, diag, self.cfg.shaping_terms)
-        teacher = ExpertLabels(env, self.model) if train and self.cfg.expert_labels else None
-        residuals: list[np.ndarray] = []
-        info: dict[str, float] = {}
+        """One episode by itself (`play`); its result row."""
+        return self.play([(task, seed)], train)[0]
+
+    def play(self, episodes: list[tuple[str, int]], train: bool) -> list[dict[str, Any]]:
+        """Episodes (task, seed) stepped side by side, one control step of each in turn, the planner's
+        perception read in one batch for those that read it at a step (as `eval --lockstep` does); while
+        training, every step counts towards the update schedule and every episode's rows go to the
+        online buffer. Returns each episode's result row, in order.
+
+        An update round is due when a step that is followed by another action brings the environment
+        steps to a multiple of update_every (past learning_starts); the rounds due at a step are run
+        once every episode has acted at it, so one episode alone trains exactly as before lockstep."""
         self.model.eval()
-        tick = time.perf_counter()
-        action = agent.act(env.steps, obs, env.gripper_cmd)
-        if train:
-            first_row = self.online.size
-            self.online.start(*actor.last[:3])
-        u = actor.last[3]  # the refiner's latest decision, held until its next (act_every steps)
-        while True:
-            if self.policy is not None:
-                residuals.append(agent.last_residual)
-            if teacher is not None:
-                teacher.observe(agent.last_planned if self.policy is not None else None)
-            obs, _, terminated, truncated, diag = env.step(action)
-            shaped.step(diag)
-            if train:
-                self.env_steps += 1
-            if terminated:
-                if train:
-                    images, state = actor.inputs(agent.observe(env.steps, obs))
-                    label = teacher.row() if teacher is not None else None
-                    reward = 1.0 + shaped.reward()
-                    self.online.step(u, reward, True, images, state, np.zeros(8, np.float32), label=label)
-                break
-            action = agent.act(env.steps, obs, env.gripper_cmd)  # also the next row's planned action
-            if train and actor.decided:  # a decision ends the previous one's row
-                label = teacher.row() if teacher is not None else None
-                self.online.step(u, shaped.reward(), False, *actor.last[:3], label=label)
-                u = actor.last[3]
-            if (
-                train
-                and self.env_steps >= self.cfg.learning_starts
-                and self.env_steps % self.cfg.update_every == 0
-            ):
+        per_task: dict[str, int] = {}
+        lanes = []
+        for task, seed in episodes:
+            k = per_task[task] = per_task.get(task, -1) + 1
+            lanes.append(_Lane(self, self.env(task, k), seed, train, alone=len(episodes) == 1))
+        policy = self.policy
+        batched = policy is not None and policy.cfg.estimates_objects
+        perceive = policy.estimate_objects_batch if batched else None
+        info: dict[str, float] = {}
+        tick, live = time.perf_counter(), lanes
+        while live:
+            seen = [lane.observe() for lane in live]
+            need = [i for i, lane in enumerate(live) if perceive is not None and lane.reads_images()]
+            if need:
+                for i, estimate in zip(need, perceive([seen[i] for i in need])):
+                    seen[i] = dict(seen[i], estimate=estimate)
+            due = sum(lane.act(obs) and self._update_due(lane.at) for lane, obs in zip(live, seen))
+            if train and due:
                 self.seconds["env"] += time.perf_counter() - tick
-                info = self.update()
+                for _ in range(due):
+                    info = self.update()
+                for lane in live:
+                    lane.info = info
                 self.model.eval()
                 tick = time.perf_counter()
-            if truncated:
-                break
+            for lane in live:
+                if lane.step() and train:
+                    self.env_steps += 1
+                    lane.at = self.env_steps
+            for lane in live:
+                if lane.finished and train:
+                    lane.commit(self.online, self.cfg.success_labels)
+                    self.episodes += 1
+            live = [lane for lane in live if not lane.finished]
         self.seconds["env" if train else "eval"] += time.perf_counter() - tick
-        if train:
-            self.episodes += 1
-            if terminated and self.cfg.success_labels:  # filtered BC: what worked is a label
-                self.online.label_episode(first_row)
-        return {
-            "success": bool(terminated),
-            "steps": env.steps,
-            **residual_shares(residuals, self.bound),
-            **(teacher.stats() if teacher is not None else {}),
-            **info,
-        }
+        return [lane.result() for lane in lanes]
+
+    def _update_due(self, steps: int | None) -> bool:
+        cfg = self.cfg
+        return steps is not None and steps >= cfg.learning_starts and steps % cfg.update_every == 0
 
     def update(self) -> dict[str, float]:
         if self.cfg.supervised:  # DAgger: utd_ratio supervised steps on the labelled rows of both halves
@@ -419,11 +508,10 @@ class RefinerRun:
         """Success over the fixed evaluation seeds, deterministic refiner, every task."""
         if self.cfg.eval_episodes == 0:
             return {}
-        rows = [
-            self.episode(task, EVAL_SEEDS + i, train=False)
-            for task in self.cfg.tasks
-            for i in range(self.cfg.eval_episodes)
-        ]
+        cfg = self.cfg
+        episodes = [(task, EVAL_SEEDS + i) for task in cfg.tasks for i in range(cfg.eval_episodes)]
+        waves = [episodes[i : i + cfg.lockstep] for i in range(0, len(episodes), cfg.lockstep)]
+        rows = [row for wave in waves for row in self.play(wave, train=False)]
         shares = [r for r in rows if "residual_under_80" in r]
         out = {"success_rate": float(np.mean([r["success"] for r in rows])), "eval_episodes": len(rows)}
         if shares:
@@ -562,10 +650,11 @@ def _train_online(run_: RefinerRun, out: Path, trained_with: dict) -> dict[str, 
             f"{cfg.mode} {','.join(cfg.tasks)}", total=cfg.env_steps, completed=run_.env_steps
         )
         while run_.env_steps < cfg.env_steps:
-            task = cfg.tasks[run_.episodes % len(cfg.tasks)]
-            seed = REFINER_SEED_BASE + cfg.seed * 100_000 + run_.episodes
+            numbers = range(run_.episodes, run_.episodes + cfg.lockstep)
+            seeds = REFINER_SEED_BASE + cfg.seed * 100_000
+            episodes = [(cfg.tasks[i % len(cfg.tasks)], seeds + i) for i in numbers]
             before = run_.env_steps
-            row = run_.episode(task, seed, train=True)
+            row = run_.play(episodes, train=True)[-1]
             bar.advance(task_id, run_.env_steps - before)
             train_info = {k: row[k] for k in TRAIN_INFO if k in row}
             if run_.env_steps >= next_eval or run_.env_steps >= cfg.env_steps:
@@ -685,6 +774,8 @@ def _normalise(cfg: TrainRefinerConfig) -> TrainRefinerConfig:
     load_dataset_manifest(cfg.demos)  # a clear error for a wrong --demos, before anything is written
     if cfg.eval_episodes < 0 or cfg.eval_every < 1 or cfg.save_every < 1:
         raise DsdynError("--eval-every and --save-every must be positive")
+    if cfg.lockstep < 1:
+        raise DsdynError(f"--lockstep must be at least 1 (1: one episode at a time), not {cfg.lockstep}")
     return replace(cfg, tasks=tuple(resolve_tasks(",".join(cfg.tasks))))
 
 
