@@ -4,7 +4,8 @@ every step), as `train-refiner` does before its first environment step.
 
     python benchmarks/refiner_offline_buffer.py WORK [--tasks conveyor_pick,rolling_ball,mobile_pour]
         [--max-demos 12] [--rounds 2] [--planner WORK/planner_full] [--compare-estimates]
-        [--out benchmarks/results/refiner_offline_buffer.json]
+        [--out benchmarks/results/refiner_offline_buffer.json, with --compare-estimates
+        refiner_offline_buffer_estimates.json]
 
 WORK is a benchmarks/planner_recipe.sh folder (WORK/planner_full, WORK/demos). The refiner is the
 cpu preset's default (DAgger, d = 4, K = 4, inputs from the planner). Prints and saves the seconds of
@@ -48,7 +49,9 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--planner", type=Path, default=None, help="default: WORK/planner_full")
     parser.add_argument("--compare-estimates", action="store_true")
-    parser.add_argument("--out", type=Path, default=RESULTS / "refiner_offline_buffer.json")
+    parser.add_argument(
+        "--out", type=Path, help="default: refiner_offline_buffer(_estimates with --compare-estimates).json"
+    )
     args = parser.parse_args()
     cfg = refiner_config(
         "cpu",
@@ -108,7 +111,8 @@ def main() -> None:
             "mean_abs_u": float(np.abs(live.u[:rows]).mean()),
             "planned_abs_sum": float(np.abs(other.planned[:rows]).sum()),
         }
-    write_json_atomic(args.out, result)
+    name = "refiner_offline_buffer" + ("_estimates" if args.compare_estimates else "")
+    write_json_atomic(args.out or RESULTS / f"{name}.json", result)
     print(json.dumps(result, indent=1))
 
 
