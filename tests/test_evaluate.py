@@ -408,3 +408,21 @@ def test_a_video_shows_the_images_as_the_policy_saw_them(debug_planner, tmp_path
     front = slice(BAR + 40, BAR + 256), slice(0, 256)  # the front camera's panel, below its caption
     ratio = dark[0][front].mean() / clean[0][front].mean()
     assert 0.25 < ratio < 0.5  # low-light scales the image by 0.35
+
+
+def test_target_occlusion_reaches_what_the_policy_reads(debug_planner, tmp_path):
+    """eval --perturb target-occlusion: the worker's env renders the target's pixels for it, and the
+    agent's view of a step has them grey where the env's image has the target."""
+    cfg = _planner_alone(debug_planner, "rolling_ball", episodes=1, delays=(0,), perturb="target-occlusion=1")
+    episode, obs, _ = evaluate._begin(evaluate.Trial("rolling_ball", 0, 0, 5, False), cfg, str(tmp_path), 0)
+    assert episode.env.target_masks and set(obs["target_mask"]) == set(episode.env.cameras)
+    seen = episode.agent.observe(0, obs)
+    cameras = [c for c in episode.agent.policy.cfg.cameras if obs["target_mask"][c].any()]
+    assert cameras  # the ball is in some camera's view at the start
+    for cam in cameras:
+        target = obs["target_mask"][cam]
+        assert np.all(seen[cam][target] == 128) and not np.all(obs[cam][target] == 128)
+    clean, *_ = evaluate._begin(
+        evaluate.Trial("rolling_ball", 0, 0, 5, False), replace(cfg, perturb=None), "", 1
+    )
+    assert not clean.env.target_masks  # no segmentation pass unless a perturbation reads it

@@ -159,3 +159,35 @@ def test_perturbations_are_deterministic_and_do_what_they_say():
         parse_perturbation("fog")
     with pytest.raises(DsdynError, match="fraction"):
         parse_perturbation("occlusion=2")
+
+
+@pytest.mark.parametrize("share", [0.2, 0.5, 0.7, 1.0])
+def test_target_occlusion_hides_that_share_of_the_targets_own_pixels(share):
+    """target-occlusion=F on the env's target masks: on every frame at least F of the moving target's
+    pixels (and at most a box's worth around them) turn mid-grey, the rest of the target stays as
+    rendered unless F is 1, the side is the seed's for the whole episode, and without the env's masks
+    it is a one-line error."""
+    env = DynBenchEnv("moving_insert", image_size=64, target_masks=True)
+    obs, _ = env.reset(seed=2)
+    sides = set()
+    for seed in range(8):
+        occ = parse_perturbation(f"target-occlusion={share}", seed=seed)
+        seen = occ.observe(obs, env.cameras, 0)
+        for cam in env.cameras:
+            mask = obs["target_mask"][cam]
+            grey = np.all(seen[cam] == 128, axis=-1) & ~np.all(obs[cam] == 128, axis=-1)
+            assert mask.sum() > 20 and (grey & mask).sum() >= share * mask.sum()
+            assert share == 1.0 or (~grey & mask).any()  # some of the target left in view
+            assert np.array_equal(seen[cam][~grey], obs[cam][~grey])
+            ys, xs = np.nonzero(grey)
+            box = (ys.max() - ys.min() + 1) * (xs.max() - xs.min() + 1)
+            assert len(xs) == box and box <= (mask.any(1).sum() + 2) * (mask.any(0).sum() + 2)
+        sides.add((ys.min(), ys.max(), xs.min(), xs.max()))  # the wrist camera's box
+    assert len(sides) > 1  # the side depends on the seed
+    moved, *_ = env.step(np.zeros(8, np.float32))
+    mask = moved["target_mask"]["front"]
+    grey = np.all(occ.observe(moved, env.cameras, 1)["front"] == 128, axis=-1)
+    assert not np.array_equal(mask, obs["target_mask"]["front"]) and (grey & mask).sum() >= share * mask.sum()
+    env.close()
+    with pytest.raises(DsdynError, match="target_masks=True"):
+        occ.observe({k: v for k, v in obs.items() if k != "target_mask"}, env.cameras, 0)

@@ -65,7 +65,8 @@ def evaluate(
     out: Path = typer.Option(D.out, help="Output folder."),
     perturb: str | None = typer.Option(
         None,
-        help="occlusion=0.2, low-light, high-light, noise, blink; state: object-noise=0.02, object-bias (m).",
+        help="occlusion=0.2, target-occlusion=0.5, low-light, high-light, noise, blink; state: "
+        "object-noise=0.02, object-bias (m).",
     ),
     hold_dark_frames: bool = typer.Option(
         False,

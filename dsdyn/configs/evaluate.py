@@ -37,7 +37,7 @@ class EvalConfig:
     """Every object speed times this (the difficulty axis; 1: the benchmark's speeds)."""
     seed: int = 0
     perturb: str | None = None
-    """Camera perturbation, e.g. occlusion=0.2, low-light, high-light, noise, blink."""
+    """Camera perturbation, e.g. occlusion=0.2, target-occlusion=0.5, low-light, high-light, noise, blink."""
     hold_dark_frames: bool = False
     """Stand a camera's last good frame in for a much darker one, up to 6 in a row (a blink;
     `dsdyn.runtime.agent.DarkFrameHold`)."""

@@ -3,7 +3,9 @@
 Observation (a dict): `front`, `wrist` (H, W, 3) uint8 RGB; `qpos` measured joints (7, rad);
 `qtarget` commanded joint targets (7, rad); `gripper` measured opening (fraction); `gripper_cmd`
 last gripper command; `ee_pos` (3, m) and `ee_quat` (4, wxyz) of the TCP; `instruction` (str);
-`privileged` object state (see `Task.object_state`), for experts and checks only.
+`privileged` object state (see `Task.object_state`), for experts and checks only; with
+`target_masks`, `target_mask` {camera: (H, W) bool}, the moving target's visible pixels (for
+`eval --perturb target-occlusion`).
 Actions and their bounds are described in `dsdyn.dynbench.spec`.
 """
 
@@ -47,6 +49,7 @@ class DynBenchEnv(gym.Env):
         quality: str = "fast",
         speed_scale: float = 1.0,
         time_limit: int | None = None,
+        target_masks: bool = False,
     ):
         from dsdyn.dynbench.tasks import make_task
 
@@ -54,6 +57,7 @@ class DynBenchEnv(gym.Env):
         if time_limit is not None and time_limit < 1:
             raise DsdynError(f"an episode needs a time limit of at least one step, not {time_limit}")
         self._time_limit = time_limit
+        self.target_masks = target_masks
         self.robot = robot_model(robot)
         self.image_size = image_size
         self.cameras = tuple(cameras)
@@ -100,6 +104,10 @@ class DynBenchEnv(gym.Env):
             context=box(self.task.context_dim, -1.0, 1.0),
             instruction=gym.spaces.Text(max_length=256, charset=_CHARSET),
         )
+        if target_masks:
+            mask = gym.spaces.MultiBinary((image_size, image_size))
+            spaces["target_mask"] = gym.spaces.Dict({cam: mask for cam in self.cameras})
+            self._target_geoms = _body_geoms(self.model, self.task.moving)
         self.observation_space = gym.spaces.Dict(spaces)
         self.action_space = gym.spaces.Box(S.ACTION_LOW, S.ACTION_HIGH, dtype=np.float32)
         self.params: dict[str, Any] = {}
@@ -189,9 +197,26 @@ class DynBenchEnv(gym.Env):
         self._renderer.update_scene(self.sim.data, camera=camera, scene_option=self._scene_option)
         return self._renderer.render()
 
+    def _target_mask(self) -> np.ndarray:
+        """(H, W) bool: the moving target's pixels in the view `render_camera` rendered last (MuJoCo's
+        segmentation of the same scene: what stands in front of the target is not counted)."""
+        self._renderer.enable_segmentation_rendering()
+        try:
+            ids = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        return (ids[..., 1] == mujoco.mjtObj.mjOBJ_GEOM) & np.isin(ids[..., 0], self._target_geoms)
+
     def _observe(self) -> dict[str, Any]:
         sim = self.sim
-        obs: dict[str, Any] = {cam: self.render_camera(cam) for cam in self.cameras}
+        obs: dict[str, Any] = {}
+        masks = {}
+        for cam in self.cameras:
+            obs[cam] = self.render_camera(cam)
+            if self.target_masks:
+                masks[cam] = self._target_mask()
+        if self.target_masks:
+            obs["target_mask"] = masks
         obs.update(
             qpos=sim.qpos.astype(np.float32),
             qtarget=self.qtarget.astype(np.float32),
@@ -208,6 +233,18 @@ class DynBenchEnv(gym.Env):
     def _info(self, success: bool) -> dict[str, Any]:
         terms = self.task.diagnostics(self.sim, self.params)
         return {"success": bool(success), "steps": self.steps, **terms}
+
+
+def _body_geoms(model: mujoco.MjModel, body: str) -> np.ndarray:
+    """The geom ids of a body and of every body below it."""
+    root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
+    if root < 0:
+        raise DsdynError(f"the model has no body {body!r}")
+    below = {root}
+    for b in range(root + 1, model.nbody):  # a child's id is above its parent's
+        if model.body_parentid[b] in below:
+            below.add(b)
+    return np.flatnonzero(np.isin(model.geom_bodyid, list(below)))
 
 
 _CHARSET = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 ,.'-"

@@ -237,14 +237,18 @@ def _refiner(cfg: EvalConfig) -> RefinerPolicy:
     return _worker[key]
 
 
-def _env(task: str, size: int, cameras: tuple[str, ...], speed_scale: float, slot: int = 0) -> DynBenchEnv:
-    """The worker's environment of a task (rendering only the cameras the policy reads); `slot`: which
-    of the episodes stepped side by side it is."""
-    key = ("env", task, size, cameras, speed_scale, slot)
+def _env(
+    task: str, size: int, cameras: tuple[str, ...], speed_scale: float, slot: int = 0, masks: bool = False
+) -> DynBenchEnv:
+    """The worker's environment of a task (rendering only the cameras the policy reads, and the target's
+    pixels with `masks`); `slot`: which of the episodes stepped side by side it is."""
+    key = ("env", task, size, cameras, speed_scale, slot, masks)
     if key not in _worker:
         for other in [k for k in _worker if k[0] == "env" and k[1] != task]:
             _worker.pop(other).close()  # one task's envs at a time: `lockstep` of them, not nine times that
-        _worker[key] = DynBenchEnv(task, image_size=size, cameras=cameras, speed_scale=speed_scale)
+        _worker[key] = DynBenchEnv(
+            task, image_size=size, cameras=cameras, speed_scale=speed_scale, target_masks=masks
+        )
     return _worker[key]
 
 
@@ -283,9 +287,10 @@ def _begin(trial: Trial, cfg: EvalConfig, out: str, slot: int) -> tuple[_Episode
     size, cameras = (64, ()) if planner is None else (planner.image_size, planner.cameras)
     if trial.video and not cameras:  # a policy that reads no camera is filmed all the same
         cameras = ("front", "wrist")
-    env = _env(trial.task, size, cameras, cfg.speed_scale, slot)
-    obs, info = env.reset(seed=trial.seed)
     perturbation = parse_perturbation(cfg.perturb, trial.seed) if cfg.perturb else None
+    masks = perturbation is not None and perturbation.needs_target_mask
+    env = _env(trial.task, size, cameras, cfg.speed_scale, slot, masks)
+    obs, info = env.reset(seed=trial.seed)
     agent = expert = None
     if method.scheme is None:
         expert = env.expert()
