@@ -595,20 +595,48 @@ def test_the_default_refiner_recipe_is_dagger_on_what_the_planner_reads(debug_pl
     """train-refiner's defaults: DAgger, with the cpu preset's data and steps (rl keeps the preset's),
     reading estimates on a planner with the estimate head and pixels on one without."""
     cpu = refiner_config("cpu")
-    assert (cpu.mode, cpu.expert_labels, cpu.env_steps, cpu.max_demos, cpu.utd_ratio) == (
+    assert (cpu.mode, cpu.expert_labels, cpu.env_steps, cpu.max_demos, cpu.utd_ratio, cpu.lockstep) == (
         "dagger",
         True,
         40_000,
         200,
         2,
+        10,
     )
     rl = refiner_config("cpu", "rl")
-    assert (rl.expert_labels, rl.env_steps, rl.max_demos, rl.utd_ratio) == (False, 5000, 30, 1)
+    assert (rl.expert_labels, rl.env_steps, rl.max_demos, rl.utd_ratio, rl.lockstep) == (
+        False,
+        5000,
+        30,
+        1,
+        1,
+    )
     assert default_inputs(estimate_planner) == "estimate" and default_inputs(debug_planner) == "images"
     on_estimates = refiner_config("debug", planner=estimate_planner)
     assert on_estimates.model.inputs == "estimate" and on_estimates.model.cameras == ()
     assert refiner_config("debug", planner=debug_planner).model.inputs == "images"
     assert refiner_config("debug", "scratch").model.inputs == "images"  # no planner to read
+
+
+def test_a_refiner_run_older_than_lockstep_resumes_one_episode_at_a_time(tmp_path):
+    """A DAgger run folder made before --lockstep (no such field in its config.json) stepped one episode
+    at a time: it resumes with --lockstep 1, and not under the preset's 10."""
+    from dsdyn.configs.train_refiner import LEGACY, RUN_OPTIONS
+    from dsdyn.io.artifacts import begin_output
+
+    out = tmp_path / "run"
+    cfg = refiner_config("cpu", out=out)
+
+    def begin(cfg):
+        begin_output(out, cfg, run_options=RUN_OPTIONS, what="refiner training", legacy=LEGACY)
+
+    begin(cfg)
+    config = json.loads((out / "config.json").read_text())
+    del config["lockstep"]
+    (out / "config.json").write_text(json.dumps(config))
+    with pytest.raises(DsdynError, match=r"different settings \(lockstep\)"):
+        begin(replace(cfg, resume=True))
+    begin(replace(cfg, resume=True, lockstep=1))
 
 
 def test_rl_can_start_from_an_sft_refiner_of_the_same_planner(debug_refiner, tmp_path):

@@ -79,7 +79,8 @@ class TrainRefinerConfig:
     lockstep: int = 1
     """Online (and evaluation) episodes stepped side by side, the planner's perception read in one batch
     for them at each step, as `eval --lockstep` does; each episode's rows join the online buffer when it
-    ends, and the update rounds due at a step run once all have acted. 1: one episode at a time."""
+    ends, and the update rounds due at a step run once all have acted. 1: one episode at a time (the
+    rows then join as they are stepped); DAgger's cpu preset steps 10."""
     batch_size: int = 256
     offline_ratio: float = 0.5
     """Share of each batch drawn from the demonstrations."""
@@ -121,7 +122,7 @@ SHAPING_TERMS = ("progress", "stages")
 
 RUN_OPTIONS = ("overwrite", "resume", "out", "device", "env_steps", "sft_steps")
 """Fields that may differ on --resume (how far and where the run goes, not what it makes)."""
-LEGACY = {"planner_estimates": False}
+LEGACY = {"planner_estimates": False, "lockstep": 1}
 """What a setting was in effect before it existed, where its default differs now (a run folder made
 then did not record it): such a run resumes to the same result only as it began."""
 
@@ -163,8 +164,9 @@ REFINER_PRESETS: dict[str, TrainRefinerConfig] = {
 
 
 MODE_PRESETS: dict[str, dict[str, dict]] = {
-    # the recipe benchmarks/refiner_recipes.sh measured as dagger-all (state and images, d = 4)
-    "dagger": {"cpu": {"max_demos": 200, "env_steps": 40_000, "utd_ratio": 2}},
+    # the recipe benchmarks/refiner_recipes.sh measured as dagger-all (state and images, d = 4), its
+    # episodes stepped ten at a time (experiments/refiner_lockstep.sh: within noise of one at a time)
+    "dagger": {"cpu": {"max_demos": 200, "env_steps": 40_000, "utd_ratio": 2, "lockstep": 10}},
 }
 """What a mode changes in a preset (the presets' own fields are rl's; a preset not named keeps them)."""
 
