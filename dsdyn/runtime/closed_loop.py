@@ -80,11 +80,8 @@ def play_lockstep(
             i for i in live if perceive is not None and lanes[i].agent.reads_images_at(lanes[i].env.steps)
         ]
         if need:
-            start = time.perf_counter()
-            estimates = perceive([seen[i] for i in need])
-            share = (time.perf_counter() - start) / len(need)
-            for i, estimate in zip(need, estimates):
-                seen[i] = dict(seen[i], estimate=estimate)
+            share = hand_estimates(seen, need, perceive) / len(need)
+            for i in need:
                 lanes[i].seconds += share
         for i in live:
             lane, start = lanes[i], time.perf_counter()
@@ -99,6 +96,15 @@ def play_lockstep(
             lane.seconds += time.perf_counter() - start
         live = [i for i in live if outcomes[i] is None]
     return outcomes
+
+
+def hand_estimates(seen, need: list[int], perceive: Callable[[list[dict]], np.ndarray]) -> float:
+    """Read the observations `seen[i]` for i in `need` through `perceive` in one batch and hand each its
+    `obs["estimate"]` (in place in `seen`, a list or a dict by lane); returns the seconds it took."""
+    start = time.perf_counter()
+    for i, estimate in zip(need, perceive([seen[i] for i in need])):
+        seen[i] = dict(seen[i], estimate=estimate)
+    return time.perf_counter() - start
 
 
 def _agent_act(agent: PlannerAgent, env: DynBenchEnv, obs: dict) -> np.ndarray:

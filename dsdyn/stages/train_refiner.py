@@ -55,6 +55,7 @@ from dsdyn.models.refiner import Refiner
 from dsdyn.models.rlpd import Batch, Learner, random_shift, sft_loss
 from dsdyn.registry import lookup
 from dsdyn.runtime.agent import PlannerAgent, residual_shares
+from dsdyn.runtime.closed_loop import hand_estimates
 from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS
 from dsdyn.stages.common import truncate_log
@@ -454,8 +455,7 @@ class RefinerRun:
             seen = [lane.observe() for lane in live]
             need = [i for i, lane in enumerate(live) if perceive is not None and lane.reads_images()]
             if need:
-                for i, estimate in zip(need, perceive([seen[i] for i in need])):
-                    seen[i] = dict(seen[i], estimate=estimate)
+                hand_estimates(seen, need, perceive)
             due = sum(lane.act(obs) and self._update_due(lane.at) for lane, obs in zip(live, seen))
             if train and due:
                 self.seconds["env"] += time.perf_counter() - tick
