@@ -97,6 +97,11 @@ def train_planner(
         help="Share of training samples with degraded camera images (light, flicker, noise, occluders; "
         f"their flow from the degraded frames; {shown('degrade', False)}).",
     ),
+    degrade_cover: float | None = typer.Option(
+        None,
+        help="Share of the degraded samples whose tracked objects get occluders of their own, moving "
+        f"with them ({shown('degrade_cover', False)}).",
+    ),
     init: Path | None = typer.Option(
         D.init,
         help="Start from the weights of this planner checkpoint (same preset, variant and head), e.g. "
@@ -138,6 +143,7 @@ def train_planner(
         rollout_episodes=rollout_episodes,
         image_shift=image_shift,
         degrade=degrade,
+        degrade_cover=degrade_cover,
         init=init,
         perception_from=perception_from,
         seed=seed,

@@ -69,6 +69,10 @@ class TrainPlannerConfig:
     sensor noise, occluders: `dsdyn.models.degrade`, not eval --perturb's conditions), their motion
     stream computed again from the degraded frames; with the estimate head, in the perception phase
     (0: clean images only; the estimate head's cpu and paper presets: 0.5)."""
+    degrade_cover: float = 0.0
+    """Share of the degraded samples whose tracked bodies get occluders of their own, moving with them
+    (`dsdyn.models.degrade`: part or all of an object hidden, as under eval's target-occlusion, whose
+    box shape is held out)."""
     aux_weight: float = 1.0
     """Weight of the auxiliary loss (the target's relative position and velocity regressed from the
     prefix, in normalised units) beside the flow-matching loss; used when the model has an aux head."""
@@ -125,6 +129,7 @@ LEGACY = {
     "zero_shift": None,
     "estimate_noise": 1.0,
     "degrade": 0.0,
+    "degrade_cover": 0.0,
 }
 """What settings were before they existed (runs made then lack them): no shift, no auxiliary loss, the
 planner's estimates noised."""
@@ -381,6 +386,12 @@ def planner_config(
         raise DsdynError("--degrade is for image planners; a planner on state sees no images")
     if not 0 <= cfg.degrade <= 1:
         raise DsdynError(f"--degrade is a share of the samples, between 0 and 1, not {cfg.degrade}")
+    if not 0 <= cfg.degrade_cover <= 1:
+        raise DsdynError(
+            f"--degrade-cover is a share of the degraded samples, between 0 and 1, not {cfg.degrade_cover}"
+        )
+    if cfg.degrade_cover and not cfg.degrade:
+        raise DsdynError("--degrade-cover covers objects in the degraded samples: set --degrade above 0 too")
     if cfg.steps < 1 or cfg.batch_size < 1:
         raise DsdynError("--steps and --batch-size must be positive")
     if head == "estimate" and (cfg.perception_steps < 1 or cfg.perception_batch < 1):

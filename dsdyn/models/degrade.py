@@ -6,13 +6,20 @@ Each degraded sample draws, for each camera:
   probability 0.3 the past frame (the other end of the flow) gets its own gain, a flicker;
 - sensor noise: Gaussian, std uniform in [0, 6] grey levels, fresh for each frame;
 - with probability 0.5, one to three ellipses of random colour and size, together up to half the
-  image, the same in both frames (a thing between camera and scene).
+  image, the same in both frames (a thing between camera and scene);
+- with probability `cover` (`train-planner --degrade-cover`, 0 unless asked), ellipses over the tracked
+  bodies themselves: each body in view, with probability 0.7, gets an ellipse of random colour, radius
+  2 to 12 pixels at 64 x 64, its centre up to 1.2 radii from the body's keypoint, so that it hides
+  anything from an edge of the body to all of it; it moves with the body from the past frame to the
+  current one (something carried along with the object, or a hand in front of it).
 
 These are not `eval --perturb`'s conditions (`dsdyn.flow.perturb`): what those test lies outside this
 range or has another shape. Held out: the light of low-light (0.35), high-light (1.8) and blink
-(0.3), the noise's std of 12, the occluder's shape (a mid-grey square: here ellipses of any colour)
-and the 70% occlusion (here at most half the image). A degraded planner that does well there has
-learnt more than the training conditions.
+(0.3), the noise's std of 12, the occluder's shape (a mid-grey square: here ellipses of any colour),
+the 70% occlusion (here at most half the image) and target-occlusion's box (a mid-grey rectangle
+reaching in from one side of the target until a set share of its pixels is under it: here an ellipse
+dropped near its keypoint). A degraded planner that does well there has learnt more than the training
+conditions.
 """
 
 from __future__ import annotations
@@ -33,14 +40,31 @@ class DegradeRange:
     occlude: float = 0.5
     occluders: int = 3
     occluded_area: float = 0.5
+    cover: float = 0.0
+    """Probability that a pair's tracked bodies get occluders of their own (given their `anchors`)."""
+    cover_body: float = 0.7
+    cover_radius: tuple[float, float] = (2.0, 12.0)
+    """Pixels at 64 x 64, scaled with the image's width."""
+    cover_offset: float = 1.2
+    """How far the ellipse's centre may lie from the body's keypoint, in radii."""
+
+
+Anchors = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""Where a pair's tracked bodies are: (now (N, K, 2), past (N, K, 2)) pixel (x, y) positions in each
+frame and seen (N, K), which of them are in view now."""
 
 
 def degrade_pairs(
-    now: np.ndarray, past: np.ndarray, rng: np.random.Generator, spec: DegradeRange = DegradeRange()
+    now: np.ndarray,
+    past: np.ndarray,
+    rng: np.random.Generator,
+    spec: DegradeRange = DegradeRange(),
+    anchors: Anchors | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Degraded copies of frame pairs: `now` and `past` (N, H, W, 3) uint8, pair i the same camera at
     steps t and t - stride. The occluders and the contrast are shared by a pair, the noise is not, the
-    gain is unless the pair flickers. Returns (now, past) uint8."""
+    gain is unless the pair flickers; the occluders over the bodies (`spec.cover`, needs `anchors`)
+    follow each body from one frame to the other. Returns (now, past) uint8."""
     n, h, w = now.shape[:3]
     lo, hi = np.log(spec.gain)
     gain_now = np.exp(rng.uniform(lo, hi, n))
@@ -48,16 +72,21 @@ def degrade_pairs(
     contrast = rng.uniform(*spec.contrast, n)
     noise = rng.uniform(*spec.noise, n)
     mask, colour = _occluders(n, h, w, rng, spec)
+    covers = [None, None]  # drawn only when asked for, so that the stream is the same without
+    if spec.cover > 0 and anchors is not None:
+        *covers, cover_colour = _body_occluders(h, w, anchors, rng, spec)
 
-    def apply(frames: np.ndarray, gain: np.ndarray) -> np.ndarray:
+    def apply(frames: np.ndarray, gain: np.ndarray, cover: np.ndarray | None) -> np.ndarray:
         x = frames.astype(np.float32)
         mean = x.mean(axis=(1, 2, 3), keepdims=True)
         x = (mean + contrast[:, None, None, None] * (x - mean)) * gain[:, None, None, None]
         x += rng.standard_normal(x.shape, dtype=np.float32) * noise[:, None, None, None]
         x = np.where(mask[..., None], colour[:, None, None, :], x)
+        if cover is not None:
+            x = np.where(cover[..., None], cover_colour[:, None, None, :], x)
         return np.clip(x + 0.5, 0, 255).astype(np.uint8)
 
-    return apply(now, gain_now), apply(past, gain_past)
+    return apply(now, gain_now, covers[0]), apply(past, gain_past, covers[1])
 
 
 def _occluders(
@@ -78,3 +107,26 @@ def _occluders(
             mask[i] |= ((ys - cy) / b) ** 2 + ((xs - cx) / a) ** 2 <= 1.0
     colour = rng.uniform(0, 255, (n, 3)).astype(np.float32)
     return mask, colour
+
+
+def _body_occluders(
+    h: int, w: int, anchors: Anchors, rng: np.random.Generator, spec: DegradeRange
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per pair: the (H, W) masks of the ellipses over its bodies in the current and the past frame
+    (the same ellipse, moved with its body) and their colour (3,)."""
+    at_now, at_past, seen = anchors
+    n, k = seen.shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32) + 0.5  # pixel centres, as the keypoints measure
+    masks = np.zeros((2, n, h, w), bool)
+    covered = seen & (rng.random((n, k)) < spec.cover_body) & (rng.random(n) < spec.cover)[:, None]
+    for i, j in zip(*np.nonzero(covered)):
+        r = rng.uniform(*spec.cover_radius) * w / 64
+        aspect = np.exp(rng.uniform(-0.5, 0.5))
+        a, b = r * np.sqrt(aspect), r / np.sqrt(aspect)
+        angle, dist = rng.uniform(0, 2 * np.pi), spec.cover_offset * r * np.sqrt(rng.random())
+        offset = dist * np.array([np.cos(angle), np.sin(angle)])
+        for mask, at in zip(masks, (at_now, at_past)):
+            cx, cy = at[i, j] + offset
+            mask[i] |= ((xs - cx) / a) ** 2 + ((ys - cy) / b) ** 2 <= 1.0
+    colour = rng.uniform(0, 255, (n, 3)).astype(np.float32)
+    return masks[0], masks[1], colour

@@ -3,16 +3,17 @@ cache (images and motion at t, state at t + d, actions from t + d), augmented an
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
 import torch
 
+from dsdyn.errors import DsdynError
 from dsdyn.flow.backends import FlowBackend, FlowSpec, make_flow
 from dsdyn.io.planner_data import PlannerData, shift_indices
 from dsdyn.models.augment import draw_shifts, shift_images
-from dsdyn.models.degrade import DegradeRange, degrade_pairs
+from dsdyn.models.degrade import Anchors, DegradeRange, degrade_pairs
 from dsdyn.models.inputs import motion_input, rgb_input
 from dsdyn.models.locate import keypoint_labels, slot_targets
 from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, PlannerConfig
@@ -159,10 +160,13 @@ class BatchSource:
         if not len(picked):
             return frames, motion
         step = d.step[rows[picked]]
-        past = np.array(d.rgb[self.starts[d.episode[rows[picked]]] + np.maximum(step - m.flow_stride, 0)])
+        past_rows = self.starts[d.episode[rows[picked]]] + np.maximum(step - m.flow_stride, 0)
+        past = np.array(d.rgb[past_rows])
         shape = past.shape  # (P, C, H, W, 3)
+        spec = replace(self.degrade_range, cover=self.cfg.degrade_cover)
+        anchors = self.body_anchors(rows[picked], past_rows) if spec.cover > 0 else None
         now, past = degrade_pairs(
-            frames[picked].reshape(-1, *shape[2:]), past.reshape(-1, *shape[2:]), rng, self.degrade_range
+            frames[picked].reshape(-1, *shape[2:]), past.reshape(-1, *shape[2:]), rng, spec, anchors
         )
         frames = frames.copy()
         frames[picked] = now.reshape(shape)
@@ -180,6 +184,23 @@ class BatchSource:
         motion = motion.clone()
         motion[torch.from_numpy(picked).to(motion.device)] = new.to(motion.device, motion.dtype)
         return frames, motion
+
+    def body_anchors(self, rows: np.ndarray, past_rows: np.ndarray) -> Anchors:
+        """Where the tracked bodies of frames `rows` and of their flow's past frames `past_rows` are in
+        each camera image (for `--degrade-cover`): pixel positions (P * C, N_SLOTS, 2) in each, and
+        which are in view at `rows`."""
+        d, m = self.data, self.mcfg
+        if d.objects is None:
+            raise DsdynError("--degrade-cover needs the demonstrations' object state; this cache has none")
+        tasks = [d.episodes[e]["task"] for e in d.episode[rows]]
+        now, seen = keypoint_labels(np.asarray(d.objects[rows]), tasks, m.image_size, m.cameras)
+        past, _ = keypoint_labels(np.asarray(d.objects[past_rows]), tasks, m.image_size, m.cameras)
+        now, past = ((x + 1) * m.image_size / 2 for x in (now, past))  # [-1, 1] -> pixels
+        return (
+            now.reshape(-1, *now.shape[2:]),
+            past.reshape(-1, *past.shape[2:]),
+            seen.reshape(-1, seen.shape[-1]),
+        )
 
     @cached_property
     def flow_backend(self) -> FlowBackend:
