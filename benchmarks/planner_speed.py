@@ -1,14 +1,16 @@
 """Flow-Planner speed: training samples/s per preset, and batch-1 inference latency per part on the CPU.
 
     python benchmarks/planner_speed.py [--steps 20] [--presets debug,cpu] [--heads transformer,estimate]
-        [--degrade 0,0.5] [--memory-format channels_last,contiguous] [--encoders eager,compiled]
+        [--degrade 0,0.5] [--degrade-cover 0,0.5] [--memory-format channels_last,contiguous]
+        [--encoders eager,compiled]
 
 For the estimate head, both phases are timed (perception at its batch, then planning on the frozen
 estimates), and the perception step part by part (drawing, reading, augmenting, each module's forward
 and backward, clipping, the optimiser) with the estimate pass that ends it (reading against the
 model, at the perception's batch size and at 256), and the step's CPU time by kind of operation
 (convolutions, their backward, GELU, GroupNorm, the rest). With --degrade, each setting of
-train-planner --degrade is timed in turn (its cost is in the perception step's "augment" part); with
+train-planner --degrade (and of --degrade-cover, with a --degrade above 0) is timed in turn (its cost
+is in the perception step's "augment" part); with
 --memory-format contiguous the encoders train in the default memory layout instead of the trainer's
 channels-last one, with --encoders compiled through torch.compile (same-run references). Training is measured
 through the real Trainer (memory-mapped batches, polar images, loss, AdamW) on a small recorded
@@ -211,6 +213,9 @@ def main() -> None:
     parser.add_argument("--heads", default="transformer,estimate")
     parser.add_argument("--degrade", default="0", help="train-planner --degrade settings, comma-separated")
     parser.add_argument(
+        "--degrade-cover", default="0", help="train-planner --degrade-cover settings, comma-separated"
+    )
+    parser.add_argument(
         "--memory-format",
         default="channels_last",
         help="the estimate head's encoder layout in training, comma-separated: channels_last (the "
@@ -232,15 +237,17 @@ def main() -> None:
         )
         flow = extract_flow.run(ExtractFlowConfig(input=demos, out=tmp / "flow"))
         combos = [
-            (p, h, v, float(g), m, e)
+            (p, h, v, float(g), float(c), m, e)
             for p in args.presets.split(",")
             for h in args.heads.split(",")
             for v in args.variants.split(",")
             for g in args.degrade.split(",")
+            for c in args.degrade_cover.split(",")
             for m in args.memory_format.split(",")
             for e in args.encoders.split(",")
+            if float(g) or not float(c)  # cover is a share of the degraded samples
         ]
-        for preset, head, variant, degrade, memory, encoders in combos:
+        for preset, head, variant, degrade, cover, memory, encoders in combos:
             cfg = planner_config(
                 preset,
                 variant,
@@ -249,6 +256,7 @@ def main() -> None:
                 cache_dir=tmp / "cache",
                 out=tmp / "unused",
                 degrade=degrade,
+                degrade_cover=cover,
             )
             data = PlannerData.open(
                 build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed),
@@ -284,6 +292,7 @@ def main() -> None:
             latency = {k: float(np.median([t[k] for t in timings])) for k in timings[0]}
             key = f"{preset}/{variant}" if head == "transformer" else f"{preset}/{head}/{variant}"
             key += f"/degrade{degrade:g}" if degrade else ""
+            key += f"/cover{cover:g}" if cover else ""
             key += "/contiguous" if memory == "contiguous" else ""
             key += "/compiled" if encoders == "compiled" else ""
             rows[key] = {

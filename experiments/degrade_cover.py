@@ -1,0 +1,117 @@
+"""The summary of experiments/degrade_cover.sh: success of each planner under each condition, paired
+against its own clean run (the robustness bar: every condition at most 10 points under clean, 70%
+occlusion at most 15) and against the planner without cover of the same training seed.
+
+    python experiments/degrade_cover.py EVAL_DIR RESULTS_STEM COMMAND
+
+EVAL_DIR holds one folder per planner (planner_cover*-sS, planner_base-sS), each a folder per
+condition with eval's results.json. Writes RESULTS_STEM.json and RESULTS_STEM.md.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from dsdyn.io.reports import paired_difference
+
+BAR = {"occlusion=0.7": 15.0, "target-occlusion=0.7": 15.0}
+"""Points a condition may lose against clean (10 unless named here)."""
+
+
+def _runs(folder: Path) -> dict[str, list[dict]]:
+    return {
+        p.name: json.loads((p / "results.json").read_text())["episodes"]
+        for p in sorted(folder.iterdir())
+        if (p / "results.json").is_file()
+    }
+
+
+def _rate(episodes: list[dict]) -> float:
+    return 100.0 * sum(e["success"] for e in episodes) / len(episodes)
+
+
+def summarise(eval_dir: Path) -> dict:
+    planners = {p.name: _runs(p) for p in sorted(eval_dir.iterdir()) if p.is_dir()}
+    out = {"planners": {}}
+    for name, runs in planners.items():
+        clean = runs.get("clean")
+        row = {
+            "success": {c: _rate(eps) for c, eps in runs.items()},
+            "first_stage": {
+                c: 100.0 * sum(e["milestone"] for e in eps) / len(eps) for c, eps in runs.items()
+            },
+        }
+        if clean:
+            row["minus_clean"] = {
+                c: paired_difference(eps, clean) for c, eps in runs.items() if c not in ("clean", "clean_d0")
+            }
+            row["bar"] = {
+                c: row["success"][c] >= row["success"]["clean"] - BAR.get(c, 10.0)
+                for c in row["minus_clean"]
+                if c != "blink_hold"
+            }
+        base = planners.get("planner_base-" + name.rsplit("-", 1)[-1])
+        if name.startswith("planner_cover") and base:
+            row["minus_base"] = {c: paired_difference(eps, base[c]) for c, eps in runs.items() if c in base}
+        out["planners"][name] = row
+    return out
+
+
+def _cell(diff: dict) -> str:
+    low, high = diff["ci95"]
+    return f"{100 * diff['mean']:+.1f} [{100 * low:+.1f}, {100 * high:+.1f}]"
+
+
+def markdown(result: dict) -> str:
+    rows = result["planners"]
+    conditions = sorted({c for r in rows.values() for c in r["success"]}, key=_order)
+    lines = [
+        "# Occluders over the objects in perception training",
+        "",
+        f"Written by experiments/degrade_cover.py: `{result['command']}` ({result['machine']}).",
+        "The planner alone (dsdyn-no-refiner) at delay 2, K = 5, 10 seeds a task (90 episodes a cell),",
+        "clean_d0 at delay 0 (50 a task); blink_hold is blink with eval --hold-dark-frames.",
+        "",
+        "| planner | " + " | ".join(conditions) + " |",
+        "|---|" + "---|" * len(conditions),
+    ]
+    for name, r in rows.items():
+        cells = []
+        for c in conditions:
+            s = f"{r['success'][c]:.1f}" if c in r["success"] else "-"
+            if c in r.get("bar", {}) and not r["bar"][c]:
+                s += " (x)"
+            cells.append(s)
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "(x): below the bar (clean - 10 points; - 15 at 70% occlusion).", ""]
+    for key, title in (("minus_clean", "against its own clean run"), ("minus_base", "against no cover")):
+        have = {n: r[key] for n, r in rows.items() if key in r}
+        if not have:
+            continue
+        cols = sorted({c for d in have.values() for c in d}, key=_order)
+        lines += [f"Paired, points [95% interval], {title}:", ""]
+        lines += ["| planner | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+        for n, d in have.items():
+            lines.append(f"| {n} | " + " | ".join(_cell(d[c]) if c in d else "-" for c in cols) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _order(condition: str) -> tuple[int, str]:
+    first = ["clean", "clean_d0"]
+    return (first.index(condition), "") if condition in first else (2, condition)
+
+
+def main() -> None:
+    eval_dir, stem, command = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
+    result = {"command": command, "machine": "2 CPU cores, no GPU", **summarise(eval_dir)}
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    stem.with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
+    stem.with_suffix(".md").write_text(markdown(result))
+    print(markdown(result))
+
+
+if __name__ == "__main__":
+    main()
