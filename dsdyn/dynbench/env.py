@@ -205,7 +205,8 @@ class DynBenchEnv(gym.Env):
             ids = self._renderer.render()
         finally:
             self._renderer.disable_segmentation_rendering()
-        return (ids[..., 1] == mujoco.mjtObj.mjOBJ_GEOM) & np.isin(ids[..., 0], self._target_geoms)
+        geoms = ids[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)  # an int: the enum is compared pixel by pixel
+        return geoms & np.isin(ids[..., 0], self._target_geoms)
 
     def _observe(self) -> dict[str, Any]:
         sim = self.sim
