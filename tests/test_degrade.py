@@ -13,7 +13,7 @@ from dsdyn.errors import DsdynError
 from dsdyn.flow.perturb import DEFAULTS
 from dsdyn.io.planner_data import PlannerData, build_cache
 from dsdyn.models.degrade import DegradeRange, degrade_pairs
-from dsdyn.models.locate import keypoint_labels
+from dsdyn.models.locate import SLOTS, body_discs, keypoint_labels, slot_radii
 from dsdyn.stages.train_planner import Trainer
 
 IDENTITY = DegradeRange(gain=(1, 1), contrast=(1, 1), flicker=0, noise=(0, 0), occlude=0)
@@ -85,13 +85,20 @@ def test_a_share_of_samples_is_degraded_and_their_flow_sees_the_degraded_frames(
     assert moved[changed].float().mean() > 0.8  # a flicker between the frames is seen as motion
 
 
-def _anchored_pairs(n=50, now_xy=(40.0, 30.0), past_xy=(30.0, 26.0), seen=True, **spec):
-    """n pairs of flat 64 x 64 frames whose one body is at `now_xy` and was at `past_xy`."""
+def _anchored_pairs(n=50, now_xy=(40.0, 30.0), past_xy=(30.0, 26.0), radius=8.0, seen=True, **spec):
+    """n pairs of flat 64 x 64 frames whose one body, `radius` pixels across, is at `now_xy` and was
+    at `past_xy`."""
     frames = np.full((n, 64, 64, 3), 100, np.uint8)
     now_at, past_at = (np.tile(np.array(xy, np.float32), (n, 1, 1)) for xy in (now_xy, past_xy))
-    anchors = (now_at, past_at, np.full((n, 1), seen))
+    anchors = (now_at, past_at, np.full((n, 1), radius), np.full((n, 1), seen))
     spec = replace(IDENTITY, cover=1.0, cover_body=1.0, **spec)
     return degrade_pairs(frames, frames, np.random.default_rng(0), spec, anchors)
+
+
+def _reach(radius: float) -> float:
+    """How far from a body's origin its occluder can reach: the longest semi-axis and the offset."""
+    spec = DegradeRange()
+    return radius * (spec.cover_radius[1] * np.exp(0.25) + spec.cover_offset) + 1
 
 
 def test_an_occluder_over_a_body_hides_part_or_all_of_it_and_moves_with_it():
@@ -101,26 +108,28 @@ def test_an_occluder_over_a_body_hides_part_or_all_of_it_and_moves_with_it():
     # the same ellipse in both frames, moved by the body's motion (10 right, 4 down)
     assert np.array_equal(hidden_now[:, 4:, 10:], hidden_past[:, :-4, :-10])
     ys, xs = np.mgrid[0:64, 0:64] + 0.5
-    near = np.hypot(xs - 40, ys - 30)  # from the body's keypoint
-    reach = DegradeRange().cover_radius[1] * (1 + DegradeRange().cover_offset)
-    assert near[hidden_now.any(0)].max() <= reach + 1
-    on_keypoint = hidden_now[:, 30, 40]
-    assert 0.3 < on_keypoint.mean() < 0.95  # sometimes beside the keypoint, hiding an edge of it
-    area = hidden_now.sum(axis=(1, 2))
-    assert area.min() < 30 and area.max() > 150  # from a few pixels to more than the largest target
+    near = np.hypot(xs - 40, ys - 30)  # from the body's origin
+    assert near[hidden_now.any(0)].max() <= _reach(8.0)
+    on_origin = hidden_now[:, 30, 40]
+    assert 0.3 < on_origin.mean() < 0.95  # sometimes beside it, hiding an edge of the body
+    body = near <= 8.0
+    share = (hidden_now & body).sum(axis=(1, 2)) / body.sum()  # of the body's disc
+    assert share.min() < 0.2 and share.max() > 0.9  # from an edge of the body to all of it
+    small, _ = _anchored_pairs(radius=3.0)  # a body that looks smaller gets smaller occluders
+    assert (small != 100).any(-1).sum() < 0.3 * hidden_now.sum()
 
 
 def test_a_body_out_of_view_gets_no_occluder_and_without_cover_the_stream_is_unchanged():
     now, past = _anchored_pairs(seen=False)
     assert (now == 100).all() and (past == 100).all()
     frames = np.random.default_rng(5).integers(0, 255, (20, 16, 16, 3), np.uint8)
-    anchors = (np.zeros((20, 1, 2)), np.zeros((20, 1, 2)), np.ones((20, 1), bool))
+    anchors = (np.zeros((20, 1, 2)), np.zeros((20, 1, 2)), np.ones((20, 1)), np.ones((20, 1), bool))
     plain = degrade_pairs(frames, frames, np.random.default_rng(3))
     asked = degrade_pairs(frames, frames, np.random.default_rng(3), DegradeRange(), anchors)
     assert all(np.array_equal(a, b) for a, b in zip(plain, asked))  # cover 0: no draw taken
 
 
-def test_the_trainer_covers_the_bodies_where_the_keypoint_labels_put_them(debug_planner_cfg):
+def test_the_trainer_covers_the_bodies_where_they_are_in_each_camera(debug_planner_cfg):
     cfg = replace(debug_planner_cfg, image_shift=0, degrade=1.0, degrade_cover=1.0)
     cache = build_cache(cfg.data, cfg.model.cameras, cfg.cache_dir, False, cfg.model.flow_max_speed)
     data = PlannerData.open(cache, aux=True, objects=True)
@@ -132,18 +141,29 @@ def test_the_trainer_covers_the_bodies_where_the_keypoint_labels_put_them(debug_
     tasks = [data.episodes[e]["task"] for e in data.episode[rows]]
     size = cfg.model.image_size
     labels, seen = keypoint_labels(np.asarray(data.objects[rows]), tasks, size, cfg.model.cameras)
-    pixels = (labels + 1) * size / 2
+    pixels, radii, _ = body_discs(np.asarray(data.objects[rows]), tasks, size, cfg.model.cameras)
+    assert np.allclose(((labels + 1) * size / 2)[seen], pixels[seen], atol=1e-3)
     ys, xs = np.mgrid[0:size, 0:size] + 0.5
-    reach = DegradeRange().cover_radius[1] * size / 64 * (1 + DegradeRange().cover_offset) + 1
     checked = 0
     for i, c in zip(*np.nonzero(seen.any(-1))):
         hidden = (out[i, c] != frames[i, c]).any(-1)
-        near = [np.hypot(xs - x, ys - y) <= reach for x, y in pixels[i, c][seen[i, c]]]
+        slots = np.flatnonzero(seen[i, c])
+        near = [
+            np.hypot(xs - pixels[i, c, k, 0], ys - pixels[i, c, k, 1]) <= _reach(radii[i, c, k])
+            for k in slots
+        ]
         assert not (hidden & ~np.any(near, axis=0)).any()  # nothing hidden away from the bodies
         checked += hidden.any()
     assert checked >= len(rows) // 2
-    unseen = ~seen.any(-1)
-    assert np.array_equal(out[unseen], frames[unseen])  # an image with no body in view is untouched
+    behind = ~(radii > 0).any(-1)
+    assert np.array_equal(out[behind], frames[behind])  # an image with no body before it is untouched
+
+
+def test_slot_radii_are_the_bodies_sizes():
+    radii = slot_radii()
+    assert (radii[[s for slots in SLOTS.values() for s in slots]] > 0.02).all()
+    ball, container = SLOTS["rolling_ball"][0], SLOTS["dynamic_drop"][1]
+    assert 0.02 < radii[ball] < 0.04 and radii[container] > 2 * radii[ball]
 
 
 def test_degrade_cover_needs_degraded_samples_and_a_share():

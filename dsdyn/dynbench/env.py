@@ -107,7 +107,7 @@ class DynBenchEnv(gym.Env):
         if target_masks:
             mask = gym.spaces.MultiBinary((image_size, image_size))
             spaces["target_mask"] = gym.spaces.Dict({cam: mask for cam in self.cameras})
-            self._target_geoms = _body_geoms(self.model, self.task.moving)
+            self._target_geoms = body_geoms(self.model, self.task.moving)
         self.observation_space = gym.spaces.Dict(spaces)
         self.action_space = gym.spaces.Box(S.ACTION_LOW, S.ACTION_HIGH, dtype=np.float32)
         self.params: dict[str, Any] = {}
@@ -236,7 +236,7 @@ class DynBenchEnv(gym.Env):
         return {"success": bool(success), "steps": self.steps, **terms}
 
 
-def _body_geoms(model: mujoco.MjModel, body: str) -> np.ndarray:
+def body_geoms(model: mujoco.MjModel, body: str) -> np.ndarray:
     """The geom ids of a body and of every body below it."""
     root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
     if root < 0:

@@ -8,10 +8,11 @@ Each degraded sample draws, for each camera:
 - with probability 0.5, one to three ellipses of random colour and size, together up to half the
   image, the same in both frames (a thing between camera and scene);
 - with probability `cover` (`train-planner --degrade-cover`, 0 unless asked), ellipses over the tracked
-  bodies themselves: each body in view, with probability 0.7, gets an ellipse of random colour, radius
-  2 to 12 pixels at 64 x 64, its centre up to 1.2 radii from the body's keypoint, so that it hides
-  anything from an edge of the body to all of it; it moves with the body from the past frame to the
-  current one (something carried along with the object, or a hand in front of it).
+  bodies themselves: each body in view, with probability 0.7, gets an ellipse of random colour, its
+  radius 0.5 to 1.5 times the body's as it looks from the camera (`locate.body_discs`), its centre up
+  to 1.5 body radii from the body's origin, so that it hides anything from an edge of the body to all
+  of it; it moves with the body from the past frame to the current one (something carried along with
+  the object, or a hand in front of it).
 
 These are not `eval --perturb`'s conditions (`dsdyn.flow.perturb`): what those test lies outside this
 range or has another shape. Held out: the light of low-light (0.35), high-light (1.8) and blink
@@ -43,15 +44,16 @@ class DegradeRange:
     cover: float = 0.0
     """Probability that a pair's tracked bodies get occluders of their own (given their `anchors`)."""
     cover_body: float = 0.7
-    cover_radius: tuple[float, float] = (2.0, 12.0)
-    """Pixels at 64 x 64, scaled with the image's width."""
-    cover_offset: float = 1.2
-    """How far the ellipse's centre may lie from the body's keypoint, in radii."""
+    cover_radius: tuple[float, float] = (0.5, 1.5)
+    """In the body's radii as it looks from the camera."""
+    cover_offset: float = 1.5
+    """How far the ellipse's centre may lie from the body's origin, in the body's radii."""
 
 
-Anchors = tuple[np.ndarray, np.ndarray, np.ndarray]
+Anchors = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """Where a pair's tracked bodies are: (now (N, K, 2), past (N, K, 2)) pixel (x, y) positions in each
-frame and seen (N, K), which of them are in view now."""
+frame, radius (N, K) how large each looks now, in pixels, and seen (N, K), which of them are in view
+now."""
 
 
 def degrade_pairs(
@@ -114,16 +116,16 @@ def _body_occluders(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per pair: the (H, W) masks of the ellipses over its bodies in the current and the past frame
     (the same ellipse, moved with its body) and their colour (3,)."""
-    at_now, at_past, seen = anchors
+    at_now, at_past, size, seen = anchors
     n, k = seen.shape
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float32) + 0.5  # pixel centres, as the keypoints measure
     masks = np.zeros((2, n, h, w), bool)
     covered = seen & (rng.random((n, k)) < spec.cover_body) & (rng.random(n) < spec.cover)[:, None]
     for i, j in zip(*np.nonzero(covered)):
-        r = rng.uniform(*spec.cover_radius) * w / 64
+        r = max(1.0, rng.uniform(*spec.cover_radius) * size[i, j])
         aspect = np.exp(rng.uniform(-0.5, 0.5))
         a, b = r * np.sqrt(aspect), r / np.sqrt(aspect)
-        angle, dist = rng.uniform(0, 2 * np.pi), spec.cover_offset * r * np.sqrt(rng.random())
+        angle, dist = rng.uniform(0, 2 * np.pi), spec.cover_offset * size[i, j] * np.sqrt(rng.random())
         offset = dist * np.array([np.cos(angle), np.sin(angle)])
         for mask, at in zip(masks, (at_now, at_past)):
             cx, cy = at[i, j] + offset

@@ -53,13 +53,21 @@ class Camera:
     def project(self, points: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
         """(B, 3) world points -> (B, 2) pixel coordinates (x right, y down; pixel i spans [i, i + 1))
         in a size x size image, and (B,) whether each is in front of the camera."""
+        pixels, depth = self.project_depth(points, size)
+        return pixels, depth > 0.01
+
+    def project_depth(self, points: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """`project`'s pixel coordinates, and (B,) each point's depth along the camera's axis (m)."""
         rel = points - self.pos
         cam = rel @ self.mat if self.mat.ndim == 2 else np.einsum("bi,bij->bj", rel, self.mat)
         depth = -cam[:, 2]
-        focal = (size / 2) / math.tan(math.radians(self.fovy) / 2)
         z = np.maximum(depth, 1e-6)
-        pixels = np.stack([size / 2 + focal * cam[:, 0] / z, size / 2 - focal * cam[:, 1] / z], -1)
-        return pixels, depth > 0.01
+        f = self.focal(size)
+        return np.stack([size / 2 + f * cam[:, 0] / z, size / 2 - f * cam[:, 1] / z], -1), depth
+
+    def focal(self, size: int) -> float:
+        """The focal length in pixels of a size x size image."""
+        return (size / 2) / math.tan(math.radians(self.fovy) / 2)
 
 
 @cache
@@ -104,8 +112,26 @@ def keypoint_labels(
     y in [-1, 1] as the encoders' spatial softmax measures them, and mask (B, len(cameras), N_SLOTS):
     the task's own slots whose body is in the camera's view.
     """
+    pixels, radii, mask = body_discs(objects, tasks, size, cameras)
+    if offsets is not None:  # shift_images moved what was at pixel p + offset to p
+        pixels = pixels - offsets[:, :, None, ::-1]
+    own = np.zeros((len(tasks), 1, N_SLOTS, 1), bool)
+    for i, task in enumerate(tasks):
+        own[i, 0, list(SLOTS[task])] = True
+    labels = np.where(own, 2 * pixels / size - 1, 0).astype(np.float32)
+    return labels, mask & (np.abs(labels) <= 1).all(-1)
+
+
+def body_discs(
+    objects: np.ndarray, tasks: list[str], size: int, cameras: tuple[str, ...] = ("front",)
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each row's tracked bodies are in each camera's size x size image, and how large they
+    look: pixels (B, len(cameras), N_SLOTS, 2) of their origins (x, y), radii (B, len(cameras),
+    N_SLOTS) in pixels (`slot_radii` at the body's depth) and (B, len(cameras), N_SLOTS) which of the
+    task's own slots are in front of the camera (`keypoint_labels` adds: and inside the image)."""
     b = len(tasks)
-    labels = np.zeros((b, len(cameras), N_SLOTS, 2), np.float32)
+    pixels = np.zeros((b, len(cameras), N_SLOTS, 2), np.float64)
+    radii = np.zeros((b, len(cameras), N_SLOTS), np.float64)
     mask = np.zeros((b, len(cameras), N_SLOTS), bool)
     tcp = objects[:, PROPRIO_DIM - 3 : PROPRIO_DIM].astype(np.float64)
     for c, name in enumerate(cameras):
@@ -117,13 +143,35 @@ def keypoint_labels(
             start = PROPRIO_DIM + 10 * j
             world = objects[rows, start : start + 3] + tcp[rows]
             pose = camera if camera.pos.ndim == 1 else Camera(camera.pos[rows], camera.mat[rows], camera.fovy)
-            pix, ahead = pose.project(world, size)
-            if offsets is not None:  # shift_images moved what was at pixel p + offset to p
-                pix = pix - offsets[rows, c][:, ::-1]
+            pix, depth = pose.project_depth(world, size)
             slot = np.array([SLOTS[tasks[i]][j] for i in rows])
-            labels[rows, c, slot] = 2 * pix / size - 1
-            mask[rows, c, slot] = (np.abs(labels[rows, c, slot]) <= 1).all(-1) & ahead
-    return labels, mask
+            pixels[rows, c, slot] = pix
+            radii[rows, c, slot] = pose.focal(size) * slot_radii()[slot] / np.maximum(depth, 1e-6)
+            mask[rows, c, slot] = depth > 0.01
+    return pixels, radii, mask
+
+
+@cache
+def slot_radii() -> np.ndarray:
+    """(N_SLOTS,) each slot's body's radius (m): how far its geoms (and those of the bodies below
+    it) reach from its origin, by their bounding spheres, in the task's scene as built."""
+    from dsdyn.dynbench.env import body_geoms
+
+    radii = np.zeros(N_SLOTS)
+    for name, task in TASKS.items():
+        task = task()
+        model = build_model(task.objects_xml(), task.actuators_xml(), robot_model("panda"))
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        for j, slot in enumerate(SLOTS[name]):
+            body = task.tracked[j]
+            geoms = body_geoms(model, body)
+            reach = (
+                np.linalg.norm(data.geom_xpos[geoms] - data.body(body).xpos, axis=1)
+                + model.geom_rbound[geoms]
+            )
+            radii[slot] = reach.max()
+    return radii
 
 
 def slot_heights(objects: np.ndarray, tasks: list[str]) -> np.ndarray:

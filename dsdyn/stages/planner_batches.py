@@ -15,7 +15,7 @@ from dsdyn.io.planner_data import PlannerData, shift_indices
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.degrade import Anchors, DegradeRange, degrade_pairs
 from dsdyn.models.inputs import motion_input, rgb_input
-from dsdyn.models.locate import keypoint_labels, slot_targets
+from dsdyn.models.locate import body_discs, keypoint_labels, slot_targets
 from dsdyn.models.planner import PROPRIO_DIM, VARIANTS, PlannerConfig
 
 
@@ -187,20 +187,16 @@ class BatchSource:
 
     def body_anchors(self, rows: np.ndarray, past_rows: np.ndarray) -> Anchors:
         """Where the tracked bodies of frames `rows` and of their flow's past frames `past_rows` are in
-        each camera image (for `--degrade-cover`): pixel positions (P * C, N_SLOTS, 2) in each, and
-        which are in view at `rows`."""
+        each camera image (for `--degrade-cover`): pixel positions (P * C, N_SLOTS, 2) in each, their
+        radii in pixels at `rows` and which are in front of the camera there (`locate.body_discs`)."""
         d, m = self.data, self.mcfg
         if d.objects is None:
             raise DsdynError("--degrade-cover needs the demonstrations' object state; this cache has none")
         tasks = [d.episodes[e]["task"] for e in d.episode[rows]]
-        now, seen = keypoint_labels(np.asarray(d.objects[rows]), tasks, m.image_size, m.cameras)
-        past, _ = keypoint_labels(np.asarray(d.objects[past_rows]), tasks, m.image_size, m.cameras)
-        now, past = ((x + 1) * m.image_size / 2 for x in (now, past))  # [-1, 1] -> pixels
-        return (
-            now.reshape(-1, *now.shape[2:]),
-            past.reshape(-1, *past.shape[2:]),
-            seen.reshape(-1, seen.shape[-1]),
-        )
+        now, radius, seen = body_discs(np.asarray(d.objects[rows]), tasks, m.image_size, m.cameras)
+        past, _, _ = body_discs(np.asarray(d.objects[past_rows]), tasks, m.image_size, m.cameras)
+        now, past, radius, seen = (x.reshape(-1, *x.shape[2:]) for x in (now, past, radius, seen))
+        return now, past, radius, seen  # (P * C, ...): a row per camera image, as degrade_pairs takes them
 
     @cached_property
     def flow_backend(self) -> FlowBackend:
