@@ -1,7 +1,8 @@
 """How wrong an estimate-head planner's perception is on its own closed-loop states, and where the
 gripper closes: the look at the rollouts that held-out demonstration frames cannot give.
 
-    python experiments/closed_loop_perception.py WORK/planner_full [--episodes 6] [--out FILE.json]
+    python experiments/closed_loop_perception.py WORK/planner_full [--episodes 6] [--perturb SPEC]
+        [--out FILE.json]
 
 The planner runs alone at delay 0 (K = 5) on the first evaluation seeds of every task. At each chunk
 its estimate of the moving target (position relative to the TCP, velocity) is compared with the
@@ -9,12 +10,15 @@ simulator's truth, and at the first step the gripper is commanded shut, the true
 TCP to the target is kept (errors are also given for the chunks where the target was within 15 and
 5 cm of the TCP: a failed episode's target rides out of view, where no estimate can be right). Next
 to them, per task, success and first stage. Compare with experiments/perception_errors.py, the same
-error on held-out demonstration frames.
+error on held-out demonstration frames. With --perturb (eval's perturbations, for example
+target-occlusion=0.5), the planner sees perturbed images and its estimate is scored against the same
+truth: how much of a condition's cost is the perception's.
 """
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
@@ -25,6 +29,7 @@ import dsdyn
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.spec import GRIPPER_OPEN_AT
 from dsdyn.dynbench.tasks import TASKS
+from dsdyn.flow.perturb import parse_perturbation
 from dsdyn.io.artifacts import write_json_atomic
 from dsdyn.io.checkpoints import load_planner
 from dsdyn.models.inputs import observed_objects
@@ -90,11 +95,17 @@ class Score:
         }
 
 
+def _perturbed_act(agent: PlannerAgent, env: DynBenchEnv, perturb, obs: dict) -> np.ndarray:
+    """The agent's action on `obs` as `perturb` (or nothing, for None) leaves its camera images."""
+    return _agent_act(agent, env, obs if perturb is None else perturb.observe(obs, env.cameras, env.steps))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("planner", type=Path)
     parser.add_argument("--episodes", type=int, default=6)
     parser.add_argument("--tasks", default=",".join(TASKS))
+    parser.add_argument("--perturb", default=None, help="an eval --perturb spec, e.g. target-occlusion=0.5")
     parser.add_argument(
         "--out", type=Path, default=Path(__file__).parent / "results" / "closed_loop_perception.json"
     )
@@ -118,13 +129,19 @@ def main() -> None:
     for task in args.tasks.split(","):
         spec = TASKS[task]
         score = Score(PROPRIO_DIM + 10 * spec.tracked.index(spec.moving), estimates)
-        env = DynBenchEnv(task, image_size=model.cfg.image_size, cameras=model.cfg.cameras)
+        perturb = parse_perturbation(args.perturb) if args.perturb else None
+        masks = perturb is not None and perturb.needs_target_mask
+        env = DynBenchEnv(
+            task, image_size=model.cfg.image_size, cameras=model.cfg.cameras, target_masks=masks
+        )
         wins = reached = 0
         for i in range(args.episodes):
             obs, info = env.reset(seed=EVAL_SEED + i)
             agent.reset(EVAL_SEED + i)
             score.begin()
-            ok, got = play_episode(env, obs, info, partial(_agent_act, agent, env), score.on_step)
+            seen = None if perturb is None else replace(perturb, seed=EVAL_SEED + i)
+            act = partial(_perturbed_act, agent, env, seen)
+            ok, got = play_episode(env, obs, info, act, score.on_step)
             wins, reached = wins + ok, reached + got
         env.close()
         per_task[task] = {
@@ -144,7 +161,13 @@ def main() -> None:
             flush=True,
         )
     mean = float(np.mean([r["target_pos_err_cm"] for r in per_task.values()]))
-    run = {"dsdyn": dsdyn.__version__, "planner": str(args.planner), "delay": 0, "execute": 5}
+    run = {
+        "dsdyn": dsdyn.__version__,
+        "planner": str(args.planner),
+        "delay": 0,
+        "execute": 5,
+        "perturb": args.perturb,
+    }
     result = {**run, "mean_target_pos_err_cm": mean, "per_task": per_task}
     write_json_atomic(args.out, result)
     print(f"mean closed-loop target error {result['mean_target_pos_err_cm']:.2f} cm; saved {args.out}")
