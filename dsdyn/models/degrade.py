@@ -19,8 +19,8 @@ range or has another shape. Held out: the light of low-light (0.35), high-light 
 (0.3), the noise's std of 12, the occluder's shape (a mid-grey square: here ellipses of any colour),
 the 70% occlusion (here at most half the image) and target-occlusion's box (a mid-grey rectangle
 reaching in from one side of the target until a set share of its pixels is under it: here an ellipse
-dropped near its keypoint). A degraded planner that does well there has learnt more than the training
-conditions.
+sized to the body, dropped near its origin). A degraded planner that does well there has learnt more
+than the training conditions.
 """
 
 from __future__ import annotations
