@@ -171,6 +171,8 @@ def test_degrade_cover_needs_degraded_samples_and_a_share():
         planner_config("cpu", degrade=0.0, degrade_cover=0.5)
     with pytest.raises(DsdynError, match="between 0 and 1"):
         planner_config("cpu", degrade_cover=2.0)
+    with pytest.raises(DsdynError, match="--head estimate"):
+        planner_config("cpu", head="transformer", degrade=0.5, degrade_cover=0.5)
     assert planner_config("cpu").degrade_cover == 0.0
 
 

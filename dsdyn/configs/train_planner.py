@@ -392,6 +392,10 @@ def planner_config(
         )
     if cfg.degrade_cover and not cfg.degrade:
         raise DsdynError("--degrade-cover covers objects in the degraded samples: set --degrade above 0 too")
+    if cfg.degrade_cover and not cfg.model.estimates_objects:
+        raise DsdynError(
+            "--degrade-cover places occluders from the object state, which only --head estimate reads"
+        )
     if cfg.steps < 1 or cfg.batch_size < 1:
         raise DsdynError("--steps and --batch-size must be positive")
     if head == "estimate" and (cfg.perception_steps < 1 or cfg.perception_batch < 1):
