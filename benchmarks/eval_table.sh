@@ -5,7 +5,7 @@
 # default (DAgger on the perception's estimates, dsdyn), the paper's RL on pixels (dsdyn-rl,
 # REFINER_STEPS) and SFT on the demonstrations (dsdyn-sft), and the default one on the no-future planner
 # (the paper's w/o Future), with their learning curves, the motion stream under degraded camera images
-# at delay 2 (ROBUST_METHODS x the paper's conditions), and the
+# at delay 2 (ROBUST_METHODS x the paper's conditions and target-occlusion=0.5), and the
 # summary (benchmarks/dynbench_table.py: paired differences, robustness table and plot, residual
 # saturation, the paper's numbers). Every stage resumes, so the script can be rerun after a kill.
 #   benchmarks/eval_table.sh [PLANNERS=data/bench_planner]
@@ -80,7 +80,9 @@ summarise() {  # the report and summary of what is evaluated so far (cheap: reru
 }
 methods=(pi05 naive dynamicvla rtc vlash dsdyn dsdyn-rl dsdyn-sft dsdyn-no-refiner dsdyn-no-future dsdyn-no-future-rl
          dsdyn-direct-flow dsdyn-frame-stack)
-CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink)
+# the paper's conditions, and a grey box over half of the moving target: the occlusion no training
+# augmentation draws (docs/planner.md, Degraded images)
+CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink target-occlusion=0.5)
 REFINE=(--task all --demos "$PLANNERS/demos" --delay 2 --execute 5 --eval-every 2000 --eval-episodes 2)
 # the default refiners (DAgger on the estimates) as benchmarks/refiner_recipes.sh measured the recipe:
 # trained at d = 4, K = 4, all nine tasks
