@@ -6,9 +6,11 @@
 - the motion stream under degraded images at delay 2: success per condition and its paired difference
   against the clean run (the table's delay-2 cells, the same seeds), and a plot;
 - the refiners' residual saturation per dimension on dynamic_stack and mobile_pour;
-- wall time per stage (timing.jsonl).
+- wall time per stage (timing.jsonl);
+- with AGAINST, the rank correlation of the methods' success with other tables' (their summary.json),
+  each on the methods and delays both have: does this run rank the methods as those did?
 
-    python benchmarks/dynbench_table.py OUT RES
+    python benchmarks/dynbench_table.py OUT RES [AGAINST...]
 
 OUT is eval_table.sh's folder (METHOD/results.json, robust/METHOD/CONDITION/results.json, timing.jsonl);
 writes RES/summary.json, RES/summary.md, RES/robustness.png, RES/timing.jsonl and RES/methods/METHOD.json
@@ -253,6 +255,22 @@ def cheaper(runs: dict[str, dict]) -> dict:
     return out
 
 
+def against(table: dict, others: list[Path]) -> dict:
+    """{other RES: Spearman of the methods' success here and there, on the methods and delays both have
+    (the per-delay rates averaged: the same episodes a delay in both)}."""
+    out = {}
+    for res in others:
+        theirs = json.loads((res / "summary.json").read_text())["table"]
+        names = [n for n in table if n in theirs and n != "expert"]
+        delays = [d for d in table[names[0]]["per_delay"] if all(d in theirs[n]["per_delay"] for n in names)]
+        ours, other = (
+            [sum(t[n]["per_delay"][d]["success"] for d in delays) / len(delays) for n in names]
+            for t in (table, theirs)
+        )
+        out[str(res)] = {"rho": spearman(ours, other), "methods": names, "delays": delays}
+    return out
+
+
 def stage_times(path: Path) -> dict[str, int]:
     """{stage: seconds} from a timing.jsonl (a stage run twice, resumed after a kill, adds up)."""
     rows = [json.loads(line) for line in path.read_text().splitlines() if line] if path.is_file() else []
@@ -370,6 +388,12 @@ def markdown(s: dict) -> str:
             f"Spearman {v['rho']:.2f} over {v['methods']} methods"
             for k, v in s["cheaper"].items()
         ]
+    if s.get("against"):
+        lines += ["", "## The same ranking as other tables? (Spearman of the methods' success)", ""]
+        lines += [
+            f"- `{k}`: {v['rho']:.2f} over {len(v['methods'])} methods at delays {', '.join(v['delays'])}"
+            for k, v in s["against"].items()
+        ]
     if s.get("rows"):
         lines += ["", "## What made each row", ""]
         lines += ["| row | commit | ran | planner weights (sha256) | |", "|---|---|---|---|---|"]
@@ -419,7 +443,7 @@ def made_by(runs: dict[str, dict], robust: dict[str, dict[str, dict]]) -> dict:
 
 
 def main() -> None:
-    out, res = Path(sys.argv[1]), Path(sys.argv[2])
+    out, res, others = Path(sys.argv[1]), Path(sys.argv[2]), [Path(a) for a in sys.argv[3:]]
     earlier, earlier_robust = earlier_rows(res)
     runs = {name: r for name in METHODS if (r := load_method(out, name) or earlier.get(name)) is not None}
     robust = robust_runs(out, earlier_robust)
@@ -433,6 +457,8 @@ def main() -> None:
     }
     if len([n for n in runs if n != "expert"]) >= 3:
         summary["cheaper"] = cheaper(runs)
+    if others:
+        summary["against"] = against(summary["table"], others)
     ours = [n for n in PAPER if n in runs]
     if len(ours) >= RANKED_AT_LEAST:
         summary["rank_correlation"] = {

@@ -12,7 +12,8 @@
 #   (EPISODES=10 DELAYS=0,1,2,3,4 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future
 #    no-flow base direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner vlash
 #    dsdyn-frame-stack" ROBUST_EPISODES=EPISODES
-#    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment;
+#    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment; AGAINST="RES1 RES2":
+#    other tables' results whose ranking of the methods the summary compares with this one's;
 #    REFINER=DIR: a default refiner already trained on PLANNERS/planner_full with the table's recipe,
 #    e.g. benchmarks/refiner_recipes.sh's dagger-all-s0, linked as OUT/refiner instead of training one)
 # Planners: the cpu preset of benchmarks/planner_recipe.sh, trained in PLANNERS when missing (their stage
@@ -43,6 +44,7 @@ ROBUST_METHODS=${ROBUST_METHODS:-dsdyn dsdyn-no-refiner vlash dsdyn-frame-stack}
 ROBUST_EPISODES=${ROBUST_EPISODES:-$EPISODES}
 OUT=${OUT:-data/eval_table}
 RES=${RES:-benchmarks/results/eval_table}
+AGAINST=${AGAINST:-}
 mkdir -p "$OUT" "$RES"
 TIMES=$OUT/timing.jsonl  # lib.sh's timed: one line per stage run, {"stage", "seconds"} ...
 WORK=$OUT                # ... and the stage's log at $WORK/NAME.log
@@ -76,7 +78,8 @@ summarise() {  # the report and summary of what is evaluated so far (cheap: reru
   local table=("$OUT/expert") m
   for m in "${methods[@]}"; do [ -f "$OUT/$m/manifest.json" ] && table+=("$OUT/$m"); done
   $D eval report "${table[@]}" --out "$RES/report" --overwrite
-  $PY benchmarks/dynbench_table.py "$OUT" "$RES"
+  # shellcheck disable=SC2086  # AGAINST: a list of folders
+  $PY benchmarks/dynbench_table.py "$OUT" "$RES" $AGAINST
 }
 methods=(pi05 naive dynamicvla rtc vlash dsdyn dsdyn-rl dsdyn-sft dsdyn-no-refiner dsdyn-no-future dsdyn-no-future-rl
          dsdyn-direct-flow dsdyn-frame-stack)

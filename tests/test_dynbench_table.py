@@ -157,3 +157,35 @@ def test_eval_compare_pairs_per_task_and_per_delay(tmp_path):
     )
     cli = CliRunner().invoke(app, ["eval", "compare", str(tmp_path / "new"), str(tmp_path / "none")])
     assert "holds no results.json" in str(cli.exception)
+
+
+def test_ranking_against_another_table_uses_the_delays_both_have(table, tmp_path, monkeypatch):
+    keys = [(t, s, d) for t in ("conveyor_pick", "rolling_can") for s in range(4) for d in (0, 2)]
+    out, res, other = tmp_path / "out", tmp_path / "res", tmp_path / "other"
+    # three methods succeed at delay 0 in 1, 2 and 3 of 8 episodes, at delay 2 in 6, 4 and 2: over the
+    # sweep in the reverse order of delay 0's
+    for name, k in (("naive", 1), ("vlash", 2), ("dsdyn-no-refiner", 3)):
+        wins = {
+            key: 2 * key[1] + (key[0] == "rolling_can") < (k if key[2] == 0 else 8 - 2 * k) for key in keys
+        }
+        write_run(out / name, episodes(wins))
+    other.mkdir()
+    theirs = {  # the other table ran delays 0, 1 and 2, and ranks the three as this run's delay 0 does
+        n: {"per_delay": {d: {"success": s} for d in ("0", "1", "2")}}
+        for n, s in (("naive", 0.1), ("vlash", 0.2), ("dsdyn-no-refiner", 0.3), ("rtc", 0.9))
+    }
+    (other / "summary.json").write_text(json.dumps({"table": theirs}))
+    monkeypatch.setattr(sys, "argv", ["dynbench_table.py", str(out), str(res), str(other)])
+    table.main()
+    summary = json.loads((res / "summary.json").read_text())
+    got = summary["against"][str(other)]
+    assert got["methods"] == ["naive", "vlash", "dsdyn-no-refiner"] and got["delays"] == ["0", "2"]
+    assert got["rho"] == pytest.approx(-1.0)  # rtc, which this run lacks, does not count
+    for name in ("naive", "vlash", "dsdyn-no-refiner"):  # keep delay 0 only: the same order as the other
+        path = out / name / "results.json"
+        rows = [e for e in json.loads(path.read_text())["episodes"] if e["delay"] == 0]
+        path.write_text(json.dumps({"summary": {}, "episodes": rows}))
+    table.main()
+    got = json.loads((res / "summary.json").read_text())["against"][str(other)]
+    assert got["delays"] == ["0"] and got["rho"] == pytest.approx(1.0)
+    assert f"`{other}`: 1.00 over 3 methods at delays 0" in (res / "summary.md").read_text()
