@@ -268,3 +268,72 @@ def test_a_dark_frame_is_held_over_for_a_blink_but_a_lasting_change_of_light_is_
     assert hold.frames_held == 5
     hold.reset()
     assert int(hold({"front": dark})["front"].mean()) == 60  # a dark start is no blink
+
+
+def test_attention_spread_is_zero_on_one_cell_and_wide_when_uniform():
+    import torch
+
+    from dsdyn.models.planner.encoders import attention_spread
+
+    logits = torch.zeros(1, 2, 32, 32)
+    logits[0, 0, 5, 7] = 50.0  # keypoint 0 on one cell; keypoint 1 uniform over the map
+    spread = attention_spread(logits, 64)[0]
+    assert spread[0] < 0.01
+    cells = (torch.arange(32) + 0.5) * 2.0  # the cells' centres, in pixels of the 64 x 64 image
+    assert spread[1] == pytest.approx(float((2 * cells.var(unbiased=False)).sqrt()), rel=1e-4)
+    logits[0, 1, 10:12, 20:22] = 50.0  # four cells, 2 px apart: 1 px from their centre in x and in y
+    assert attention_spread(logits, 64)[0, 1] == pytest.approx(2**0.5, rel=1e-3)
+
+
+def _target_reading(estimate: np.ndarray, spread: float, tcp) -> dict:
+    from dsdyn.dynbench.tasks import TASKS
+    from dsdyn.models.locate import N_SLOTS, SLOTS
+
+    spreads = np.zeros((2, N_SLOTS), np.float32)
+    spreads[0, SLOTS["dynamic_drop"][1]] = spread  # the front camera's keypoint of the container
+    return {
+        "instruction": TASKS["dynamic_drop"].instructions[1],
+        "estimate": estimate,
+        "keypoint_spread": spreads,
+        "ee_pos": np.asarray(tcp, np.float32),
+    }
+
+
+def test_a_hidden_target_is_carried_at_its_last_velocity_and_only_for_so_long():
+    from dsdyn.dynbench.spec import CONTROL_DT
+    from dsdyn.models.inputs import OBJECT_DIM
+    from dsdyn.models.planner import PROPRIO_DIM
+    from dsdyn.runtime.agent import HiddenTargetHold
+
+    hold = HiddenTargetHold(("front", "wrist"), spread_px=12.0, max_hold=30)
+    k = PROPRIO_DIM + 10  # dynamic_drop's moving target, the container, is its second tracked body
+    seen = np.zeros(OBJECT_DIM, np.float32)
+    seen[k : k + 3], seen[k + 7 : k + 10] = (0.3, -0.1, 0.0), (0.0, 0.6, 0.0)  # 0.6 m/s along y
+    seen[PROPRIO_DIM : PROPRIO_DIM + 3] = (0.05, 0.0, -0.02)  # the held cube: never carried
+    out = hold(_target_reading(seen, 3.0, (0.5, 0.0, 0.2)), step=10)
+    np.testing.assert_array_equal(out, seen)  # in view: the reading as it is
+    lost = np.zeros(OBJECT_DIM, np.float32)  # what a perception that cannot see it reads: anything
+    lost[k : k + 3], lost[PROPRIO_DIM : PROPRIO_DIM + 3] = (-0.4, 0.3, 0.1), (0.06, 0.0, -0.02)
+    out = hold(_target_reading(lost, 20.0, (0.45, 0.05, 0.2)), step=20)  # 10 steps later, the TCP moved
+    world = np.array([0.8, -0.1, 0.2]) + np.array([0.0, 0.6, 0.0]) * 10 * CONTROL_DT
+    np.testing.assert_allclose(out[k : k + 3], world - (0.45, 0.05, 0.2), atol=1e-6)
+    np.testing.assert_allclose(out[k + 7 : k + 10], (0.0, 0.6, 0.0))
+    np.testing.assert_array_equal(out[PROPRIO_DIM : PROPRIO_DIM + 3], lost[PROPRIO_DIM : PROPRIO_DIM + 3])
+    assert (hold.readings, hold.readings_held) == (2, 1)
+    late = hold(_target_reading(lost, 20.0, (0.45, 0.05, 0.2)), step=41)  # 31 steps since it was seen
+    np.testing.assert_array_equal(late, lost)
+    hold.reset()
+    np.testing.assert_array_equal(
+        hold(_target_reading(lost, 20.0, (0.5, 0.0, 0.2)), step=0), lost
+    )  # nothing seen yet
+    with pytest.raises(ValueError, match="DynBench's instructions"):
+        hold(dict(_target_reading(seen, 3.0, (0.5, 0.0, 0.2)), instruction="fetch the tea"), step=1)
+    with pytest.raises(ValueError, match="reads the front camera"):
+        HiddenTargetHold(("wrist",))
+
+
+def test_tasks_are_named_by_each_of_their_instructions():
+    from dsdyn.dynbench.tasks import TASK_OF_INSTRUCTION, TASKS
+
+    assert len(TASK_OF_INSTRUCTION) == sum(len(cls.instructions) for cls in TASKS.values())  # none shared
+    assert {TASK_OF_INSTRUCTION[text] for text in TASKS["rolling_can"].instructions} == {"rolling_can"}

@@ -963,8 +963,8 @@ def test_the_planner_and_a_refiner_on_estimates_read_the_images_once_a_step(esti
     ep = next(iter_episodes(base.demos, tasks=("conveyor_pick",), cameras=policy.cfg.cameras))
     reads = []
     features = policy._image_features
-    policy._image_features = lambda observations, timing: (
-        reads.append(len(observations)) or features(observations, timing)
+    policy._image_features = lambda observations, timing, spreads=None: (
+        reads.append(len(observations)) or features(observations, timing, spreads)
     )
     actions, passes = {}, {}
     for share in (True, False):
@@ -1000,8 +1000,8 @@ def test_episodes_stepped_side_by_side_read_the_perception_in_one_batch_a_step(e
     seeds, steps = (11, 12, 13), 30
     reads = []
     features = policy._image_features
-    policy._image_features = lambda observations, timing: (
-        reads.append(len(observations)) or features(observations, timing)
+    policy._image_features = lambda observations, timing, spreads=None: (
+        reads.append(len(observations)) or features(observations, timing, spreads)
     )
 
     def lane(seed: int, actions: list) -> Lane:
@@ -1021,7 +1021,7 @@ def test_episodes_stepped_side_by_side_read_the_perception_in_one_batch_a_step(e
     assert reads == [1] * 3 * steps  # alone: a pass of one frame a step
     reads.clear()
     together = {seed: [] for seed in seeds}
-    outcomes = play_lockstep([lane(seed, together[seed]) for seed in seeds], policy.estimate_objects_batch)
+    outcomes = play_lockstep([lane(seed, together[seed]) for seed in seeds], policy.read_objects_batch)
     assert reads == [3] * steps  # side by side: a pass of three frames a step
     assert outcomes == [(False, False)] * 3  # 30 steps are too few for the task
     for seed in seeds:
@@ -1042,8 +1042,8 @@ def test_train_refiner_steps_its_episodes_side_by_side(estimate_planner, debug_r
     run_ = train_refiner.RefinerRun(cfg, policy)
     reads = []
     features = policy._image_features
-    policy._image_features = lambda observations, timing: (
-        reads.append(len(observations)) or features(observations, timing)
+    policy._image_features = lambda observations, timing, spreads=None: (
+        reads.append(len(observations)) or features(observations, timing, spreads)
     )
     rows = run_.play([("conveyor_pick", 5), ("conveyor_pick", 6), ("conveyor_pick", 7)], train=True)
     assert reads == [3] * 13  # an action at each of the 12 steps and after the last, all three at once
@@ -1058,3 +1058,49 @@ def test_train_refiner_steps_its_episodes_side_by_side(estimate_planner, debug_r
     # its first two rows (before any update), as the episode alone wrote them; the three differ
     assert np.allclose(alone.online.state[:2], buf.state[:2], atol=1e-4)
     assert not np.allclose(buf.state[:13], buf.state[13:26], atol=1e-3)
+
+
+def test_the_hidden_target_hold_is_what_the_planner_plans_from(estimate_planner, debug_planner, tmp_path):
+    """--hold-hidden-target: at each step it plans, the planner alone reads its perception with the
+    keypoint spreads, hands the reading to the hold and plans from what the hold makes of it, in eval's
+    lockstep as alone; a planner without the estimate head is refused."""
+    from dsdyn.dynbench.env import DynBenchEnv
+    from dsdyn.io.checkpoints import load_planner
+    from dsdyn.models.policy import PlannerPolicy
+    from dsdyn.runtime.agent import PlannerAgent
+    from dsdyn.runtime.methods import METHODS
+
+    policy = PlannerPolicy(*load_planner(estimate_planner))
+    shape = (len(policy.cfg.cameras), policy.cfg.keypoints)
+
+    class Shifted:  # a hold that moves every estimate by 1 and notes where it was asked
+        def reset(self):
+            self.steps = []
+
+        def __call__(self, obs, step):
+            assert obs["keypoint_spread"].shape == shape and (obs["keypoint_spread"] >= 0).all()
+            self.steps.append(step)
+            return obs["estimate"] + 1.0
+
+    hold = Shifted()
+    agent = PlannerAgent(METHODS["dsdyn-no-refiner"], policy, 1, 3, hidden=hold)
+    planned_from = []
+    infer = policy.infer
+    policy.infer = lambda obs, **kw: (
+        planned_from.append(obs["estimate"] - policy.estimate_objects(obs)) or infer(obs, **kw)
+    )
+    env = DynBenchEnv("conveyor_pick", cameras=policy.cfg.cameras, time_limit=12)
+    obs, _ = env.reset(seed=3)
+    agent.reset(3)
+    for _ in range(12):
+        obs, *_ = env.step(agent.act(env.steps, obs, env.gripper_cmd))
+    env.close()
+    assert hold.steps == [0, 3, 6, 9]  # a chunk every K = 3 steps, and nowhere else
+    assert len(planned_from) == 4 and np.allclose(planned_from, 1.0, atol=1e-4)
+
+    cfg = replace(_one_episode("dsdyn-no-refiner", estimate_planner, None), hold_hidden_target=True)
+    res = evaluate.run(replace(cfg, out=tmp_path / "held"))
+    assert json.loads((res / "config.json").read_text())["hold_hidden_target"] is True
+    assert len(json.loads((res / "results.json").read_text())["episodes"]) == 1
+    with pytest.raises(DsdynError, match="--hold-hidden-target"):
+        evaluate.run(replace(cfg, planner=debug_planner, out=tmp_path / "x"))

@@ -73,6 +73,11 @@ def evaluate(
         "--hold-dark-frames",
         help="Stand a camera's last good frame in for a much darker one (a blink).",
     ),
+    hold_hidden_target: bool = typer.Option(
+        False,
+        "--hold-hidden-target",
+        help="Carry the moving target's estimate at its last velocity while the perception cannot see it.",
+    ),
     record_rerun: int = typer.Option(D.record_rerun, help="Save this many episodes as Rerun .rrd files."),
     video: int = typer.Option(
         D.video, help="Write mp4s of this many episodes per task (OUT/videos; cameras and flow side by side)."
@@ -111,6 +116,7 @@ def evaluate(
         record_rerun=record_rerun,
         video=video,
         hold_dark_frames=hold_dark_frames,
+        hold_hidden_target=hold_hidden_target,
         out=out,
         workers=workers,
         lockstep=lockstep,

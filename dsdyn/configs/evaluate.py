@@ -41,6 +41,9 @@ class EvalConfig:
     hold_dark_frames: bool = False
     """Stand a camera's last good frame in for a much darker one, up to 6 in a row (a blink;
     `dsdyn.runtime.agent.DarkFrameHold`)."""
+    hold_hidden_target: bool = False
+    """Carry the perception's estimate of the moving target through the readings where its keypoint
+    says it is out of sight, at its last velocity, up to 3 s (`dsdyn.runtime.agent.HiddenTargetHold`)."""
     record_rerun: int = 0
     """Save this many episodes as Rerun recordings."""
     video: int = 0

@@ -191,23 +191,41 @@ class PlannerPolicy:
         simulator's object state, at every step it decides."""
         return self.estimate_objects_batch([obs])[0]
 
-    @torch.no_grad()
+    def read_objects(self, obs: dict, spreads: bool = True) -> dict:
+        """`read_objects_batch` of one observation: {"estimate": (object_dim,), "keypoint_spread":
+        (cameras, keypoints)}."""
+        return {key: values[0] for key, values in self.read_objects_batch([obs], spreads=spreads).items()}
+
     def estimate_objects_batch(self, observations: list[dict], batch: int = 64) -> np.ndarray:
         """`estimate_objects` of many observations (N, object_dim), `batch` at a time (on a CPU the
         encoders cost about a third as much a frame at batch 64 as at batch 1)."""
+        return self.read_objects_batch(observations, batch, spreads=False)["estimate"]
+
+    @torch.no_grad()
+    def read_objects_batch(self, observations: list[dict], batch: int = 64, spreads: bool = True) -> dict:
+        """What the perception reads of many observations: {"estimate": (N, object_dim)
+        (`estimate_objects_batch`), and with `spreads` "keypoint_spread": (N, cameras, keypoints), how
+        far in pixels each camera's E_rgb keypoint is spread (`SpatialSoftmax.features_and_spread`: wide
+        where what it locates is out of sight)}."""
         if not self.cfg.estimates_objects:
             raise ValueError("this planner does not estimate the objects (train it with --head estimate)")
-        out = []
+        out, spread = [], [] if spreads else None
         one = small_batch_convolutions(self.device) if len(observations) == 1 else contextlib.nullcontext()
         with one:
             for i in range(0, len(observations), batch):
                 part = observations[i : i + batch]
-                estimate = self._estimate(self._image_features(part, {}), part)
+                estimate = self._estimate(self._image_features(part, {}, spread), part)
                 out.append(self.normalizer.unobjects(estimate).cpu().numpy().astype(np.float32))
-        return np.concatenate(out)
+        reading = {"estimate": np.concatenate(out)}
+        if spread is not None:
+            reading["keypoint_spread"] = torch.cat(spread).cpu().numpy().astype(np.float32)
+        return reading
 
-    def _image_features(self, observations: list[dict], timing: dict) -> torch.Tensor:
-        """The image encoders' output (B, F) for B observations: E_rgb of every camera, then E_motion."""
+    def _image_features(
+        self, observations: list[dict], timing: dict, spreads: list[torch.Tensor] | None = None
+    ) -> torch.Tensor:
+        """The image encoders' output (B, F) for B observations: E_rgb of every camera, then E_motion;
+        with a list `spreads`, the E_rgb keypoints' spreads (B, cameras, K) appended to it."""
         cfg, dev = self.cfg, self.device
 
         def stacked(get) -> torch.Tensor:  # (B, cameras, ...): one input of every observation
@@ -221,7 +239,11 @@ class PlannerPolicy:
         with self._clock(timing, "flow_image"):
             motion = motion_input(cfg.variant, cfg.flow_max_speed, flow=flow, past=past)
         with self._clock(timing, "rgb_encoder"):
-            rgb_tokens = self.model.encode_rgb(rgb_input(images))
+            if spreads is None:
+                rgb_tokens = self.model.encode_rgb(rgb_input(images))
+            else:
+                rgb_tokens, spread = self.model.encode_rgb_spread(rgb_input(images))
+                spreads.append(spread)
         with self._clock(timing, "flow_encoder"):
             return self.model.join_tokens(rgb_tokens, self.model.encode_motion(motion))
 

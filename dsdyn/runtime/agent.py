@@ -7,9 +7,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from dsdyn.dynbench.spec import clip_action
+from dsdyn.dynbench.spec import CONTROL_DT, clip_action
+from dsdyn.dynbench.tasks import TASK_OF_INSTRUCTION, TASKS
 from dsdyn.flow.encode import polar_rgb_uint8
 from dsdyn.flow.perturb import Perturbation
+from dsdyn.models.locate import SLOTS
+from dsdyn.models.planner import PROPRIO_DIM
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.runtime.executor import ChunkExecutor, Schedule, scheme
 from dsdyn.runtime.live_flow import PlannerInputs
@@ -49,6 +52,53 @@ class DarkFrameHold:
         return out
 
 
+class HiddenTargetHold:
+    """Carries the perception's estimate of the moving target through the readings where it cannot see
+    it: where the target's keypoint in the `camera` image spreads wider than `spread_px` pixels (a
+    target in view draws its keypoint to within a few pixels; a hidden one leaves it spread over the
+    image: experiments/hidden_target.py), the target's position is the last one read while in view,
+    moved on at the velocity read then, and its velocity that one, for at most `max_hold` control
+    steps, after which the reading is taken as it is. Only DynBench's tasks: the target's keypoint is
+    the one `keypoint_labels` trained for the task the instruction names."""
+
+    def __init__(
+        self, cameras: tuple[str, ...], camera: str = "front", spread_px: float = 12.0, max_hold: int = 90
+    ):
+        if camera not in cameras:
+            raise ValueError(f"the hidden-target hold reads the {camera} camera; this planner has {cameras}")
+        self.camera, self.spread_px, self.max_hold = cameras.index(camera), spread_px, max_hold
+        self.reset()
+
+    def reset(self) -> None:
+        self.last: tuple[np.ndarray, np.ndarray, int] | None = None  # world position, velocity, step
+        self.readings = self.readings_held = 0
+
+    def __call__(self, obs: dict, step: int) -> np.ndarray:
+        """The estimate to act on at `step`: `obs["estimate"]` with the target carried where it is hidden
+        (`obs` holds the reading's `keypoint_spread` and the measured `ee_pos`)."""
+        name = TASK_OF_INSTRUCTION.get(obs["instruction"])
+        if name is None:
+            raise ValueError(
+                f"the hidden-target hold knows DynBench's instructions only, not {obs['instruction']!r}"
+            )
+        task = TASKS[name]
+        body = task.tracked.index(task.moving)
+        k = PROPRIO_DIM + 10 * body
+        estimate = np.array(obs["estimate"], np.float32)
+        tcp = np.asarray(obs["ee_pos"], np.float32)
+        in_view = obs["keypoint_spread"][self.camera, SLOTS[name][body]] <= self.spread_px
+        self.readings += 1
+        if in_view or self.last is None or step - self.last[2] > self.max_hold:
+            if in_view:
+                self.last = (estimate[k : k + 3] + tcp, estimate[k + 7 : k + 10].copy(), step)
+            return estimate
+        position, velocity, at = self.last
+        estimate[k : k + 3] = position + velocity * ((step - at) * CONTROL_DT) - tcp
+        estimate[k + 7 : k + 10] = velocity
+        self.readings_held += 1
+        return estimate
+
+
 class PlannerAgent:
     """Turns observations into actions for a planner-based method; `reset` before every episode."""
 
@@ -62,9 +112,14 @@ class PlannerAgent:
         refiner: Refiner | None = None,
         hold: DarkFrameHold | None = None,
         share_estimate: bool = True,
+        hidden: HiddenTargetHold | None = None,
     ):
         self.method, self.policy, self.delay, self.execute = method, policy, delay, execute
-        self.perturbation, self.refiner, self.hold = perturbation, refiner, hold
+        self.perturbation, self.refiner, self.hold, self.hidden = perturbation, refiner, hold, hidden
+        if hidden is not None and not policy.cfg.estimates_objects:
+            raise ValueError(
+                "the hidden-target hold carries the perception's estimate: it needs an estimate-head planner"
+            )
         self.inputs = PlannerInputs(policy.cfg)
         self.executor = ChunkExecutor(self._plan, Schedule(method.scheme, delay, execute))
         self.last_obs: dict = {}
@@ -80,8 +135,9 @@ class PlannerAgent:
         self.policy.reset(seed)  # the same noise whichever worker runs the episode
         self.inputs.reset()
         self.executor.reset()
-        if self.hold is not None:
-            self.hold.reset()
+        for hold in (self.hold, self.hidden):
+            if hold is not None:
+                hold.reset()
         if (reset := getattr(self.refiner, "reset", None)) is not None:
             reset()  # a refiner that holds its decisions starts the episode with a new one
 
@@ -111,11 +167,14 @@ class PlannerAgent:
     def act_observed(self, step: int, obs: dict, gripper_cmd: float) -> np.ndarray:
         """`act` on an observation `observe` already made of this step (the refiner's offline buffer
         observes a whole demonstration first, to read it with the perception in batches)."""
-        if self.share_estimate and self.refiner.reads_estimate_next and "estimate" not in obs:
+        shared = self.share_estimate and self.refiner.reads_estimate_next
+        if "estimate" not in obs and (shared or (self.hidden is not None and self.reads_images_at(step))):
             # one reading of the images for both: the refiner decides on it, and the planner, when it
             # plans at this step, takes it instead of reading them again (in eval and train-refiner
             # a step costs one perception pass instead of two at every chunk)
-            obs = dict(obs, estimate=self.policy.estimate_objects(obs))
+            obs = dict(obs, **self.policy.read_objects(obs, spreads=self.hidden is not None))
+        if self.hidden is not None and "estimate" in obs:
+            obs = dict(obs, estimate=self.hidden(obs, step))
         self.last_obs = obs
         hold = np.r_[np.zeros(7), gripper_cmd].astype(np.float32)
         planned = self.executor.act(step, obs, hold)

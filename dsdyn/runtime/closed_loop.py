@@ -56,15 +56,18 @@ class Lane:
     share of each batched perception it took part in."""
 
 
-def play_lockstep(
-    lanes: list[Lane], perceive: Callable[[list[dict]], np.ndarray] | None = None
-) -> list[tuple[bool, bool]]:
+Perceive = Callable[[list[dict]], dict[str, np.ndarray]]
+"""The planner's perception over a batch of observations (`PlannerPolicy.read_objects_batch`)."""
+
+
+def play_lockstep(lanes: list[Lane], perceive: Perceive | None = None) -> list[tuple[bool, bool]]:
     """Run reset episodes side by side, one control step of each in turn, to their ends; returns
     (success, first stage reached) of each, in order (as `play_episode` would give each one alone).
 
-    With `perceive` (the planner's `estimate_objects_batch`), the observations whose agents read the
+    With `perceive` (the planner's `read_objects_batch`), the observations whose agents read the
     planner's perception at a step are read in one batch (a batch of 8-16 costs a quarter to a third as
-    much a frame as one at a time on a CPU) and handed to the agents as `obs["estimate"]`. A batch's
+    much a frame as one at a time on a CPU) and handed to the agents as `obs["estimate"]` (and
+    `obs["keypoint_spread"]`, where read). A batch's
     estimates are not bit-identical to one frame's, so an episode's outcome depends on which episodes
     it ran beside: callers fix the groups by the episodes alone (eval: by its trial list)."""
     outcomes: list[tuple[bool, bool] | None] = [None] * len(lanes)
@@ -98,12 +101,14 @@ def play_lockstep(
     return outcomes
 
 
-def hand_estimates(seen, need: list[int], perceive: Callable[[list[dict]], np.ndarray]) -> float:
-    """Read the observations `seen[i]` for i in `need` through `perceive` in one batch and hand each its
-    `obs["estimate"]` (in place in `seen`, a list or a dict by lane); returns the seconds it took."""
+def hand_estimates(seen, need: list[int], perceive: Perceive) -> float:
+    """Read the observations `seen[i]` for i in `need` through `perceive` in one batch and hand each what
+    was read of it (`obs["estimate"]`, and `obs["keypoint_spread"]` where read; in place in `seen`, a list
+    or a dict by lane); returns the seconds it took."""
     start = time.perf_counter()
-    for i, estimate in zip(need, perceive([seen[i] for i in need])):
-        seen[i] = dict(seen[i], estimate=estimate)
+    reading = perceive([seen[i] for i in need])
+    for j, i in enumerate(need):
+        seen[i] = dict(seen[i], **{key: values[j] for key, values in reading.items()})
     return time.perf_counter() - start
 
 

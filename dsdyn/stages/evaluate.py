@@ -33,7 +33,7 @@ from dsdyn.io.rerun_log import RerunRecorder
 from dsdyn.io.video import EpisodeVideo
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
 from dsdyn.registry import lookup
-from dsdyn.runtime.agent import DarkFrameHold, PlannerAgent, residual_shares
+from dsdyn.runtime.agent import DarkFrameHold, HiddenTargetHold, PlannerAgent, residual_shares
 from dsdyn.runtime.closed_loop import Lane, play_episode, play_lockstep
 from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS, Method
@@ -131,6 +131,11 @@ def check_method(cfg: EvalConfig) -> Method:
         reads = "object state" if model.cfg.inputs == "state" else "camera images"
         raise DsdynError(
             f"--perturb {cfg.perturb} perturbs what {cfg.planner} does not read (it reads {reads})"
+        )
+    if cfg.hold_hidden_target and (isinstance(model, OpenpiPolicy) or not model.cfg.estimates_objects):
+        raise DsdynError(
+            f"--hold-hidden-target carries the perception's estimate of the target, which {cfg.planner} "
+            "does not hand out; use a planner trained with --head estimate, in process"
         )
     if method.rollout and max(cfg.delays) > model.cfg.max_shift:
         log.warning(
@@ -300,8 +305,16 @@ def _begin(trial: Trial, cfg: EvalConfig, out: str, slot: int) -> tuple[_Episode
         if isinstance(policy, PlannerPolicy):
             policy = policy.with_own_noise()
         hold = DarkFrameHold(policy.cfg.cameras) if cfg.hold_dark_frames else None
+        hidden = HiddenTargetHold(policy.cfg.cameras) if cfg.hold_hidden_target else None
         agent = PlannerAgent(
-            method, policy, trial.delay, cfg.execution(trial.delay), perturbation, refiner, hold
+            method,
+            policy,
+            trial.delay,
+            cfg.execution(trial.delay),
+            perturbation,
+            refiner,
+            hold,
+            hidden=hidden,
         )
         agent.reset(trial.seed)
     name = f"{trial.task}_d{trial.delay}_{trial.seed}"
@@ -351,7 +364,10 @@ def run_trials(args: tuple[tuple[Trial, ...], EvalConfig, str]) -> list[dict[str
             ]
             policy = _policy(cfg)
             lockstep = isinstance(policy, PlannerPolicy) and policy.cfg.estimates_objects
-            outcomes = play_lockstep(lanes, policy.estimate_objects_batch if lockstep else None)
+            perceive = (
+                partial(policy.read_objects_batch, spreads=cfg.hold_hidden_target) if lockstep else None
+            )
+            outcomes = play_lockstep(lanes, perceive)
             seconds = [lane.seconds for lane in lanes]
     except BaseException:
         for ep in episodes:

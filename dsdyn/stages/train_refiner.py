@@ -16,6 +16,7 @@ import logging
 import math
 import time
 from dataclasses import asdict, replace
+from functools import partial
 from itertools import islice
 from pathlib import Path
 from typing import Any
@@ -448,7 +449,7 @@ class RefinerRun:
             lanes.append(_Lane(self, self.env(task, k), seed, train, alone=len(episodes) == 1))
         policy = self.policy
         batched = policy is not None and policy.cfg.estimates_objects
-        perceive = policy.estimate_objects_batch if batched else None
+        perceive = partial(policy.read_objects_batch, spreads=False) if batched else None
         info: dict[str, float] = {}
         tick, live = time.perf_counter(), lanes
         while live:

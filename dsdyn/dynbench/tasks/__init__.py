@@ -29,6 +29,9 @@ TASKS: dict[str, type[Task]] = {
     )
 }
 
+TASK_OF_INSTRUCTION: dict[str, str] = {text: name for name, cls in TASKS.items() for text in cls.instructions}
+"""The task each instruction belongs to (every task's paraphrases are its own)."""
+
 
 def make_task(name: str) -> Task:
     """A task instance by name (raises UnknownName listing the valid ones)."""

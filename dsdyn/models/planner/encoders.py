@@ -128,13 +128,25 @@ class SpatialSoftmax(nn.Module):
         self.out_dim = keypoints * (2 + 2 * w)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.features_and_spread(x, spread=False)[0]
+
+    def features_and_spread(
+        self, x: torch.Tensor, spread: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """`forward`'s features and, with `spread`, each keypoint's attention spread (B, K): the standard
+        deviation of the softmax's position, in pixels of the input image. A keypoint drawn to something
+        in view sits within a few pixels; one whose object is out of sight spreads over the image
+        (experiments/hidden_target.py)."""
+        size = x.shape[-1]
         x = KeypointTokens.with_coords(x)
         if self.trunk[0].weight.is_contiguous(memory_format=torch.channels_last):
             x = x.contiguous(memory_format=torch.channels_last)  # the layout of its weights (channels_last)
         feats = self.trunk(x)  # (B, 2w, H/2, W/2)
-        prob, ex, ey = soft_argmax(self.attend(feats))  # (B, K, n), (B, K), (B, K)
+        logits = self.attend(feats)
+        prob, ex, ey = soft_argmax(logits)  # (B, K, n), (B, K), (B, K)
         pooled = torch.einsum("bkn,bfn->bkf", prob, feats.flatten(2))
-        return torch.cat([ex, ey, pooled.flatten(1)], dim=1)
+        out = torch.cat([ex, ey, pooled.flatten(1)], dim=1)
+        return out, attention_spread(logits, size) if spread else None
 
 
 def channels_last(module: nn.Module) -> nn.Module:
@@ -147,6 +159,15 @@ def channels_last(module: nn.Module) -> nn.Module:
         if isinstance(m, SpatialSoftmax):
             m.to(memory_format=torch.channels_last)
     return module
+
+
+def attention_spread(logits: torch.Tensor, size: int) -> torch.Tensor:
+    """(B, K, h, w) attention logits over a size x size image -> (B, K): the standard deviation of the
+    softmax's position, in the image's pixels (0 on one cell of the map; about 0.41 size if uniform)."""
+    prob, ex, ey = soft_argmax(logits)
+    py, px = KeypointTokens.grid(*logits.shape[-2:], logits)
+    var = prob @ (px.flatten() ** 2 + py.flatten() ** 2) - ex**2 - ey**2  # in [-1, 1] units, squared
+    return var.clamp(min=0).sqrt() * (size / 2)
 
 
 def soft_argmax(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -100,6 +100,12 @@ class EstimatingPlanner(FlowMatching):
         """rgb (B, C, 3, H, W) in [0, 1] -> E_rgb features (B, F) of every camera."""
         return torch.cat([e(rgb[:, i]) for i, e in enumerate(self.rgb_encoders)], dim=1)
 
+    def encode_rgb_spread(self, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """`encode_rgb`, and each camera's keypoint spreads (B, C, K) in pixels
+        (`SpatialSoftmax.features_and_spread`)."""
+        parts = [e.features_and_spread(rgb[:, i]) for i, e in enumerate(self.rgb_encoders)]
+        return torch.cat([f for f, _ in parts], dim=1), torch.stack([s for _, s in parts], dim=1)
+
     def encode_motion(self, motion: torch.Tensor | None) -> torch.Tensor | None:
         """motion (B, C, M, H, W) -> E_motion features (B, F); None for variants without one."""
         if self.motion_encoders is None:
