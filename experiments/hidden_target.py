@@ -3,7 +3,8 @@ clean and with the target hidden, next to how wrong the estimate is then.
 
     python experiments/hidden_target.py WORK/planner_full [--episodes 2] [--out FILE.json]
 
-The planner alone runs at delay 0 (K = 5) on clean images, on the first evaluation seeds of every task.
+The planner alone runs at delay 0 (K = 5) on clean images, on the first seeds of every task of eval
+--seed 700000 (seeds for choosing, apart from the DynBench table's).
 At every chunk the same observation is also read as each condition leaves it (every condition with its
 own live flow over its own frames, as eval would make it): the target's keypoint in each camera (the
 slot `keypoint_labels` trains to sit on it) gives its attention map's spread (the standard deviation of
@@ -37,7 +38,7 @@ from dsdyn.runtime.closed_loop import planner_alone
 from dsdyn.runtime.live_flow import PlannerInputs
 from dsdyn.runtime.methods import METHODS
 
-EVAL_SEED = 1_000_000
+EVAL_SEED = 1_000_000  # eval's: episode i of --seed S is seed EVAL_SEED + S + i
 CONDITIONS = ("clean", "target-occlusion=0.5", "target-occlusion=1.0", "occlusion=0.5")
 
 
@@ -60,6 +61,7 @@ def main() -> None:
     parser.add_argument("planner", type=Path)
     parser.add_argument("--episodes", type=int, default=2)
     parser.add_argument("--tasks", default=",".join(TASKS))
+    parser.add_argument("--seed", type=int, default=700_000, help="eval's --seed: a range kept for choosing")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "hidden_target.json")
     args = parser.parse_args()
     model, normalizer = load_planner(args.planner)
@@ -77,7 +79,7 @@ def main() -> None:
         k = PROPRIO_DIM + 10 * body
         env = DynBenchEnv(task, image_size=cfg.image_size, cameras=cfg.cameras, target_masks=True)
         for i in range(args.episodes):
-            seed = EVAL_SEED + i
+            seed = EVAL_SEED + args.seed + i
             obs, _ = env.reset(seed=seed)
             agent.reset(seed)
             perturbs = {c: None if c == "clean" else parse_perturbation(c, seed) for c in CONDITIONS}
@@ -128,7 +130,13 @@ def main() -> None:
     print("AUROC of the spread, seen against all hidden:", summary["auroc_hidden"])
     write_json_atomic(
         args.out,
-        {"dsdyn": dsdyn.__version__, "planner": str(args.planner), "episodes": args.episodes, **summary},
+        {
+            "dsdyn": dsdyn.__version__,
+            "planner": str(args.planner),
+            "episodes": args.episodes,
+            "seed": args.seed,
+            **summary,
+        },
     )
     print(f"saved {args.out}")
 

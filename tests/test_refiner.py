@@ -1101,6 +1101,7 @@ def test_the_hidden_target_hold_is_what_the_planner_plans_from(estimate_planner,
     cfg = replace(_one_episode("dsdyn-no-refiner", estimate_planner, None), hold_hidden_target=True)
     res = evaluate.run(replace(cfg, out=tmp_path / "held"))
     assert json.loads((res / "config.json").read_text())["hold_hidden_target"] is True
-    assert len(json.loads((res / "results.json").read_text())["episodes"]) == 1
+    (episode,) = json.loads((res / "results.json").read_text())["episodes"]
+    assert 0 <= episode["readings_held"] <= episode["readings"] and episode["readings"] >= episode["chunks"]
     with pytest.raises(DsdynError, match="--hold-hidden-target"):
         evaluate.run(replace(cfg, planner=debug_planner, out=tmp_path / "x"))

@@ -405,6 +405,11 @@ def _finish(ep: _Episode, cfg: EvalConfig, terminated: bool, reached: bool, seco
         "chunks": agent.executor.chunks if agent else 0,
         "seconds": seconds,
         **({"frames_held": agent.hold.frames_held} if agent is not None and agent.hold is not None else {}),
+        **(
+            {"readings": agent.hidden.readings, "readings_held": agent.hidden.readings_held}
+            if agent is not None and agent.hidden is not None
+            else {}
+        ),
         **(residual_shares(ep.residuals, _refiner(cfg).cfg.bound.numpy()) if ep.residuals else {}),
     }
 
