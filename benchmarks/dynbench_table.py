@@ -283,7 +283,23 @@ def stage_times(path: Path) -> dict[str, int]:
 def timing(out: Path, res: Path) -> dict:
     """The stages' wall times: this run's (OUT), and an earlier run's (RES) for the stages this one lacks."""
     stages = stage_times(res / "timing.jsonl") | stage_times(out / "timing.jsonl")
-    return {"stages_s": stages, "total_s": sum(stages.values())}
+    groups: dict[str, int] = {}
+    for name, seconds in stages.items():
+        groups[stage_group(name)] = groups.get(stage_group(name), 0) + seconds
+    return {"stages_s": stages, "groups_s": groups, "total_s": sum(stages.values())}
+
+
+def stage_group(stage: str) -> str:
+    """What part of the table a stage is: its planners (the first with the demonstrations and flow),
+    refiners, sweeps (the expert's among them) or degraded-image runs."""
+    for prefix, group in (
+        ("planner_", "planners"),
+        ("refiner", "refiners"),
+        ("eval_robust_", "degraded images"),
+    ):
+        if stage.startswith(prefix):
+            return group
+    return "sweeps" if stage.startswith("eval_") else "other"
 
 
 def pct(x: float) -> str:
@@ -404,6 +420,11 @@ def markdown(s: dict) -> str:
             )
     t = s["timing"]
     lines += ["", f"## Wall time of the stages: {t['total_s'] / 3600:.2f} h", ""]
+    if t.get("groups_s"):
+        lines += [
+            f"- {k}: {v / 60:.1f} min in all" for k, v in sorted(t["groups_s"].items(), key=lambda kv: -kv[1])
+        ]
+        lines += [""]
     lines += [f"- {k}: {v / 60:.1f} min" for k, v in sorted(t["stages_s"].items(), key=lambda kv: -kv[1])]
     return "\n".join(lines) + "\n"
 

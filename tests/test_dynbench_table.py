@@ -127,6 +127,10 @@ def test_a_second_run_adds_its_rows_and_pairs_only_on_the_same_planner(table, tm
     }
     assert summary["rows"]["dsdyn-no-refiner"]["this_run"] is False
     assert summary["timing"]["stages_s"] == {"planner_full": 60, "planner_no-flow": 30}
+    assert (
+        summary["timing"]["groups_s"] == {"planners": 90}
+        and "- planners: 1.5 min in all" in (res / "summary.md").read_text()
+    )
     assert "| dsdyn-no-refiner/blink | 1234567 |" in (res / "summary.md").read_text()
 
 
@@ -189,3 +193,22 @@ def test_ranking_against_another_table_uses_the_delays_both_have(table, tmp_path
     got = json.loads((res / "summary.json").read_text())["against"][str(other)]
     assert got["delays"] == ["0"] and got["rho"] == pytest.approx(1.0)
     assert f"`{other}`: 1.00 over 3 methods at delays 0" in (res / "summary.md").read_text()
+
+
+def test_stages_are_grouped_by_the_part_of_the_table_they_make(table):
+    names = [
+        "planner_full",
+        "refiner",
+        "refiner_no-future",
+        "eval_expert",
+        "eval_dsdyn",
+        "eval_robust_vlash_blink",
+    ]
+    assert [table.stage_group(n) for n in names] == [
+        "planners",
+        "refiners",
+        "refiners",
+        "sweeps",
+        "sweeps",
+        "degraded images",
+    ]
