@@ -69,12 +69,12 @@ def evaluate(
         "object-noise=0.02, object-bias (m).",
     ),
     hold_dark_frames: bool = typer.Option(
-        False,
+        D.hold_dark_frames,
         "--hold-dark-frames",
         help="Stand a camera's last good frame in for a much darker one (a blink).",
     ),
     hold_hidden_target: bool = typer.Option(
-        False,
+        D.hold_hidden_target,
         "--hold-hidden-target",
         help="Carry the moving target's estimate at its last velocity while the perception cannot see it.",
     ),
