@@ -1,10 +1,9 @@
 """The summary of experiments/hidden_target_hold.sh: per condition, the planner alone with and without
 --hold-hidden-target on the same episodes (paired), and how many of its readings the hold carried.
 
-    python experiments/hidden_target_hold.py TABLE_OUT RESULTS CONDITION...
+    python experiments/hidden_target_hold.py BASELINES HELD RESULTS CONDITION...
 
-TABLE_OUT is benchmarks/eval_table.sh's OUT: its dsdyn-no-refiner run (the delay-2 episodes are the clean
-reference) and robust/dsdyn-no-refiner/CONDITION; the held runs are under TABLE_OUT/hold/CONDITION.
+BASELINES/CONDITION and HELD/CONDITION are eval runs (their delay-2 episodes are paired).
 """
 
 from __future__ import annotations
@@ -22,14 +21,12 @@ def episodes(folder: Path) -> list[dict]:
 
 
 def main() -> None:
-    table, res, conditions = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3:]
+    base, held_runs, res = (Path(a) for a in sys.argv[1:4])
+    conditions = sys.argv[4:]
     res.mkdir(parents=True, exist_ok=True)
     rows = {}
     for c in conditions:
-        without = episodes(
-            table / "dsdyn-no-refiner" if c == "clean" else table / "robust" / "dsdyn-no-refiner" / c
-        )
-        held = episodes(table / "hold" / c)
+        without, held = episodes(base / c), episodes(held_runs / c)
         readings = sum(e["readings"] for e in held)
         rows[c] = {
             "without": rate(without),
@@ -37,7 +34,7 @@ def main() -> None:
             "paired": paired_difference(held, without),
             "readings_carried": sum(e["readings_held"] for e in held) / max(1, readings),
         }
-    made_by = json.loads((table / "hold" / conditions[0] / "manifest.json").read_text())
+    made_by = json.loads((held_runs / conditions[0] / "manifest.json").read_text())
     summary = {
         "planner": made_by["inputs"].get("planner"),
         "git_revision": made_by.get("git_revision"),
