@@ -33,7 +33,7 @@ from dsdyn.models.inputs import observed_objects
 from dsdyn.models.locate import SLOTS
 from dsdyn.models.planner import PROPRIO_DIM
 from dsdyn.models.policy import PlannerPolicy
-from dsdyn.runtime.agent import PlannerAgent
+from dsdyn.runtime.agent import HiddenTargetHold, PlannerAgent
 from dsdyn.runtime.closed_loop import planner_alone
 from dsdyn.runtime.live_flow import PlannerInputs
 from dsdyn.runtime.methods import METHODS
@@ -84,6 +84,9 @@ def main() -> None:
             agent.reset(seed)
             perturbs = {c: None if c == "clean" else parse_perturbation(c, seed) for c in CONDITIONS}
             inputs = {c: PlannerInputs(cfg) for c in CONDITIONS}
+            holds = {
+                c: HiddenTargetHold(cfg.cameras) for c in CONDITIONS
+            }  # what --hold-hidden-target acts on
             while True:
                 t = env.steps
                 seen = {
@@ -98,6 +101,10 @@ def main() -> None:
                     truth = observed_objects(obs)
                     for j, c in enumerate(CONDITIONS):
                         err = float(np.linalg.norm(est[j, k : k + 3] - truth[k : k + 3]) * 100)
+                        carried = holds[c].readings_held
+                        held = holds[c](dict(seen[c], estimate=est[j], keypoint_spread=spreads[j]), t)
+                        err_held = float(np.linalg.norm(held[k : k + 3] - truth[k : k + 3]) * 100)
+                        carried = holds[c].readings_held > carried
                         for cam_i, cam in enumerate(cfg.cameras):
                             pixels = int(obs["target_mask"][cam].sum())
                             shown = (
@@ -116,6 +123,8 @@ def main() -> None:
                                     "shown_px": shown,
                                     "spread_px": float(spreads[j, cam_i, slot]),
                                     "err_cm": err,
+                                    "err_held_cm": err_held,
+                                    "carried": carried,
                                 }
                             )
                 action = agent.act(t, obs, env.gripper_cmd)
@@ -127,7 +136,12 @@ def main() -> None:
     summary = summarise(rows, cfg.cameras)
     for cam, s in summary["per_camera"].items():
         print(cam, {c: (round(v["spread_px_median"], 2), round(v["err_cm_mean"], 2)) for c, v in s.items()})
-    print("AUROC of the spread, seen against all hidden:", summary["auroc_hidden"])
+    print(
+        "AUROC of the spread, seen against all hidden:",
+        {c: v["spread"] for c, v in summary["auroc_hidden"].items()},
+    )
+    for c, v in summary["per_condition"].items():
+        print(c, {key: round(x, 2) if isinstance(x, float) else x for key, x in v.items()})
     write_json_atomic(
         args.out,
         {
@@ -191,7 +205,26 @@ def summarise(rows: list[dict], cameras: tuple[str, ...]) -> dict:
                 for task in dict.fromkeys(r["task"] for r in mine)
             },
         }
-    return {"conditions": list(CONDITIONS), "per_camera": per_camera, "auroc_hidden": auroc_hidden}
+    per_condition = {}  # every chunk once (the first camera's rows)
+    for c in CONDITIONS:
+        chunks = [r for r in rows if r["condition"] == c and r["camera"] == cameras[0]]
+        carried = [r for r in chunks if r["carried"]]
+        per_condition[c] = {
+            "chunks": len(chunks),
+            "err_cm_mean": float(np.mean([r["err_cm"] for r in chunks])),
+            "err_held_cm_mean": float(np.mean([r["err_held_cm"] for r in chunks])),
+            "carried_share": len(carried) / max(1, len(chunks)),
+            "carried_err_cm_mean": float(np.mean([r["err_cm"] for r in carried])) if carried else None,
+            "carried_err_held_cm_mean": float(np.mean([r["err_held_cm"] for r in carried]))
+            if carried
+            else None,
+        }
+    return {
+        "conditions": list(CONDITIONS),
+        "per_condition": per_condition,
+        "per_camera": per_camera,
+        "auroc_hidden": auroc_hidden,
+    }
 
 
 if __name__ == "__main__":
