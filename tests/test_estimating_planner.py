@@ -79,6 +79,32 @@ def test_the_estimate_pass_reads_the_same_at_any_batch_size(est_cfg):
     np.testing.assert_allclose(small, whole, atol=1e-5)
 
 
+def test_under_torchrun_each_process_reads_its_share_of_the_estimate_pass(est_cfg, monkeypatch):
+    """With two processes, each reads a contiguous half of the frames (an odd count: shares of 21 and
+    20) and the gathered estimates are every frame's, in order, as one process reads them."""
+    from dsdyn.stages import planner_perception
+
+    cfg = replace(est_cfg, val_fraction=0, perception_batch=8)
+    data = train_planner._open_data(cfg, 0, 1)
+    rows = np.arange(min(41, len(data.state)))
+    trainer = Trainer(cfg, data, 0, 1)
+    alone = trainer.estimate_rows(rows)
+    read = []
+    estimate_rows = trainer.estimate_rows
+    trainer.estimate_rows = lambda share: read.append(share) or estimate_rows(share)
+
+    def all_gather(parts, mine):  # rank 0's share is `mine`; rank 1 would have read the other
+        other = torch.from_numpy(estimate_rows(np.array_split(rows, 2)[1]))
+        parts[0].copy_(mine)
+        parts[1][: len(other)] = other
+
+    monkeypatch.setattr(planner_perception.dist, "all_gather", all_gather)
+    trainer.rank, trainer.world = 0, 2
+    shared = trainer.estimate_rows_shared(rows)
+    assert [len(r) for r in read] == [21] and read[0][0] == 0  # this process read its half alone
+    np.testing.assert_allclose(shared, alone, atol=1e-5)
+
+
 def test_perception_fits_the_object_state_of_its_frames(est_cfg, tmp_path):
     """150 perception steps on the tiny data's own frames: the estimates' squared error falls well
     below that of always guessing the mean object state."""

@@ -482,6 +482,18 @@ def test_torchrun_with_two_processes(debug_planner_cfg, tmp_path):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["world_size"] == 2 and manifest["config"]["steps"] == 6
     assert (out / "model" / "model.safetensors").is_file()
+    # the estimate head: each process reads half of the estimate pass, which every process plans on
+    est = tmp_path / "ddp_estimate"
+    head = ["--head", "estimate", "--perception-steps", "4", "--steps", "4"]
+    args = [a if a != str(out) else str(est) for a in proc.args] + head
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads((est / "manifest.json").read_text())["world_size"] == 2
+    saved = np.load(est / "estimates.npz")
+    frames = int(saved["lengths"].sum())
+    assert saved["estimates"].shape[0] == frames and np.isfinite(saved["estimates"]).all()
+    halves = np.array_split(saved["estimates"], 2)
+    assert all(h.std(0).max() > 0 for h in halves)  # the second process's half came back, not a blank
 
 
 def test_rtc_mask_worked_values():

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
 
 from dsdyn.dynbench.tasks import TASKS
 from dsdyn.io.estimates import save_estimates
@@ -40,6 +41,20 @@ class PerceptionPhase:
             )
         self.model.train()
         return np.concatenate(out) if out else np.zeros((0, self.mcfg.object_dim - PROPRIO_DIM), np.float32)
+
+    def estimate_rows_shared(self, rows: np.ndarray) -> np.ndarray:
+        """`estimate_rows` of the sorted frames `rows`; under torchrun each process reads its share (a
+        contiguous slice) and every process gets them all (the frozen perception is the same on all)."""
+        if self.world == 1:
+            return self.estimate_rows(rows)
+        shares = np.array_split(rows, self.world)
+        size = max(len(share) for share in shares)
+        mine = torch.from_numpy(self.estimate_rows(shares[self.rank])).to(self.device)
+        padded = torch.zeros((size, mine.shape[1]), dtype=mine.dtype, device=self.device)
+        padded[: len(mine)] = mine  # all_gather takes tensors of one size
+        parts = [torch.empty_like(padded) for _ in shares]
+        dist.all_gather(parts, padded)
+        return np.concatenate([p[: len(share)].cpu().numpy() for p, share in zip(parts, shares)])
 
     def save_estimates(self, path: Path) -> None:
         """The estimate pass's estimates, unnormalised, by demonstration, for the refiner's offline
@@ -119,7 +134,7 @@ class PerceptionPhase:
         self.loss = self.wrap_loss()
         rows = np.arange(len(self.data.state))
         log.info("perception frozen: estimating the objects of %d frames", len(rows))
-        est = self.estimate_rows(rows)
+        est = self.estimate_rows_shared(rows)
         true = self.normalizer.objects(torch.from_numpy(np.asarray(self.data.objects))).numpy()
         residual = est - true[:, PROPRIO_DIM:]
         train, val = np.sort(self.train_rows), np.sort(self.val_rows)
