@@ -131,7 +131,7 @@ class PerceptionPhase:
             return
         for module in self.model.perception():
             module.requires_grad_(False)
-        self.loss = self.wrap_loss()
+        self.loss = self.wrap_loss(unused=False)  # planning: every parameter that trains has a gradient
         rows = np.arange(len(self.data.state))
         log.info("perception frozen: estimating the objects of %d frames", len(rows))
         est = self.estimate_rows_shared(rows)

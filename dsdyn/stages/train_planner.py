@@ -97,20 +97,20 @@ class Trainer(BatchSource, PerceptionPhase):
         if self.mcfg.geometric_slots:  # the camera and the bodies' heights its plane points need
             tasks = [data.episodes[e]["task"] for e in data.episode[train]]
             fit_geometry(self.model, np.asarray(objects), tasks, self.normalizer)
-        self.loss = self.wrap_loss()
+        self.loss = self.wrap_loss(unused=self.perception_steps > 0)
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
-    def wrap_loss(self) -> torch.nn.Module:
+    def wrap_loss(self, unused: bool) -> torch.nn.Module:
         """The loss module; under torchrun one DistributedDataParallel forward, so gradients sync
-        (over the parameters that train: the frozen encoders drop out after perception)."""
+        (over the parameters that train: the frozen encoders drop out after perception). `unused`:
+        some parameters that train get no gradient (the planner's, while the perception learns), which
+        DistributedDataParallel then looks for after every backward."""
         loss = PlannerLoss(
             self.model, self.cfg.aux_weight, self.cfg.position_weight, self.cfg.keypoint_weight
         )
         if self.world == 1:
             return loss
-        return torch.nn.parallel.DistributedDataParallel(
-            loss, find_unused_parameters=self.perception_steps > 0
-        )
+        return torch.nn.parallel.DistributedDataParallel(loss, find_unused_parameters=unused)
 
     def perceiving(self, step: int) -> bool:
         """Whether optimiser step `step` (from 0) belongs to the perception phase."""
