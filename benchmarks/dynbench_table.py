@@ -262,7 +262,14 @@ def against(table: dict, others: list[Path]) -> dict:
     for res in others:
         theirs = json.loads((res / "summary.json").read_text())["table"]
         names = [n for n in table if n in theirs and n != "expert"]
-        delays = [d for d in table[names[0]]["per_delay"] if all(d in theirs[n]["per_delay"] for n in names)]
+        delays = (
+            [d for d in table[names[0]]["per_delay"] if all(d in theirs[n]["per_delay"] for n in names)]
+            if names
+            else []
+        )
+        if len(names) < 2 or not delays:  # nothing to rank against
+            out[str(res)] = {"rho": None, "methods": names, "delays": delays}
+            continue
         ours, other = (
             [sum(t[n]["per_delay"][d]["success"] for d in delays) / len(delays) for n in names]
             for t in (table, theirs)
@@ -408,6 +415,8 @@ def markdown(s: dict) -> str:
         lines += ["", "## The same ranking as other tables? (Spearman of the methods' success)", ""]
         lines += [
             f"- `{k}`: {v['rho']:.2f} over {len(v['methods'])} methods at delays {', '.join(v['delays'])}"
+            if v["rho"] is not None
+            else f"- `{k}`: fewer than two methods at a shared delay, nothing to rank"
             for k, v in s["against"].items()
         ]
     if s.get("rows"):

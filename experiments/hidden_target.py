@@ -18,7 +18,6 @@ says whether that signal is in the perception already, without training anything
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -90,9 +89,7 @@ def main() -> None:
             while True:
                 t = env.steps
                 seen = {
-                    c: inputs[c].observe(
-                        obs if p is None else replace(p, seed=seed).observe(obs, cfg.cameras, t)
-                    )
+                    c: inputs[c].observe(obs if p is None else p.observe(obs, cfg.cameras, t))
                     for c, p in perturbs.items()
                 }
                 if t % 5 == 0:

@@ -193,6 +193,9 @@ def test_ranking_against_another_table_uses_the_delays_both_have(table, tmp_path
     got = json.loads((res / "summary.json").read_text())["against"][str(other)]
     assert got["delays"] == ["0"] and got["rho"] == pytest.approx(1.0)
     assert f"`{other}`: 1.00 over 3 methods at delays 0" in (res / "summary.md").read_text()
+    (other / "summary.json").write_text(json.dumps({"table": {"rtc": theirs["rtc"]}}))  # no method in common
+    table.main()
+    assert json.loads((res / "summary.json").read_text())["against"][str(other)]["rho"] is None
 
 
 def test_stages_are_grouped_by_the_part_of_the_table_they_make(table):
