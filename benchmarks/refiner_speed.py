@@ -2,7 +2,7 @@
 same sizes, and one refiner step at batch 1.
 
     python benchmarks/refiner_speed.py [--iters 50] [--presets debug,cpu,state,estimate] [--threads 2]
-        [--planner PLANNER]
+        [--planner PLANNER] [--out FILE.json]
 
 `state` is the latency study's refiner (`refiner_config("cpu", "rl", "state")`), timed at batch 256 and
 at its own batch size; the pixel presets at theirs; `estimate` is train-refiner's default recipe on the
@@ -21,7 +21,7 @@ else with a perception that costs nothing (the refiner's own part). For every ro
   the reference the state refiner's update is measured against (goal: at most 1.3x).
 
 Goals on 2 cores: the state update within 1.3x of bare SAC; the pixel (cpu) update at most 80 ms at
-batch 256; a refiner step at most 3 ms. Saves benchmarks/results/refiner_speed.json.
+batch 256; a refiner step at most 3 ms. Saves benchmarks/results/refiner_speed.json (or --out).
 """
 
 from __future__ import annotations
@@ -250,6 +250,7 @@ def main() -> None:
     parser.add_argument(
         "--planner", type=Path, help="an estimate-head planner: the estimate row's perception"
     )
+    parser.add_argument("--out", type=Path, default=RESULTS / "refiner_speed.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     planner = None
@@ -272,7 +273,7 @@ def main() -> None:
         else:
             run = REFINER_PRESETS[preset]
             rows[preset] = measure(preset, run, run.batch_size, args.iters)
-    RESULTS.mkdir(exist_ok=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     result = {
         "benchmark": "refiner_speed",
         "machine": "2 CPU cores, no GPU",
@@ -282,7 +283,7 @@ def main() -> None:
         "goals": {"state_update_over_bare": 1.3, "cpu_update_ms": 80, "step_ms": 3},
         "presets": rows,
     }
-    (RESULTS / "refiner_speed.json").write_text(json.dumps(result, indent=2) + "\n")
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
 
 
 if __name__ == "__main__":
