@@ -278,28 +278,53 @@ def against(table: dict, others: list[Path]) -> dict:
     return out
 
 
+def timing_rows(path: Path) -> list[dict]:
+    """A timing.jsonl's rows (lib.sh's timed: stage, seconds and, since stages run side by side, start)."""
+    return [json.loads(line) for line in path.read_text().splitlines() if line] if path.is_file() else []
+
+
 def stage_times(path: Path) -> dict[str, int]:
     """{stage: seconds} from a timing.jsonl (a stage run twice, resumed after a kill, adds up)."""
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line] if path.is_file() else []
     stages: dict[str, int] = {}
-    for row in rows:
+    for row in timing_rows(path):
         stages[row["stage"]] = stages.get(row["stage"], 0) + row["seconds"]
     return stages
 
 
+def busy_seconds(rows: list[dict]) -> int | None:
+    """The seconds in which at least one of the stages ran: the run's wall time without the time it was
+    stopped between a kill and its rerun (None when a row lacks its start)."""
+    if not rows or any("start" not in r for r in rows):
+        return None
+    spans = sorted((r["start"], r["start"] + r["seconds"]) for r in rows)
+    total, (lo, hi) = 0, spans[0]
+    for a, b in spans[1:]:
+        if a > hi:
+            total, lo = total + hi - lo, a
+        hi = max(hi, b)
+    return total + hi - lo
+
+
 def timing(out: Path, res: Path) -> dict:
-    """The stages' wall times: this run's (OUT), and an earlier run's (RES) for the stages this one lacks."""
+    """The stages' wall times: this run's (OUT), and an earlier run's (RES) for the stages this one lacks;
+    this run's own wall time beside their sum (its stages side by side)."""
     stages = stage_times(res / "timing.jsonl") | stage_times(out / "timing.jsonl")
     groups: dict[str, int] = {}
     for name, seconds in stages.items():
         groups[stage_group(name)] = groups.get(stage_group(name), 0) + seconds
-    return {"stages_s": stages, "groups_s": groups, "total_s": sum(stages.values())}
+    return {
+        "stages_s": stages,
+        "groups_s": groups,
+        "total_s": sum(stages.values()),
+        "wall_s": busy_seconds(timing_rows(out / "timing.jsonl")),
+    }
 
 
 def stage_group(stage: str) -> str:
     """What part of the table a stage is: its planners (the first with the demonstrations and flow),
     refiners, sweeps (the expert's among them) or degraded-image runs."""
     for prefix, group in (
+        ("demos_flow", "demonstrations and flow"),
         ("planner_", "planners"),
         ("refiner", "refiners"),
         ("eval_robust_", "degraded images"),
@@ -429,6 +454,12 @@ def markdown(s: dict) -> str:
             )
     t = s["timing"]
     lines += ["", f"## Wall time of the stages: {t['total_s'] / 3600:.2f} h", ""]
+    if t.get("wall_s") is not None:
+        lines += [
+            f"This run's stages took {t['wall_s'] / 3600:.2f} h of wall time, side by side "
+            "(the stages' sum below counts each stage alone).",
+            "",
+        ]
     if t.get("groups_s"):
         lines += [
             f"- {k}: {v / 60:.1f} min in all" for k, v in sorted(t["groups_s"].items(), key=lambda kv: -kv[1])

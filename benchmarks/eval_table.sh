@@ -9,7 +9,7 @@
 # summary (benchmarks/dynbench_table.py: paired differences, robustness table and plot, residual
 # saturation, the paper's numbers). Every stage resumes, so the script can be rerun after a kill.
 #   benchmarks/eval_table.sh [PLANNERS=data/bench_planner]
-#   (EPISODES=10 DELAYS=0,1,2,3,4 WORKERS=2 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future
+#   (EPISODES=10 DELAYS=0,1,2,3,4 SLOTS=2 WORKERS=1 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future
 #    no-flow base direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner vlash
 #    dsdyn-frame-stack" ROBUST_EPISODES=EPISODES
 #    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment; AGAINST="RES1 RES2":
@@ -23,9 +23,10 @@
 # that differ from another only in planning share its perception (--perception-from): no-future plans
 # on full's, base on no-flow's (the same motion stream, so the ablation compares planning alone). A
 # method whose planner variant is left out of VARIANTS is left out of the table (a cheaper setting).
-# Variants go in VARIANTS' order: each one's planner, then (full) the default refiner and its rows, then
-# (full) the other refiners, then its methods' sweeps and degraded-image runs, then the report and summary
-# of everything so far, before the next planner trains. A run stopped part way so leaves whole rows behind,
+# The stages run SLOTS at once, each on one thread and WORKERS eval processes (SLOTS=1: one at a time,
+# every thread), each as soon as the folders it reads are finished, longest first: the demonstrations and
+# flow, then the planners, then the refiners, then the sweeps (dsdyn's and its planner alone's first) and
+# the degraded-image runs, then the report and summary. A run stopped part way leaves whole stages behind,
 # and a rerun goes on from there. The summary keeps every row it has written to RES (RES/methods/): a
 # later run into the same RES with other VARIANTS adds its rows to the table (a table made in parts, each
 # row naming its commit and planner), and one with the same variant replaces that variant's rows (RES/report,
@@ -36,7 +37,10 @@ source benchmarks/lib.sh  # done_, timed, refiner_curves, $D, $PY
 PLANNERS=${1:-data/bench_planner}  # the recipe's work folder: demos, flow, cache, planner_VARIANT
 EPISODES=${EPISODES:-10}
 DELAYS=${DELAYS:-0,1,2,3,4}  # the sweep; 0,2,4 ranks the methods as the whole one (docs/results.md, DynBench results)
-WORKERS=${WORKERS:-2}
+SLOTS=${SLOTS:-2}  # stages at once; each on one thread when several (two one-thread stages side by side
+# each run about as fast as one alone, where a second thread buys a planner 1.2x: docs/results.md)
+WORKERS=${WORKERS:-$((SLOTS > 1 ? 1 : 2))}  # each stage's eval worker processes
+[ "$SLOTS" = 1 ] || export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 REFINER_STEPS=${REFINER_STEPS:-8000}
 SFT_STEPS=${SFT_STEPS:-2000}
 VARIANTS=${VARIANTS:-full no-future no-flow base direct-flow frame-stack}
@@ -63,14 +67,18 @@ for m in $ROBUST_METHODS; do
   echo "unknown method $m in ROBUST_METHODS; see dsdyn eval --list-methods" >&2
   exit 2
 done
-evaluate() {  # evaluate METHOD NAME [eval options...]: one eval run at $OUT/NAME
-  local method=$1 name=$2 extra=()
+evaluate() {  # evaluate METHOD NAME [eval options...]: queue one eval run at $OUT/NAME
+  local method=$1 name=$2 refiner needs=("$PLANNERS/planner_${variant_of[$1]}") extra=()
   shift 2
-  [ "$method" = dsdyn ] && extra=(--refiner "$OUT/refiner")
-  [ "$method" = dsdyn-rl ] && extra=(--refiner "$OUT/refiner_rl")
-  [ "$method" = dsdyn-sft ] && extra=(--refiner "$OUT/refiner_sft")
-  [ "$method" = dsdyn-no-future-rl ] && extra=(--refiner "$OUT/refiner_no-future")
-  done_ "$OUT/$name" || timed "eval_${name//\//_}" $D eval --method "$method" \
+  case $method in
+    dsdyn) refiner=refiner;;
+    dsdyn-rl) refiner=refiner_rl;;
+    dsdyn-sft) refiner=refiner_sft;;
+    dsdyn-no-future-rl) refiner=refiner_no-future;;
+    *) refiner=;;
+  esac
+  [ -z "$refiner" ] || { extra=(--refiner "$OUT/$refiner"); needs+=("$OUT/$refiner"); }
+  queue "$OUT/$name" "${needs[@]}" -- timed "eval_${name//\//_}" $D eval --method "$method" \
     --planner "$PLANNERS/planner_${variant_of[$method]}" "${extra[@]}" --tasks all --execute 5 \
     --workers "$WORKERS" --out "$OUT/$name" --resume "$@"
 }
@@ -92,60 +100,61 @@ REFINE=(--task all --demos "$PLANNERS/demos" --delay 2 --execute 5 --eval-every 
 DEFAULT_REFINE=(--task all --demos "$PLANNERS/demos" --delay 4 --execute 4 --eval-every 10000 --eval-episodes 1)
 REFINER=${REFINER:-}
 
-done_ "$OUT/expert" || timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) \
-  --delay 0 --workers "$WORKERS" --out "$OUT/expert" --resume
-sweep() {  # sweep VARIANT [METHOD...]: the table's sweep of each METHOD on VARIANT's planner (all of them
-  # when none is named) and the degraded-image runs of those among ROBUST_METHODS
-  local variant=$1 m c chosen
-  shift
-  chosen=("$@")
-  [ $# -gt 0 ] || chosen=("${methods[@]}")
-  for m in "${chosen[@]}"; do
-    if [ "${variant_of[$m]}" = "$variant" ]; then
-      evaluate "$m" "$m" --episodes "$EPISODES" --delay "$DELAYS"
-    fi
-  done
-  for m in $ROBUST_METHODS; do
-    [ "${variant_of[$m]}" = "$variant" ] || continue
-    [[ " ${chosen[*]} " == *" $m "* ]] || continue
-    for c in "${CONDITIONS[@]}"; do
-      evaluate "$m" "robust/$m/$c" --episodes "$ROBUST_EPISODES" --delay 2 --perturb "$c"
-    done
-  done
-}
+# Stages run SLOTS at once (queue and run_queue, lib.sh), each as soon as what it reads is finished:
+# the planners and refiners first (the longest), then the sweeps, the headline rows first, then the
+# degraded-image runs. Every stage reads the demonstrations and flow, made first on every slot's workers.
+if [ -n "$REFINER" ] && [ ! -e "$OUT/refiner" ] && [[ " $VARIANTS " == *" full "* ]]; then
+  done_ "$REFINER" || { echo "REFINER=$REFINER is not a finished train-refiner output" >&2; exit 2; }
+  ln -s "$(realpath "$REFINER")" "$OUT/refiner"  # eval checks it sits on this planner
+fi
+done_ "$PLANNERS/flow" || timed demos_flow env TRAIN=0 WORKERS=$((SLOTS * WORKERS)) \
+  benchmarks/planner_recipe.sh "$PLANNERS"
+for variant in $VARIANTS; do  # the planners with their own perception, then those planning on another's
+  [ -z "$(perception_of "$variant")" ] || continue
+  queue "$PLANNERS/planner_$variant" -- timed "planner_$variant" env EVAL=0 WORKERS="$WORKERS" \
+    RESULTS="$RES/planners/$variant" benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
+done
 for variant in $VARIANTS; do
   src=$(perception_of "$variant")
-  if [ -n "$src" ] && ! done_ "$PLANNERS/planner_$src"; then
-    echo "planner_$variant plans on planner_$src's perception: put $src before $variant in VARIANTS" >&2
+  [ -n "$src" ] || continue
+  if ! done_ "$PLANNERS/planner_$src" && [[ " $VARIANTS " != *" $src "* ]]; then
+    echo "planner_$variant plans on planner_$src's perception: add $src to VARIANTS" >&2
     exit 1
   fi
-  done_ "$PLANNERS/planner_$variant" || timed "planner_$variant" env EVAL=0 WORKERS="$WORKERS" \
-    PERCEPTION_FROM="${src:+$PLANNERS/planner_$src}" RESULTS="$RES/planners/$variant" \
+  queue "$PLANNERS/planner_$variant" "$PLANNERS/planner_$src" -- timed "planner_$variant" env EVAL=0 \
+    WORKERS="$WORKERS" PERCEPTION_FROM="$PLANNERS/planner_$src" RESULTS="$RES/planners/$variant" \
     benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
-  if [ "$variant" = full ]; then  # dsdyn's refiners sit on the full planner: a run without it has none
-    if [ -n "$REFINER" ] && [ ! -e "$OUT/refiner" ]; then
-      done_ "$REFINER" || { echo "REFINER=$REFINER is not a finished train-refiner output" >&2; exit 2; }
-      ln -s "$(realpath "$REFINER")" "$OUT/refiner"  # eval checks it sits on this planner
-    fi
-    done_ "$OUT/refiner" || timed refiner $D train-refiner --planner "$PLANNERS/planner_full" \
-      "${DEFAULT_REFINE[@]}" --out "$OUT/refiner" --resume
-    refiner_curves "$OUT" "$RES"
-    # the default refiner's rows first (dsdyn and its planner alone, clean and degraded), then the paper's
-    # two other refiners, so that a run stopped on the way leaves the headline rows whole
-    sweep full dsdyn dsdyn-no-refiner
-    summarise
-    done_ "$OUT/refiner_sft" || timed refiner_sft $D train-refiner --planner "$PLANNERS/planner_full" \
-      "${REFINE[@]}" --mode sft --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
-    done_ "$OUT/refiner_rl" || timed refiner_rl $D train-refiner --planner "$PLANNERS/planner_full" \
-      "${REFINE[@]}" --mode rl --inputs images --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
-    refiner_curves "$OUT" "$RES"
-  fi
-  if [ "$variant" = no-future ]; then  # the paper's w/o Future: the default refiner on this planner
-    done_ "$OUT/refiner_no-future" || timed refiner_no-future $D train-refiner \
-      --planner "$PLANNERS/planner_no-future" --method dsdyn-no-future "${DEFAULT_REFINE[@]}" \
-      --out "$OUT/refiner_no-future" --resume
-    refiner_curves "$OUT" "$RES"
-  fi
-  sweep "$variant"
-  summarise
 done
+if [[ " $VARIANTS " == *" full "* ]]; then  # dsdyn's refiners sit on the full planner: a run without it has none
+  full=$PLANNERS/planner_full
+  queue "$OUT/refiner" "$full" -- timed refiner $D train-refiner --planner "$full" "${DEFAULT_REFINE[@]}" \
+    --out "$OUT/refiner" --resume
+  queue "$OUT/refiner_rl" "$full" -- timed refiner_rl $D train-refiner --planner "$full" "${REFINE[@]}" \
+    --mode rl --inputs images --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
+fi
+if [[ " $VARIANTS " == *" no-future "* ]]; then  # the paper's w/o Future: the default refiner on this planner
+  queue "$OUT/refiner_no-future" "$PLANNERS/planner_no-future" -- timed refiner_no-future $D train-refiner \
+    --planner "$PLANNERS/planner_no-future" --method dsdyn-no-future "${DEFAULT_REFINE[@]}" \
+    --out "$OUT/refiner_no-future" --resume
+fi
+if [[ " $VARIANTS " == *" full "* ]]; then
+  queue "$OUT/refiner_sft" "$full" -- timed refiner_sft $D train-refiner --planner "$full" "${REFINE[@]}" \
+    --mode sft --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
+fi
+queue "$OUT/expert" -- timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) \
+  --delay 0 --workers "$WORKERS" --out "$OUT/expert" --resume
+sweeps=(dsdyn dsdyn-no-refiner)  # the headline rows first, so that a run stopped on the way has them whole
+for m in "${methods[@]}"; do [[ " ${sweeps[*]} " == *" $m "* ]] || sweeps+=("$m"); done
+for m in "${sweeps[@]}"; do
+  [[ " $VARIANTS " == *" ${variant_of[$m]} "* ]] || continue  # a method whose planner is left out
+  evaluate "$m" "$m" --episodes "$EPISODES" --delay "$DELAYS"
+done
+for m in $ROBUST_METHODS; do
+  [[ " $VARIANTS " == *" ${variant_of[$m]} "* ]] || continue
+  for c in "${CONDITIONS[@]}"; do
+    evaluate "$m" "robust/$m/$c" --episodes "$ROBUST_EPISODES" --delay 2 --perturb "$c"
+  done
+done
+run_queue "$SLOTS"
+refiner_curves "$OUT" "$RES"
+summarise

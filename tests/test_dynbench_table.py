@@ -200,6 +200,7 @@ def test_ranking_against_another_table_uses_the_delays_both_have(table, tmp_path
 
 def test_stages_are_grouped_by_the_part_of_the_table_they_make(table):
     names = [
+        "demos_flow",
         "planner_full",
         "refiner",
         "refiner_no-future",
@@ -208,6 +209,7 @@ def test_stages_are_grouped_by_the_part_of_the_table_they_make(table):
         "eval_robust_vlash_blink",
     ]
     assert [table.stage_group(n) for n in names] == [
+        "demonstrations and flow",
         "planners",
         "refiners",
         "refiners",
@@ -215,3 +217,16 @@ def test_stages_are_grouped_by_the_part_of_the_table_they_make(table):
         "sweeps",
         "degraded images",
     ]
+
+
+def test_wall_time_counts_stages_side_by_side_once_and_not_the_stop_between_runs(table):
+    rows = [  # two stages side by side, a third after them, then a rerun an hour after a kill
+        {"stage": "planner_full", "seconds": 100, "start": 0},
+        {"stage": "planner_no-flow", "seconds": 60, "start": 10},
+        {"stage": "refiner", "seconds": 50, "start": 90},
+        {"stage": "eval_dsdyn", "seconds": 20, "start": 3740},
+    ]
+    assert table.busy_seconds(rows) == 140 + 20
+    assert table.busy_seconds(rows[:2]) == 100
+    assert table.busy_seconds([{"stage": "refiner", "seconds": 5}]) is None  # a row from before starts
+    assert table.busy_seconds([]) is None
