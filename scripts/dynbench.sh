@@ -5,10 +5,10 @@
 # benchmarks/eval_table.sh (the one definition of the table) on WORK_DIR.
 #
 #   scripts/dynbench.sh [WORK_DIR=data/dynbench]
-#   EPISODES=10 REFINER_STEPS=8000 VARIANTS="full no-future no-flow base" WORKERS=2 scripts/dynbench.sh
+#   EPISODES=10 REFINER_STEPS=8000 VARIANTS="full no-future no-flow base" SLOTS=2 scripts/dynbench.sh
 #
-# Every stage resumes where a killed run stopped. The time each stage took on 2 CPU cores, and the cheaper
-# settings, are in the README (DynBench results); the planners' perception training dominates.
+# Every stage resumes where a killed run stopped; SLOTS stages run at once (eval_table.sh). The time each
+# stage took on 2 CPU cores, and the cheaper settings, are in docs/results.md (DynBench results).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 make setup >/dev/null
