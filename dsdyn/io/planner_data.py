@@ -222,8 +222,8 @@ def _fill_part(job: tuple[str, dict, list[dict], tuple[str, ...], dict[str, str]
     for p in parts:
         if set(columns) & set(MOTION):
             ep = read_listed_flow_episode(p["root"], p, p["source_root"], cameras=cameras, images=images)
-        else:  # state columns: the source episode without images
-            ep = read_episode(_source(p), cameras=cameras, images=False)
+        else:  # no motion column: the source episode, its images only for the rgb column
+            ep = read_episode(_source(p), cameras=cameras, images=images)
         if len(ep) != p["frames"]:
             where = Path(p["root"]) / p["file"]
             raise ValueError(
