@@ -559,3 +559,17 @@ def test_the_cache_holds_the_columns_asked_for_and_adds_others_whole(
     assert json.loads((folder / "meta.json").read_text())["episodes"] == PlannerData.open(serial).episodes
     with pytest.raises(ValueError, match="unknown cache columns"):
         build_cache(*where, tmp_path / "two", *settings, columns=("depth",))
+
+
+def test_a_cache_without_motion_columns_built_first_holds_the_same_images(debug_planner_cfg, tmp_path):
+    """The no-flow planner's cache (no motion column) built from nothing reads the episodes' images for
+    its rgb column: the same rows as a cache built with the flow, from which it later adds a column."""
+    cfg = debug_planner_cfg
+    where, settings = (cfg.data, cfg.model.cameras), (False, cfg.model.flow_max_speed)
+    still = build_cache(*where, tmp_path / "still", *settings, columns=("objects",))
+    moving = build_cache(*where, tmp_path / "moving", *settings, columns=("polar", "objects"))
+    for column in ("rgb", "state", "objects"):
+        assert np.array_equal(np.load(still / f"{column}.npy"), np.load(moving / f"{column}.npy")), column
+    assert np.load(still / "rgb.npy").any()
+    assert build_cache(*where, tmp_path / "still", *settings, columns=("polar",)) == still
+    assert np.array_equal(np.load(still / "polar.npy"), np.load(moving / "polar.npy"))
