@@ -305,6 +305,14 @@ def busy_seconds(rows: list[dict]) -> int | None:
     return total + hi - lo
 
 
+def kept_timing(out: Path, res: Path) -> list[dict]:
+    """The timing rows RES keeps: this run's as it wrote them (each with its start), and an earlier
+    run's for the stages this one lacks."""
+    rows = timing_rows(out / "timing.jsonl")
+    ran = {r["stage"] for r in rows}
+    return [r for r in timing_rows(res / "timing.jsonl") if r["stage"] not in ran] + rows
+
+
 def timing(out: Path, res: Path) -> dict:
     """The stages' wall times: this run's (OUT), and an earlier run's (RES) for the stages this one lacks;
     this run's own wall time beside their sum (its stages side by side)."""
@@ -537,8 +545,7 @@ def main() -> None:
             (res / "methods" / "robust" / name / f"{cond}.json").write_text(
                 json.dumps(compact(r), indent=1) + "\n"
             )
-    times = [{"stage": k, "seconds": v} for k, v in summary["timing"]["stages_s"].items()]
-    (res / "timing.jsonl").write_text("".join(json.dumps(t) + "\n" for t in times))
+    (res / "timing.jsonl").write_text("".join(json.dumps(t) + "\n" for t in kept_timing(out, res)))
     (res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (res / "summary.md").write_text(markdown(summary))
     if summary["robustness"]:

@@ -107,7 +107,7 @@ def test_a_second_run_adds_its_rows_and_pairs_only_on_the_same_planner(table, tm
     # the second run: another variant's row, and the refiner re-run on a planner trained again
     write_run(second / "vlash", episodes({k: True for k in keys}), planner="noflow2", commit="89abcdef00")
     write_run(second / "dsdyn", episodes({k: False for k in keys}), planner="full2")
-    (second / "timing.jsonl").write_text('{"stage": "planner_no-flow", "seconds": 30}\n')
+    (second / "timing.jsonl").write_text('{"stage": "planner_no-flow", "seconds": 30, "start": 100}\n')
     monkeypatch.setattr(sys, "argv", ["dynbench_table.py", str(second), str(res)])
     table.main()
     summary = json.loads((res / "summary.json").read_text())
@@ -132,6 +132,14 @@ def test_a_second_run_adds_its_rows_and_pairs_only_on_the_same_planner(table, tm
         and "- planners: 1.5 min in all" in (res / "summary.md").read_text()
     )
     assert "| dsdyn-no-refiner/blink | 1234567 |" in (res / "summary.md").read_text()
+    # RES keeps this run's timing rows as written (the wall time can be made again from them)
+    kept = [json.loads(line) for line in (res / "timing.jsonl").read_text().splitlines()]
+    assert kept == [
+        {"stage": "planner_full", "seconds": 60},
+        {"stage": "planner_no-flow", "seconds": 30, "start": 100},
+    ]
+    assert summary["timing"]["wall_s"] == 30
+    assert "took 0.01 h of wall time" in (res / "summary.md").read_text()
 
 
 def test_eval_compare_pairs_per_task_and_per_delay(tmp_path):
