@@ -2,6 +2,7 @@
 
 import copy
 import json
+import shutil
 import time
 from dataclasses import replace
 
@@ -17,6 +18,7 @@ from dsdyn.models.planner import PROPRIO_DIM, EstimatingPlanner, build_planner
 from dsdyn.models.policy import PlannerPolicy
 from dsdyn.stages import train_planner
 from dsdyn.stages.evaluate import demo_seeds
+from dsdyn.stages.planner_perception import PerceptionPhase
 from dsdyn.stages.train_planner import Trainer
 
 
@@ -152,7 +154,7 @@ def test_a_kill_in_the_planning_phase_resumes_to_the_same_weights(est_cfg, tmp_p
     # file (trained before it was kept) gets it back from --resume, its weights untouched
     saved = tmp_path / "killed" / ESTIMATES
     first = dict(np.load(whole / ESTIMATES))
-    assert first["estimates"].shape[0] == first["lengths"].sum() and len(first["sources"][0]) == 64
+    assert first["normalised"].shape[0] == first["lengths"].sum() and len(first["sources"][0]) == 64
     assert all(np.array_equal(first[k], v) for k, v in np.load(saved).items())
     saved.unlink()
     train_planner.run(replace(cfg, out=tmp_path / "killed", resume=True))
@@ -315,6 +317,43 @@ def test_perception_from_plans_on_another_runs_frozen_perception(est_cfg, tmp_pa
         with pytest.raises(DsdynError, match=match):
             train_planner.run(replace(bad, out=tmp_path / "bad", perception_from=first))
         assert not (tmp_path / "bad").exists()
+
+
+def test_a_run_on_anothers_perception_reads_its_estimate_pass_and_trains_the_same_weights(
+    est_cfg, tmp_path, monkeypatch
+):
+    """--perception-from takes the estimate pass kept beside that checkpoint instead of running its own:
+    the same weights as a run whose pass ran (on a copy without the file); the refiner's units unchanged."""
+    from dsdyn.io.estimates import load_estimates
+
+    cfg = replace(est_cfg, perception_steps=10, steps=5, eval_every=5)
+    first = train_planner.run(replace(cfg, out=tmp_path / "first"))
+    bare = tmp_path / "bare"  # first's checkpoint without its estimates: the pass runs
+    shutil.copytree(first, bare)
+    (bare / ESTIMATES).unlink()
+    other = planner_config(
+        "debug", "no-future", head="estimate", data=cfg.data, cache_dir=cfg.cache_dir, steps=5, eval_every=5
+    )
+    passed = train_planner.run(replace(other, out=tmp_path / "passed", perception_from=bare))
+    with monkeypatch.context() as m:
+        m.setattr(PerceptionPhase, "estimate_rows", lambda *a: pytest.fail("the estimate pass ran"))
+        read = train_planner.run(replace(other, out=tmp_path / "read", perception_from=first))
+    a, b = _state(passed), _state(read)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    kept = {k: dict(np.load(run / ESTIMATES)) for k, run in (("first", first), ("read", read))}
+    assert all(np.array_equal(kept["first"][k], v) for k, v in kept["read"].items())
+    model = load_planner(first)[0]
+    units = load_estimates(first, model)
+    assert np.array_equal(units.values, units.normalised * units.std + units.mean)
+    assert np.abs(units.values - units.normalised).max() > 0.01  # in the refiner's units, not the model's
+    # a kept pass over other frames is not taken: the run makes its own
+    with np.load(first / ESTIMATES) as f:
+        shifted = dict(f) | {"starts": f["starts"] + 1}
+    np.savez(first / ESTIMATES, **shifted)
+    with monkeypatch.context() as m:
+        m.setattr(PerceptionPhase, "estimate_rows", lambda *a: pytest.fail("the estimate pass ran"))
+        with pytest.raises(pytest.fail.Exception, match="the estimate pass ran"):
+            train_planner.run(replace(other, out=tmp_path / "other_frames", perception_from=first))
 
 
 def test_the_trainer_runs_the_encoders_channels_last_with_the_same_values(est_cfg):

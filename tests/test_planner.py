@@ -491,8 +491,8 @@ def test_torchrun_with_two_processes(debug_planner_cfg, tmp_path):
     assert json.loads((est / "manifest.json").read_text())["world_size"] == 2
     saved = np.load(est / "estimates.npz")
     frames = int(saved["lengths"].sum())
-    assert saved["estimates"].shape[0] == frames and np.isfinite(saved["estimates"]).all()
-    halves = np.array_split(saved["estimates"], 2)
+    assert saved["normalised"].shape[0] == frames and np.isfinite(saved["normalised"]).all()
+    halves = np.array_split(saved["normalised"], 2)
     assert all(h.std(0).max() > 0 for h in halves)  # the second process's half came back, not a blank
 
 

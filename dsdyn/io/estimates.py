@@ -10,8 +10,14 @@ buffer's time). Layout of `<planner run>/estimates.npz`:
                  to the checkpoint whose encoders and estimator have exactly these weights
     sources      (E,) the sha256 of each episode's demonstration file (the dataset manifest's)
     starts       (E,) its first row;  lengths  (E,) its frames
-    estimates    (N, object_dim - PROPRIO_DIM) float32, the estimated part of the object features in
-                 the units of `observed_objects` (the robot part is the measured state, not stored)
+    normalised   (N, object_dim - PROPRIO_DIM) float32, the estimated part of the object features as
+                 the model gives it (the robot part is the measured state, not stored) ...
+    mean, std    ... and the planner's normaliser of that part: normalised * std + mean is the
+                 estimate in the units of `observed_objects` (`PlannerEstimates.values`)
+
+A file from before the normalised estimates were kept holds `estimates`, those units, instead. A run
+planning on another's perception (`train-planner --perception-from`) takes the normalised estimates
+from it instead of its own estimate pass: the very numbers that pass would give.
 
 The estimates were read from extract-flow's recorded flow (float16), not from flow made live: on the
 DynBench demonstrations the two give estimates within a few 1e-5 of each other, the moving target's
@@ -34,7 +40,9 @@ from dsdyn.models.inputs import measured_robot
 from dsdyn.models.planner import PROPRIO_DIM
 
 ESTIMATES = "estimates.npz"
-KEYS = ("perception", "sources", "starts", "lengths", "estimates")
+KEYS = ("perception", "sources", "starts", "lengths")
+NORMALISED = ("normalised", "mean", "std")
+"""The estimates' keys; a file from before them holds `estimates` instead."""
 
 
 def estimates_path(planner: Path) -> Path:
@@ -60,7 +68,9 @@ def save_estimates(
     sources: list[str | None],
     starts: np.ndarray,
     lengths: np.ndarray,
-    estimates: np.ndarray,
+    normalised: np.ndarray,
+    mean: np.ndarray,
+    std: np.ndarray,
 ) -> None:
     """Write the file atomically (see the module docstring for what each array holds)."""
     if not len(sources) == len(starts) == len(lengths):
@@ -72,7 +82,9 @@ def save_estimates(
             sources=np.array([s or "" for s in sources]),  # "": a flow dataset that did not record it
             starts=np.asarray(starts, np.int64),
             lengths=np.asarray(lengths, np.int64),
-            estimates=np.asarray(estimates, np.float32),
+            normalised=np.asarray(normalised, np.float32),
+            mean=np.asarray(mean, np.float32),
+            std=np.asarray(std, np.float32),
         )
 
 
@@ -81,7 +93,13 @@ class PlannerEstimates:
 
     def __init__(self, path: Path, arrays: dict[str, np.ndarray]):
         self.path = path
-        self.values = arrays["estimates"]
+        self.sources, self.starts, self.lengths = arrays["sources"], arrays["starts"], arrays["lengths"]
+        self.normalised = arrays.get("normalised")  # None in a file from before it was kept
+        self.mean, self.std = arrays.get("mean"), arrays.get("std")
+        if self.normalised is None:
+            self.values = arrays["estimates"]
+        else:  # the very float32 operations train-planner wrote them with before
+            self.values = self.normalised * self.std + self.mean
         self.index = {
             str(s): (int(a), int(n))
             for s, a, n in zip(arrays["sources"], arrays["starts"], arrays["lengths"])
@@ -111,14 +129,14 @@ def load_estimates(planner: Path, model: torch.nn.Module) -> PlannerEstimates | 
     fix = "delete it or train the refiner with --no-planner-estimates"
     try:
         with np.load(path, allow_pickle=False) as f:
-            arrays = {k: f[k] for k in KEYS}
+            values = NORMALISED if "normalised" in f.files else ("estimates",)
+            arrays = {k: f[k] for k in (*KEYS, *values)}
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         raise DsdynError(f"{path}: unreadable planner estimates ({exc}); {fix}") from exc
     if str(arrays["perception"]) != perception_digest(model):
         raise DsdynError(f"{path}: estimates of another perception than {planner_folder(planner)}'s; {fix}")
     width = model.cfg.object_dim - PROPRIO_DIM
-    if arrays["estimates"].ndim != 2 or arrays["estimates"].shape[1] != width:
-        raise DsdynError(
-            f"{path}: estimates of {arrays['estimates'].shape[1:]} values a frame, not {width}; {fix}"
-        )
+    shape = arrays[values[0]].shape
+    if len(shape) != 2 or shape[1] != width or any(arrays[k].shape != (width,) for k in values[1:]):
+        raise DsdynError(f"{path}: estimates of {shape[1:]} values a frame, not {width}; {fix}")
     return PlannerEstimates(path, arrays)

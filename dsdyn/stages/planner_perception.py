@@ -11,7 +11,8 @@ import torch
 import torch.distributed as dist
 
 from dsdyn.dynbench.tasks import TASKS
-from dsdyn.io.estimates import save_estimates
+from dsdyn.errors import DsdynError
+from dsdyn.io.estimates import load_estimates, save_estimates
 from dsdyn.io.planner_data import source_hashes
 from dsdyn.models.locate import SLOTS
 from dsdyn.models.planner import PROPRIO_DIM
@@ -57,18 +58,54 @@ class PerceptionPhase:
         return np.concatenate([p[: len(share)].cpu().numpy() for p, share in zip(parts, shares)])
 
     def save_estimates(self, path: Path) -> None:
-        """The estimate pass's estimates, unnormalised, by demonstration, for the refiner's offline
-        buffer (`dsdyn.io.estimates`)."""
+        """The estimate pass's estimates, by demonstration, with the normaliser that gives their units,
+        for the refiner's offline buffer and the runs that plan on this perception (`dsdyn.io.estimates`)."""
         sources = source_hashes(self.cfg.data, self.cfg.include_failed)
         if len(sources) != len(self.starts):
             raise ValueError(
                 f"{len(sources)} episodes in the flow manifests, {len(self.starts)} in the cache"
             )
-        std, mean = (
+        mean, std = self.estimate_units()
+        save_estimates(path, self.model, sources, self.starts, self.lengths, self.estimates, mean, std)
+
+    def estimate_units(self) -> tuple[np.ndarray, np.ndarray]:
+        """The normaliser's mean and std of the estimated part of the object features."""
+        return tuple(
             np.asarray(a, np.float32)[PROPRIO_DIM:]
-            for a in (self.normalizer.objects_std, self.normalizer.objects_mean)
+            for a in (self.normalizer.objects_mean, self.normalizer.objects_std)
         )
-        save_estimates(path, self.model, sources, self.starts, self.lengths, self.estimates * std + mean)
+
+    def estimates_from_perception_run(self) -> np.ndarray | None:
+        """With `perception_from`: the estimate pass of the run whose perception this one plans on, kept
+        beside its checkpoint, when it is of this perception, these frames and this normaliser (the very
+        numbers this run's own pass would give); otherwise None, saying why."""
+        source = self.cfg.perception_from
+        if source is None:
+            return None
+        try:
+            saved = load_estimates(Path(source), self.model)
+        except DsdynError as exc:
+            log.warning("running the estimate pass: %s", exc)
+            return None
+        sources = [s or "" for s in source_hashes(self.cfg.data, self.cfg.include_failed)]
+        mean, std = self.estimate_units()
+        why = None
+        if saved is None:
+            why = "keeps no estimates"
+        elif saved.normalised is None:
+            why = "keeps estimates from before their normalised values were kept"
+        elif not all(
+            np.array_equal(a, b)
+            for a, b in ((saved.sources, sources), (saved.starts, self.starts), (saved.lengths, self.lengths))
+        ):
+            why = "trained on other frames"
+        elif not (np.array_equal(saved.mean, mean) and np.array_equal(saved.std, std)):
+            why = "normalises its estimates otherwise"
+        if why is not None:
+            log.info("running the estimate pass: %s %s", source, why)
+            return None
+        log.info("the estimate pass of %s, read from %s", source, saved.path)
+        return saved.normalised
 
     def perception_errors(self, rows: np.ndarray, est: np.ndarray) -> dict[str, float]:
         """How far the estimates of sorted frames `rows` are from the truth: the moving target's
@@ -133,8 +170,10 @@ class PerceptionPhase:
             module.requires_grad_(False)
         self.loss = self.wrap_loss(unused=False)  # planning: every parameter that trains has a gradient
         rows = np.arange(len(self.data.state))
-        log.info("perception frozen: estimating the objects of %d frames", len(rows))
-        est = self.estimate_rows_shared(rows)
+        est = self.estimates_from_perception_run()
+        if est is None:
+            log.info("perception frozen: estimating the objects of %d frames", len(rows))
+            est = self.estimate_rows_shared(rows)
         true = self.normalizer.objects(torch.from_numpy(np.asarray(self.data.objects))).numpy()
         residual = est - true[:, PROPRIO_DIM:]
         train, val = np.sort(self.train_rows), np.sort(self.val_rows)
