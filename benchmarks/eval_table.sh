@@ -102,7 +102,8 @@ REFINER=${REFINER:-}
 
 # Stages run SLOTS at once (queue and run_queue, lib.sh), each as soon as what it reads is finished:
 # the planners and refiners first (the longest), then the sweeps, the headline rows first, then the
-# degraded-image runs. Every stage reads the demonstrations and flow, made first on every slot's workers.
+# degraded-image runs. The demonstrations and flow, which every planner and refiner reads, come first, on
+# every slot's workers.
 if [ -n "$REFINER" ] && [ ! -e "$OUT/refiner" ] && [[ " $VARIANTS " == *" full "* ]]; then
   done_ "$REFINER" || { echo "REFINER=$REFINER is not a finished train-refiner output" >&2; exit 2; }
   ln -s "$(realpath "$REFINER")" "$OUT/refiner"  # eval checks it sits on this planner
