@@ -939,6 +939,12 @@ def test_the_offline_buffer_reads_the_planners_estimate_pass(
     assert perception_digest(other) != perception_digest(policy.model)
     with pytest.raises(DsdynError, match="another perception.*--no-planner-estimates"):
         load_estimates(copy, other)
+    # a file from before the normalised estimates were kept (only the refiner's units) reads the same
+    with np.load(estimate_planner / ESTIMATES) as f:
+        legacy = {k: f[k] for k in ("perception", "sources", "starts", "lengths")}
+    np.savez(copy / ESTIMATES, **legacy, estimates=saved.values)
+    read = load_estimates(copy, policy.model)
+    assert read.normalised is None and np.array_equal(read.values, saved.values)
     (copy / ESTIMATES).write_bytes(b"not a zip")
     with pytest.raises(DsdynError, match="unreadable planner estimates"):
         load_estimates(copy, policy.model)
