@@ -1,10 +1,11 @@
-"""The summary of experiments/degrade_cover.sh: success of each planner under each condition, paired
-against its own clean run (the robustness bar: every condition at most 10 points under clean, 70%
-occlusion at most 15) and against the planner without cover of the same training seed.
+"""The summary of experiments/degrade_cover.sh and experiments/perception_variant.sh: success of each
+planner under each condition, paired against its own clean run (the robustness bar: every condition at
+most 10 points under clean, 70% occlusion at most 15) and against the default planner of the same
+training seed (planner_base-sS).
 
-    python experiments/degrade_cover.py EVAL_DIR RESULTS_STEM COMMAND
+    python experiments/degrade_cover.py EVAL_DIR RESULTS_STEM COMMAND [TITLE]
 
-EVAL_DIR holds one folder per planner (planner_cover*-sS, planner_base-sS), each a folder per
+EVAL_DIR holds one folder per planner (planner_NAME-sS, planner_base-sS), each a folder per
 condition with eval's results.json. Writes RESULTS_STEM.json and RESULTS_STEM.md.
 """
 
@@ -15,6 +16,8 @@ import sys
 from pathlib import Path
 
 from dsdyn.io.reports import paired_difference
+
+TITLE = "Occluders over the objects in perception training"
 
 BAR = {"occlusion=0.7": 15.0, "target-occlusion=0.7": 15.0}
 """Points a condition may lose against clean (10 unless named here)."""
@@ -53,7 +56,7 @@ def summarise(eval_dir: Path) -> dict:
                 if c != "blink_hold"
             }
         base = planners.get("planner_base-" + name.rsplit("-", 1)[-1])
-        if name.startswith("planner_cover") and base:
+        if not name.startswith("planner_base-") and base:
             row["minus_base"] = {c: paired_difference(eps, base[c]) for c, eps in runs.items() if c in base}
         out["planners"][name] = row
     return out
@@ -68,7 +71,7 @@ def markdown(result: dict) -> str:
     rows = result["planners"]
     conditions = sorted({c for r in rows.values() for c in r["success"]}, key=_order)
     lines = [
-        "# Occluders over the objects in perception training",
+        f"# {result.get('title', TITLE)}",
         "",
         f"Written by experiments/degrade_cover.py: `{result['command']}` ({result['machine']}).",
         "The planner alone (dsdyn-no-refiner) at delay 2, K = 5, 10 seeds a task (90 episodes a cell),",
@@ -86,7 +89,10 @@ def markdown(result: dict) -> str:
             cells.append(s)
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "(x): below the bar (clean - 10 points; - 15 at 70% occlusion).", ""]
-    for key, title in (("minus_clean", "against its own clean run"), ("minus_base", "against no cover")):
+    for key, title in (
+        ("minus_clean", "against its own clean run"),
+        ("minus_base", "against the default of the same training seed (planner_base)"),
+    ):
         have = {n: r[key] for n, r in rows.items() if key in r}
         if not have:
             continue
@@ -106,7 +112,8 @@ def _order(condition: str) -> tuple[int, str]:
 
 def main() -> None:
     eval_dir, stem, command = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
-    result = {"command": command, "machine": "2 CPU cores, no GPU", **summarise(eval_dir)}
+    title = sys.argv[4] if len(sys.argv) > 4 else TITLE
+    result = {"title": title, "command": command, "machine": "2 CPU cores, no GPU", **summarise(eval_dir)}
     stem.parent.mkdir(parents=True, exist_ok=True)
     stem.with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
     stem.with_suffix(".md").write_text(markdown(result))

@@ -419,3 +419,42 @@ def test_relu_encoders_train_in_place_and_load_back_as_relu(est_cfg, tmp_path):
         planner_config("debug", head="estimate", encoder_activation="tanh")
     with pytest.raises(DsdynError, match="--encoder-activation .* --head estimate"):
         planner_config("debug", head="transformer", encoder_activation="relu")
+
+
+def test_keypoint_spread_joins_the_features_and_loads_back(est_cfg, tmp_path):
+    """--keypoint-spread: each encoder's features end with its keypoints' log attention spread, the
+    rest the features without it; the estimator reads them, and the checkpoint loads back with them."""
+    from dsdyn.models.planner.encoders import KeypointTokens, SpatialSoftmax, attention_spread
+
+    torch.manual_seed(0)
+    plain, spread = SpatialSoftmax(3, 8, 4), SpatialSoftmax(3, 8, 4, spread=True)
+    spread.load_state_dict(plain.state_dict())
+    x = torch.rand(2, 3, 32, 32)
+    out = spread(x)
+    assert out.shape == (2, spread.out_dim) and spread.out_dim == plain.out_dim + 4
+    torch.testing.assert_close(out[:, : plain.out_dim], plain(x))
+    logits = spread.attend(spread.trunk(KeypointTokens.with_coords(x)))
+    torch.testing.assert_close(out[:, plain.out_dim :], attention_spread(logits, 32).clamp(min=0.5).log())
+
+    cfg = planner_config(
+        "debug",
+        head="estimate",
+        keypoint_spread=True,
+        data=est_cfg.data,
+        cache_dir=est_cfg.cache_dir,
+        out=tmp_path / "spread",
+        steps=5,
+        eval_every=100,
+    )
+    model, _ = load_planner(train_planner.run(cfg))
+    assert model.cfg.keypoint_spread and all(e.spread for e in model.rgb_encoders)
+    c, size = len(model.cfg.cameras), model.cfg.image_size
+    motion = torch.rand(3, c, model.cfg.motion_channels, size, size)
+    features = model.encode_images(torch.rand(3, c, 3, size, size), motion)
+    k, per = model.cfg.keypoints, model.rgb_encoders[0].out_dim
+    proprio = torch.zeros(3, PROPRIO_DIM)
+    moved = features.clone()
+    moved[:, per - k : per] += 1.0  # the front camera's spreads only
+    assert not torch.allclose(model.estimate(features, proprio), model.estimate(moved, proprio))
+    with pytest.raises(DsdynError, match="--keypoint-spread .* --head estimate"):
+        planner_config("debug", head="transformer", keypoint_spread=True)

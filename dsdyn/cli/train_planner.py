@@ -80,6 +80,12 @@ def train_planner(
         help="Estimate head: the nonlinearity of the image encoders' conv trunks, gelu or relu "
         f"({shown('encoder_activation', False)}).",
     ),
+    keypoint_spread: bool | None = typer.Option(
+        None,
+        "--keypoint-spread/--no-keypoint-spread",
+        help="Estimate head: the estimator and the slot choice also read how spread each keypoint's "
+        "attention is, a hidden body's keypoint spreading over the image (default: off).",
+    ),
     batch_size: int | None = typer.Option(None, help=f"Global batch size ({shown('batch_size')})."),
     device: str | None = typer.Option(None, help=f"cpu or cuda ({shown('device')}; the paper preset: cuda)."),
     rollout_every: int | None = typer.Option(
@@ -135,6 +141,7 @@ def train_planner(
         shift_input=shift_input,
         motion_velocity=motion_velocity,
         encoder_activation=encoder_activation,
+        keypoint_spread=keypoint_spread,
         data=tuple(data),
         out=out,
         steps=steps,

@@ -306,14 +306,16 @@ def planner_config(
     shift_input: bool | None = None,
     motion_velocity: bool | None = None,
     encoder_activation: str | None = None,
+    keypoint_spread: bool | None = None,
     **overrides,
 ) -> TrainPlannerConfig:
     """A preset with a variant applied (no-future and base turn the time shift off), an image encoder
     and overrides (None ignored); `inputs="state"` takes the state track's presets, `head="estimate"`
     the estimating planner's; `shift_input` tells a time-shift planner its shift, `motion_velocity` keeps
     the estimate head's motion stream to the velocities, `encoder_activation` names its encoders'
-    nonlinearity (None: the preset's). The head defaults to estimate (the headline planner), or
-    transformer where an `encoder` is named (its tokeniser)."""
+    nonlinearity and `keypoint_spread` gives its estimator each keypoint's spread (None: the preset's).
+    The head defaults to estimate (the headline planner), or transformer where an `encoder` is named
+    (its tokeniser)."""
     if head is None:
         head = "transformer" if encoder is not None or inputs == "state" else "estimate"
     if variant not in VARIANTS:
@@ -384,6 +386,10 @@ def planner_config(
         if head != "estimate":
             raise DsdynError("--encoder-activation sets the estimate head's encoders: use --head estimate")
         model = replace(model, encoder_activation=encoder_activation)
+    if keypoint_spread is not None:
+        if head != "estimate":
+            raise DsdynError("--keypoint-spread feeds the estimate head's estimator: use --head estimate")
+        model = replace(model, keypoint_spread=keypoint_spread)
     cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
     if inputs == "state" and cfg.image_shift:
         raise DsdynError("--image-shift is for image planners; a planner on state sees no images")

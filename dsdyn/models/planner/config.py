@@ -139,6 +139,11 @@ class PlannerConfig:
     `encoders.ACTIVATIONS` (gelu, relu). GELU is about a fifth of a perception step's CPU time on
     2 cores (`benchmarks/results/planner_speed_ops.json`), but ReLU measured only 12.9 against 14.0
     minutes a cpu-preset run (`benchmarks/results/planner_minutes/seed0.json`, one training seed)."""
+    keypoint_spread: bool = False
+    """estimate head: each keypoint's log attention spread joins its features (`SpatialSoftmax`), so
+    the estimator and the slot choice read how sure every keypoint is beside where it is: a keypoint
+    whose body is hidden spreads over the image (experiments/hidden_target.py), and the prior can then
+    take the body from the other camera's keypoint."""
     hidden: int = 256
     """state, estimate head: width of the MLPs."""
     mlp_layers: int = 3

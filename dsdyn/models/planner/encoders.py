@@ -107,10 +107,16 @@ class SpatialSoftmax(nn.Module):
 
     `activation` is the trunk's nonlinearity, one of ACTIVATIONS: "gelu" or "relu" (in place on the
     GroupNorm's output, which its backward does not read: no copy of the full-resolution maps kept).
+    With `spread`, each keypoint's log attention spread (`attention_spread`, in pixels, from 0.5) is
+    appended to the features, (B, K * (3 + 2 width)): how sure the keypoint is of what it found, which
+    the estimator then reads beside where it found it (`PlannerConfig.keypoint_spread`).
     """
 
-    def __init__(self, in_channels: int, width: int, keypoints: int, activation: str = "gelu"):
+    def __init__(
+        self, in_channels: int, width: int, keypoints: int, activation: str = "gelu", spread: bool = False
+    ):
         super().__init__()
+        self.spread = spread
         w = width
         act = ACTIVATIONS[activation]
         self.trunk = nn.Sequential(
@@ -125,7 +131,7 @@ class SpatialSoftmax(nn.Module):
             act(),
         )
         self.attend = nn.Conv2d(2 * w, keypoints, 1)
-        self.out_dim = keypoints * (2 + 2 * w)
+        self.out_dim = keypoints * (2 + 2 * w + int(spread))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.features_and_spread(x, spread=False)[0]
@@ -145,8 +151,11 @@ class SpatialSoftmax(nn.Module):
         logits = self.attend(feats)
         prob, ex, ey = soft_argmax(logits)  # (B, K, n), (B, K), (B, K)
         pooled = torch.einsum("bkn,bfn->bkf", prob, feats.flatten(2))
-        out = torch.cat([ex, ey, pooled.flatten(1)], dim=1)
-        return out, attention_spread(logits, size) if spread else None
+        parts = [ex, ey, pooled.flatten(1)]
+        spread_px = _spread(prob, ex, ey, logits, size) if spread or self.spread else None
+        if self.spread:
+            parts.append(spread_px.clamp(min=0.5).log())
+        return torch.cat(parts, dim=1), spread_px if spread else None
 
 
 def channels_last(module: nn.Module) -> nn.Module:
@@ -164,7 +173,11 @@ def channels_last(module: nn.Module) -> nn.Module:
 def attention_spread(logits: torch.Tensor, size: int) -> torch.Tensor:
     """(B, K, h, w) attention logits over a size x size image -> (B, K): the standard deviation of the
     softmax's position, in the image's pixels (0 on one cell of the map; about 0.41 size if uniform)."""
-    prob, ex, ey = soft_argmax(logits)
+    return _spread(*soft_argmax(logits), logits, size)
+
+
+def _spread(prob: torch.Tensor, ex: torch.Tensor, ey: torch.Tensor, logits: torch.Tensor, size: int):
+    """`attention_spread` from the softmax `soft_argmax` already gave."""
     py, px = KeypointTokens.grid(*logits.shape[-2:], logits)
     var = prob @ (px.flatten() ** 2 + py.flatten() ** 2) - ex**2 - ey**2  # in [-1, 1] units, squared
     return var.clamp(min=0).sqrt() * (size / 2)

@@ -36,11 +36,18 @@ class EstimatingPlanner(FlowMatching):
         self.cfg = cfg
         n_cam = len(cfg.cameras)
         self.rgb_encoders = nn.ModuleList(
-            SpatialSoftmax(3, cfg.conv_width, cfg.keypoints, cfg.encoder_activation) for _ in range(n_cam)
+            SpatialSoftmax(3, cfg.conv_width, cfg.keypoints, cfg.encoder_activation, cfg.keypoint_spread)
+            for _ in range(n_cam)
         )
         self.motion_encoders = (
             nn.ModuleList(
-                SpatialSoftmax(cfg.motion_channels, cfg.conv_width, cfg.keypoints, cfg.encoder_activation)
+                SpatialSoftmax(
+                    cfg.motion_channels,
+                    cfg.conv_width,
+                    cfg.keypoints,
+                    cfg.encoder_activation,
+                    cfg.keypoint_spread,
+                )
                 for _ in range(n_cam)
             )
             if cfg.motion_channels
