@@ -436,6 +436,15 @@ def test_keypoint_spread_joins_the_features_and_loads_back(est_cfg, tmp_path):
     logits = spread.attend(spread.trunk(KeypointTokens.with_coords(x)))
     torch.testing.assert_close(out[:, plain.out_dim :], attention_spread(logits, 32).clamp(min=0.5).log())
 
+    # A keypoint on one cell (no spread) must not send a NaN back through the log: the first
+    # version's sqrt had an infinite gradient there, and the clamp turned it into NaN.
+    with torch.no_grad():
+        spread.attend.weight.zero_()
+        spread.attend.bias.zero_()
+        spread.attend.weight[0, 0] = 1e4  # keypoint 0: all on the cell where channel 0 peaks
+    grads = torch.autograd.grad(spread(x)[:, plain.out_dim :].sum(), list(spread.parameters()))
+    assert all(torch.isfinite(g).all() for g in grads)
+
     cfg = planner_config(
         "debug",
         head="estimate",
@@ -458,3 +467,18 @@ def test_keypoint_spread_joins_the_features_and_loads_back(est_cfg, tmp_path):
     assert not torch.allclose(model.estimate(features, proprio), model.estimate(moved, proprio))
     with pytest.raises(DsdynError, match="--keypoint-spread .* --head estimate"):
         planner_config("debug", head="transformer", keypoint_spread=True)
+
+
+def test_a_step_whose_loss_is_not_finite_stops_the_run_without_changing_a_weight(est_cfg):
+    """A NaN in the loss or the gradient is a one-line error naming the step and the phase, before the
+    optimiser moves: the weights stay those of the last finite step."""
+    data = train_planner._open_data(est_cfg, 0, 1)
+    trainer = Trainer(est_cfg, data, 0, 1)
+    trainer.update_step(0)
+    before = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    finite_loss = trainer.loss
+    trainer.loss = lambda *a: finite_loss(*a) * float("nan")
+    with pytest.raises(DsdynError, match="perception loss or its gradient is not finite at step 1"):
+        trainer.update_step(1)
+    after = trainer.model.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)

@@ -143,7 +143,13 @@ class Trainer(BatchSource, PerceptionPhase):
         loss = self.loss(batch, gen, perceiving)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+        norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+        if not (torch.isfinite(loss) and torch.isfinite(norm)):
+            phase = "perception" if perceiving else "planning"
+            raise DsdynError(
+                f"train-planner: the {phase} loss or its gradient is not finite at step {step}; no weight "
+                "was changed by it: lower --lr, or --resume from the last checkpoint"
+            )
         self.optimizer.step()
         return float(loss.detach())
 

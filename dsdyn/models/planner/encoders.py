@@ -152,10 +152,10 @@ class SpatialSoftmax(nn.Module):
         prob, ex, ey = soft_argmax(logits)  # (B, K, n), (B, K), (B, K)
         pooled = torch.einsum("bkn,bfn->bkf", prob, feats.flatten(2))
         parts = [ex, ey, pooled.flatten(1)]
-        spread_px = _spread(prob, ex, ey, logits, size) if spread or self.spread else None
-        if self.spread:
-            parts.append(spread_px.clamp(min=0.5).log())
-        return torch.cat(parts, dim=1), spread_px if spread else None
+        var = _spread_squared(prob, ex, ey, logits, size) if spread or self.spread else None
+        if self.spread:  # the log of the spread from 0.5 px, its gradient finite on a one-cell peak
+            parts.append(0.5 * var.clamp(min=0.25).log())
+        return torch.cat(parts, dim=1), var.clamp(min=0).sqrt() if spread else None
 
 
 def channels_last(module: nn.Module) -> nn.Module:
@@ -173,14 +173,17 @@ def channels_last(module: nn.Module) -> nn.Module:
 def attention_spread(logits: torch.Tensor, size: int) -> torch.Tensor:
     """(B, K, h, w) attention logits over a size x size image -> (B, K): the standard deviation of the
     softmax's position, in the image's pixels (0 on one cell of the map; about 0.41 size if uniform)."""
-    return _spread(*soft_argmax(logits), logits, size)
+    return _spread_squared(*soft_argmax(logits), logits, size).clamp(min=0).sqrt()
 
 
-def _spread(prob: torch.Tensor, ex: torch.Tensor, ey: torch.Tensor, logits: torch.Tensor, size: int):
-    """`attention_spread` from the softmax `soft_argmax` already gave."""
+def _spread_squared(
+    prob: torch.Tensor, ex: torch.Tensor, ey: torch.Tensor, logits: torch.Tensor, size: int
+) -> torch.Tensor:
+    """The square of `attention_spread` (B, K), in pixels squared (rounding may leave it just under 0),
+    from the softmax `soft_argmax` already gave."""
     py, px = KeypointTokens.grid(*logits.shape[-2:], logits)
     var = prob @ (px.flatten() ** 2 + py.flatten() ** 2) - ex**2 - ey**2  # in [-1, 1] units, squared
-    return var.clamp(min=0).sqrt() * (size / 2)
+    return var * (size / 2) ** 2
 
 
 def soft_argmax(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
