@@ -115,8 +115,9 @@ def main() -> None:
     title = sys.argv[4] if len(sys.argv) > 4 else TITLE
     result = {"title": title, "command": command, "machine": "2 CPU cores, no GPU", **summarise(eval_dir)}
     stem.parent.mkdir(parents=True, exist_ok=True)
-    stem.with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
-    stem.with_suffix(".md").write_text(markdown(result))
+    # a stem may hold dots (cover0.5): the suffixes are appended, not substituted
+    stem.with_name(stem.name + ".json").write_text(json.dumps(result, indent=1) + "\n")
+    stem.with_name(stem.name + ".md").write_text(markdown(result))
     print(markdown(result))
 
 
