@@ -1,7 +1,9 @@
 """The summary of experiments/degrade_cover.sh and experiments/perception_variant.sh: success of each
 planner under each condition, paired against its own clean run (the robustness bar: every condition at
 most 10 points under clean, 70% occlusion at most 15) and against the default planner of the same
-training seed (planner_base-sS).
+training seed (planner_base-sS); each variant against the default pooled over the training seeds (each
+seed's episodes paired with its own default); and every two variants of one training seed against
+each other (what one option adds on top of another).
 
     python experiments/degrade_cover.py EVAL_DIR RESULTS_STEM COMMAND [TITLE]
 
@@ -59,6 +61,52 @@ def summarise(eval_dir: Path) -> dict:
         if not name.startswith("planner_base-") and base:
             row["minus_base"] = {c: paired_difference(eps, base[c]) for c, eps in runs.items() if c in base}
         out["planners"][name] = row
+    out["pooled"] = _pooled(planners)
+    out["between"] = _between(planners)
+    return out
+
+
+def _seeded(name: str) -> tuple[str, str]:
+    """planner_NAME-sS -> (NAME, S)."""
+    stem, _, seed = name.removeprefix("planner_").rpartition("-s")
+    return stem, seed
+
+
+def _pooled(planners: dict[str, dict[str, list[dict]]]) -> dict:
+    """Each variant against the default over all the training seeds both have, condition by condition:
+    the episodes of every seed paired with the default of that seed (so the interval is the episodes'
+    noise over 90 pairs a seed, not the spread between training seeds, which `seeds` shows)."""
+    out: dict[str, dict] = {}
+    for name, runs in planners.items():
+        variant, seed = _seeded(name)
+        base = planners.get(f"planner_base-s{seed}")
+        if variant == "base" or base is None:
+            continue
+        row = out.setdefault(variant, {})
+        for c, eps in runs.items():
+            if c in base:
+                cell = row.setdefault(c, {"a": [], "b": [], "seeds": {}})
+                cell["a"] += [{**e, "task": f"{e['task']}@s{seed}"} for e in eps]
+                cell["b"] += [{**e, "task": f"{e['task']}@s{seed}"} for e in base[c]]
+                cell["seeds"][seed] = paired_difference(eps, base[c])["mean"]
+    return {
+        v: {c: {**paired_difference(d["a"], d["b"]), "seeds": d["seeds"]} for c, d in row.items()}
+        for v, row in out.items()
+    }
+
+
+def _between(planners: dict[str, dict[str, list[dict]]]) -> dict:
+    """Every two variants of one training seed (other than the default), the later name in sorted order
+    minus the earlier, condition by condition: what one option adds on top of another."""
+    out = {}
+    names = [n for n in planners if _seeded(n)[0] != "base"]
+    for i, a in enumerate(names):
+        for b in names[:i]:
+            if _seeded(a)[1] == _seeded(b)[1]:
+                runs, other = planners[a], planners[b]
+                out[f"{a} - {b}"] = {
+                    c: paired_difference(eps, other[c]) for c, eps in runs.items() if c in other
+                }
     return out
 
 
@@ -89,11 +137,18 @@ def markdown(result: dict) -> str:
             cells.append(s)
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "(x): below the bar (clean - 10 points; - 15 at 70% occlusion).", ""]
-    for key, title in (
-        ("minus_clean", "against its own clean run"),
-        ("minus_base", "against the default of the same training seed (planner_base)"),
-    ):
-        have = {n: r[key] for n, r in rows.items() if key in r}
+    tables = {
+        "against its own clean run": {n: r["minus_clean"] for n, r in rows.items() if "minus_clean" in r},
+        "against the default of the same training seed (planner_base)": {
+            n: r["minus_base"] for n, r in rows.items() if "minus_base" in r
+        },
+        "against the default over the training seeds, each seed's episodes paired with its own default": {
+            f"{v}, training seeds {', '.join(next(iter(d.values()))['seeds'])}": d
+            for v, d in result.get("pooled", {}).items()
+        },
+        "one variant against another of the same training seed": result.get("between", {}),
+    }
+    for title, have in tables.items():
         if not have:
             continue
         cols = sorted({c for d in have.values() for c in d}, key=_order)
