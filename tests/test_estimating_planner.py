@@ -35,6 +35,21 @@ def _state(out):
     return model.state_dict()
 
 
+def _brief_run(est_cfg, out, **options):
+    """The debug estimate planner with `options`, trained for five steps on the module's data, loaded."""
+    cfg = planner_config(
+        "debug",
+        head="estimate",
+        data=est_cfg.data,
+        cache_dir=est_cfg.cache_dir,
+        out=out,
+        steps=5,
+        eval_every=100,
+        **options,
+    )
+    return load_planner(train_planner.run(cfg))[0]
+
+
 def _split(state):
     seen = {k: v for k, v in state.items() if not k.startswith("planner.")}
     return seen, {k: v for k, v in state.items() if k.startswith("planner.")}
@@ -389,17 +404,7 @@ def test_relu_encoders_train_in_place_and_load_back_as_relu(est_cfg, tmp_path):
     """--encoder-activation relu: the trunks' ReLUs work in place on the GroupNorm's output, with the
     values and gradients of out-of-place ones, and the checkpoint loads back with them."""
     assert any(isinstance(m, torch.nn.GELU) for m in build_planner(est_cfg.model).rgb_encoders[0].trunk)
-    cfg = planner_config(
-        "debug",
-        head="estimate",
-        encoder_activation="relu",
-        data=est_cfg.data,
-        cache_dir=est_cfg.cache_dir,
-        out=tmp_path / "relu",
-        steps=5,
-        eval_every=100,
-    )
-    model, _ = load_planner(train_planner.run(cfg))
+    model = _brief_run(est_cfg, tmp_path / "relu", encoder_activation="relu")
     encoder = model.rgb_encoders[0]
     nonlinear = [m for m in encoder.trunk if not isinstance(m, (torch.nn.Conv2d, torch.nn.GroupNorm))]
     assert len(nonlinear) == 3 and all(isinstance(m, torch.nn.ReLU) and m.inplace for m in nonlinear)
@@ -445,17 +450,7 @@ def test_keypoint_spread_joins_the_features_and_loads_back(est_cfg, tmp_path):
     grads = torch.autograd.grad(spread(x)[:, plain.out_dim :].sum(), list(spread.parameters()))
     assert all(torch.isfinite(g).all() for g in grads)
 
-    cfg = planner_config(
-        "debug",
-        head="estimate",
-        keypoint_spread=True,
-        data=est_cfg.data,
-        cache_dir=est_cfg.cache_dir,
-        out=tmp_path / "spread",
-        steps=5,
-        eval_every=100,
-    )
-    model, _ = load_planner(train_planner.run(cfg))
+    model = _brief_run(est_cfg, tmp_path / "spread", keypoint_spread=True)
     assert model.cfg.keypoint_spread and all(e.spread for e in model.rgb_encoders)
     c, size = len(model.cfg.cameras), model.cfg.image_size
     motion = torch.rand(3, c, model.cfg.motion_channels, size, size)
