@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from dsdyn.io.reports import paired_difference
+from dsdyn.io.reports import paired_difference, run_episodes
 
 TITLE = "Occluders over the objects in perception training"
 
@@ -26,11 +26,8 @@ BAR = {"occlusion=0.7": 15.0, "target-occlusion=0.7": 15.0}
 
 
 def _runs(folder: Path) -> dict[str, list[dict]]:
-    return {
-        p.name: json.loads((p / "results.json").read_text())["episodes"]
-        for p in sorted(folder.iterdir())
-        if (p / "results.json").is_file()
-    }
+    """Each condition's episodes under one planner's folder."""
+    return {p.name: run_episodes(p) for p in sorted(folder.iterdir()) if (p / "results.json").is_file()}
 
 
 def _rate(episodes: list[dict]) -> float:
@@ -57,8 +54,9 @@ def summarise(eval_dir: Path) -> dict:
                 for c in row["minus_clean"]
                 if c != "blink_hold"
             }
-        base = planners.get("planner_base-" + name.rsplit("-", 1)[-1])
-        if not name.startswith("planner_base-") and base:
+        variant, seed = _seeded(name)
+        base = planners.get(f"planner_base-s{seed}")
+        if variant != "base" and base:
             row["minus_base"] = {c: paired_difference(eps, base[c]) for c, eps in runs.items() if c in base}
         out["planners"][name] = row
     out["pooled"] = _pooled(planners)
