@@ -3,9 +3,10 @@
     python benchmarks/expert_success.py [--episodes 100] [--tasks all] [--seed 0] [--speed-scale 1]
         [--robot panda|menagerie]
 
-Prints a table and saves benchmarks/results/expert_success.json (expert_success_speed<S>.json
-with a speed scale other than 1: every object speed times S, the latency study's difficulty axis;
-expert_success_menagerie.json on the Menagerie Panda, which needs MENAGERIE_ROOT or mujoco-menagerie).
+Prints a table and saves benchmarks/results/expert_success_<version>.json, the DynBench version of the
+tasks (`--tasks all-v0`: v0's); `_speed<S>` follows with a speed scale other than 1 (every object
+speed times S, the latency study's difficulty axis), `_menagerie` on the Menagerie Panda, which needs
+MENAGERIE_ROOT or mujoco-menagerie.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import dsdyn
 from dsdyn.dynbench.env import DynBenchEnv
-from dsdyn.dynbench.tasks import resolve_tasks
+from dsdyn.dynbench.tasks import make_task, resolve_tasks
 
 
 def run_expert(env: DynBenchEnv, seed: int) -> tuple[bool, int]:
@@ -39,12 +40,15 @@ def main() -> None:
     parser.add_argument("--robot", default="panda")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    suffix = "" if args.speed_scale == 1.0 else f"_speed{args.speed_scale:g}"
+    tasks = resolve_tasks(args.tasks)
+    versions = sorted({make_task(t).version for t in tasks})
+    suffix = "_" + "_".join(versions)
+    suffix += "" if args.speed_scale == 1.0 else f"_speed{args.speed_scale:g}"
     suffix += "" if args.robot == "panda" else f"_{args.robot}"
     args.out = args.out or Path(__file__).parent / "results" / f"expert_success{suffix}.json"
 
     rows = {}
-    for task in resolve_tasks(args.tasks):
+    for task in tasks:
         env = DynBenchEnv(task, cameras=(), speed_scale=args.speed_scale, robot=args.robot)
         start = time.perf_counter()
         results = [run_expert(env, args.seed + i) for i in range(args.episodes)]
@@ -68,6 +72,7 @@ def main() -> None:
         json.dumps(
             {
                 "dsdyn": dsdyn.__version__,
+                "dynbench": versions,
                 "robot": args.robot,
                 "seed": args.seed,
                 "speed_scale": args.speed_scale,

@@ -55,7 +55,10 @@ def evaluate(
         D.execute, help="Execution horizon K: actions used per chunk (0: max(delay, 1))."
     ),
     speed_scale: float = typer.Option(D.speed_scale, help="Every object speed times this (difficulty axis)."),
-    seed: int = typer.Option(D.seed, help="Episode i uses seed 1000000 + seed + i."),
+    seed: int = typer.Option(D.seed, help="Episode i uses the split's seed i + seed."),
+    split: str = typer.Option(
+        D.split, help="dev (choose recipes and options on it) or test (report on it: seeds never chosen on)."
+    ),
     workers: int = typer.Option(D.workers, help="Worker processes (results do not depend on it)."),
     lockstep: int = typer.Option(
         D.lockstep,
@@ -117,6 +120,7 @@ def evaluate(
         execute=execute,
         speed_scale=speed_scale,
         seed=seed,
+        split=split,
         perturb=perturb,
         record_rerun=record_rerun,
         video=video,

@@ -69,6 +69,16 @@ def train_planner(
         help="Time-shift variants on state or with the estimate head: the planner is also told the shift, "
         "the steps its state was rolled forward through (default: on).",
     ),
+    horizon: int | None = typer.Option(
+        None,
+        help="Actions per chunk H (default: the preset's, 8 on the cpu presets); eval's --execute K <= H.",
+    ),
+    object_velocities: bool | None = typer.Option(
+        None,
+        "--object-velocities/--no-object-velocities",
+        help="On state: read the objects' velocities (--no-object-velocities: positions at one instant "
+        "only, the velocity-blind planner of benchmarks/motion_certificate.sh; default: read).",
+    ),
     motion_velocity: bool | None = typer.Option(
         None,
         "--motion-velocity/--no-motion-velocity",
@@ -154,6 +164,8 @@ def train_planner(
         encoder_activation=encoder_activation,
         keypoint_spread=keypoint_spread,
         keypoint_offsets=keypoint_offsets,
+        object_velocities=object_velocities,
+        horizon=horizon,
         data=tuple(data),
         out=out,
         steps=steps,

@@ -7,8 +7,23 @@ from pathlib import Path
 
 from dsdyn.runtime.methods import canonical
 
-EVAL_SEED_BASE = 1_000_000
-"""Evaluation episode i uses seed EVAL_SEED_BASE + seed + i, far from demonstration seeds (checked)."""
+SPLITS: dict[str, int] = {"dev": 1_000_000, "test": 50_000_000}
+"""DynBench's evaluation splits by the first seed of each: episode i of a run on a split uses seed
+SPLITS[split] + seed + i, far from demonstration and refiner seeds (checked). `dev` is what recipes
+and options are chosen on (every training-time rollout uses it); `test` is only reported."""
+SPLIT_SPAN = 10_000_000
+"""Seeds a split holds: seed + episodes stays within it, so no seed is in two splits."""
+EVAL_SEED_BASE = SPLITS["dev"]
+"""The first dev seed: what training-time rollouts and the tools that choose use."""
+
+
+def split_seeds(split: str, seed: int, episodes: int) -> range:
+    """The seeds of `episodes` episodes from `seed` on `split` (a ValueError past the split's span)."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
+    if seed < 0 or seed + episodes > SPLIT_SPAN:
+        raise ValueError(f"--seed {seed} with {episodes} episodes leaves the {split} split (0..{SPLIT_SPAN})")
+    return range(SPLITS[split] + seed, SPLITS[split] + seed + episodes)
 
 
 @dataclass(frozen=True)
@@ -36,6 +51,9 @@ class EvalConfig:
     speed_scale: float = 1.0
     """Every object speed times this (the difficulty axis; 1: the benchmark's speeds)."""
     seed: int = 0
+    """First seed within the split."""
+    split: str = "dev"
+    """dev (choose recipes and options on it) or test (report on it, never choose): see SPLITS."""
     perturb: str | None = None
     """Camera perturbation, e.g. occlusion=0.2, target-occlusion=0.5, low-light, high-light, noise, blink
     (occlusion=0.2@wrist: that camera only), or on state object-noise, object-bias."""

@@ -55,9 +55,9 @@ class GenerateDemosConfig:
             return dict(self.task_noise)[task]
         if self.action_noise is not None:
             return self.action_noise
-        from dsdyn.dynbench.tasks import TASKS  # the simulator, only once a recording is planned
+        from dsdyn.dynbench.tasks import task_class  # the simulator, only once a recording is planned
 
-        return TASKS[task].demo_noise
+        return task_class(task).demo_noise
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved

@@ -312,6 +312,8 @@ def planner_config(
     encoder_activation: str | None = None,
     keypoint_spread: bool | None = None,
     keypoint_offsets: bool | None = None,
+    object_velocities: bool | None = None,
+    horizon: int | None = None,
     **overrides,
 ) -> TrainPlannerConfig:
     """A preset with a variant applied (no-future and base turn the time shift off), an image encoder
@@ -392,6 +394,14 @@ def planner_config(
         if head != "estimate":
             raise DsdynError("--encoder-activation sets the estimate head's encoders: use --head estimate")
         model = replace(model, encoder_activation=encoder_activation)
+    if horizon is not None:
+        if horizon < 1:
+            raise DsdynError(f"--horizon is the actions per chunk, 1 or more, not {horizon}")
+        model = replace(model, horizon=horizon)
+    if object_velocities is not None:
+        if inputs != "state":
+            raise DsdynError("--no-object-velocities blinds a planner on state: use it with --inputs state")
+        model = replace(model, object_velocities=object_velocities)
     if keypoint_spread is not None:
         if head != "estimate":
             raise DsdynError("--keypoint-spread feeds the estimate head's estimator: use --head estimate")

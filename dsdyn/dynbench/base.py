@@ -20,12 +20,17 @@ from dsdyn.dynbench.robot import HOME_QPOS
 from dsdyn.dynbench.sim import Sim
 
 TABLE_Z = 0.0
+LATEST = "v1"
+"""The DynBench version every command runs unless a task is named with another (`conveyor_pick-v0`)."""
 
 
 class Task:
     """A DynBench task: objects, episode sampling, success and diagnostics."""
 
     name: ClassVar[str]
+    """The task, the same in every version (what planners and datasets key their tasks by)."""
+    version: ClassVar[str] = "v0"
+    """The DynBench version whose episode distribution `sample` (and `before_step`) draws."""
     gym_id: ClassVar[str]
     instructions: ClassVar[tuple[str, ...]]
     time_limit: ClassVar[int]
@@ -46,6 +51,12 @@ class Task:
     expert fails half its episodes and the full planner lost 18.2 points (docs/results.md)."""
     start_qpos: ClassVar[np.ndarray] = HOME_QPOS
     start_gripper: ClassVar[float] = 1.0
+
+    @property
+    def id(self) -> str:
+        """The name commands take and reports use: the task's name in the latest version, else
+        name-version (`conveyor_pick-v0`)."""
+        return self.name if self.version == LATEST else f"{self.name}-{self.version}"
 
     def objects_xml(self) -> str:
         raise NotImplementedError

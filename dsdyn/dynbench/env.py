@@ -179,6 +179,7 @@ class DynBenchEnv(gym.Env):
         """What an episode recording says about the current episode (call after reset)."""
         return {
             "task": self.task.name,
+            "dynbench": self.task.version,
             "seed": seed,
             "instruction": self.instruction,
             "params": self.params,

@@ -94,7 +94,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]
     return out
 
 
-_DISTINGUISHING = ("refiner", "planner", "perturb", "auto_exposure", "speed_scale", "execute")
+_DISTINGUISHING = ("refiner", "planner", "perturb", "auto_exposure", "speed_scale", "execute", "split")
 """The settings that tell two runs of one method apart in a report, in the order they are tried."""
 
 
@@ -133,7 +133,8 @@ def write_report(results: list[dict[str, Any]], out: Path) -> None:
             f"- **{r['label']}**: {r['description']} (planner: {r['planner'] or '-'}, "
             + (f"refiner: {r['refiner']}, " if r.get("refiner") else "")
             + f"K {r.get('execute', r.get('horizon')) or 'max(delay, 1)'}, "
-            + f"perturbation {r['perturb'] or 'none'}"
+            + f"perturbation {r['perturb'] or 'none'}, "
+            + f"DynBench {'/'.join(r.get('dynbench', ['v0']))} {r.get('split', 'dev')} split"
             + (f", object speeds x{r['speed_scale']:g}" if r.get("speed_scale", 1.0) != 1.0 else "")
             + ")"
         )

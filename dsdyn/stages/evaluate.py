@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from dsdyn.configs.evaluate import EVAL_SEED_BASE, RUN_OPTIONS, EvalConfig
+from dsdyn.configs.evaluate import RUN_OPTIONS, EvalConfig, split_seeds
 from dsdyn.dynbench.env import DynBenchEnv
-from dsdyn.dynbench.tasks import resolve_tasks
+from dsdyn.dynbench.tasks import make_task, resolve_tasks
 from dsdyn.errors import DsdynError
 from dsdyn.flow.perturb import parse_perturbation
 from dsdyn.io.artifacts import (
@@ -66,8 +66,9 @@ class Trial:
 
 
 def plan_trials(cfg: EvalConfig) -> list[Trial]:
+    seeds = split_seeds(cfg.split, cfg.seed, cfg.episodes)
     trials = [
-        Trial(task, delay, i, EVAL_SEED_BASE + cfg.seed + i, False)
+        Trial(task, delay, i, seeds[i], False)
         for task in cfg.tasks
         for delay in cfg.delays
         for i in range(cfg.episodes)
@@ -204,12 +205,12 @@ def check_refiner(cfg: EvalConfig, method: Method) -> None:
         )
 
 
-def demo_seeds(planner: Path) -> dict[str, set[int]]:
-    """Seeds of the demonstrations a planner was trained on, per task (from its run manifest; a run
-    started from another checkpoint with --init or on another's perception counts that one's
-    demonstrations too)."""
+def demo_seeds(planner: Path) -> dict[tuple[str, str], set[int]]:
+    """Seeds of the demonstrations a planner was trained on, per task and DynBench version (from its
+    run manifest; a run started from another checkpoint with --init or on another's perception counts
+    that one's demonstrations too)."""
     run = json.loads((planner_folder(planner).parent / MANIFEST).read_text())
-    seeds: dict[str, set[int]] = {}
+    seeds: dict[tuple[str, str], set[int]] = {}
     for inp in run["inputs"]:
         if inp.get("kind") in ("init", "perception"):
             for task, more in demo_seeds(Path(inp["path"])).items():
@@ -217,7 +218,7 @@ def demo_seeds(planner: Path) -> dict[str, set[int]]:
             continue
         flow = json.loads((Path(inp["path"]) / MANIFEST).read_text())
         for e in flow["episodes"]:
-            seeds.setdefault(e["task"], set()).add(e["seed"])
+            seeds.setdefault((e["task"], e.get("dynbench", "v0")), set()).add(e["seed"])
     return seeds
 
 
@@ -227,7 +228,10 @@ def check_seeds(cfg: EvalConfig, trials: list[Trial]) -> None:
     if not (planner_folder(cfg.planner).parent / MANIFEST).exists():
         return
     used = demo_seeds(cfg.planner)
-    clash = sorted({t.seed for t in trials if t.seed in used.get(t.task, set())})
+    tasks = {t.task: make_task(t.task) for t in trials}
+    clash = sorted(
+        {t.seed for t in trials if t.seed in used.get((tasks[t.task].name, tasks[t.task].version), ())}
+    )
     if clash:
         raise DsdynError(f"evaluation seeds {clash[:5]} were used for demonstrations; pick another --seed")
 
@@ -513,6 +517,8 @@ def run(cfg: EvalConfig) -> Path:
         "description": method.description,
         "planner": str(cfg.planner) if cfg.planner else None,
         "refiner": str(cfg.refiner) if cfg.refiner else None,
+        "dynbench": sorted({make_task(t).version for t in cfg.tasks}),
+        "split": cfg.split,
         "execute": cfg.execute,
         "speed_scale": cfg.speed_scale,
         "perturb": cfg.perturb,
@@ -542,6 +548,10 @@ def _normalise(cfg: EvalConfig) -> EvalConfig:
         raise DsdynError("--delay needs one or more non-negative integers")
     if cfg.perturb:
         parse_perturbation(cfg.perturb)  # a bad spec fails here, not inside a worker
+    try:
+        split_seeds(cfg.split, cfg.seed, cfg.episodes)
+    except ValueError as exc:
+        raise DsdynError(str(exc)) from None
     return replace(cfg, tasks=tuple(resolve_tasks(",".join(cfg.tasks))))
 
 

@@ -73,6 +73,7 @@ def _entry(
 ) -> dict[str, Any]:
     return {
         "task": source["task"],
+        "dynbench": source.get("dynbench", "v0"),
         "index": source["index"],
         "seed": source["seed"],
         "file": source["file"],

@@ -15,7 +15,7 @@ import dsdyn
 from dsdyn.configs.generate_demos import LEGACY, RUN_OPTIONS, GenerateDemosConfig
 from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.env import DynBenchEnv
-from dsdyn.dynbench.tasks import TASKS, resolve_tasks
+from dsdyn.dynbench.tasks import make_task, resolve_tasks, task_class
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
     begin_output,
@@ -115,8 +115,10 @@ def _diagnostics(info: dict[str, Any]) -> dict[str, float]:
 
 
 def _entry(job: Job, path: Path, length: int, success: bool, instruction: str) -> dict[str, Any]:
+    task = make_task(job.task)
     return {
-        "task": job.task,
+        "task": task.name,
+        "dynbench": task.version,
         "index": job.index,
         "seed": job.seed,
         "file": job.file,
@@ -144,8 +146,16 @@ def existing_entry(
     except EpisodeError as exc:
         log.warning("redoing %s", exc)
         return None
-    if (meta["task"], meta["seed"], meta["image_size"], tuple(meta["cameras"])) != (
-        job.task,
+    task = make_task(job.task)
+    if (
+        meta["task"],
+        meta.get("dynbench", "v0"),
+        meta["seed"],
+        meta["image_size"],
+        tuple(meta["cameras"]),
+    ) != (
+        task.name,
+        task.version,
         job.seed,
         cfg.image_size,
         tuple(cfg.cameras),
@@ -218,7 +228,7 @@ def run(cfg: GenerateDemosConfig) -> Path:
     if cfg.action_noise is not None and not 0 <= cfg.action_noise <= 1:
         raise DsdynError(f"--action-noise is a fraction of the bound in [0, 1], not {cfg.action_noise}")
     for task, noise in cfg.task_noise:
-        lookup(TASKS, task, "task in --task-noise")
+        task_class(task)  # names the valid ones
         if not 0 <= noise <= 1:
             raise DsdynError(f"--task-noise {task}={noise}: the noise is a fraction of the bound in [0, 1]")
     if cfg.image_format not in ("png", "jpeg"):

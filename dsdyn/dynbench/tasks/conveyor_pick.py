@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from dsdyn.dynbench import scene
+from dsdyn.dynbench import motion, scene
 from dsdyn.dynbench.base import PickPlace, Task, staged, yaw_of
 from dsdyn.dynbench.sim import Sim
 
@@ -70,6 +70,24 @@ class ConveyorPick(Task):
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> ConveyorPickExpert:
         return ConveyorPickExpert(self, sim, params)
+
+
+class ConveyorPickV1(ConveyorPick):
+    """v1: the cube starts anywhere along the belt's middle, the belt runs either way at 5-18 cm/s
+    and changes speed once, 0.3-2 s in."""
+
+    version = "v1"
+    gym_id = "dynbench/ConveyorPick-v1"
+
+    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
+        return motion.sample_belt(rng, speed=(0.05, 0.18), change=(0.3, 2.0)) | {
+            "start_y": float(rng.uniform(-0.12, 0.12)),
+            "x_offset": float(rng.uniform(-0.03, 0.03)),
+            "yaw": float(rng.uniform(-0.5, 0.5)),
+        }
+
+    def before_step(self, sim: Sim, params: dict[str, Any]) -> None:
+        motion.drive_belt(sim, params)
 
 
 class ConveyorPickExpert(PickPlace):

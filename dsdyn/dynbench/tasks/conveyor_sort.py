@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from dsdyn.dynbench import scene
+from dsdyn.dynbench import motion, scene
 from dsdyn.dynbench.base import Expert, PickPlace, Task, closeness, yaw_of
 from dsdyn.dynbench.sim import Sim
 from dsdyn.dynbench.tasks.conveyor_pick import CUBE_HALF, RIDE_Z
@@ -36,6 +36,8 @@ class ConveyorSort(Task):
     tracked = tuple(f"obj{i}" for i in range(N_OBJECTS))
     moving = "obj0"
     context_dim = N_OBJECTS
+    gap: float = GAP
+    """Distance along the belt between consecutive cubes at the start (m)."""
 
     def context(self, params: dict[str, Any]) -> np.ndarray:
         """Each cube's colour: +1 red, -1 blue."""
@@ -69,7 +71,7 @@ class ConveyorSort(Task):
         for i, colour in enumerate(params["colours"]):
             rgba = [float(v) for v in COLOURS[colour].split()]
             sim.model.geom_rgba[sim.model.geom(f"obj{i}").id] = rgba
-            y = params["start_y"] - params["direction"] * GAP * i
+            y = params["start_y"] - params["direction"] * self.gap * i
             yaw = params["yaws"][i]
             sim.set_free(
                 f"obj{i}",
@@ -111,6 +113,31 @@ class ConveyorSort(Task):
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> Expert:
         return SortExpert(self, sim, params)
+
+
+class ConveyorSortV1(ConveyorSort):
+    """v1: the pair of cubes starts anywhere along the belt's middle, the belt runs either way at
+    3-9 cm/s and changes speed once, 0.5-4 s in."""
+
+    version = "v1"
+    gym_id = "dynbench/ConveyorSort-v1"
+
+    gap = 0.15
+    """Closer than v0's, so the second cube is still on the belt at 1.5x its fastest speed."""
+
+    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
+        belt = motion.sample_belt(rng, speed=(0.03, 0.09), change=(0.5, 4.0))
+        # The pair's centre, not the leading cube, is drawn alike for both directions: which of two cubes
+        # leads is for the motion to tell.
+        return belt | {
+            "start_y": float(rng.uniform(-0.1, 0.1) + belt["direction"] * self.gap / 2),
+            "colours": [str(rng.choice(list(COLOURS))) for _ in range(N_OBJECTS)],
+            "x_offsets": [float(rng.uniform(-0.025, 0.025)) for _ in range(N_OBJECTS)],
+            "yaws": [float(rng.uniform(-0.5, 0.5)) for _ in range(N_OBJECTS)],
+        }
+
+    def before_step(self, sim: Sim, params: dict[str, Any]) -> None:
+        motion.drive_belt(sim, params)
 
 
 class BinPlace(PickPlace):

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from dsdyn.dynbench import scene
+from dsdyn.dynbench import motion, scene
 from dsdyn.dynbench.base import PickPlace, Task, staged
 from dsdyn.dynbench.sim import Sim
 from dsdyn.dynbench.tasks.rolling_ball import LIFT, RADIUS, BallExpert, launch, sample_roll
@@ -60,6 +60,24 @@ class GreenBall(Task):
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
         return GreenExpert(self, sim, params)
+
+
+class GreenBallV1(GreenBall):
+    """v1: each ball starts anywhere across the work area (one nearer the robot), rolls either way at
+    10-35 cm/s and bounces off the walls at either side."""
+
+    version = "v1"
+    gym_id = "dynbench/GreenBall-v1"
+
+    def objects_xml(self) -> str:
+        return super().objects_xml() + motion.side_walls()
+
+    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
+        green_near = bool(rng.integers(2))
+        near, far = (0.40, 0.47), (0.56, 0.63)
+        green = motion.sample_roll(rng, (0.1, 0.35), near if green_near else far)
+        red = motion.sample_roll(rng, (0.1, 0.35), far if green_near else near)
+        return {"green": green, "red": red}
 
 
 class GreenExpert(BallExpert):

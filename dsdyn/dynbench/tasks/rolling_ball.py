@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from dsdyn.dynbench import scene
+from dsdyn.dynbench import motion, scene
 from dsdyn.dynbench.base import PickPlace, Task, roll_velocity, staged
 from dsdyn.dynbench.sim import Sim
 
@@ -71,6 +71,20 @@ class RollingBall(Task):
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
         return BallExpert(self, sim, params)
+
+
+class RollingBallV1(RollingBall):
+    """v1: the ball starts anywhere across the work area, rolls either way at 10-35 cm/s and bounces
+    off the walls at either side."""
+
+    version = "v1"
+    gym_id = "dynbench/RollingBall-v1"
+
+    def objects_xml(self) -> str:
+        return super().objects_xml() + motion.side_walls()
+
+    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
+        return motion.sample_roll(rng, speed=(0.1, 0.35))
 
 
 class BallExpert(PickPlace):

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from dsdyn.dynbench import motion
 from dsdyn.dynbench.base import PickPlace, Task, staged, yaw_of
 from dsdyn.dynbench.sim import Sim
 from dsdyn.dynbench.tasks.rolling_ball import launch, sample_roll
@@ -62,6 +63,20 @@ class RollingCan(Task):
 
     def expert(self, sim: Sim, params: dict[str, Any]) -> PickPlace:
         return CanExpert(self, sim, params)
+
+
+class RollingCanV1(RollingCan):
+    """v1: the can starts anywhere across the work area, rolls either way at 8-28 cm/s and bounces
+    off the walls at either side."""
+
+    version = "v1"
+    gym_id = "dynbench/RollingCan-v1"
+
+    def objects_xml(self) -> str:
+        return super().objects_xml() + motion.side_walls()
+
+    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
+        return motion.sample_roll(rng, speed=(0.08, 0.28))
 
 
 class CanExpert(PickPlace):

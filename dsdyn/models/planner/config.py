@@ -149,6 +149,10 @@ class PlannerConfig:
     centred (`SpatialSoftmax`'s `offsets`), and the keypoint is the attention's expectation of those
     centres instead of its own cells': cells on the visible part of a partly hidden body can point at
     its centre, which the expectation over the visible part alone misses (experiments/occluded_reading.py)."""
+    object_velocities: bool = True
+    """state: the planner reads the objects' velocities (False: they are zeroed, and it sees where
+    each object is at one instant only: the velocity-blind planner, DynBench's certificate that motion
+    matters, benchmarks/motion_certificate.sh)."""
     hidden: int = 256
     """state, estimate head: width of the MLPs."""
     mlp_layers: int = 3

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dsdyn.models.planner.config import PlannerConfig
+from dsdyn.models.planner.config import PROPRIO_DIM, PlannerConfig
 from dsdyn.models.planner.flow import FlowMatching, mlp, time_embedding
 
 
@@ -32,6 +32,13 @@ class StatePlanner(FlowMatching):
         self.chunk_in = nn.Linear(chunk, h, bias=False)
         self.time_in = nn.Linear(d, h, bias=False)
         self.net = nn.Sequential(nn.LayerNorm(h), nn.GELU(), mlp([h] * cfg.mlp_layers + [chunk]))
+        # 1 where the planner reads an object feature, 0 on every body's velocity when it is blind to them.
+        seen = torch.ones(cfg.object_dim)
+        if not cfg.object_velocities:
+            bodies = (cfg.object_dim - PROPRIO_DIM) // 10
+            for j in range(bodies):
+                seen[PROPRIO_DIM + 10 * j + 7 : PROPRIO_DIM + 10 * j + 10] = 0.0
+        self.register_buffer("seen", seen, persistent=False)
 
     def encode_prefix(
         self,
@@ -46,7 +53,7 @@ class StatePlanner(FlowMatching):
         forward through, read with `shift_input` (None: 0)."""
         mask = text_mask.to(state.dtype)[..., None]
         words = (self.text_embed(text) * mask).sum(1) / mask.sum(1).clamp_min(1.0)
-        inputs = [state, objects, words]
+        inputs = [state, objects * self.seen, words]
         if self.cfg.shift_input:
             shift = state.new_zeros(len(state)) if shift is None else shift.to(state)
             inputs.append(shift[:, None] / max(1, self.cfg.max_shift))
