@@ -397,3 +397,34 @@ def test_dagger_refuses_a_policy_it_cannot_run(state_planner, debug_planner, tmp
     with pytest.raises(DsdynError, match="--execute takes 0..8"):
         generate_demos.run(replace(base, out=tmp_path / "d", policy=state_planner, execute=9))
     assert not any((tmp_path / n).exists() for n in "abcd")
+
+
+def test_a_velocity_blind_planner_reads_where_objects_are_but_not_how_they_move(
+    state_demos, state_planner, tmp_path
+):
+    """The certificate's blind planner (benchmarks/motion_certificate.sh): the objects' velocities leave
+    its chunk unchanged, their positions do not; the planner that reads them answers to both."""
+    cfg = planner_config(
+        "debug", "full", inputs="state", object_velocities=False, horizon=12,
+        data=(state_demos,), out=tmp_path / "blind", steps=6,
+    )  # fmt: skip
+    blind = PlannerPolicy(*load_planner(train_planner.run(cfg)))
+    seeing = PlannerPolicy(*load_planner(state_planner))
+    assert not blind.model.cfg.object_velocities and blind.model.cfg.horizon == 12
+    obs, _ = DynBenchEnv("rolling_ball", cameras=()).reset(seed=0)
+    faster, moved = obs["privileged"].copy(), obs["privileged"].copy()
+    faster[7:10] *= 3.0
+    moved[:3] += [0.05, 0.05, 0.0]
+
+    def chunk(policy, privileged):
+        policy.generator.manual_seed(0)
+        return policy.infer(dict(obs, privileged=privileged))["actions"]
+
+    assert chunk(blind, obs["privileged"]).shape == (12, 8)
+    np.testing.assert_array_equal(chunk(blind, obs["privileged"]), chunk(blind, faster))
+    assert not np.allclose(chunk(blind, obs["privileged"]), chunk(blind, moved))
+    assert not np.allclose(chunk(seeing, obs["privileged"]), chunk(seeing, faster))
+    with pytest.raises(DsdynError, match="--no-object-velocities"):
+        planner_config("debug", "full", object_velocities=False)
+    with pytest.raises(DsdynError, match="--horizon"):
+        planner_config("debug", "full", inputs="state", horizon=0)

@@ -27,7 +27,8 @@ def info(path: Path = typer.Argument(..., help="A dataset folder or one .mcap ep
     if path.is_dir():
         manifest = load_dataset_manifest(path)
         entries = manifest["episodes"]
-        table = Table(title=f"{path} ({manifest['schema']}, seed {manifest['seed']})")
+        versions = "/".join(sorted({e.get("dynbench", "v0") for e in entries}))
+        table = Table(title=f"{path} ({manifest['schema']}, DynBench {versions}, seed {manifest['seed']})")
         for col in ("task", "episodes", "success", "steps min/mean/max", "MB"):
             table.add_column(col, justify="left" if col == "task" else "right")
         for task in dict.fromkeys(e["task"] for e in entries):

@@ -30,7 +30,7 @@ from dsdyn.models.planner.config import VARIANTS, PlannerConfig
 from dsdyn.models.tokenizer import tokenize
 from dsdyn.stages.common import parallel_map
 
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 ARRAYS = ("rgb", "state", "action", "episode", "step")
 """The columns every cache has; `COLUMNS` adds those only some planners read, each built when first
 asked for (a polar planner's cache holds no raw flow, 2.7 of 8.7 GB on the 900 demonstrations)."""
@@ -59,6 +59,7 @@ def episode_entry(ep, start: int) -> dict:
         "start": start,
         "length": len(ep),
         "task": ep.task,
+        "dynbench": ep.meta.get("dynbench", "v0"),
         "instruction": ep.instruction,
         "seed": ep.meta["seed"],
         "file": str(ep.path),

@@ -27,6 +27,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from dsdyn.configs.evaluate import EVAL_SEED_BASE
 from dsdyn.configs.train_planner import LEGACY, RUN_OPTIONS, TrainPlannerConfig
+from dsdyn.dynbench.tasks import make_task
 from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import (
     MANIFEST,
@@ -235,9 +236,10 @@ class Trainer(BatchSource, PerceptionPhase):
         policy = PlannerPolicy(self.model, self.normalizer, device=str(self.device), warmup=False)
         try:
             execute = min(cfg.rollout_execute, self.mcfg.horizon)  # a short chunk runs whole
-            return closed_loop(
-                policy, tuple(self.data.tasks), cfg.rollout_episodes, EVAL_SEED_BASE + cfg.seed, execute
-            )
+            # On the DynBench version the demonstrations were recorded on.
+            version = {e["task"]: e.get("dynbench", "v0") for e in self.data.episodes}
+            tasks = tuple(make_task(f"{t}-{version[t]}").id for t in self.data.tasks)
+            return closed_loop(policy, tasks, cfg.rollout_episodes, EVAL_SEED_BASE + cfg.seed, execute)
         finally:
             self.model.train()
 
