@@ -2,7 +2,7 @@
 # The paper's slow stream on the state track (resumable): chunks of H = 16 executed K = 10 steps open loop
 # (3 Hz at 30 Hz control) against the table's H = 8, K = 5, the planner alone, TRAIN_SEEDS training seeds,
 # on the same seeds. Shares benchmarks/motion_certificate.sh's WORK: its v1 demonstrations and its
-# H = 8 planners and their evaluations (made here when missing). benchmarks/execution_horizon.py pairs
+# H = 8 planners and their evaluations (made here when missing). benchmarks/paired_runs.py pairs
 # them into benchmarks/results/execution_horizon/.
 #   benchmarks/execution_horizon.sh WORK
 #   (TRAIN_SEEDS="0 1 2" DEMOS=200 EPISODES=20 DELAYS=0,2,4 SPLIT=dev from the environment)
@@ -31,4 +31,5 @@ for seed in $TRAIN_SEEDS; do
   evaluate "$w/h16_s$seed" 10 "$w/eval_h16_k10_s$seed"
 done
 run_queue 2
-$PY benchmarks/execution_horizon.py "$w" --results "${RESULTS:-benchmarks/results/execution_horizon}"
+$PY benchmarks/paired_runs.py "$w" h16_k10 seeing --results "${RESULTS:-benchmarks/results/execution_horizon}" \
+  --title "The paper's slow stream on state: chunks of 16 executed 10 steps (h16_k10) against 8 and 5 (seeing)"

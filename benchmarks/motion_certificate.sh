@@ -2,8 +2,8 @@
 # DynBench's certificate that motion matters, on the state track (resumable): for each DynBench version,
 # the state planner reading the objects' velocities against the same planner blind to them
 # (`train-planner --no-object-velocities`: positions at one instant only), TRAIN_SEEDS training seeds each,
-# both evaluated alone on the same seeds; benchmarks/motion_certificate.py pairs them and writes
-# benchmarks/results/motion_certificate/. A benchmark that needs motion perception costs the blind planner.
+# both evaluated alone on the same seeds; benchmarks/paired_runs.py pairs them into
+# benchmarks/results/motion_certificate/<version>/. A benchmark that needs motion perception costs the blind planner.
 #   benchmarks/motion_certificate.sh WORK
 #   (VERSIONS="v0 v1" TRAIN_SEEDS="0 1 2" DEMOS=200 EPISODES=20 DELAYS=0,2,4 EXECUTE=5 SPLIT=dev
 #    RESULTS=benchmarks/results/motion_certificate from the environment)
@@ -36,4 +36,7 @@ for v in $VERSIONS; do
   done
 done
 run_queue 2
-$PY benchmarks/motion_certificate.py "$WORK" --results "${RESULTS:-benchmarks/results/motion_certificate}"
+for v in $VERSIONS; do
+  $PY benchmarks/paired_runs.py "$WORK/$v" seeing blind --results "${RESULTS:-benchmarks/results/motion_certificate}/$v" \
+    --title "Does DynBench $v need motion? The state planner with the objects' velocities (seeing) and without (blind)"
+done

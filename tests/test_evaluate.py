@@ -190,11 +190,18 @@ def test_bad_method_planner_and_seeds_are_clear_errors(debug_planner, tmp_path):
         evaluate.run(EvalConfig(method="naive", planner=debug_planner, out=tmp_path / "c"))
     with pytest.raises(DsdynError, match="no planner checkpoint"):
         evaluate.run(EvalConfig(method="dsdyn-no-refiner", planner=tmp_path / "none", out=tmp_path / "d"))
-    # The tiny dataset's demos use seeds 3 and 4: an eval seed range that reaches them is refused.
-    with pytest.raises(DsdynError, match="used for demonstrations"):
+    # No split reaches below its first seed, so a seed range cannot run into the tiny dataset's demos...
+    with pytest.raises(DsdynError, match="leaves the dev split"):
         evaluate.run(
             _planner_alone(debug_planner, episodes=2, delays=(0,), seed=-1_000_000 + 3, out=tmp_path / "e")
         )
+    # ...and demonstrations recorded on evaluation seeds (3 and 4 here) are refused all the same.
+    cfg = _planner_alone(debug_planner, episodes=2, delays=(0,), out=tmp_path / "f")
+    trials = [evaluate.Trial("conveyor_pick", 0, i, seed, False) for i, seed in enumerate((3, 9))]
+    with pytest.raises(DsdynError, match=r"evaluation seeds \[3\] were used for demonstrations"):
+        evaluate.check_seeds(cfg, trials)
+    # v0's seed 3 is another episode
+    evaluate.check_seeds(cfg, [evaluate.Trial("conveyor_pick-v0", 0, 0, 3, False)])
 
 
 def test_cli_lists_methods_and_combines_reports(tmp_path):

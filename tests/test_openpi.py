@@ -126,7 +126,10 @@ def test_deploy_runs_a_policy_served_by_openpi(openpi_server, method, tmp_path):
     assert summary["chunks"] >= 2 and summary["planner_errors"] == 0 and summary["method"] == method
     asked = stub.seen[seen + 1]  # after the blank request that measures the chunk length
     assert asked["observation/image"].shape == (224, 224, 3) and asked["observation/image"].dtype == np.uint8
-    assert asked["observation/state"].shape == (8,) and asked["prompt"] == "grab the moving cube and lift it"
+    from dsdyn.dynbench.env import DynBenchEnv
+
+    instruction = DynBenchEnv("conveyor_pick", cameras=()).reset(seed=cfg.seed)[0]["instruction"]
+    assert asked["observation/state"].shape == (8,) and asked["prompt"] == instruction
 
 
 def test_eval_runs_a_policy_served_by_openpi(openpi_server, tmp_path):

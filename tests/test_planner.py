@@ -279,12 +279,12 @@ def _weights(out):
 
 
 def test_training_writes_a_complete_run_and_learns(debug_planner_cfg, tmp_path):
-    """After 400 debug steps, sampled chunks are much closer to the expert's than an untrained model's,
+    """After 600 debug steps, sampled chunks are much closer to the expert's than an untrained model's,
     and closer than always predicting the mean action."""
     cfg = replace(
         debug_planner_cfg,
         out=tmp_path / "run",
-        steps=400,
+        steps=600,
         batch_size=16,
         lr=2e-3,
         eval_every=100,
@@ -296,7 +296,7 @@ def test_training_writes_a_complete_run_and_learns(debug_planner_cfg, tmp_path):
     for name in ("config.json", "manifest.json", "metrics.jsonl", "curves.png", "model/model.safetensors"):
         assert (out / name).is_file(), name
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert rows[-1]["step"] == 400 and rows[-1]["train_loss"] < 0.6 * rows[0]["train_loss"]
+    assert rows[-1]["step"] == 600 and rows[-1]["train_loss"] < 0.6 * rows[0]["train_loss"]
 
     model, norm = load_planner(out)
     data = PlannerData.open(

@@ -228,7 +228,7 @@ def run(cfg: GenerateDemosConfig) -> Path:
     if cfg.action_noise is not None and not 0 <= cfg.action_noise <= 1:
         raise DsdynError(f"--action-noise is a fraction of the bound in [0, 1], not {cfg.action_noise}")
     for task, noise in cfg.task_noise:
-        task_class(task)  # names the valid ones
+        task_class(task, "task in --task-noise")
         if not 0 <= noise <= 1:
             raise DsdynError(f"--task-noise {task}={noise}: the noise is a fraction of the bound in [0, 1]")
     if cfg.image_format not in ("png", "jpeg"):

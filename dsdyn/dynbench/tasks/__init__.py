@@ -66,10 +66,11 @@ def _split(spec: str) -> tuple[str, str]:
     return spec, LATEST
 
 
-def task_class(spec: str) -> type[Task]:
-    """The task class of `name` (latest version) or `name-vN` (raises UnknownName listing the valid ones)."""
+def task_class(spec: str, kind: str = "task") -> type[Task]:
+    """The task class of `name` (latest version) or `name-vN` (raises UnknownName listing the valid ones,
+    calling the name a `kind`)."""
     name, version = _split(spec)
-    return lookup(VERSIONS[version], name, "task")
+    return lookup(VERSIONS[version], name, kind)
 
 
 def make_task(spec: str) -> Task:
