@@ -8,10 +8,11 @@ from gymnasium.utils.env_checker import check_env
 import dsdyn.dynbench  # noqa: F401  (registers the gym ids)
 from dsdyn.dynbench import spec as S
 from dsdyn.dynbench.env import DynBenchEnv, NonFiniteAction
-from dsdyn.dynbench.tasks import TASKS, make_task, resolve_tasks
+from dsdyn.dynbench.tasks import TASKS, make_task, resolve_tasks, task_class
 from dsdyn.registry import UnknownName
 
-ALL = sorted(TASKS)
+ALL = resolve_tasks("all") + resolve_tasks("all-v0")
+"""Every task of every DynBench version."""
 
 
 def test_there_are_nine_tasks():
@@ -63,7 +64,7 @@ def test_task_is_deterministic_per_seed(name):
 
 @pytest.mark.parametrize("name", ALL)
 def test_task_passes_gymnasium_check_env(name):
-    env = gym.make(TASKS[name].gym_id, image_size=32)
+    env = gym.make(task_class(name).gym_id, image_size=32)
     check_env(env.unwrapped, skip_render_check=True)
     env.close()
 

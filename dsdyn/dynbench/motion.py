@@ -113,3 +113,36 @@ def side_walls() -> str:
         f' pos="0.52 {sign * (WALL_Y + half)} 0.025" rgba="0.75 0.75 0.78 1" solref="-6000 -2"/>'
         for side, sign in (("left", 1), ("right", -1))
     )
+
+
+# --- v1 of a task, as a mixin before its v0 class ---------------------------------------------------
+class MoverV1:
+    """v1 of a task whose `moving` body is a mover: it starts anywhere in front of the robot, goes either
+    way at a speed drawn from `speed`, slows at a deceleration drawn from `deceleration` and bounces off
+    MOVER_BOX's edges."""
+
+    version = "v1"
+    speed: tuple[float, float]
+    deceleration: tuple[float, float] = (0.0, 0.0)
+    start_x: tuple[float, float] = (0.45, 0.6)
+    moving: str
+
+    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
+        return sample_mover(rng, self.speed, x=self.start_x, deceleration=self.deceleration)
+
+    def before_step(self, sim: Sim, params: dict[str, Any]) -> None:
+        drive_mover(sim, self.moving, params)
+
+
+class RollV1:
+    """v1 of a task rolling its `moving` body: it starts anywhere across the work area, rolls either
+    way at a speed drawn from `speed` and bounces off the walls at either side."""
+
+    version = "v1"
+    speed: tuple[float, float]
+
+    def objects_xml(self) -> str:
+        return super().objects_xml() + side_walls()  # type: ignore[misc]
+
+    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
+        return sample_roll(rng, self.speed)

@@ -89,18 +89,13 @@ class DynamicDrop(Task):
         return DropExpert(self, sim, params)
 
 
-class DynamicDropV1(DynamicDrop):
+class DynamicDropV1(motion.MoverV1, DynamicDrop):
     """v1: the container starts anywhere in front of the robot, goes either way at 5-20 cm/s, slows
     under friction (0-0.05 m/s^2) and bounces off the work area's edges."""
 
-    version = "v1"
     gym_id = "dynbench/DynamicDrop-v1"
-
-    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
-        return motion.sample_mover(rng, speed=(0.05, 0.2), deceleration=(0.0, 0.05))
-
-    def before_step(self, sim: Sim, params: dict[str, Any]) -> None:
-        motion.drive_mover(sim, "container", params)
+    speed = (0.05, 0.2)
+    deceleration = (0.0, 0.05)
 
 
 class DropExpert(PickPlace):

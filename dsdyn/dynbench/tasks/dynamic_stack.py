@@ -79,21 +79,19 @@ class DynamicStack(Task):
         return StackExpert(self, sim, params)
 
 
-class DynamicStackV1(DynamicStack):
+class DynamicStackV1(motion.MoverV1, DynamicStack):
     """v1: the base cube starts anywhere in front of the robot, goes either way at 3-12 cm/s and
     bounces off the work area's edges."""
 
-    version = "v1"
     gym_id = "dynbench/DynamicStack-v1"
+    speed = (0.03, 0.12)
+    start_x = (0.5, 0.62)
 
     def sample(self, rng: np.random.Generator) -> dict[str, Any]:
-        return motion.sample_mover(rng, speed=(0.03, 0.12), x=(0.5, 0.62)) | {
+        return super().sample(rng) | {
             "cube": [float(rng.uniform(0.38, 0.46)), float(rng.uniform(-0.12, 0.12))],
             "cube_yaw": float(rng.uniform(-0.6, 0.6)),
         }
-
-    def before_step(self, sim: Sim, params: dict[str, Any]) -> None:
-        motion.drive_mover(sim, "base", params)
 
 
 class StackExpert(PickPlace):

@@ -103,18 +103,13 @@ class MovingInsert(Task):
         return InsertExpert(self, sim, params)
 
 
-class MovingInsertV1(MovingInsert):
-    """v1: the holed block starts anywhere in front of the robot, goes either way at 3-10 cm/s, slows under
-    friction (0-0.03 m/s^2) and bounces off the work area's edges."""
+class MovingInsertV1(motion.MoverV1, MovingInsert):
+    """v1: the holed block starts anywhere in front of the robot, goes either way at 3-10 cm/s, slows
+    under friction (0-0.03 m/s^2) and bounces off the work area's edges."""
 
-    version = "v1"
     gym_id = "dynbench/MovingInsert-v1"
-
-    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
-        return motion.sample_mover(rng, speed=(0.03, 0.1), deceleration=(0.0, 0.03))
-
-    def before_step(self, sim: Sim, params: dict[str, Any]) -> None:
-        motion.drive_mover(sim, "block", params)
+    speed = (0.03, 0.1)
+    deceleration = (0.0, 0.03)
 
 
 class InsertExpert(PickPlace):

@@ -73,18 +73,12 @@ class RollingBall(Task):
         return BallExpert(self, sim, params)
 
 
-class RollingBallV1(RollingBall):
+class RollingBallV1(motion.RollV1, RollingBall):
     """v1: the ball starts anywhere across the work area, rolls either way at 10-35 cm/s and bounces
     off the walls at either side."""
 
-    version = "v1"
     gym_id = "dynbench/RollingBall-v1"
-
-    def objects_xml(self) -> str:
-        return super().objects_xml() + motion.side_walls()
-
-    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
-        return motion.sample_roll(rng, speed=(0.1, 0.35))
+    speed = (0.1, 0.35)
 
 
 class BallExpert(PickPlace):

@@ -65,18 +65,12 @@ class RollingCan(Task):
         return CanExpert(self, sim, params)
 
 
-class RollingCanV1(RollingCan):
+class RollingCanV1(motion.RollV1, RollingCan):
     """v1: the can starts anywhere across the work area, rolls either way at 8-28 cm/s and bounces
     off the walls at either side."""
 
-    version = "v1"
     gym_id = "dynbench/RollingCan-v1"
-
-    def objects_xml(self) -> str:
-        return super().objects_xml() + motion.side_walls()
-
-    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
-        return motion.sample_roll(rng, speed=(0.08, 0.28))
+    speed = (0.08, 0.28)
 
 
 class CanExpert(PickPlace):
