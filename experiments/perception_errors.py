@@ -104,7 +104,12 @@ def main() -> None:
             "sub": [],
             "sub_near": [],
             "sub_vel": [],
+            "prior_vel": [],
         }
+        # The prior's velocity error: the task's mean target velocity over all its recorded frames, for
+        # every frame (what knowing the task and nothing of the motion gives).
+        own = np.array([i for i, e in enumerate(data.episodes) if e["task"] == task])
+        prior = np.array(data.objects[data.frames_of(own)])[:, k + 7 : k + 10].mean(0)
         acc |= {f"near_{lo}": [] for lo, _ in DISTANCES}
         for a in ALPHAS:
             acc |= {f"ab{a}": [], f"ab{a}_near": [], f"ab{a}_vel": [], f"rel_ab{a}": []}
@@ -117,6 +122,7 @@ def main() -> None:
             acc["pos"].append(err)
             acc["first"].append(err[:1])  # the episode's first frame (compare closed_loop_perception.py)
             acc["vel"].append(verr)
+            acc["prior_vel"].append(true[:, k + 7 : k + 10] - prior)
             acc["bias"].append(np.broadcast_to(err.mean(0), err.shape))
             acc["vary"].append(err - err.mean(0))
             dist = np.linalg.norm(true[:, k : k + 3], axis=1)
@@ -140,7 +146,7 @@ def main() -> None:
         r = per_task[task]
         print(
             f"{task:15s} pos {r['pos']:5.2f} cm (bias {r['bias']:5.2f}, varying {r['vary']:5.2f}; "
-            f"<5 cm {r['near_0.0']:5.2f}) vel {r['vel']:5.1f} cm/s | alpha-beta "
+            f"<5 cm {r['near_0.0']:5.2f}) vel {r['vel']:5.1f} cm/s (prior {r['prior_vel']:5.1f}) | filter "
             + " ".join(
                 f"{a}: {r[f'ab{a}']:5.2f} cm (<5 cm {r[f'ab{a}_near']:5.2f}) {r[f'ab{a}_vel']:5.1f} cm/s"
                 for a in ALPHAS
