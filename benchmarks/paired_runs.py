@@ -102,7 +102,7 @@ def report(title: str, results: dict[str, dict]) -> str:
             f"| {interval(r['paired'])} | {seeds} | {delays} |"
         )
     for name, r in results.items():
-        lines += ["", f"## {name} by task", "", f"| task | {r['new']} | {r['old']} | paired |"]
+        lines += ["", f"**{name} by task**", "", f"| task | {r['new']} | {r['old']} | paired |"]
         lines += ["|---|---|---|---|"]
         for t, x in r["per_task"].items():
             lines.append(f"| {t} | {pct(x[r['new']])} | {pct(x[r['old']])} | {interval(x['paired'])} |")
