@@ -3,7 +3,8 @@
 # (3 Hz at 30 Hz control) against the table's H = 8, K = 5, the planner alone, TRAIN_SEEDS training seeds,
 # on the same seeds. Shares benchmarks/motion_certificate.sh's WORK: its v1 demonstrations and its
 # H = 8 planners and their evaluations (made here when missing). benchmarks/paired_runs.py pairs
-# them into benchmarks/results/execution_horizon/.
+# them into benchmarks/results/execution_horizon/ (and chunk/, execute/: the chunk length and the execution
+# horizon each alone, through the H = 16 planners run at K = 5 as well).
 #   benchmarks/execution_horizon.sh WORK
 #   (TRAIN_SEEDS="0 1 2" DEMOS=200 EPISODES=20 DELAYS=0,2,4 SPLIT=dev from the environment)
 set -euo pipefail
@@ -29,7 +30,13 @@ for seed in $TRAIN_SEEDS; do
     --data "$w/demos" --out "$w/h16_s$seed" --seed "$seed" --rollout-every 0 --resume
   evaluate "$w/seeing_s$seed" 5 "$w/eval_seeing_s$seed"
   evaluate "$w/h16_s$seed" 10 "$w/eval_h16_k10_s$seed"
+  evaluate "$w/h16_s$seed" 5 "$w/eval_h16_k5_s$seed"  # the longer chunk alone, executed as the table does
 done
 run_queue 2
-$PY benchmarks/paired_runs.py "$w" h16_k10 seeing --results "${RESULTS:-benchmarks/results/execution_horizon}" \
+res=${RESULTS:-benchmarks/results/execution_horizon}
+$PY benchmarks/paired_runs.py "$w" h16_k10 seeing --results "$res" \
   --title "The paper's slow stream on state: chunks of 16 executed 10 steps (h16_k10) against 8 and 5 (seeing)"
+$PY benchmarks/paired_runs.py "$w" h16_k5 seeing --results "$res/chunk" \
+  --title "Chunks of 16 executed 5 steps (h16_k5) against chunks of 8 executed 5 (seeing): the chunk length alone"
+$PY benchmarks/paired_runs.py "$w" h16_k10 h16_k5 --results "$res/execute" \
+  --title "Chunks of 16 executed 10 steps (h16_k10) against 5 (h16_k5): the execution horizon alone"
