@@ -12,7 +12,9 @@ from dsdyn.dynbench.tasks import TASKS, make_task, resolve_tasks, task_class
 from dsdyn.registry import UnknownName
 
 ALL = resolve_tasks("all") + resolve_tasks("all-v0")
-"""Every task of every DynBench version."""
+"""Every task of every DynBench version (v0 is built, stepped and checked by gymnasium; the rest of the
+suite runs v1, what every command runs)."""
+V1 = resolve_tasks("all")
 
 
 def test_there_are_nine_tasks():
@@ -50,7 +52,7 @@ def test_task_builds_steps_renders_without_nans(name):
     env.close()
 
 
-@pytest.mark.parametrize("name", ALL)
+@pytest.mark.parametrize("name", V1)
 def test_task_is_deterministic_per_seed(name):
     env = DynBenchEnv(name, image_size=32)
     a = _rollout(env, seed=11, steps=8)
@@ -69,7 +71,7 @@ def test_task_passes_gymnasium_check_env(name):
     env.close()
 
 
-@pytest.mark.parametrize("name", ALL)
+@pytest.mark.parametrize("name", V1)
 def test_target_moves_fast_enough_for_optical_flow(name):
     """The moving target covers at least 3.5 cm (about 4 px of the front image) per second.
 
