@@ -77,9 +77,8 @@ def sample_mover(
 def drive_mover(sim: Sim, name: str, params: dict[str, Any]) -> None:
     """Command the mover's velocity for the coming control step: its current heading, the initial
     speed less the friction's loss so far, reversed across an edge of MOVER_BOX it has reached."""
-    joints = [sim.model.joint(f"{name}_{ax}") for ax in "xy"]
-    pos = np.array([sim.data.qpos[j.qposadr[0]] for j in joints])
-    vel = np.array([sim.data.ctrl[sim.model.actuator(f"{name}_{ax}").id] for ax in "xy"])
+    qpos, _, act = sim.mover_ids(name)
+    pos, vel = sim.data.qpos[qpos], sim.data.ctrl[act].copy()
     speed0 = float(np.hypot(*params["velocity"]))
     speed = max(speed0 - params["deceleration"] * sim.data.time, 0.0)
     norm = float(np.hypot(*vel))
@@ -87,8 +86,7 @@ def drive_mover(sim: Sim, name: str, params: dict[str, Any]) -> None:
     for k, (lo, hi) in enumerate(MOVER_BOX):
         if (pos[k] <= lo and vel[k] < 0) or (pos[k] >= hi and vel[k] > 0):
             vel[k] = -vel[k]
-    for k, ax in enumerate("xy"):
-        sim.data.ctrl[sim.model.actuator(f"{name}_{ax}").id] = vel[k]
+    sim.data.ctrl[act] = vel
 
 
 # --- rolling objects: walls to bounce off ---------------------------------------------------------

@@ -51,6 +51,7 @@ class Sim:
         self.tcp_site = model.site("tcp").id
         self.pad_geoms = (model.geom("left_pad").id, model.geom("right_pad").id)
         self._geoms: dict[str, frozenset[int]] = {}
+        self._movers: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     # --- robot -------------------------------------------------------------------------------
     @property
@@ -117,13 +118,24 @@ class Sim:
         mujoco.mju_quat2Mat(rot, np.asarray(quat, dtype=float))
         self.data.qvel[da + 3 : da + 6] = rot.reshape(3, 3).T @ np.asarray(angvel, dtype=float)
 
+    def mover_ids(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(qpos addresses, dof addresses, actuator ids) of a mover's x and y slides (looked up once:
+        v1's movers are driven every control step)."""
+        if name not in self._movers:
+            joints = [self.model.joint(f"{name}_{ax}") for ax in "xy"]
+            self._movers[name] = (
+                np.array([j.qposadr[0] for j in joints]),
+                np.array([j.dofadr[0] for j in joints]),
+                np.array([self.model.actuator(f"{name}_{ax}").id for ax in "xy"]),
+            )
+        return self._movers[name]
+
     def set_mover(self, name: str, xy, velocity) -> None:
         """Place a mover at `xy` and drive it at a constant planar `velocity` (m/s)."""
-        for k, ax in enumerate("xy"):
-            joint = self.model.joint(f"{name}_{ax}")
-            self.data.qpos[joint.qposadr[0]] = xy[k]
-            self.data.qvel[joint.dofadr[0]] = velocity[k]
-            self.data.ctrl[self.model.actuator(f"{name}_{ax}").id] = velocity[k]
+        qpos, dof, act = self.mover_ids(name)
+        self.data.qpos[qpos] = xy
+        self.data.qvel[dof] = velocity
+        self.data.ctrl[act] = velocity
 
     def geoms_of(self, body: str) -> frozenset[int]:
         """Ids of the geoms attached to a body (cached: the success checks ask every step)."""
