@@ -2,7 +2,7 @@
 
 - per method, success per delay and over the sweep (Wilson), first stage, next to the paper's average;
 - paired differences on the same seeds: every method against dsdyn-no-refiner over the sweep, and the
-  refiners (dsdyn, dsdyn-rl, dsdyn-sft, dsdyn-no-future-rl) against their planner alone at each delay;
+  refiners (dsdyn, dsdyn-rl, dsdyn-sft, dsdyn-no-future-rl, dsdyn-no-flow-refined) against their planner alone at each delay;
 - the motion stream under degraded images at delay 2: success per condition and its paired difference
   against the clean run (the table's delay-2 cells, the same seeds), and a plot;
 - the refiners' residual saturation per dimension on dynamic_stack and mobile_pour;
@@ -34,7 +34,8 @@ from dsdyn.runtime.methods import ALIASES, METHODS, canonical
 PAPER = {  # the paper's DynBench average success (%), per method of ours that stands for its row
     "pi05": 9.7,
     "rtc": 19.4,
-    "vlash": 27.1,  # the paper's w/o Flow (35.3) is the same policy here
+    "vlash": 27.1,
+    "dsdyn-no-flow-refined": 35.3,  # the paper's w/o Flow keeps the refiner
     "dynamicvla": 34.3,
     "dsdyn-no-refiner": 42.7,
     "dsdyn-no-future-rl": 42.7,  # the paper's w/o Future keeps the refiner
@@ -48,12 +49,14 @@ PLANNER_ALONE = {  # each refiner method, and the same planner without its refin
     "dsdyn-rl": REFERENCE,
     "dsdyn-sft": REFERENCE,
     "dsdyn-no-future-rl": "dsdyn-no-future",
+    "dsdyn-no-flow-refined": "vlash",
 }
 CONTRASTS = (  # pairs of rows that differ in one part, reported as "A minus B" over the sweep
     ("dsdyn", "dsdyn-sft"),  # DAgger against SFT on the demonstrations, on the same planner
     ("dsdyn", "dsdyn-rl"),  # DAgger against the paper's RLPD
     ("dsdyn-rl", "dsdyn-sft"),  # the paper's RL against SFT
     ("dsdyn", "dsdyn-no-future-rl"),  # future-state awareness, both with the default refiner
+    ("dsdyn", "dsdyn-no-flow-refined"),  # the motion stream, both with the default refiner
 )
 NO_FLOW = "vlash"  # dsdyn without flow
 RANKED_AT_LEAST = 5  # methods shared with the paper before its rank correlation is worth printing

@@ -4,13 +4,16 @@
 # three Res-Refiners over all nine tasks on the full planner (when full is among VARIANTS): train-refiner's
 # default (DAgger on the perception's estimates, dsdyn), the paper's RL on pixels (dsdyn-rl,
 # REFINER_STEPS) and SFT on the demonstrations (dsdyn-sft), and the default one on the no-future planner
-# (the paper's w/o Future), with their learning curves, the motion stream under degraded camera images
+# (the paper's w/o Future) and on the no-flow one (its w/o Flow), with their learning curves, the motion stream under degraded camera images
 # at delay 2 (ROBUST_METHODS x the paper's conditions and target-occlusion=0.5), and the
 # summary (benchmarks/dynbench_table.py: paired differences, robustness table and plot, residual
 # saturation, the paper's numbers). Every stage resumes, so the script can be rerun after a kill.
 #   benchmarks/eval_table.sh [PLANNERS=data/bench_planner]
-#   (EPISODES=10 DELAYS=0,1,2,3,4 SLOTS=2 WORKERS=1 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future
-#    no-flow base direct-flow frame-stack" ROBUST_METHODS="dsdyn dsdyn-no-refiner vlash
+#   (SPLIT=test: eval's --split, the seeds every evaluation runs on (dev where a recipe is being chosen);
+#    EPISODES=10 DELAYS=0,1,2,3,4 SLOTS=2 WORKERS=1 REFINER_STEPS=8000 SFT_STEPS=2000 VARIANTS="full no-future
+#    no-flow base direct-flow frame-stack" REFINERS="dagger rl sft no-future no-flow": the refiner runs to
+#    train (dagger, rl, sft on the full planner, the default one on the no-future and no-flow planners), a
+#    method whose refiner is left out is left out of the table; ROBUST_METHODS="dsdyn dsdyn-no-refiner vlash
 #    dsdyn-frame-stack" ROBUST_EPISODES=EPISODES ROBUST_ARGS=--auto-exposure: eval options of the
 #    degraded-image runs, ROBUST_ARGS= for none: the perception alone, as the table from nothing measured it
 #    OUT=data/eval_table RES=benchmarks/results/eval_table from the environment; AGAINST="RES1 RES2":
@@ -36,6 +39,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source benchmarks/lib.sh  # done_, timed, refiner_curves, $D, $PY
 PLANNERS=${1:-data/bench_planner}  # the recipe's work folder: demos, flow, cache, planner_VARIANT
+SPLIT=${SPLIT:-test}
 EPISODES=${EPISODES:-10}
 DELAYS=${DELAYS:-0,1,2,3,4}  # the sweep; 0,2,4 ranks the methods as the whole one (docs/results.md, DynBench results)
 SLOTS=${SLOTS:-2}  # stages at once; each on one thread when several (two one-thread stages side by side
@@ -45,6 +49,7 @@ WORKERS=${WORKERS:-$((SLOTS > 1 ? 1 : 2))}  # each stage's eval worker processes
 REFINER_STEPS=${REFINER_STEPS:-8000}
 SFT_STEPS=${SFT_STEPS:-2000}
 VARIANTS=${VARIANTS:-full no-future no-flow base direct-flow frame-stack}
+REFINERS=${REFINERS:-dagger rl sft no-future no-flow}
 ROBUST_METHODS=${ROBUST_METHODS:-dsdyn dsdyn-no-refiner vlash dsdyn-frame-stack}
 ROBUST_EPISODES=${ROBUST_EPISODES:-$EPISODES}
 read -r -a ROBUST_ARGS <<< "${ROBUST_ARGS---auto-exposure}"  # restores the light (docs/runtime.md)
@@ -77,12 +82,28 @@ evaluate() {  # evaluate METHOD NAME [eval options...]: queue one eval run at $O
     dsdyn-rl) refiner=refiner_rl;;
     dsdyn-sft) refiner=refiner_sft;;
     dsdyn-no-future-rl) refiner=refiner_no-future;;
+    dsdyn-no-flow-refined) refiner=refiner_no-flow;;
     *) refiner=;;
   esac
   [ -z "$refiner" ] || { extra=(--refiner "$OUT/$refiner"); needs+=("$OUT/$refiner"); }
   queue "$OUT/$name" "${needs[@]}" -- timed "eval_${name//\//_}" $D eval --method "$method" \
     --planner "$PLANNERS/planner_${variant_of[$method]}" "${extra[@]}" --tasks all --execute 5 \
-    --workers "$WORKERS" --out "$OUT/$name" --resume "$@"
+    --workers "$WORKERS" --split "$SPLIT" --out "$OUT/$name" --resume "$@"
+}
+refiner_of() {  # the REFINERS entry a method's refiner is (none: it runs without one)
+  case "$1" in
+    dsdyn) echo dagger;;
+    dsdyn-rl) echo rl;;
+    dsdyn-sft) echo sft;;
+    dsdyn-no-future-rl) echo no-future;;
+    dsdyn-no-flow-refined) echo no-flow;;
+  esac
+}
+wanted() {  # wanted METHOD: its planner variant is in VARIANTS and its refiner (if any) in REFINERS
+  local r
+  [[ " $VARIANTS " == *" ${variant_of[$1]} "* ]] || return 1
+  r=$(refiner_of "$1")
+  [ -z "$r" ] || [[ " $REFINERS " == *" $r "* ]]
 }
 summarise() {  # the report and summary of what is evaluated so far (cheap: rerun after each variant)
   local table=("$OUT/expert") m
@@ -92,7 +113,7 @@ summarise() {  # the report and summary of what is evaluated so far (cheap: reru
   $PY benchmarks/dynbench_table.py "$OUT" "$RES" $AGAINST
 }
 methods=(pi05 naive dynamicvla rtc vlash dsdyn dsdyn-rl dsdyn-sft dsdyn-no-refiner dsdyn-no-future dsdyn-no-future-rl
-         dsdyn-direct-flow dsdyn-frame-stack)
+         dsdyn-no-flow-refined dsdyn-direct-flow dsdyn-frame-stack)
 # the paper's conditions, and a grey box over half of the moving target: the occlusion no training
 # augmentation draws (docs/planner.md, Degraded images)
 CONDITIONS=(occlusion=0.2 occlusion=0.5 occlusion=0.7 low-light high-light noise blink target-occlusion=0.5)
@@ -128,32 +149,31 @@ for variant in $VARIANTS; do
     WORKERS="$WORKERS" PERCEPTION_FROM="$PLANNERS/planner_$src" RESULTS="$RES/planners/$variant" \
     benchmarks/planner_recipe.sh "$PLANNERS" "$variant"
 done
-if [[ " $VARIANTS " == *" full "* ]]; then  # dsdyn's refiners sit on the full planner: a run without it has none
-  full=$PLANNERS/planner_full
-  queue "$OUT/refiner" "$full" -- timed refiner $D train-refiner --planner "$full" "${DEFAULT_REFINE[@]}" \
-    --out "$OUT/refiner" --resume
-  queue "$OUT/refiner_rl" "$full" -- timed refiner_rl $D train-refiner --planner "$full" "${REFINE[@]}" \
-    --mode rl --inputs images --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
-fi
-if [[ " $VARIANTS " == *" no-future "* ]]; then  # the paper's w/o Future: the default refiner on this planner
-  queue "$OUT/refiner_no-future" "$PLANNERS/planner_no-future" -- timed refiner_no-future $D train-refiner \
-    --planner "$PLANNERS/planner_no-future" --method dsdyn-no-future "${DEFAULT_REFINE[@]}" \
-    --out "$OUT/refiner_no-future" --resume
-fi
-if [[ " $VARIANTS " == *" full "* ]]; then
-  queue "$OUT/refiner_sft" "$full" -- timed refiner_sft $D train-refiner --planner "$full" "${REFINE[@]}" \
-    --mode sft --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
-fi
+full=$PLANNERS/planner_full
+# each refiner run where the method that runs it is wanted (its planner in VARIANTS, its entry in REFINERS)
+! wanted dsdyn || queue "$OUT/refiner" "$full" -- timed refiner $D train-refiner --planner "$full" \
+  "${DEFAULT_REFINE[@]}" --out "$OUT/refiner" --resume
+! wanted dsdyn-rl || queue "$OUT/refiner_rl" "$full" -- timed refiner_rl $D train-refiner --planner "$full" \
+  "${REFINE[@]}" --mode rl --inputs images --env-steps "$REFINER_STEPS" --out "$OUT/refiner_rl" --resume
+for ablation in no-future no-flow; do  # the paper's w/o Future and w/o Flow: the default refiner on that planner
+  method=$([ $ablation = no-future ] && echo dsdyn-no-future-rl || echo dsdyn-no-flow-refined)
+  alone=$([ $ablation = no-future ] && echo dsdyn-no-future || echo vlash)  # the planner alone's method
+  ! wanted "$method" || queue "$OUT/refiner_$ablation" "$PLANNERS/planner_$ablation" -- timed "refiner_$ablation" \
+    $D train-refiner --planner "$PLANNERS/planner_$ablation" --method "$alone" "${DEFAULT_REFINE[@]}" \
+    --out "$OUT/refiner_$ablation" --resume
+done
+! wanted dsdyn-sft || queue "$OUT/refiner_sft" "$full" -- timed refiner_sft $D train-refiner --planner "$full" \
+  "${REFINE[@]}" --mode sft --sft-steps "$SFT_STEPS" --eval-every 1000 --out "$OUT/refiner_sft" --resume
 queue "$OUT/expert" -- timed eval_expert $D eval --method expert --tasks all --episodes $((EPISODES * 5)) \
-  --delay 0 --workers "$WORKERS" --out "$OUT/expert" --resume
+  --delay 0 --workers "$WORKERS" --split "$SPLIT" --out "$OUT/expert" --resume
 sweeps=(dsdyn dsdyn-no-refiner)  # the headline rows first, so that a run stopped on the way has them whole
 for m in "${methods[@]}"; do [[ " ${sweeps[*]} " == *" $m "* ]] || sweeps+=("$m"); done
 for m in "${sweeps[@]}"; do
-  [[ " $VARIANTS " == *" ${variant_of[$m]} "* ]] || continue  # a method whose planner is left out
+  wanted "$m" || continue  # a method whose planner or refiner is left out
   evaluate "$m" "$m" --episodes "$EPISODES" --delay "$DELAYS"
 done
 for m in $ROBUST_METHODS; do
-  [[ " $VARIANTS " == *" ${variant_of[$m]} "* ]] || continue
+  wanted "$m" || continue
   for c in "${CONDITIONS[@]}"; do
     evaluate "$m" "robust/$m/$c" --episodes "$ROBUST_EPISODES" --delay 2 --perturb "$c" ${ROBUST_ARGS[@]+"${ROBUST_ARGS[@]}"}
   done

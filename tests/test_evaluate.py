@@ -343,15 +343,18 @@ def test_scheme_runs_the_same_planner_another_way(debug_planner, tmp_path):
 
 
 def test_success_vs_delay_facets_many_methods_by_family():
-    """The DynBench table's 13 methods are two panels (baselines, DSDyn's own), none over eight series;
-    a few methods stay in one."""
+    """The DynBench table's 14 methods are three panels (baselines, DSDyn and its refiners, its
+    ablations), none over eight series; a few methods stay in one."""
     from dsdyn.io.reports import PANEL_SERIES, panels
     from dsdyn.runtime.methods import METHODS
 
     every = [{"method": m} for m in METHODS]
     split = panels(every)
-    assert len(split) == 2 and all(len(p) <= PANEL_SERIES for p in split)
-    assert {r["method"] for r in split[1]} == {m for m in METHODS if m.startswith("dsdyn")}
+    assert len(split) == 3 and all(len(p) <= PANEL_SERIES for p in split)
+    assert {r["method"] for r in split[1]} == {"dsdyn", "dsdyn-rl", "dsdyn-sft", "dsdyn-no-refiner"}
+    assert {r["method"] for r in split[2]} == {m for m in METHODS if m.startswith("dsdyn")} - {
+        r["method"] for r in split[1]
+    }
     assert panels(every[:3]) == [every[:3]]
 
 

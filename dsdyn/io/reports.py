@@ -267,11 +267,16 @@ def _style(r: dict[str, Any], results: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 PANEL_SERIES = 8
-"""Series per panel of success_vs_delay.png at most; more are faceted by family (baselines, DSDyn's own)."""
+"""Series per panel of success_vs_delay.png at most; more are faceted by family (the baselines, DSDyn and
+its refiners, DSDyn's ablations)."""
+ABLATIONS = ("dsdyn-no-future", "dsdyn-no-flow", "dsdyn-direct-flow", "dsdyn-frame-stack")
+"""How the names of DSDyn's ablation rows begin (with or without a refiner)."""
 
 
 def _family(method: str) -> str:
-    return "DSDyn and its ablations" if method.startswith("dsdyn") else "baselines"
+    if not method.startswith("dsdyn"):
+        return "baselines"
+    return "DSDyn's ablations" if method.startswith(ABLATIONS) else "DSDyn and its refiners"
 
 
 def panels(results: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:

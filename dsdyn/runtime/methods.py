@@ -1,11 +1,12 @@
 """The methods `dsdyn eval` compares: a planner variant plus an execution scheme, plus for some a
 Res-Refiner (rows of the paper).
 
-The planner ablations (no-flow, no-future, direct-flow, frame-stack) run without a refiner: each would
-need its own RL run on its own planner, and they isolate the planner's inputs. The one exception,
-dsdyn-no-future-rl, is the paper's "DSDyn w/o Future" (a refiner on the planner without future-state
-awareness: the paper's RL one, or DAgger's as train-refiner makes by default), which the DynBench table
-(benchmarks/eval_table.sh) and the state track's study (benchmarks/latency_study.sh) train.
+The planner ablations (no-flow, no-future, direct-flow, frame-stack) run without a refiner: they isolate
+the planner's inputs. Two keep one, as the paper's ablation rows do: dsdyn-no-future-rl is its "DSDyn w/o
+Future" (a refiner on the planner without future-state awareness: the paper's RL one, or DAgger's as
+train-refiner makes by default) and dsdyn-no-flow-refined its "w/o Flow" (the default refiner on the
+no-flow planner, whose planner alone is VLASH's policy), which the DynBench table (benchmarks/eval_table.sh)
+and, for w/o Future, the state track's study (benchmarks/latency_study.sh) train.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ METHODS: dict[str, Method] = {
         "future",
         "no-flow",
         True,
-        label="VLASH = w/o Flow",
+        label="VLASH",
     ),
     "dsdyn": Method(
         "full planner (RGB + polar flow + time shift), rolled-forward state, Res-Refiner trained by "
@@ -99,6 +100,14 @@ METHODS: dict[str, Method] = {
         "no-future",
         refiners=("dagger", "rl"),
         label="w/o Future",
+    ),
+    "dsdyn-no-flow-refined": Method(
+        "dsdyn without flow: the no-flow planner rolled forward, with a Res-Refiner trained on it by DAgger",
+        "future",
+        "no-flow",
+        True,
+        ("dagger",),
+        label="w/o Flow",
     ),
     "dsdyn-no-refiner": Method("dsdyn's planner alone", "future", "full", True, label="w/o Refiner"),
     "dsdyn-direct-flow": Method(
