@@ -2,7 +2,8 @@
 
 - per method, success per delay and over the sweep (Wilson), first stage, next to the paper's average;
 - paired differences on the same seeds: every method against dsdyn-no-refiner over the sweep, and the
-  refiners (dsdyn, dsdyn-rl, dsdyn-sft, dsdyn-no-future-rl, dsdyn-no-flow-refined) against their planner alone at each delay;
+  refiners (dsdyn, dsdyn-rl, dsdyn-sft, dsdyn-no-future-rl, dsdyn-no-flow-refined) against their planner
+  alone at each delay;
 - the motion stream under degraded images at delay 2: success per condition and its paired difference
   against the clean run (the table's delay-2 cells, the same seeds), and a plot;
 - the refiners' residual saturation per dimension on dynamic_stack and mobile_pour;
@@ -195,6 +196,59 @@ def refiner_gain(runs: dict[str, dict]) -> dict:
     return out
 
 
+def benchmark(runs: dict[str, dict], robust: dict[str, dict[str, dict]]) -> dict:
+    """The DynBench version and split every row ran on (results written before either existed ran v0 on
+    what is now the dev split); rows of different ones make no table, so they stop the summary."""
+    rows = dict(runs) | {f"{m}/{c}": r for m, conds in robust.items() for c, r in conds.items()}
+    seen = {name: ("+".join(r.get("dynbench", ["v0"])), r.get("split", "dev")) for name, r in rows.items()}
+    kinds = sorted(set(seen.values()))
+    if len(kinds) > 1:
+        where = "; ".join(
+            f"{v} {s}: {', '.join(n for n, k in seen.items() if k == (v, s))}" for v, s in kinds
+        )
+        raise SystemExit(f"rows of different DynBench versions or splits ({where}); give each its own RES")
+    version, split = kinds[0] if kinds else (None, None)
+    return {"dynbench": version, "split": split}
+
+
+GOALS = {  # what DynBench v1 asks of the table (docs/dynbench.md): name -> (what is measured, how, bound);
+    # a bound on a ratio is a number, on a difference of success rates in points
+    "pi05_share_of_dsdyn": ("pi05's sweep success over dsdyn's", "at most", 0.5),
+    "flow_minus_vlash": ("dsdyn-no-refiner minus vlash over the sweep, paired", "at least", 0.08),
+    "dsdyn_minus_no_flow": ("dsdyn minus dsdyn-no-flow-refined over the sweep, paired", "above", 0.0),
+    "future_at_d4": ("dsdyn-no-refiner minus dsdyn-no-future at d = 4, paired", "at least", 0.05),
+    "dsdyn_above_every_row": ("dsdyn's sweep success minus the best other row's", "above", 0.0),
+}
+RATIOS = ("pi05_share_of_dsdyn",)
+
+
+def goals(runs: dict[str, dict]) -> dict:
+    """Each of GOALS the rows measure: its value (a paired difference where there is one), and whether it
+    is met (a paired difference by its mean; its interval is beside it)."""
+    ep = {name: r["episodes"] for name, r in runs.items()}
+    value: dict[str, dict] = {}
+    if {"pi05", "dsdyn"} <= ep.keys():
+        value["pi05_share_of_dsdyn"] = {"mean": rate(ep["pi05"])["success"] / rate(ep["dsdyn"])["success"]}
+    if {"dsdyn-no-refiner", NO_FLOW} <= ep.keys():
+        value["flow_minus_vlash"] = paired_difference(ep["dsdyn-no-refiner"], ep[NO_FLOW])
+    if {"dsdyn", "dsdyn-no-flow-refined"} <= ep.keys():
+        value["dsdyn_minus_no_flow"] = paired_difference(ep["dsdyn"], ep["dsdyn-no-flow-refined"])
+    if {"dsdyn-no-refiner", "dsdyn-no-future"} <= ep.keys() and any(
+        e["delay"] == 4 for e in ep["dsdyn-no-future"]
+    ):
+        value["future_at_d4"] = paired_difference(ep["dsdyn-no-refiner"], ep["dsdyn-no-future"], 4)
+    others = [rate(e)["success"] for name, e in ep.items() if name not in ("dsdyn", "expert")]
+    if "dsdyn" in ep and others:
+        value["dsdyn_above_every_row"] = {"mean": rate(ep["dsdyn"])["success"] - max(others)}
+    out = {}
+    for name, v in value.items():
+        what, how, bound = GOALS[name]
+        met = {"at most": v["mean"] <= bound, "at least": v["mean"] >= bound, "above": v["mean"] > bound}[how]
+        goal = f"{how} {bound:g}" if name in RATIOS else f"{how} {100 * bound:+g} points"
+        out[name] = {"measures": what, "goal": goal, "met": met} | v
+    return out
+
+
 def robust_runs(out: Path, earlier: dict[str, dict[str, dict]]) -> dict[str, dict[str, dict]]:
     """{method: {condition: run}} for each method under OUT/robust/, and those an earlier run wrote to RES
     for a method OUT has none of."""
@@ -350,10 +404,12 @@ def pct(x: float) -> str:
 
 
 def markdown(s: dict) -> str:
+    b = s.get("benchmark", {})
     lines = [
         "# DynBench table: summary",
         "",
-        "Written by benchmarks/dynbench_table.py from the eval runs.",
+        "Written by benchmarks/dynbench_table.py from the eval runs"
+        + (f": DynBench {b['dynbench']}, {b['split']} split." if b.get("split") else "."),
         "",
     ]
     delays = sorted({d for m in s["table"].values() for d in m["per_delay"]}, key=int)
@@ -373,6 +429,18 @@ def markdown(s: dict) -> str:
             + " | ".join(pct(m["per_delay"][d]["success"]) if d in m["per_delay"] else "-" for d in delays)
             + f" | {points(paired) if paired else '-'} |"
         )
+    if s.get("goals"):
+        lines += ["", "## What DynBench v1 asks of the table", ""]
+        lines += ["| measures | value | goal | met |", "|---|---|---|---|"]
+        for name, g in s["goals"].items():
+            value = (
+                f"{g['mean']:.2f}"
+                if name in RATIOS
+                else points(g)
+                if "ci95" in g
+                else f"{100 * g['mean']:+.1f}"
+            )
+            lines.append(f"| {g['measures']} | {value} | {g['goal']} | {'yes' if g['met'] else 'no'} |")
     if "rank_correlation" in s:
         rc = s["rank_correlation"]
         lines += [
@@ -522,7 +590,9 @@ def main() -> None:
     runs = {name: r for name in METHODS if (r := load_method(out, name) or earlier.get(name)) is not None}
     robust = robust_runs(out, earlier_robust)
     summary = {
+        "benchmark": benchmark(runs, robust),
         "table": main_table(runs),
+        "goals": goals(runs),
         "refiner_gain": refiner_gain(runs),
         "robustness": robustness(robust, runs),
         "auto_exposure": [m for m, c in robust.items() if any(r.get("auto_exposure") for r in c.values())],

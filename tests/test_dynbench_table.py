@@ -236,3 +236,43 @@ def test_wall_time_counts_stages_side_by_side_once_and_not_the_stop_between_runs
     assert table.busy_seconds(rows[:2]) == 100
     assert table.busy_seconds([{"stage": "refiner", "seconds": 5}]) is None  # a row from before starts
     assert table.busy_seconds([]) is None
+
+
+def test_goals_are_measured_on_paired_rows_and_rows_of_two_splits_make_no_table(table, tmp_path, monkeypatch):
+    """The v1 goals from the rows: pi05's share of dsdyn, the flow planner against VLASH, dsdyn against
+    its no-flow ablation with the refiner, future-state awareness at d = 4, dsdyn above every row; and a
+    row from another split stops the summary with the split named."""
+    keys = [(t, s, d) for t in ("conveyor_pick", "rolling_can") for s in range(5) for d in (0, 4)]
+    out, res = tmp_path / "out", tmp_path / "res"
+    v1_test = {"dynbench": ["v1"], "split": "test"}
+    rows = {
+        "dsdyn": {k: k[1] < 4 for k in keys},  # 80%
+        "dsdyn-no-refiner": {k: k[1] < 3 for k in keys},  # 60%
+        "dsdyn-no-future": {k: k[1] < 3 and k[2] == 0 for k in keys},  # loses every d = 4 success
+        "vlash": {k: k[1] < 2 for k in keys},  # 40%
+        "dsdyn-no-flow-refined": {k: k[1] < 4 for k in keys},  # as good as dsdyn
+        "pi05": {k: k[1] < 2 and k[2] == 0 for k in keys},  # 20%
+    }
+    for name, successes in rows.items():
+        write_run(out / name, episodes(successes), **v1_test)
+    monkeypatch.setattr(sys, "argv", ["dynbench_table.py", str(out), str(res)])
+    table.main()
+
+    summary = json.loads((res / "summary.json").read_text())
+    assert summary["benchmark"] == {"dynbench": "v1", "split": "test"}
+    g = summary["goals"]
+    assert g["pi05_share_of_dsdyn"]["mean"] == pytest.approx(0.25) and g["pi05_share_of_dsdyn"]["met"]
+    assert g["flow_minus_vlash"]["mean"] == pytest.approx(0.2) and g["flow_minus_vlash"]["met"]
+    assert g["dsdyn_minus_no_flow"]["mean"] == 0 and not g["dsdyn_minus_no_flow"]["met"]  # not above zero
+    assert g["future_at_d4"]["mean"] == pytest.approx(0.6) and g["future_at_d4"]["pairs"] == 10
+    assert g["dsdyn_above_every_row"]["mean"] == 0 and not g["dsdyn_above_every_row"]["met"]
+    md = (res / "summary.md").read_text()
+    assert "DynBench v1, test split." in md
+    assert (
+        "| dsdyn-no-refiner minus vlash over the sweep, paired | +20.0 [" in md
+        and "at least +8 points | yes" in md
+    )
+
+    write_run(out / "naive", episodes(rows["pi05"]), dynbench=["v1"], split="dev")
+    with pytest.raises(SystemExit, match="v1 dev: naive; v1 test: pi05, "):
+        table.main()
