@@ -26,7 +26,7 @@ import shutil
 import time
 from pathlib import Path
 
-from dsdyn.configs.evaluate import EVAL_SEED_BASE, EvalConfig
+from dsdyn.configs.evaluate import SPLITS, EvalConfig
 from dsdyn.dynbench.tasks import TASKS
 from dsdyn.io.plots import save_figure
 from dsdyn.io.reports import paired_difference, rate
@@ -68,9 +68,16 @@ PAPER = {  # the paper's Kinetix figures as the paper reports them (success at d
 
 
 def cell(
-    work: Path, row: str, delays: tuple[int, ...], execute: int, speed: float, trials: int, workers: int
+    work: Path,
+    row: str,
+    delays: tuple[int, ...],
+    execute: int,
+    speed: float,
+    trials: int,
+    workers: int,
+    split: str,
 ):
-    """Run (or resume) one eval run; returns its per-episode rows."""
+    """Run (or resume) one eval run on `split`'s seeds; returns its per-episode rows."""
     method, planner, refiner = ROWS[row]
     name = f"{method}_K{execute or 'auto'}_x{speed:g}"
     out = work / "eval" / name
@@ -90,13 +97,14 @@ def cell(
             speed_scale=speed,
             out=out,
             workers=workers,
+            split=split,
             resume=out.exists(),
         )
         start = time.perf_counter()
         evaluate.run(cfg)
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
     rows = json.loads((out / "results.json").read_text())["episodes"]
-    return [r for r in rows if r["seed"] - EVAL_SEED_BASE < trials]  # the first `trials` seeds of each task
+    return [r for r in rows if r["seed"] - SPLITS[split] < trials]  # the first `trials` seeds of each task
 
 
 def learning_curve(folder: Path) -> dict:
@@ -115,15 +123,15 @@ def learning_curve(folder: Path) -> dict:
     }
 
 
-def extras(work: Path, m: int, w: int, horizons: tuple[int, ...] = KXD_HORIZONS) -> None:
+def extras(work: Path, m: int, w: int, horizons: tuple[int, ...], split: str) -> None:
     """The K x d and speed cells (what `main` runs after the sweep), without the report."""
     for row in KXD_ROWS:
         for k in horizons:
-            cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, m, w)
+            cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, m, w, split)
     for row in SPEED_ROWS:
         for s in SPEEDS:
             if s != 1.0:
-                cell(work, row, (4,), 0, s, m, w)
+                cell(work, row, (4,), 0, s, m, w, split)
 
 
 def main() -> None:
@@ -142,8 +150,11 @@ def main() -> None:
         help="Fixed K of the K x d table (2,4,6,8).",
     )
     parser.add_argument("--results", type=Path, default=RESULTS, help="Where the report goes.")
+    parser.add_argument(
+        "--split", choices=tuple(SPLITS), default="test", help="The evaluation seeds (eval --split)."
+    )
     args = parser.parse_args()
-    work, n, m, w = args.work, args.trials, args.extra_trials, args.workers
+    work, n, m, w, split = args.work, args.trials, args.extra_trials, args.workers, args.split
     given = args.horizons.split(",")
     horizons = tuple(int(k) for k in given if k.isdigit() and 1 <= int(k) <= 8)
     if len(horizons) != len(given):
@@ -152,19 +163,19 @@ def main() -> None:
     start = time.perf_counter()
     if args.rows:
         for row in args.rows.split(","):
-            cell(work, row, DELAYS, 0, 1.0, n, w)
+            cell(work, row, DELAYS, 0, 1.0, n, w, split)
         return
     if args.extras:
-        extras(work, m, w, horizons)
+        extras(work, m, w, horizons, split)
         return
 
-    sweep = {row: cell(work, row, DELAYS, 0, 1.0, n, w) for row in ROWS}
+    sweep = {row: cell(work, row, DELAYS, 0, 1.0, n, w, split) for row in ROWS}
     kxd = {
-        row: {k: cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, m, w) for k in horizons}
+        row: {k: cell(work, row, tuple(d for d in DELAYS if d <= k), k, 1.0, m, w, split) for k in horizons}
         for row in KXD_ROWS
     }
     speed = {
-        row: {s: sweep[row] if s == 1.0 else cell(work, row, (4,), 0, s, m, w) for s in SPEEDS}
+        row: {s: sweep[row] if s == 1.0 else cell(work, row, (4,), 0, s, m, w, split) for s in SPEEDS}
         for row in SPEED_ROWS
     }
     eval_seconds = time.perf_counter() - start
@@ -178,6 +189,7 @@ def main() -> None:
             "planner_horizon": 8,
             "execution_horizon": "K = max(d, 1) unless stated",
             "seeds": "the same evaluation seeds for every method",
+            "split": split,
             "vlash": "on state VLASH and DSDyn w/o Refiner are one policy (no flow stream): one run",
         },
         "sweep": {row: {str(d): rate(rows, delay=d) for d in DELAYS} for row, rows in sweep.items()},
@@ -283,7 +295,8 @@ def report(r: dict) -> str:
         "",
         f"Planners and refiners on object state; {n} trials per task x 9 tasks per cell of the d-sweep "
         f"({r['protocol']['trials_per_task_kxd_and_speed']} per task for fixed K and other speeds), "
-        "the same seeds for every method; success in % with 95% Wilson intervals. Chunks of H = 8; "
+        f"the same seeds for every method (the {r['protocol'].get('split', 'dev')} split); success in % with "
+        "95% Wilson intervals. Chunks of H = 8; "
         "K = max(d, 1) unless stated. Refiners trained at d = 4, K = 4. On state VLASH and DSDyn w/o "
         "Refiner are one policy (the time-shift planner given the rolled-forward state; no flow stream to "
         "ablate): one run fills both rows.",

@@ -9,7 +9,8 @@
 #   benchmarks/latency_study.sh WORK
 #   (DEMOS=200 TRIALS=12 EXTRA_TRIALS=12 HORIZONS=2,4,6,8 WORKERS=2 REFINER_STEPS=5000 (RL's and scratch's;
 #    DAgger's are the preset's) REFINER_DELAY=4
-#    PLANNER_STEPS=<preset> RESULTS=benchmarks/results/latency_study from the environment; TRIALS per
+#    PLANNER_STEPS=<preset> RESULTS=benchmarks/results/latency_study SPLIT=test (eval's --split: dev where a
+#    recipe is being chosen) from the environment; TRIALS per
 #    task for the d-sweep, EXTRA_TRIALS for the K x d and speed cells, HORIZONS the fixed K beside max(d, 1))
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -52,4 +53,5 @@ wait
 refiner sft sft full dsdyn-no-refiner
 
 $PY benchmarks/latency_study.py "$WORK" --trials "${TRIALS:-12}" --extra-trials "${EXTRA_TRIALS:-12}" \
-  --horizons "${HORIZONS:-2,4,6,8}" --results "${RESULTS:-benchmarks/results/latency_study}" --workers "$WORKERS"
+  --horizons "${HORIZONS:-2,4,6,8}" --results "${RESULTS:-benchmarks/results/latency_study}" --workers "$WORKERS" \
+  --split "${SPLIT:-test}"
