@@ -93,6 +93,7 @@ def __getattr__(name: str) -> Any:
 def main(args: list[str] | None = None) -> None:
     """Entry point: run the command line, printing user-facing errors as one line."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's INFO line on every import
     try:
         LazyCommands().main(args, prog_name="dsdyn")
     except DsdynError as exc:

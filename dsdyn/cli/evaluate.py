@@ -7,7 +7,8 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.configs.evaluate import EvalConfig
+from dsdyn.cli.settings import config_option, print_option, resolve, show
+from dsdyn.configs.evaluate import RUN_OPTIONS, EvalConfig
 from dsdyn.errors import DsdynError
 
 D = EvalConfig()  # every default comes from the config
@@ -94,6 +95,8 @@ def evaluate(
     list_methods: bool = typer.Option(False, "--list-methods", help="Print the methods and exit."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Continue a killed run."),
+    config: Path | None = config_option(),
+    print_config: bool = print_option(),
 ) -> None:
     """Run one method on DynBench tasks over a sweep of inference delays."""
     if ctx.invoked_subcommand is not None:
@@ -109,31 +112,40 @@ def evaluate(
         return
     from dsdyn.stages import evaluate as stage
 
-    cfg = EvalConfig(
-        method=method,
-        scheme=scheme,
-        planner=planner,
-        refiner=refiner,
-        tasks=tuple(tasks.split(",")),
-        episodes=episodes,
-        delays=_ints(delay),
-        execute=execute,
-        speed_scale=speed_scale,
-        seed=seed,
-        split=split,
-        perturb=perturb,
-        record_rerun=record_rerun,
-        video=video,
-        auto_exposure=auto_exposure,
-        hold_dark_frames=hold_dark_frames,
-        hold_hidden_target=hold_hidden_target,
-        out=out,
-        workers=workers,
-        lockstep=lockstep,
-        device=device,
-        overwrite=overwrite,
-        resume=resume,
+    cfg = resolve(
+        ctx,
+        EvalConfig,
+        config,
+        RUN_OPTIONS,
+        lambda: EvalConfig(
+            method=method,
+            scheme=scheme,
+            planner=planner,
+            refiner=refiner,
+            tasks=tuple(tasks.split(",")),
+            episodes=episodes,
+            delays=_ints(delay),
+            execute=execute,
+            speed_scale=speed_scale,
+            seed=seed,
+            split=split,
+            perturb=perturb,
+            record_rerun=record_rerun,
+            video=video,
+            auto_exposure=auto_exposure,
+            hold_dark_frames=hold_dark_frames,
+            hold_hidden_target=hold_hidden_target,
+            out=out,
+            workers=workers,
+            lockstep=lockstep,
+            device=device,
+            overwrite=overwrite,
+            resume=resume,
+        ),
     )
+    if print_config:
+        show(cfg)
+        return
     path = stage.run(cfg)
     typer.echo(f"wrote {path}/results.json, report.md, success_vs_delay.png, success_per_task.png")
 

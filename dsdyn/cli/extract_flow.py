@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.configs.extract_flow import ExtractFlowConfig
+from dsdyn.cli.settings import config_option, print_option, resolve, show
+from dsdyn.configs.extract_flow import RUN_OPTIONS, ExtractFlowConfig
 from dsdyn.errors import DsdynError
 from dsdyn.flow.backends import FlowSpec
 
@@ -14,6 +15,7 @@ D = ExtractFlowConfig()  # every default comes from the config
 
 
 def extract_flow(
+    ctx: typer.Context,
     input: Path = typer.Option(D.input, "--data", "--in", help="Dataset from generate-demos."),
     out: Path = typer.Option(D.out, help="Flow dataset to write."),
     method: str = typer.Option(FlowSpec.method, help="dis or farneback."),
@@ -30,20 +32,31 @@ def extract_flow(
     workers: int = typer.Option(D.workers, help="Worker processes (results do not depend on it)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Keep complete flow episodes, redo the rest."),
+    config: Path | None = config_option(),
+    print_config: bool = print_option(),
 ) -> None:
     """Compute dense optical flow for every episode of a dataset (inputs are never modified)."""
     from dsdyn.stages import extract_flow as stage
 
-    cfg = ExtractFlowConfig(
-        input=input,
-        out=out,
-        flow=FlowSpec(method, quality, stride, max_speed),
-        cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()),
-        previews=preview_count(previews),
-        workers=workers,
-        overwrite=overwrite,
-        resume=resume,
+    cfg = resolve(
+        ctx,
+        ExtractFlowConfig,
+        config,
+        RUN_OPTIONS,
+        lambda: ExtractFlowConfig(
+            input=input,
+            out=out,
+            flow=FlowSpec(method, quality, stride, max_speed),
+            cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()),
+            previews=preview_count(previews),
+            workers=workers,
+            overwrite=overwrite,
+            resume=resume,
+        ),
     )
+    if print_config:
+        show(cfg)
+        return
     path = stage.run(cfg)
     shown = {None: "every episode", 0: ""}.get(cfg.previews, f"the first {cfg.previews} of each task")
     view = f"; view /flow/<camera>/preview in Foxglove ({shown})" if shown else ""

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.configs.generate_demos import DEMO_PRESETS, GenerateDemosConfig, with_overrides
+from dsdyn.cli.settings import config_option, print_option, resolve, show
+from dsdyn.configs.generate_demos import DEMO_PRESETS, RUN_OPTIONS, GenerateDemosConfig, with_overrides
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.registry import lookup
 
@@ -14,6 +15,7 @@ D = GenerateDemosConfig()  # every default comes from the config (the preset fil
 
 
 def generate_demos(
+    ctx: typer.Context,
     task: str = typer.Option(
         ",".join(D.tasks), "--task", "--tasks", help="Task name, comma-separated names, or 'all'."
     ),
@@ -49,30 +51,41 @@ def generate_demos(
     resume: bool = typer.Option(
         False, "--resume", help="Keep complete episodes already there, redo the rest."
     ),
+    config: Path | None = config_option(),
+    print_config: bool = print_option(),
 ) -> None:
     """Record scripted-expert episodes of DynBench tasks as MCAP files."""
     from dsdyn.stages import generate_demos as stage
 
-    cfg = with_overrides(
-        lookup(DEMO_PRESETS, preset, "preset"),
-        tasks=tuple(resolve_tasks(task)),
-        episodes=episodes,
-        out=out,
-        seed=seed,
-        workers=workers,
-        image_size=image_size,
-        cameras=_cameras(cameras),
-        robot=robot,
-        image_format=image_format,
-        overwrite=overwrite,
-        resume=resume,
-        action_noise=action_noise,
-        task_noise=_task_noise(task_noise),
-        policy=policy,
-        method=method,
-        execute=execute,
-        beta=beta,
+    cfg = resolve(
+        ctx,
+        GenerateDemosConfig,
+        config,
+        RUN_OPTIONS,
+        lambda: with_overrides(
+            lookup(DEMO_PRESETS, preset, "preset"),
+            tasks=tuple(resolve_tasks(task)),
+            episodes=episodes,
+            out=out,
+            seed=seed,
+            workers=workers,
+            image_size=image_size,
+            cameras=_cameras(cameras),
+            robot=robot,
+            image_format=image_format,
+            overwrite=overwrite,
+            resume=resume,
+            action_noise=action_noise,
+            task_noise=_task_noise(task_noise),
+            policy=policy,
+            method=method,
+            execute=execute,
+            beta=beta,
+        ),
     )
+    if print_config:
+        show(cfg)
+        return
     path = stage.run(cfg)
     typer.echo(f"wrote {path}  (inspect: dsdyn info {path}; view: open any .mcap in Foxglove)")
 

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
 
-from dsdyn.configs.train_planner import ESTIMATE_PRESETS, STATE_PRESETS, TrainPlannerConfig, planner_config
+from dsdyn.cli.settings import config_option, print_option, resolve, show
+from dsdyn.configs.train_planner import (
+    ESTIMATE_PRESETS,
+    RUN_OPTIONS,
+    STATE_PRESETS,
+    TrainPlannerConfig,
+    check_training,
+    planner_config,
+)
 
 D = TrainPlannerConfig()  # every default comes from the config (the preset fills the None ones)
 IMAGES, STATE = ESTIMATE_PRESETS["cpu"], STATE_PRESETS["cpu"]
@@ -27,6 +34,7 @@ def shown(field: str, state: bool = True) -> str:
 
 
 def train_planner(
+    ctx: typer.Context,
     data: list[Path] = typer.Option(
         list(D.data),
         help="Flow dataset(s) from extract-flow (--inputs state: demos from generate-demos); repeatable.",
@@ -148,51 +156,56 @@ def train_planner(
     cache_dir: Path = typer.Option(D.cache_dir, help="Where decoded training arrays are kept."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT."),
-    print_config: bool = typer.Option(
-        False, "--print-config", help="Print the resolved settings (preset and options) as JSON and stop."
-    ),
+    config: Path | None = config_option(),
+    print_config: bool = print_option(),
 ) -> None:
     """Train a Flow-Planner on every task in the data (instruction-conditioned)."""
 
-    cfg = planner_config(
-        preset,
-        variant,
-        inputs=inputs,
-        head=head,
-        shift_input=shift_input,
-        motion_velocity=motion_velocity,
-        encoder_activation=encoder_activation,
-        keypoint_spread=keypoint_spread,
-        keypoint_offsets=keypoint_offsets,
-        object_velocities=object_velocities,
-        horizon=horizon,
-        data=tuple(data),
-        out=out,
-        steps=steps,
-        perception_steps=perception_steps,
-        position_weight=position_weight,
-        keypoint_weight=keypoint_weight,
-        keypoint_cameras=None if keypoint_cameras is None else tuple(keypoint_cameras.split(",")),
-        batch_size=batch_size,
-        device=device,
-        rollout_every=rollout_every,
-        rollout_episodes=rollout_episodes,
-        image_shift=image_shift,
-        degrade=degrade,
-        degrade_occlude=degrade_occlude,
-        degrade_cover=degrade_cover,
-        degrade_drop=degrade_drop,
-        init=init,
-        perception_from=perception_from,
-        seed=seed,
-        cache_dir=cache_dir,
-        overwrite=overwrite,
-        resume=resume,
+    cfg = resolve(
+        ctx,
+        TrainPlannerConfig,
+        config,
+        RUN_OPTIONS,
+        lambda: planner_config(
+            preset,
+            variant,
+            inputs=inputs,
+            head=head,
+            shift_input=shift_input,
+            motion_velocity=motion_velocity,
+            encoder_activation=encoder_activation,
+            keypoint_spread=keypoint_spread,
+            keypoint_offsets=keypoint_offsets,
+            object_velocities=object_velocities,
+            horizon=horizon,
+            data=tuple(data),
+            out=out,
+            steps=steps,
+            perception_steps=perception_steps,
+            position_weight=position_weight,
+            keypoint_weight=keypoint_weight,
+            keypoint_cameras=None if keypoint_cameras is None else tuple(keypoint_cameras.split(",")),
+            batch_size=batch_size,
+            device=device,
+            rollout_every=rollout_every,
+            rollout_episodes=rollout_episodes,
+            image_shift=image_shift,
+            degrade=degrade,
+            degrade_occlude=degrade_occlude,
+            degrade_cover=degrade_cover,
+            degrade_drop=degrade_drop,
+            init=init,
+            perception_from=perception_from,
+            seed=seed,
+            cache_dir=cache_dir,
+            overwrite=overwrite,
+            resume=resume,
+        ),
     )
+    if config is not None:
+        cfg = check_training(cfg)
     if print_config:
-        from dsdyn.io.artifacts import config_dict
-
-        typer.echo(json.dumps(config_dict(cfg), indent=2))
+        show(cfg)
         return
     from dsdyn.stages import train_planner as stage
 

@@ -6,12 +6,14 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.configs.train_refiner import TrainRefinerConfig, refiner_config
+from dsdyn.cli.settings import config_option, print_option, resolve, show
+from dsdyn.configs.train_refiner import RUN_OPTIONS, TrainRefinerConfig, check_refiner, refiner_config
 
 D = TrainRefinerConfig()  # every default comes from the config (the preset fills the None ones)
 
 
 def train_refiner(
+    ctx: typer.Context,
     planner: Path | None = typer.Option(None, help="Frozen planner (train-planner output); not for scratch."),
     task: str = typer.Option(
         ",".join(D.tasks), "--task", "--tasks", help="'all' or comma-separated task names."
@@ -115,55 +117,68 @@ def train_refiner(
     seed: int = typer.Option(D.seed),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT."),
+    config: Path | None = config_option(),
+    print_config: bool = print_option(),
 ) -> None:
     """Train a Res-Refiner: a bounded residual on every planned action, learnt in DynBench."""
     from dsdyn.stages import train_refiner as stage
 
-    cfg = refiner_config(
-        preset,
-        mode,
-        inputs,
-        bc_weight=bc_weight,
-        freeze_encoder=freeze_encoder or None,
-        act_every=act_every,
-        rlpd={
-            "algorithm": algorithm,
-            "n_step": n_step,
-            "residual_penalty": residual_penalty,
-            "actor_starts": actor_starts,
-            "discount": discount,
-            "exploration_noise": exploration_noise,
-            "exploration_hold": exploration_hold,
-        },
-        planner=planner,
-        init_from=init_from,
-        tasks=tuple(task.split(",")),
-        demos=demos,
-        out=out,
-        method=method,
-        env_steps=env_steps,
-        sft_steps=sft_steps,
-        delay=delay,
-        execute=execute,
-        utd_ratio=utd_ratio,
-        update_every=update_every,
-        lockstep=lockstep,
-        batch_size=batch_size,
-        max_demos=max_demos,
-        planner_estimates=planner_estimates,
-        success_labels=success_labels,
-        expert_labels=expert_labels,
-        demo_labels=demo_labels,
-        shaping=shaping,
-        shaping_terms=shaping_terms,
-        eval_every=eval_every,
-        eval_episodes=eval_episodes,
-        episode_steps=episode_steps,
-        device=device,
-        seed=seed,
-        overwrite=overwrite,
-        resume=resume,
+    cfg = resolve(
+        ctx,
+        TrainRefinerConfig,
+        config,
+        RUN_OPTIONS,
+        lambda: refiner_config(
+            preset,
+            mode,
+            inputs,
+            bc_weight=bc_weight,
+            freeze_encoder=freeze_encoder or None,
+            act_every=act_every,
+            rlpd={
+                "algorithm": algorithm,
+                "n_step": n_step,
+                "residual_penalty": residual_penalty,
+                "actor_starts": actor_starts,
+                "discount": discount,
+                "exploration_noise": exploration_noise,
+                "exploration_hold": exploration_hold,
+            },
+            planner=planner,
+            init_from=init_from,
+            tasks=tuple(task.split(",")),
+            demos=demos,
+            out=out,
+            method=method,
+            env_steps=env_steps,
+            sft_steps=sft_steps,
+            delay=delay,
+            execute=execute,
+            utd_ratio=utd_ratio,
+            update_every=update_every,
+            lockstep=lockstep,
+            batch_size=batch_size,
+            max_demos=max_demos,
+            planner_estimates=planner_estimates,
+            success_labels=success_labels,
+            expert_labels=expert_labels,
+            demo_labels=demo_labels,
+            shaping=shaping,
+            shaping_terms=shaping_terms,
+            eval_every=eval_every,
+            eval_episodes=eval_episodes,
+            episode_steps=episode_steps,
+            device=device,
+            seed=seed,
+            overwrite=overwrite,
+            resume=resume,
+        ),
     )
+    if config is not None:
+        cfg = check_refiner(cfg)
+    if print_config:
+        show(cfg)
+        return
     path = stage.run(cfg)
     typer.echo(f"wrote {path}")
 

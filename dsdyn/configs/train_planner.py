@@ -410,7 +410,13 @@ def planner_config(
         if head != "estimate":
             raise DsdynError("--keypoint-offsets places the estimate head's keypoints: use --head estimate")
         model = replace(model, keypoint_offsets=keypoint_offsets)
-    cfg = replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None})
+    return check_training(replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None}))
+
+
+def check_training(cfg: TrainPlannerConfig) -> TrainPlannerConfig:
+    """`cfg` if its training settings hold together (a DsdynError naming the option otherwise): what
+    planner_config checks of every config it makes, and `--config` of the config it reads."""
+    inputs, head, variant = cfg.model.inputs, cfg.model.head, cfg.model.variant
     if inputs == "state" and cfg.image_shift:
         raise DsdynError("--image-shift is for image planners; a planner on state sees no images")
     if inputs == "state" and cfg.degrade:

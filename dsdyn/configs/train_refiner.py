@@ -222,6 +222,15 @@ def refiner_config(
     cfg = replace(base, mode=mode, model=model, batch_size=batch)
     knobs = {**(rlpd or {}), "bc_weight": bc_weight, "freeze_encoder": freeze_encoder}
     cfg = replace(cfg, rlpd=replace(cfg.rlpd, **{k: v for k, v in knobs.items() if v is not None}))
+    return check_refiner(replace(cfg, **{k: v for k, v in overrides.items() if v is not None}))
+
+
+def check_refiner(cfg: TrainRefinerConfig) -> TrainRefinerConfig:
+    """`cfg` if its settings hold together (a DsdynError naming the option otherwise): what
+    refiner_config checks of every config it makes, and `--config` of the config it reads."""
+    mode, inputs = cfg.mode, cfg.model.inputs
+    if mode not in MODES:
+        lookup(dict.fromkeys(MODES), mode, "refiner mode")
     if cfg.rlpd.algorithm not in ALGORITHMS:
         lookup(dict.fromkeys(ALGORITHMS), cfg.rlpd.algorithm, "algorithm")
     if (
@@ -236,7 +245,6 @@ def refiner_config(
         raise DsdynError(f"--discount must be in (0, 1], not {cfg.rlpd.discount}")
     if cfg.rlpd.freeze_encoder and mode in SUPERVISED:
         raise DsdynError(f"--freeze-encoder is for rl runs ({mode} trains the encoder through its loss)")
-    cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     if cfg.env_steps < 1 or cfg.sft_steps < 1 or cfg.batch_size < 2 or cfg.update_every < 1:
         raise DsdynError(
             "--env-steps, --sft-steps and --update-every must be positive, --batch-size at least 2"

@@ -1,0 +1,72 @@
+"""`--config FILE` and `--print-config`, the same on every command that runs a stage from a config.
+
+`--config` reads every setting from a run's config.json (or `--print-config`'s output): what the run
+makes comes from the file, and beside it the command line may give only the options that change how
+a run goes, not what it makes (the stage's RUN_OPTIONS: --out, --workers, --device, ...); --overwrite
+and --resume are this invocation's, never the file's. `--print-config` prints the settings a command
+would run with, from its options or its --config, and stops.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, TypeVar
+
+import typer
+from typer._click.core import ParameterSource
+
+from dsdyn.errors import DsdynError
+
+T = TypeVar("T")
+
+CONFIG_HELP = (
+    "Read every setting from this JSON (a run's config.json, or its folder, or --print-config's output); "
+    "beside it only --out, --overwrite, --resume and the other options of how a run goes."
+)
+PRINT_HELP = "Print the settings (from the options or --config) as JSON and stop."
+
+
+def config_option() -> Any:
+    return typer.Option(None, "--config", help=CONFIG_HELP)
+
+
+def print_option() -> Any:
+    return typer.Option(False, "--print-config", help=PRINT_HELP)
+
+
+def resolve(
+    ctx: typer.Context,
+    kind: type[T],
+    config: Path | None,
+    run_options: tuple[str, ...],
+    build: Callable[[], T],
+) -> T:
+    """The command's config: `build()` from its options, or with --config the file's, with the
+    RUN_OPTIONS given on the command line; any other option given beside --config is a DsdynError."""
+    if config is None:
+        return build()
+    from dsdyn.configs.files import read_config
+
+    given = [
+        name
+        for name in ctx.params
+        if name not in ("config", "print_config")
+        and ctx.get_parameter_source(name) is ParameterSource.COMMANDLINE
+    ]
+    settings = [n for n in given if n not in run_options]
+    if settings:
+        flags = ", ".join("--" + n.replace("_", "-") for n in settings)
+        raise DsdynError(f"--config {config} holds every setting: drop {flags}, or change it in the file")
+    cfg = read_config(kind, config)
+    runs = {n: ctx.params[n] for n in given if n in run_options}
+    return replace(cfg, **{"overwrite": False, "resume": False, **runs})
+
+
+def show(cfg: Any) -> None:
+    """Print `cfg` as --print-config does: the JSON that --config reads back."""
+    from dsdyn.io.artifacts import config_dict
+
+    typer.echo(json.dumps(config_dict(cfg), indent=2))

@@ -1,0 +1,98 @@
+"""--config and --print-config on every training and eval command: the printed settings read back as
+themselves, a run's config.json fed back makes the same run, and what --config cannot take is one line."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from dsdyn.cli import app
+from dsdyn.errors import DsdynError
+from dsdyn.io.artifacts import sha256_file
+
+COMMANDS = {  # each command, with options that change its settings from the defaults
+    "generate-demos": ["--preset", "debug", "--task-noise", "mobile_pour=0.3", "--cameras", "front"],
+    "extract-flow": ["--method", "farneback", "--stride", "2", "--previews", "all"],
+    "train-planner": ["--preset", "debug", "--variant", "no-flow", "--keypoint-cameras", "front"],
+    "train-refiner": ["--preset", "debug", "--mode", "rl", "--bc-weight", "0.5", "--delay", "2"],
+    "eval": ["--method", "vlash", "--delay", "0,4", "--split", "test", "--tasks", "rolling_can"],
+}
+
+
+def invoke(*args: str) -> str:
+    result = CliRunner().invoke(app, list(args))
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        raise result.exception
+    assert result.exit_code == 0, result.output
+    return result.output
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_printed_settings_read_back_as_themselves(command, tmp_path):
+    printed = invoke(command, *COMMANDS[command], "--print-config")
+    settings = json.loads(printed)
+    assert settings != json.loads(invoke(command, "--print-config"))  # the options changed something
+    (tmp_path / "config.json").write_text(printed)
+    assert invoke(command, "--config", str(tmp_path / "config.json"), "--print-config") == printed
+    moved = json.loads(invoke(command, "--config", str(tmp_path), "--out", "elsewhere", "--print-config"))
+    assert moved == settings | {"out": "elsewhere"}  # a run folder's config.json; --out beside it
+
+
+def test_only_the_options_of_how_a_run_goes_may_join_config(tmp_path):
+    (tmp_path / "config.json").write_text(invoke("eval", "--print-config"))
+    with pytest.raises(DsdynError, match=r"holds every setting: drop --episodes, --split, or change it"):
+        invoke("eval", "--config", str(tmp_path), "--episodes", "3", "--split", "test", "--workers", "2")
+    assert (
+        json.loads(invoke("eval", "--config", str(tmp_path), "--workers", "2", "--print-config"))["workers"]
+        == 2
+    )
+    with pytest.raises(DsdynError, match="auto_exposure, delays, episodes, execute and 14 more are not settings"):
+        invoke("train-planner", "--config", str(tmp_path), "--print-config")  # eval's settings
+    with pytest.raises(DsdynError, match="no such file"):
+        invoke("eval", "--config", str(tmp_path / "missing.json"))
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(DsdynError, match="not a readable JSON file"):
+        invoke("eval", "--config", str(tmp_path / "bad.json"))
+
+
+def test_a_config_read_back_is_checked_as_options_are(tmp_path):
+    settings = json.loads(invoke("train-planner", "--preset", "debug", "--print-config"))
+    (tmp_path / "config.json").write_text(json.dumps(settings | {"degrade": 2.0}))
+    with pytest.raises(DsdynError, match="--degrade is a share of the samples"):
+        invoke("train-planner", "--config", str(tmp_path), "--print-config")
+
+
+def test_a_runs_config_fed_back_makes_the_same_run(debug_planner, tmp_path):
+    """The debug planner's training run and an eval of it, each repeated from its config.json: the same
+    weights, the same episodes."""
+    again = tmp_path / "planner"
+    invoke("train-planner", "--config", str(debug_planner), "--out", str(again))
+    model = "model/model.safetensors"
+    assert sha256_file(again / model) == sha256_file(debug_planner / model)
+
+    first = tmp_path / "eval"
+    invoke(
+        "eval",
+        "--method",
+        "dsdyn-no-refiner",
+        "--planner",
+        str(debug_planner),
+        "--tasks",
+        "conveyor_pick",
+        "--episodes",
+        "2",
+        "--delay",
+        "0,2",
+        "--execute",
+        "2",
+        "--out",
+        str(first),
+    )
+    invoke("eval", "--config", str(first / "config.json"), "--out", str(tmp_path / "again"))
+    rows = [json.loads((f / "results.json").read_text())["episodes"] for f in (first, tmp_path / "again")]
+    assert len(rows[0]) == 4
+    assert [(e["seed"], e["delay"], e["success"], e["steps"]) for e in rows[0]] == [
+        (e["seed"], e["delay"], e["success"], e["steps"]) for e in rows[1]
+    ]
