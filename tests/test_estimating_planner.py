@@ -193,7 +193,7 @@ def test_the_planner_trains_on_its_estimates_with_the_noise_asked_for(est_cfg):
     noisy, _, _ = planned_objects(2.0)
     spread = (noisy - est).std(0)
     assert gap.max() > 0 and np.allclose(spread[gap > 0] / gap[gap > 0], 2.0, rtol=0.6)
-    with pytest.raises(DsdynError, match="--estimate-noise"):
+    with pytest.raises(DsdynError, match="estimate_noise must"):
         planner_config("debug", head="estimate", estimate_noise=-1.0)
 
 
@@ -215,7 +215,7 @@ def test_the_policy_estimates_from_images_and_needs_the_measured_robot_state(est
 
 
 def test_the_estimate_head_refuses_what_it_cannot_be(est_cfg):
-    with pytest.raises(DsdynError, match="no --inputs state, no --encoder"):
+    with pytest.raises(DsdynError, match="no --inputs state, no encoder"):
         planner_config("debug", head="estimate", encoder="pool")
     with pytest.raises(DsdynError, match="no --inputs state"):
         planner_config("debug", head="estimate", inputs="state")

@@ -197,7 +197,7 @@ def test_a_keypoint_on_its_body_and_plane_gives_the_body_back():
     # Without geometric slots the weights are what they were before them (older checkpoints load).
     plain = build_planner(PlannerConfig(**{**cfg.__dict__, "geometric_slots": 0})).state_dict()
     assert not any(k.startswith(("camera_", "slot_height")) for k in plain)
-    with pytest.raises(DsdynError, match="--geometry reads the estimate head"):
+    with pytest.raises(DsdynError, match="geometry reads the estimate head"):
         planner_config("debug", head="transformer", geometry="features")
     features = planner_config("debug", head="estimate", geometry="features").model
     assert features.geometric_slots == 4 and features.geometric_prior == 0  # the debug preset's keypoints

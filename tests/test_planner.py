@@ -238,9 +238,9 @@ def test_zero_shift_sets_the_share_of_samples_drawn_unshifted(debug_planner_cfg)
     assert set(uniform) == set(range(top + 1)) and abs((uniform == 0).mean() - 1 / (top + 1)) < 0.03
     assert abs((half == 0).mean() - 0.5) < 0.03 and set(half[half > 0]) == set(range(1, top + 1))
     assert (never > 0).all() and (shifts(zero_shift=1.0) == 0).all()
-    with pytest.raises(DsdynError, match="--zero-shift"):
+    with pytest.raises(DsdynError, match="zero_shift is the share"):
         planner_config("debug", "base", head="transformer", zero_shift=0.5)  # no time shift to weight
-    with pytest.raises(DsdynError, match="--zero-shift"):
+    with pytest.raises(DsdynError, match="zero_shift is the share"):
         planner_config("debug", "full", head="transformer", zero_shift=1.5)
 
 

@@ -236,8 +236,8 @@ def _estimate_model(**fields) -> PlannerConfig:
 
 
 GEOMETRIC_PRIOR = {"geometric_slots": N_SLOTS, "geometric_prior": PER_TASK, "geometric_wrist": True}
-"""The estimate presets' --geometry prior-wrist. Measured on the base planner (docs/experiments.md):
---geometry features 35.3%, prior 46.7% (paired +11.3 points [+6.9, +15.8]), prior-wrist 48.7% and 80%
+"""The estimate presets' geometry prior-wrist. Measured on the base planner (docs/experiments.md):
+geometry features 35.3%, prior 46.7% (paired +11.3 points [+6.9, +15.8]), prior-wrist 48.7% and 80%
 first stage (+2.0 [-2.7, +6.7] against prior)."""
 
 FUTURE_AND_MOTION = {"shift_input": True, "motion_velocity": True}
@@ -295,7 +295,7 @@ the state track's cpu preset)."""
 
 
 GEOMETRIES = ("none", "features", "prior", "prior-wrist")
-"""train-planner --geometry (estimate head): none; the front keypoints' plane points as the estimator's
+"""The estimate head's geometry: none; the front keypoints' plane points as the estimator's
 features; or as its prior for the first bodies' positions, the MLP adding a correction; or that with the
 wrist keypoints' plane points too (the camera placed by forward kinematics)."""
 
@@ -338,12 +338,12 @@ def planner_config(
             f"not {variant}"
         )
     if inputs == "state" and encoder is not None:
-        raise DsdynError("--encoder is for image planners; a planner on state has none")
+        raise DsdynError("encoder (a tokeniser) is for image planners; a planner on state has none")
     if head not in HEADS:
         lookup(dict.fromkeys(HEADS), head, "planner head")
     if head == "estimate" and (inputs == "state" or encoder is not None):
         raise DsdynError(
-            "--head estimate is an image planner with its own encoders: no --inputs state, no --encoder"
+            "--head estimate is an image planner with its own encoders: no --inputs state, no encoder"
         )
     presets = {"state": STATE_PRESETS, "estimate": ESTIMATE_PRESETS}.get(
         inputs if inputs == "state" else head, PLANNER_PRESETS
@@ -359,11 +359,11 @@ def planner_config(
         lookup(dict.fromkeys(GEOMETRIES), geometry, "geometry")
         if head != "estimate" and geometry != "none":
             raise DsdynError(
-                "--geometry reads the estimate head's front keypoints: use it with --head estimate"
+                "geometry reads the estimate head's front keypoints: use it with --head estimate"
             )
         slots = min(N_SLOTS, model.keypoints) if geometry != "none" else 0
         if geometry == "prior-wrist" and "wrist" not in model.cameras:
-            raise DsdynError("--geometry prior-wrist reads the wrist camera: the planner has none")
+            raise DsdynError("geometry prior-wrist reads the wrist camera: the planner has none")
         prior = PER_TASK if geometry.startswith("prior") else 0
         model = replace(
             model, geometric_slots=slots, geometric_prior=prior, geometric_wrist=geometry == "prior-wrist"
@@ -463,10 +463,10 @@ def check_training(cfg: TrainPlannerConfig) -> TrainPlannerConfig:
             "--keypoint-weight trains the estimate head's front keypoints: use it with --head estimate"
         )
     if not cfg.estimate_noise >= 0:
-        raise DsdynError(f"--estimate-noise must be 0 or more, not {cfg.estimate_noise}")
+        raise DsdynError(f"estimate_noise must be 0 or more, not {cfg.estimate_noise}")
     if cfg.zero_shift is not None and (cfg.model.max_shift == 0 or not 0 <= cfg.zero_shift <= 1):
         raise DsdynError(
-            f"--zero-shift is the share of samples drawn at shift 0, between 0 and 1, for a variant with "
+            f"zero_shift is the share of samples drawn at shift 0, between 0 and 1, for a variant with "
             f"a time shift (not {cfg.zero_shift} for {variant})"
         )
     if cfg.rollout_every < 0 or cfg.rollout_episodes < 1 or cfg.image_shift < 0:

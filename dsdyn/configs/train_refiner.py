@@ -269,5 +269,5 @@ def check_refiner(cfg: TrainRefinerConfig) -> TrainRefinerConfig:
     if mode in SUPERVISED and not cfg.demo_labels:
         raise DsdynError(f"--mode {mode} fits the demonstrations' labels: leave out --no-demo-labels")
     if not 0.0 <= cfg.offline_ratio <= 1.0:
-        raise DsdynError(f"--offline-ratio must be in [0, 1], not {cfg.offline_ratio}")
+        raise DsdynError(f"offline_ratio must be in [0, 1], not {cfg.offline_ratio}")
     return cfg
