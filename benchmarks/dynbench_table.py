@@ -403,15 +403,10 @@ def pct(x: float) -> str:
     return f"{100 * x:.1f}"
 
 
-def markdown(s: dict) -> str:
-    b = s.get("benchmark", {})
-    lines = [
-        "# DynBench table: summary",
-        "",
-        "Written by benchmarks/dynbench_table.py from the eval runs"
-        + (f": DynBench {b['dynbench']}, {b['split']} split." if b.get("split") else "."),
-        "",
-    ]
+def headline(s: dict) -> list[str]:
+    """The table itself and what v1 asks of it: the part of summary.md that table.md holds alone (what
+    the README and docs/results.md include)."""
+    lines: list[str] = []
     delays = sorted({d for m in s["table"].values() for d in m["per_delay"]}, key=int)
     lines += [
         "| method | paper avg | ours, sweep [95% Wilson] | first stage | "
@@ -441,6 +436,19 @@ def markdown(s: dict) -> str:
                 else f"{100 * g['mean']:+.1f}"
             )
             lines.append(f"| {g['measures']} | {value} | {g['goal']} | {'yes' if g['met'] else 'no'} |")
+    return lines
+
+
+def markdown(s: dict) -> str:
+    b = s.get("benchmark", {})
+    lines = [
+        "# DynBench table: summary",
+        "",
+        "Written by benchmarks/dynbench_table.py from the eval runs"
+        + (f": DynBench {b['dynbench']}, {b['split']} split." if b.get("split") else "."),
+        "",
+    ]
+    lines += headline(s)
     if "rank_correlation" in s:
         rc = s["rank_correlation"]
         lines += [
@@ -624,6 +632,14 @@ def main() -> None:
     (res / "timing.jsonl").write_text("".join(json.dumps(t) + "\n" for t in kept_timing(out, res)))
     (res / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (res / "summary.md").write_text(markdown(summary))
+    b = summary["benchmark"]
+    where = f"DynBench {b['dynbench']}, {b['split']} split" if b["split"] else "DynBench"
+    (res / "table.md").write_text(
+        f"{where}; success in % (sweep: every delay), paired differences in points with 95% intervals. "
+        "Written by benchmarks/dynbench_table.py (summary.md has the rest).\n\n"
+        + "\n".join(headline(summary)).lstrip("\n")
+        + "\n"
+    )
     if summary["robustness"]:
         robustness_plot(summary["robustness"], res / "robustness.png")
     print(markdown(summary))

@@ -48,7 +48,9 @@ def test_only_the_options_of_how_a_run_goes_may_join_config(tmp_path):
         json.loads(invoke("eval", "--config", str(tmp_path), "--workers", "2", "--print-config"))["workers"]
         == 2
     )
-    with pytest.raises(DsdynError, match="auto_exposure, delays, episodes, execute and 14 more are not settings"):
+    with pytest.raises(
+        DsdynError, match="auto_exposure, delays, episodes, execute and 14 more are not settings"
+    ):
         invoke("train-planner", "--config", str(tmp_path), "--print-config")  # eval's settings
     with pytest.raises(DsdynError, match="no such file"):
         invoke("eval", "--config", str(tmp_path / "missing.json"))

@@ -273,6 +273,10 @@ def test_goals_are_measured_on_paired_rows_and_rows_of_two_splits_make_no_table(
         and "at least +8 points | yes" in md
     )
 
+    table_md = (res / "table.md").read_text()  # the table and its goals alone, for the docs to include
+    assert table_md.startswith("DynBench v1, test split;") and "| DSDyn (`dsdyn`) |" in table_md
+    assert "at least +8 points | yes" in table_md and "What made each row" not in table_md
+
     write_run(out / "naive", episodes(rows["pi05"]), dynbench=["v1"], split="dev")
     with pytest.raises(SystemExit, match="v1 dev: naive; v1 test: pi05, "):
         table.main()

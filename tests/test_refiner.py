@@ -15,7 +15,8 @@ from dsdyn.errors import DsdynError
 from dsdyn.io.checkpoints import CheckpointError, load_refiner
 from dsdyn.io.replay import ReplayBuffer, sample_mixed
 from dsdyn.models.refiner import Refiner, SpatialEmbedding
-from dsdyn.models.rlpd import Batch, Learner, RLPDConfig, random_shift, sft_loss
+from dsdyn.models.refiner_config import RLPDConfig
+from dsdyn.models.rlpd import Batch, Learner, random_shift, sft_loss
 from dsdyn.runtime.agent import residual_shares
 from dsdyn.stages import evaluate, train_refiner
 

@@ -108,7 +108,7 @@ class TrainPlannerConfig:
     """Estimate head: the planner trains on its frozen perception's estimates plus Gaussian noise of
     this many times the per-dimension gap between their held-out and training errors (so they are as
     wrong as on episodes perception never saw); 0: the estimates as they are. 1 (the runs before it was
-    a setting) costs the full planner 12.4 points, 61.3% -> 48.9% (docs/results.md)."""
+    a setting) costs the full planner 12.4 points, 61.3% -> 48.9% (docs/experiments.md, DynBench v0)."""
     zero_shift: float | None = None
     """Time-shift variants: the share of planning samples drawn at shift 0 (the rest uniform over
     1..max_shift); None: uniform over 0..max_shift, the paper's augmentation (a fifth at 0 with
@@ -390,7 +390,7 @@ def planner_config(
             f"--head estimate and a variant with a motion stream (not {variant})"
         )
     if encoder_activation is not None:
-        lookup(ACTIVATIONS, encoder_activation, "encoder activation")
+        lookup(dict.fromkeys(ACTIVATIONS), encoder_activation, "encoder activation")
         if head != "estimate":
             raise DsdynError("--encoder-activation sets the estimate head's encoders: use --head estimate")
         model = replace(model, encoder_activation=encoder_activation)

@@ -7,10 +7,15 @@ from pathlib import Path
 
 from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
-from dsdyn.io.checkpoints import planner_config
 from dsdyn.models.inputs import OBJECT_DIM
-from dsdyn.models.refiner import MODES, REFINER_INPUTS, SUPERVISED, RefinerConfig
-from dsdyn.models.rlpd import ALGORITHMS, RLPDConfig
+from dsdyn.models.refiner_config import (
+    ALGORITHMS,
+    MODES,
+    REFINER_INPUTS,
+    SUPERVISED,
+    RefinerConfig,
+    RLPDConfig,
+)
 from dsdyn.registry import lookup
 from dsdyn.runtime.methods import canonical
 
@@ -174,6 +179,8 @@ MODE_PRESETS: dict[str, dict[str, dict]] = {
 def default_inputs(planner: Path | None) -> str:
     """What a refiner on this planner reads by default: the object state on a state planner, the
     perception's estimate of it on an image planner with the estimate head, else the cameras."""
+    from dsdyn.io.checkpoints import planner_config  # torch and safetensors, for a checkpoint only
+
     if planner is None:
         return "images"
     cfg = planner_config(planner)

@@ -32,7 +32,8 @@ from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import MANIFEST, sha256_file, verify_file
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import FlowMatching, PlannerConfig, build_planner
-from dsdyn.models.refiner import Refiner, RefinerConfig
+from dsdyn.models.refiner import Refiner
+from dsdyn.models.refiner_config import RefinerConfig
 
 KIND = "dsdyn.planner/1"
 FILES = ("model.safetensors", "config.json", "normalizer.json")

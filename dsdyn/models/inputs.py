@@ -3,12 +3,15 @@ images and motion streams for the image planner, object features for policies on
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 
 from dsdyn.dynbench.tasks import TASKS
-from dsdyn.flow.encode import direct_encoding, polar_rgb
-from dsdyn.models.planner import PROPRIO_DIM, VARIANTS
+from dsdyn.models.planner.config import PROPRIO_DIM, VARIANTS
+
+if TYPE_CHECKING:
+    import torch
 
 
 def rgb_input(images: torch.Tensor) -> torch.Tensor:
@@ -34,6 +37,8 @@ def motion_input(
     if flow is None:
         raise ValueError(f"the {variant} planner needs optical flow")
     f = flow.permute(0, 1, 4, 2, 3).float()
+    from dsdyn.flow.encode import direct_encoding, polar_rgb  # torch, which the constants here need not
+
     return direct_encoding(f, max_speed) if motion == "direct" else polar_rgb(f, max_speed)
 
 

@@ -17,7 +17,8 @@ import torch
 from dsdyn.models.inputs import measured_robot, motion_input, observed_objects, rgb_input
 from dsdyn.models.normalizer import Normalizer
 from dsdyn.models.planner import PROPRIO_DIM, FlowMatching, Guidance, PlannerConfig, rtc_weights
-from dsdyn.models.refiner import Refiner, RefinerConfig
+from dsdyn.models.refiner import Refiner
+from dsdyn.models.refiner_config import RefinerConfig
 from dsdyn.models.tokenizer import tokenize
 
 

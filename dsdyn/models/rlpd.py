@@ -41,47 +41,7 @@ import torch.nn.functional as F
 
 from dsdyn.models.augment import draw_shifts, shift_images
 from dsdyn.models.refiner import Refiner
-
-ALGORITHMS = ("sac", "td3")
-
-
-@dataclass(frozen=True)
-class RLPDConfig:
-    """The knobs of RLPD, named as ikostrikov/rlpd names them."""
-
-    lr: float = 3e-4
-    discount: float = 0.97
-    tau: float = 0.005
-    """Polyak rate of the target critic."""
-    num_min_qs: int = 2
-    """Target critics the minimum is taken over (a random subset of num_qs each update)."""
-    init_temperature: float = 0.1
-    target_entropy_scale: float = 0.5
-    """target_entropy = -scale * action_dim."""
-    backup_entropy: bool = True
-    bc_weight: float = 0.0
-    """Weight of the behaviour-cloning anchor on the offline half, relative to the Q term (TD3+BC's
-    1 / alpha, 0.4 there; 0: plain RLPD)."""
-    freeze_encoder: bool = False
-    """Keep the encoder as it starts (from an sft refiner: the features its actor was fitted on);
-    the critic then trains its MLP only."""
-    residual_penalty: float = 0.0
-    """Weight of the pull of the deterministic residual towards zero (the planner's action), relative
-    to the Q term, on every row (0: none)."""
-    algorithm: str = "sac"
-    """sac (a tanh-Gaussian actor with a learnt temperature) or td3 (a deterministic actor)."""
-    exploration_noise: float = 0.2
-    """td3: std of the Gaussian noise added to mu(s) while acting, in u units ((-1, 1) spans the bound)."""
-    exploration_hold: int = 1
-    """td3: steps the exploration noise is held for before it is drawn anew (1: every step)."""
-    target_noise: float = 0.2
-    """td3: std of the target policy smoothing noise (clipped at 2.5 times itself)."""
-    n_step: int = 1
-    """Steps per transition of the critic's target (1: one-step TD)."""
-    actor_starts: int = 0
-    """Updates before the actor's first step (the critic's warm-up)."""
-    policy_frequency: int = 1
-    """Critic updates per actor update, once the actor has started."""
+from dsdyn.models.refiner_config import ALGORITHMS, RLPDConfig
 
 
 @dataclass

@@ -19,7 +19,12 @@ Robot state, as the planner sees it: the 7 commanded joint targets and the last 
 the actions still buffered.
 """
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from dsdyn.models.planner.config import (
+    ACTIVATIONS,
+    ENCODERS,
     HEADS,
     INPUTS,
     NO_TIME_SHIFT,
@@ -30,23 +35,39 @@ from dsdyn.models.planner.config import (
     PlannerConfig,
     Variant,
 )
-from dsdyn.models.planner.encoders import (
-    ACTIVATIONS,
-    ENCODERS,
-    ConvTokens,
-    KeypointTokens,
-    SpatialSoftmax,
-    image_encoder,
-)
-from dsdyn.models.planner.estimating import EstimatingPlanner
-from dsdyn.models.planner.flow import FlowMatching, mlp, sample_time, time_embedding
-from dsdyn.models.planner.state import StatePlanner
-from dsdyn.models.planner.transformer import FlowPlanner
-from dsdyn.models.rtc import Guidance, rtc_weights
+
+if TYPE_CHECKING:
+    from dsdyn.models.planner.flow import FlowMatching
+
+_HOME = {  # the networks, imported on first use: the config above needs no torch (a command's --help)
+    "ConvTokens": "dsdyn.models.planner.encoders",
+    "KeypointTokens": "dsdyn.models.planner.encoders",
+    "SpatialSoftmax": "dsdyn.models.planner.encoders",
+    "image_encoder": "dsdyn.models.planner.encoders",
+    "EstimatingPlanner": "dsdyn.models.planner.estimating",
+    "FlowMatching": "dsdyn.models.planner.flow",
+    "mlp": "dsdyn.models.planner.flow",
+    "sample_time": "dsdyn.models.planner.flow",
+    "time_embedding": "dsdyn.models.planner.flow",
+    "StatePlanner": "dsdyn.models.planner.state",
+    "FlowPlanner": "dsdyn.models.planner.transformer",
+    "Guidance": "dsdyn.models.rtc",
+    "rtc_weights": "dsdyn.models.rtc",
+}
 
 
-def build_planner(cfg: PlannerConfig) -> FlowMatching:
+def __getattr__(name: str) -> Any:
+    if name in _HOME:
+        return getattr(importlib.import_module(_HOME[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def build_planner(cfg: PlannerConfig) -> "FlowMatching":
     """The planner a config describes (its `inputs` and `head` pick the model)."""
+    from dsdyn.models.planner.estimating import EstimatingPlanner
+    from dsdyn.models.planner.state import StatePlanner
+    from dsdyn.models.planner.transformer import FlowPlanner
+
     if cfg.inputs == "state":
         return StatePlanner(cfg)
     if cfg.inputs == "images":

@@ -41,6 +41,11 @@ VARIANTS: dict[str, Variant] = {
 NO_TIME_SHIFT = tuple(name for name, v in VARIANTS.items() if not v.time_shift)
 INPUTS = ("images", "state")
 HEADS = ("transformer", "estimate")
+ENCODERS = ("keypoints", "pool")
+"""The transformer head's image tokenisers (`PlannerConfig.encoder`)."""
+ACTIVATIONS = ("gelu", "relu")
+"""The estimate head's encoder nonlinearities (`PlannerConfig.encoder_activation`; their modules:
+`encoders.NONLINEARITY`)."""
 PROPRIO_DIM = 11
 """The measured robot part at the front of the object features (joints 7, gripper 1, TCP 3): what an
 image planner reads as it is; the rest (the objects) it has to estimate from its images."""
@@ -136,7 +141,7 @@ class PlannerConfig:
     stream, the target 3.6 cm off against 2.6."""
     encoder_activation: str = "gelu"
     """estimate head: the nonlinearity of E_rgb's and E_motion's convolutional trunks, one of
-    `encoders.ACTIVATIONS` (gelu, relu). GELU is about a fifth of a perception step's CPU time on
+    ACTIVATIONS (gelu, relu). GELU is about a fifth of a perception step's CPU time on
     2 cores (`benchmarks/results/planner_speed_ops.json`), but ReLU measured only 12.9 against 14.0
     minutes a cpu-preset run (`benchmarks/results/planner_minutes/seed0.json`, one training seed)."""
     keypoint_spread: bool = False

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dsdyn.models.planner.config import PlannerConfig
+from dsdyn.models.planner.config import ENCODERS, PlannerConfig
 
 
 class KeypointTokens(nn.Module):
@@ -92,8 +92,8 @@ class KeypointTokens(nn.Module):
         return self.point(self.points(x)) + self.embed
 
 
-ACTIVATIONS = {"gelu": nn.GELU, "relu": lambda: nn.ReLU(inplace=True)}
-"""The estimate head's encoder nonlinearities (`PlannerConfig.encoder_activation`)."""
+NONLINEARITY = {"gelu": nn.GELU, "relu": lambda: nn.ReLU(inplace=True)}
+"""The module of each of the estimate head's encoder nonlinearities (config.ACTIVATIONS)."""
 
 
 class SpatialSoftmax(nn.Module):
@@ -105,7 +105,7 @@ class SpatialSoftmax(nn.Module):
     (experiments/perception_encoders.py): half-resolution maps over 3x3 convs locate a 2-5 px target
     to 2.5 cm after 4000 steps where quarter-resolution ones stay at 5-6 cm.
 
-    `activation` is the trunk's nonlinearity, one of ACTIVATIONS: "gelu" or "relu" (in place on the
+    `activation` is the trunk's nonlinearity, one of config.ACTIVATIONS: "gelu" or "relu" (in place on the
     GroupNorm's output, which its backward does not read: no copy of the full-resolution maps kept).
     With `spread`, each keypoint's log attention spread (`attention_spread`, in pixels, from 0.5) is
     appended to the features, (B, K * (3 + 2 width)): how sure the keypoint is of what it found, which
@@ -128,7 +128,7 @@ class SpatialSoftmax(nn.Module):
         super().__init__()
         self.spread = spread
         w = width
-        act = ACTIVATIONS[activation]
+        act = NONLINEARITY[activation]
         self.trunk = nn.Sequential(
             nn.Conv2d(in_channels + 2, w, 3, 1, 1),
             nn.GroupNorm(max(1, w // 8), w),
@@ -234,9 +234,6 @@ class ConvTokens(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, H, W) -> (B, side*side, dim)
         return self.pool(self.net(x)).flatten(2).transpose(1, 2) + self.pos
-
-
-ENCODERS = ("keypoints", "pool")
 
 
 def image_encoder(cfg: PlannerConfig, in_channels: int) -> nn.Module:
