@@ -41,9 +41,9 @@ source benchmarks/lib.sh  # done_, timed, refiner_curves, $D, $PY
 PLANNERS=${1:-data/bench_planner}  # the recipe's work folder: demos, flow, cache, planner_VARIANT
 SPLIT=${SPLIT:-test}
 EPISODES=${EPISODES:-10}
-DELAYS=${DELAYS:-0,1,2,3,4}  # the sweep; 0,2,4 ranks the methods as the whole one (docs/results.md, DynBench results)
+DELAYS=${DELAYS:-0,1,2,3,4}  # the sweep; 0,2,4 ranks the methods as the whole one (docs/experiments.md, DynBench results)
 SLOTS=${SLOTS:-2}  # stages at once; each on one thread when several (two one-thread stages side by side
-# each run about as fast as one alone, where a second thread buys a planner 1.2x: docs/results.md)
+# each run about as fast as one alone, where a second thread buys a planner 1.2x: docs/experiments.md)
 WORKERS=${WORKERS:-$((SLOTS > 1 ? 1 : 2))}  # each stage's eval worker processes
 [ "$SLOTS" = 1 ] || export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 REFINER_STEPS=${REFINER_STEPS:-8000}

@@ -8,7 +8,7 @@
 #   EPISODES=10 REFINER_STEPS=8000 VARIANTS="full no-future no-flow base" SLOTS=2 scripts/dynbench.sh
 #
 # Every stage resumes where a killed run stopped; SLOTS stages run at once (eval_table.sh). The time each
-# stage took on 2 CPU cores, and the cheaper settings, are in docs/results.md (DynBench results).
+# stage took on 2 CPU cores, and the cheaper settings, are in docs/experiments.md (DynBench results).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 make setup >/dev/null

@@ -41,7 +41,7 @@ from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS, Method
 from dsdyn.runtime.planners import OpenpiPolicy, served_by_openpi
 from dsdyn.runtime.rollout import PandaKinematics, roll_forward
-from dsdyn.stages.common import parallel_map, track
+from dsdyn.stages.common import parallel_map, progress
 
 log = logging.getLogger(__name__)
 EPISODES = "episodes.jsonl"
@@ -502,12 +502,17 @@ def run(cfg: EvalConfig) -> Path:
     try:
         with open(out / EPISODES, "a") as log_file:
             results = parallel_map(run_trials, work, cfg.workers)
-            for group in track(results, len(todo), 0, f"eval {run_name(cfg)} ({len(trials)} episodes)"):
-                for row in group:
-                    if row["key"] not in rows:
-                        rows[row["key"]] = row
-                        log_file.write(json.dumps(row) + "\n")
-                log_file.flush()
+            with progress() as bar:  # episodes, with the running success of those this run played
+                label, played, wins = f"eval {run_name(cfg)}", 0, 0
+                task = bar.add_task(label, total=len(trials), completed=len(trials) - sum(map(len, todo)))
+                for group in results:
+                    for row in group:
+                        if row["key"] not in rows:
+                            rows[row["key"]] = row
+                            log_file.write(json.dumps(row) + "\n")
+                    log_file.flush()
+                    played, wins = played + len(group), wins + sum(bool(r["success"]) for r in group)
+                    bar.update(task, advance=len(group), description=f"{label}: {wins}/{played} succeeded")
     finally:
         torch.set_num_threads(threads)
     ordered = [rows[t.key] for t in trials]
