@@ -22,7 +22,7 @@ def lerobot(
     dataset: Path = typer.Argument(..., help="Dataset from generate-demos (never modified)."),
     out: Path = typer.Argument(..., help="The LeRobotDataset v3.0 folder to write."),
     tasks: str | None = typer.Option(
-        None, help="Comma-separated tasks (default: every task of the dataset)."
+        None, "--task", "--tasks", help="Comma-separated tasks (default: every task of the dataset)."
     ),
     include_failed: bool = typer.Option(
         False, "--include-failed", help="Also the expert episodes that failed."
