@@ -28,10 +28,10 @@ from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.io.checkpoints import load_planner
 from dsdyn.io.reports import paired_difference, rate
 from dsdyn.models.policy import PlannerPolicy
+from dsdyn.parallel import parallel_map
 from dsdyn.runtime.agent import PlannerAgent
 from dsdyn.runtime.closed_loop import planner_alone, play_episode
 from dsdyn.runtime.methods import METHODS
-from dsdyn.stages.common import parallel_map
 
 BOUND = REFINER_PRESETS["cpu"].model.bound.numpy()
 

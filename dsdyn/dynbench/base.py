@@ -48,7 +48,7 @@ class Task:
     demo_noise: ClassVar[float] = 0.6
     """generate-demos' default DART noise for this task (a fraction of the joint-delta bound): 0.6
     gave the image planner 8.9 points over 0.3; the precise placements keep 0.3, where at 0.6 the
-    expert fails half its episodes and the full planner lost 18.2 points (docs/experiments.md, DynBench v0)."""
+    expert fails half its episodes and the full planner lost 18.2 points (docs/experiments.md)."""
     start_qpos: ClassVar[np.ndarray] = HOME_QPOS
     start_gripper: ClassVar[float] = 1.0
 

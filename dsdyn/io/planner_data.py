@@ -28,7 +28,7 @@ from dsdyn.models.exposure import Exposure, measure_exposure
 from dsdyn.models.inputs import OBJECT_DIM, object_features
 from dsdyn.models.planner.config import VARIANTS, PlannerConfig
 from dsdyn.models.tokenizer import tokenize
-from dsdyn.stages.common import parallel_map
+from dsdyn.parallel import parallel_map
 
 CACHE_VERSION = 4
 ARRAYS = ("rgb", "state", "action", "episode", "step")

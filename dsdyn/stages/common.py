@@ -1,12 +1,10 @@
-"""What the stages share: a process pool that keeps results identical to one worker, progress bars,
-the metrics log of a resumed run, the summary table a stage prints when it ends."""
+"""What the stages share: progress bars, the metrics log of a resumed run, the summary table a stage
+prints when it ends (their process pool is `dsdyn.parallel`)."""
 
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
-from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import TypeVar
 
@@ -16,25 +14,7 @@ from rich.table import Table
 
 from dsdyn.io.plots import read_log
 
-T = TypeVar("T")
 R = TypeVar("R")
-
-
-def parallel_map(fn: Callable[[T], R], items: list[T], workers: int, threads: int = 1) -> Iterator[R]:
-    """fn over items in `workers` processes (in completion order; callers key results themselves).
-
-    spawn, not fork: each worker opens its own MuJoCo, OpenGL and OpenCV state. With one worker,
-    `threads` > 1 overlaps work that releases the GIL (OpenCV, image codecs, compression).
-    """
-    if workers <= 1 and threads > 1 and len(items) > 1:
-        with ThreadPoolExecutor(threads) as pool:
-            yield from pool.map(fn, items)
-        return
-    if workers <= 1 or len(items) <= 1:
-        yield from map(fn, items)
-        return
-    with mp.get_context("spawn").Pool(min(workers, len(items))) as pool:
-        yield from pool.imap_unordered(fn, items)
 
 
 def progress() -> Progress:

@@ -34,6 +34,7 @@ from dsdyn.io.rerun_log import RerunRecorder
 from dsdyn.io.video import EpisodeVideo
 from dsdyn.models.exposure import AutoExposure, Exposure
 from dsdyn.models.policy import PlannerPolicy, RefinerPolicy
+from dsdyn.parallel import parallel_map
 from dsdyn.registry import lookup
 from dsdyn.runtime.agent import DarkFrameHold, HiddenTargetHold, PlannerAgent, residual_shares
 from dsdyn.runtime.closed_loop import Lane, play_episode, play_lockstep
@@ -41,7 +42,7 @@ from dsdyn.runtime.executor import scheme
 from dsdyn.runtime.methods import METHODS, Method
 from dsdyn.runtime.planners import OpenpiPolicy, served_by_openpi
 from dsdyn.runtime.rollout import PandaKinematics, roll_forward
-from dsdyn.stages.common import parallel_map, progress
+from dsdyn.stages.common import progress
 
 log = logging.getLogger(__name__)
 EPISODES = "episodes.jsonl"

@@ -25,7 +25,8 @@ from dsdyn.io.artifacts import (
 )
 from dsdyn.io.episodes import EpisodeError, load_dataset_manifest, read_frames
 from dsdyn.io.flow_episodes import FLOW_SCHEMA, preview_images, read_flow_meta, write_flow_episode
-from dsdyn.stages.common import by_task, parallel_map, print_table, track
+from dsdyn.parallel import parallel_map
+from dsdyn.stages.common import by_task, print_table, track
 
 log = logging.getLogger(__name__)
 FLOWSET_SCHEMA = "dsdyn.flowset/1"

@@ -27,11 +27,12 @@ from dsdyn.io.artifacts import (
 from dsdyn.io.checkpoints import load_planner, planner_record
 from dsdyn.io.episodes import SCHEMA, EpisodeError, EpisodeWriter, read_summary
 from dsdyn.models.policy import PlannerPolicy
+from dsdyn.parallel import parallel_map
 from dsdyn.registry import lookup
 from dsdyn.runtime.agent import PlannerAgent
 from dsdyn.runtime.closed_loop import planner_alone
 from dsdyn.runtime.methods import METHODS
-from dsdyn.stages.common import by_task, parallel_map, print_table, track
+from dsdyn.stages.common import by_task, print_table, track
 
 log = logging.getLogger(__name__)
 DATASET_SCHEMA = "dsdyn.demos/1"
