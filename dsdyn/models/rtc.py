@@ -7,10 +7,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import torch
 
-from dsdyn.models.planner.flow import FlowMatching
+
+class Denoiser(Protocol):
+    """What guidance needs of a planner: its flow-matching velocity (`FlowMatching.velocity`)."""
+
+    def velocity(
+        self, x: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
+    ) -> torch.Tensor: ...
 
 
 def rtc_weights(horizon: int, delay: int, execute: int) -> torch.Tensor:
@@ -37,7 +44,7 @@ class Guidance:
     beta: float = 5.0
 
     def velocity(
-        self, model: FlowMatching, x: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
+        self, model: Denoiser, x: torch.Tensor, t: torch.Tensor, prefix: torch.Tensor, pad: torch.Tensor
     ) -> torch.Tensor:
         with torch.enable_grad():
             x = x.detach().requires_grad_(True)
