@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.cli.settings import config_option, print_option, resolve, show
+from dsdyn.cli.settings import config_option, print_option, printed, resolve
 from dsdyn.configs.evaluate import RUN_OPTIONS, EvalConfig
 from dsdyn.errors import DsdynError
 
@@ -143,8 +143,7 @@ def evaluate(
             resume=resume,
         ),
     )
-    if print_config:
-        show(cfg)
+    if printed(cfg, print_config):
         return
     path = stage.run(cfg)
     typer.echo(f"wrote {path}/results.json, report.md, success_vs_delay.png, success_per_task.png")

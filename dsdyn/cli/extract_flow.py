@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.cli.settings import config_option, print_option, resolve, show
+from dsdyn.cli.settings import config_option, print_option, printed, resolve
 from dsdyn.configs.extract_flow import RUN_OPTIONS, ExtractFlowConfig
 from dsdyn.errors import DsdynError
 from dsdyn.flow.backends import FlowSpec
@@ -54,8 +54,7 @@ def extract_flow(
             resume=resume,
         ),
     )
-    if print_config:
-        show(cfg)
+    if printed(cfg, print_config):
         return
     path = stage.run(cfg)
     shown = {None: "every episode", 0: ""}.get(cfg.previews, f"the first {cfg.previews} of each task")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.cli.settings import config_option, print_option, resolve, show
+from dsdyn.cli.settings import config_option, print_option, printed, resolve
 from dsdyn.configs.generate_demos import DEMO_PRESETS, RUN_OPTIONS, GenerateDemosConfig, with_overrides
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.registry import lookup
@@ -83,8 +83,7 @@ def generate_demos(
             beta=beta,
         ),
     )
-    if print_config:
-        show(cfg)
+    if printed(cfg, print_config):
         return
     path = stage.run(cfg)
     typer.echo(f"wrote {path}  (inspect: dsdyn info {path}; view: open any .mcap in Foxglove)")

@@ -43,9 +43,11 @@ def resolve(
     config: Path | None,
     run_options: tuple[str, ...],
     build: Callable[[], T],
+    check: Callable[[T], T] | None = None,
 ) -> T:
     """The command's config: `build()` from its options, or with --config the file's, with the
-    RUN_OPTIONS given on the command line; any other option given beside --config is a DsdynError."""
+    RUN_OPTIONS given on the command line, passed through `check` (what `build` checks of the configs
+    it makes); any other option given beside --config is a DsdynError."""
     if config is None:
         return build()
     from dsdyn.configs.files import read_config
@@ -62,11 +64,15 @@ def resolve(
         raise DsdynError(f"--config {config} holds every setting: drop {flags}, or change it in the file")
     cfg = read_config(kind, config)
     runs = {n: ctx.params[n] for n in given if n in run_options}
-    return replace(cfg, **{"overwrite": False, "resume": False, **runs})
+    cfg = replace(cfg, **{"overwrite": False, "resume": False, **runs})
+    return check(cfg) if check else cfg
 
 
-def show(cfg: Any) -> None:
-    """Print `cfg` as --print-config does: the JSON that --config reads back."""
-    from dsdyn.io.artifacts import config_dict
+def printed(cfg: Any, print_config: bool) -> bool:
+    """With --print-config, print `cfg` (the JSON that --config reads back) and say so: the command
+    then stops."""
+    if print_config:
+        from dsdyn.io.artifacts import config_dict
 
-    typer.echo(json.dumps(config_dict(cfg), indent=2))
+        typer.echo(json.dumps(config_dict(cfg), indent=2))
+    return print_config

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.cli.settings import config_option, print_option, resolve, show
+from dsdyn.cli.settings import config_option, print_option, printed, resolve
 from dsdyn.configs.train_planner import (
     ESTIMATE_PRESETS,
     RUN_OPTIONS,
@@ -201,11 +201,9 @@ def train_planner(
             overwrite=overwrite,
             resume=resume,
         ),
+        check=check_training,
     )
-    if config is not None:
-        cfg = check_training(cfg)
-    if print_config:
-        show(cfg)
+    if printed(cfg, print_config):
         return
     from dsdyn.stages import train_planner as stage
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.cli.settings import config_option, print_option, resolve, show
+from dsdyn.cli.settings import config_option, print_option, printed, resolve
 from dsdyn.configs.train_refiner import RUN_OPTIONS, TrainRefinerConfig, check_refiner, refiner_config
 
 D = TrainRefinerConfig()  # every default comes from the config (the preset fills the None ones)
@@ -173,11 +173,9 @@ def train_refiner(
             overwrite=overwrite,
             resume=resume,
         ),
+        check=check_refiner,
     )
-    if config is not None:
-        cfg = check_refiner(cfg)
-    if print_config:
-        show(cfg)
+    if printed(cfg, print_config):
         return
     path = stage.run(cfg)
     typer.echo(f"wrote {path}")
