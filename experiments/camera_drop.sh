@@ -18,7 +18,7 @@ OUT=$WORK/camera_drop/drop$DROP-s$SEED
 D=.venv/bin/dsdyn
 mkdir -p "$OUT"
 [ -f "$PLANNER/manifest.json" ] || $D train-planner --data "$WORK/flow" --out "$PLANNER" --preset cpu --variant full --head estimate \
-  --cache-dir "$WORK/cache" --seed "$SEED" --degrade-drop "$DROP" --resume
+  --cache-dir "$WORK/cache" --seed "$SEED" --set degrade_drop="$DROP" --resume
 for c in clean occlusion=0.2 occlusion=0.5 occlusion=0.7 target-occlusion=0.5; do
   perturb=()
   [ "$c" = clean ] || perturb=(--perturb "$c")

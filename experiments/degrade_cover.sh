@@ -29,7 +29,7 @@ CONDITIONS=(target-occlusion=0.2 target-occlusion=0.5 target-occlusion=0.7 occlu
   occlusion=0.7 low-light high-light noise blink)
 
 train() {  # train NAME COVER SEED: the cpu-preset planner (the recipe's defaults) with --degrade-cover
-  done_ "$OUT/$1" || timed "$1" $D train-planner --data "$SRC/flow" --preset cpu --degrade-cover "$2" \
+  done_ "$OUT/$1" || timed "$1" $D train-planner --data "$SRC/flow" --preset cpu --set degrade_cover="$2" \
     --seed "$3" --cache-dir "$SRC/cache" --out "$OUT/$1" --resume
 }
 evaluate() {  # evaluate PLANNER NAME DELAY EPISODES [eval options]

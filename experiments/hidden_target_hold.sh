@@ -23,7 +23,7 @@ run() {  # run NAME [eval options]
   local name=$1
   shift
   [ -f "$OUT/$name/manifest.json" ] || $D eval --method dsdyn-no-refiner --planner "$PLANNER" \
-    --tasks all --episodes "$EPISODES" --delay 2 --execute 5 --workers "$WORKERS" --hold-hidden-target \
+    --tasks all --episodes "$EPISODES" --delay 2 --execute 5 --workers "$WORKERS" --set hold_hidden_target=true \
     --out "$OUT/$name" --resume "$@"
 }
 run clean

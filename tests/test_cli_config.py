@@ -98,3 +98,36 @@ def test_a_runs_config_fed_back_makes_the_same_run(debug_planner, tmp_path):
     assert [(e["seed"], e["delay"], e["success"], e["steps"]) for e in rows[0]] == [
         (e["seed"], e["delay"], e["success"], e["steps"]) for e in rows[1]
     ]
+
+
+def test_set_reaches_the_fields_the_options_leave_out(tmp_path):
+    """--set FIELD=VALUE (nested as model.FIELD, the value as JSON) on top of the options or of --config,
+    checked as the options are; the options measured no better are fields, not flags."""
+    shown = json.loads(
+        invoke(
+            "train-planner",
+            "--set",
+            "degrade_cover=0.5",
+            "--set",
+            "model.keypoint_spread=true",
+            "--print-config",
+        )
+    )
+    assert shown["degrade_cover"] == 0.5 and shown["model"]["keypoint_spread"] is True
+    (tmp_path / "config.json").write_text(invoke("eval", "--print-config"))
+    held = json.loads(
+        invoke("eval", "--config", str(tmp_path), "--set", "hold_hidden_target=true", "--print-config")
+    )
+    assert held["hold_hidden_target"] is True and held["episodes"] == 50
+    with pytest.raises(DsdynError, match="degrade_cover is a share of the degraded samples"):
+        invoke("train-planner", "--set", "degrade_cover=2", "--print-config")
+    with pytest.raises(DsdynError, match="model.keypoint_offsets places the estimate head's keypoints"):
+        invoke(
+            "train-planner", "--head", "transformer", "--set", "model.keypoint_offsets=true", "--print-config"
+        )
+    with pytest.raises(DsdynError, match="no setting model.nope"):
+        invoke("train-planner", "--set", "model.nope=1", "--print-config")
+    with pytest.raises(DsdynError, match="takes FIELD=VALUE"):
+        invoke("eval", "--set", "episodes", "--print-config")
+    result = CliRunner().invoke(app, ["train-planner", "--degrade-cover", "0.5", "--print-config"])
+    assert result.exit_code == 2 and "No such option" in result.output

@@ -427,7 +427,7 @@ def test_relu_encoders_train_in_place_and_load_back_as_relu(est_cfg, tmp_path):
 
 
 def test_keypoint_spread_joins_the_features_and_loads_back(est_cfg, tmp_path):
-    """--keypoint-spread: each encoder's features end with its keypoints' log attention spread, the
+    """model.keypoint_spread: each encoder's features end with its keypoints' log attention spread, the
     rest the features without it; the estimator reads them, and the checkpoint loads back with them."""
     from dsdyn.models.planner.encoders import KeypointTokens, SpatialSoftmax, attention_spread
 
@@ -460,7 +460,7 @@ def test_keypoint_spread_joins_the_features_and_loads_back(est_cfg, tmp_path):
     moved = features.clone()
     moved[:, per - k : per] += 1.0  # the front camera's spreads only
     assert not torch.allclose(model.estimate(features, proprio), model.estimate(moved, proprio))
-    with pytest.raises(DsdynError, match="--keypoint-spread .* --head estimate"):
+    with pytest.raises(DsdynError, match="model.keypoint_spread .* --head estimate"):
         planner_config("debug", head="transformer", keypoint_spread=True)
 
 
@@ -480,7 +480,7 @@ def test_a_step_whose_loss_is_not_finite_stops_the_run_without_changing_a_weight
 
 
 def test_keypoint_offsets_start_as_the_plain_keypoints_and_learn_to_move_them(est_cfg, tmp_path):
-    """--keypoint-offsets: at the start the keypoints are the plain attention's expectation (zero offsets)
+    """model.keypoint_offsets: at the start the keypoints are the plain attention's expectation (zero offsets)
     and the spread is the attention's own; a step on the keypoint positions moves them through the
     offsets; the run's checkpoint loads back with them."""
     from dsdyn.models.planner.encoders import SpatialSoftmax
@@ -502,5 +502,5 @@ def test_keypoint_offsets_start_as_the_plain_keypoints_and_learn_to_move_them(es
     model = _brief_run(est_cfg, tmp_path / "offsets", keypoint_offsets=True)
     assert model.cfg.keypoint_offsets and all(e.offset is not None for e in model.rgb_encoders)
     assert any(e.offset.weight.abs().sum() > 0 for e in model.rgb_encoders)  # trained
-    with pytest.raises(DsdynError, match="--keypoint-offsets .* --head estimate"):
+    with pytest.raises(DsdynError, match="model.keypoint_offsets .* --head estimate"):
         planner_config("debug", head="transformer", keypoint_offsets=True)

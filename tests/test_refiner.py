@@ -1059,7 +1059,7 @@ def test_train_refiner_steps_its_episodes_side_by_side(estimate_planner, debug_r
 
 
 def test_the_hidden_target_hold_is_what_the_planner_plans_from(estimate_planner, debug_planner, tmp_path):
-    """--hold-hidden-target: at each step it plans, the planner alone reads its perception with the
+    """hold_hidden_target (eval --set): at each step it plans, the planner alone reads its perception with the
     keypoint spreads, hands the reading to the hold and plans from what the hold makes of it, in eval's
     lockstep as alone; a planner without the estimate head is refused."""
     from dsdyn.dynbench.env import DynBenchEnv
@@ -1101,5 +1101,5 @@ def test_the_hidden_target_hold_is_what_the_planner_plans_from(estimate_planner,
     assert json.loads((res / "config.json").read_text())["hold_hidden_target"] is True
     (episode,) = json.loads((res / "results.json").read_text())["episodes"]
     assert 0 <= episode["readings_held"] <= episode["readings"] and episode["readings"] >= episode["chunks"]
-    with pytest.raises(DsdynError, match="--hold-hidden-target"):
+    with pytest.raises(DsdynError, match="hold_hidden_target carries"):
         evaluate.run(replace(cfg, planner=debug_planner, out=tmp_path / "x"))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.cli.settings import config_option, print_option, printed, resolve
+from dsdyn.cli.settings import config_option, print_option, printed, resolve, set_option
 from dsdyn.configs.evaluate import RUN_OPTIONS, EvalConfig
 from dsdyn.errors import DsdynError
 
@@ -82,11 +82,6 @@ def evaluate(
         "--hold-dark-frames",
         help="Stand a camera's last good frame in for a much darker one (a blink).",
     ),
-    hold_hidden_target: bool = typer.Option(
-        D.hold_hidden_target,
-        "--hold-hidden-target",
-        help="Carry the moving target's estimate at its last velocity while the perception cannot see it.",
-    ),
     record_rerun: int = typer.Option(D.record_rerun, help="Save this many episodes as Rerun .rrd files."),
     video: int = typer.Option(
         D.video, help="Write mp4s of this many episodes per task (OUT/videos; cameras and flow side by side)."
@@ -97,6 +92,7 @@ def evaluate(
     resume: bool = typer.Option(False, "--resume", help="Continue a killed run."),
     config: Path | None = config_option(),
     print_config: bool = print_option(),
+    set_: list[str] = set_option(),
 ) -> None:
     """Run one method on DynBench tasks over a sweep of inference delays."""
     if ctx.invoked_subcommand is not None:
@@ -134,7 +130,6 @@ def evaluate(
             video=video,
             auto_exposure=auto_exposure,
             hold_dark_frames=hold_dark_frames,
-            hold_hidden_target=hold_hidden_target,
             out=out,
             workers=workers,
             lockstep=lockstep,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.cli.settings import config_option, print_option, printed, resolve
+from dsdyn.cli.settings import config_option, print_option, printed, resolve, set_option
 from dsdyn.configs.extract_flow import RUN_OPTIONS, ExtractFlowConfig
 from dsdyn.errors import DsdynError
 from dsdyn.flow.backends import FlowSpec
@@ -34,6 +34,7 @@ def extract_flow(
     resume: bool = typer.Option(False, "--resume", help="Keep complete flow episodes, redo the rest."),
     config: Path | None = config_option(),
     print_config: bool = print_option(),
+    set_: list[str] = set_option(),
 ) -> None:
     """Compute dense optical flow for every episode of a dataset (inputs are never modified)."""
     from dsdyn.stages import extract_flow as stage

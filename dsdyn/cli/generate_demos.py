@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.cli.settings import config_option, print_option, printed, resolve
+from dsdyn.cli.settings import config_option, print_option, printed, resolve, set_option
 from dsdyn.configs.generate_demos import DEMO_PRESETS, RUN_OPTIONS, GenerateDemosConfig, with_overrides
 from dsdyn.dynbench.tasks import resolve_tasks
 from dsdyn.registry import lookup
@@ -53,6 +53,7 @@ def generate_demos(
     ),
     config: Path | None = config_option(),
     print_config: bool = print_option(),
+    set_: list[str] = set_option(),
 ) -> None:
     """Record scripted-expert episodes of DynBench tasks as MCAP files."""
     from dsdyn.stages import generate_demos as stage

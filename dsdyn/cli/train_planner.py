@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.cli.settings import config_option, print_option, printed, resolve
+from dsdyn.cli.settings import config_option, print_option, printed, resolve, set_option
 from dsdyn.configs.train_planner import (
     ESTIMATE_PRESETS,
     RUN_OPTIONS,
@@ -98,18 +98,6 @@ def train_planner(
         help="Estimate head: the nonlinearity of the image encoders' conv trunks, gelu or relu "
         f"({shown('encoder_activation', False)}).",
     ),
-    keypoint_spread: bool | None = typer.Option(
-        None,
-        "--keypoint-spread/--no-keypoint-spread",
-        help="Estimate head: the estimator and the slot choice also read how spread each keypoint's "
-        "attention is, a hidden body's keypoint spreading over the image (default: off).",
-    ),
-    keypoint_offsets: bool | None = typer.Option(
-        None,
-        "--keypoint-offsets/--no-keypoint-offsets",
-        help="Estimate head: each attended cell also regresses where the body it sees is centred, and "
-        "the keypoint averages those centres: for bodies seen in part (default: off).",
-    ),
     batch_size: int | None = typer.Option(None, help=f"Global batch size ({shown('batch_size')})."),
     device: str | None = typer.Option(None, help=f"cpu or cuda ({shown('device')}; the paper preset: cuda)."),
     rollout_every: int | None = typer.Option(
@@ -127,21 +115,6 @@ def train_planner(
         help="Share of training samples with degraded camera images (light, flicker, noise, occluders; "
         f"their flow from the degraded frames; {shown('degrade', False)}).",
     ),
-    degrade_occlude: float | None = typer.Option(
-        None,
-        help="Share of the degraded samples with ellipses of random colour over the image "
-        f"({shown('degrade_occlude', False)}).",
-    ),
-    degrade_cover: float | None = typer.Option(
-        None,
-        help="Share of the degraded samples whose tracked objects get occluders of their own, moving "
-        f"with them ({shown('degrade_cover', False)}).",
-    ),
-    degrade_drop: float | None = typer.Option(
-        None,
-        help="Chance that a degraded sample's camera shows one flat colour, each camera alone "
-        f"({shown('degrade_drop', False)}).",
-    ),
     init: Path | None = typer.Option(
         D.init,
         help="Start from the weights of this planner checkpoint (same preset, variant and head), e.g. "
@@ -158,6 +131,7 @@ def train_planner(
     resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT."),
     config: Path | None = config_option(),
     print_config: bool = print_option(),
+    set_: list[str] = set_option(),
 ) -> None:
     """Train a Flow-Planner on every task in the data (instruction-conditioned)."""
 
@@ -174,8 +148,6 @@ def train_planner(
             shift_input=shift_input,
             motion_velocity=motion_velocity,
             encoder_activation=encoder_activation,
-            keypoint_spread=keypoint_spread,
-            keypoint_offsets=keypoint_offsets,
             object_velocities=object_velocities,
             horizon=horizon,
             data=tuple(data),
@@ -191,9 +163,6 @@ def train_planner(
             rollout_episodes=rollout_episodes,
             image_shift=image_shift,
             degrade=degrade,
-            degrade_occlude=degrade_occlude,
-            degrade_cover=degrade_cover,
-            degrade_drop=degrade_drop,
             init=init,
             perception_from=perception_from,
             seed=seed,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from dsdyn.cli.settings import config_option, print_option, printed, resolve
+from dsdyn.cli.settings import config_option, print_option, printed, resolve, set_option
 from dsdyn.configs.train_refiner import RUN_OPTIONS, TrainRefinerConfig, check_refiner, refiner_config
 
 D = TrainRefinerConfig()  # every default comes from the config (the preset fills the None ones)
@@ -119,6 +119,7 @@ def train_refiner(
     resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT."),
     config: Path | None = config_option(),
     print_config: bool = print_option(),
+    set_: list[str] = set_option(),
 ) -> None:
     """Train a Res-Refiner: a bounded residual on every planned action, learnt in DynBench."""
     from dsdyn.stages import train_refiner as stage

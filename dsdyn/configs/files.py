@@ -30,19 +30,19 @@ def read_config(kind: type[T], path: Path) -> T:
         raise DsdynError(f"--config {file}: not a readable JSON file ({exc})") from exc
     if not isinstance(raw, dict):
         raise DsdynError(f"--config {file}: not a JSON object of settings")
-    return from_json(kind, raw, str(file))
+    return from_json(kind, raw, f"--config {file}")
 
 
 def from_json(kind: type[T], raw: dict[str, Any], where: str) -> T:
     """`kind` from its JSON form (`dsdyn.io.artifacts.config_dict`'s); a field the JSON lacks keeps its
-    default (a file written before the field existed)."""
+    default (a file written before the field existed). `where` names the JSON's source in errors."""
     hints = typing.get_type_hints(kind)
     names = {f.name for f in dataclasses.fields(kind)}
     unknown = sorted(set(raw) - names)
     if unknown:
         more = f" and {len(unknown) - 4} more" if len(unknown) > 4 else ""
         raise DsdynError(
-            f"--config {where}: {', '.join(unknown[:4])}{more} are not settings of this command "
+            f"{where}: {', '.join(unknown[:4])}{more} are not settings of this command "
             "(another command's config?)"
         )
     return kind(**{k: _value(hints[k], v, f"{where}: {k}") for k, v in raw.items()})
@@ -65,3 +65,29 @@ def _value(hint: Any, v: Any, where: str) -> Any:
     if float in options and isinstance(v, int) and not isinstance(v, bool):
         return float(v)
     return v
+
+
+def with_settings(kind: type[T], cfg: T, items: list[str]) -> T:
+    """`cfg` with each `FIELD=VALUE` of `items` set (`--set`): a nested field as `model.FIELD`, the
+    value as JSON where it parses (0.5, true, ["front"]), else as text."""
+    from dsdyn.io.artifacts import config_dict
+
+    raw = config_dict(cfg)
+    for item in items:
+        path, eq, text = item.partition("=")
+        if not eq or not path:
+            raise DsdynError(f"--set takes FIELD=VALUE (e.g. model.keypoint_spread=true), not {item!r}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        *groups, leaf = path.split(".")
+        node = raw
+        for group in groups:
+            if not isinstance(node.get(group), dict):
+                raise DsdynError(f"--set {item}: {group} is not a group of settings (see --print-config)")
+            node = node[group]
+        if leaf not in node:
+            raise DsdynError(f"--set {item}: no setting {path} (see --print-config)")
+        node[leaf] = value
+    return from_json(kind, raw, "--set")

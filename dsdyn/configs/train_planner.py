@@ -403,12 +403,8 @@ def planner_config(
             raise DsdynError("--no-object-velocities blinds a planner on state: use it with --inputs state")
         model = replace(model, object_velocities=object_velocities)
     if keypoint_spread is not None:
-        if head != "estimate":
-            raise DsdynError("--keypoint-spread feeds the estimate head's estimator: use --head estimate")
         model = replace(model, keypoint_spread=keypoint_spread)
     if keypoint_offsets is not None:
-        if head != "estimate":
-            raise DsdynError("--keypoint-offsets places the estimate head's keypoints: use --head estimate")
         model = replace(model, keypoint_offsets=keypoint_offsets)
     return check_training(replace(base, model=model, **{k: v for k, v in overrides.items() if v is not None}))
 
@@ -417,6 +413,10 @@ def check_training(cfg: TrainPlannerConfig) -> TrainPlannerConfig:
     """`cfg` if its training settings hold together (a DsdynError naming the option otherwise): what
     planner_config checks of every config it makes, and `--config` of the config it reads."""
     inputs, head, variant = cfg.model.inputs, cfg.model.head, cfg.model.variant
+    if cfg.model.keypoint_spread and head != "estimate":
+        raise DsdynError("model.keypoint_spread feeds the estimate head's estimator: use --head estimate")
+    if cfg.model.keypoint_offsets and head != "estimate":
+        raise DsdynError("model.keypoint_offsets places the estimate head's keypoints: use --head estimate")
     if inputs == "state" and cfg.image_shift:
         raise DsdynError("--image-shift is for image planners; a planner on state sees no images")
     if inputs == "state" and cfg.degrade:
@@ -426,23 +426,23 @@ def check_training(cfg: TrainPlannerConfig) -> TrainPlannerConfig:
     if not 0 <= cfg.degrade_occlude <= 1:
         share = cfg.degrade_occlude
         raise DsdynError(
-            f"--degrade-occlude is a share of the degraded samples, between 0 and 1, not {share}"
+            f"degrade_occlude is a share of the degraded samples, between 0 and 1, not {share}"
         )
     if cfg.degrade_occlude != TrainPlannerConfig.degrade_occlude and not cfg.degrade:
-        raise DsdynError("--degrade-occlude occludes the degraded samples: set --degrade above 0 too")
+        raise DsdynError("degrade_occlude occludes the degraded samples: set --degrade above 0 too")
     if not 0 <= cfg.degrade_cover <= 1:
         raise DsdynError(
-            f"--degrade-cover is a share of the degraded samples, between 0 and 1, not {cfg.degrade_cover}"
+            f"degrade_cover is a share of the degraded samples, between 0 and 1, not {cfg.degrade_cover}"
         )
     if not 0 <= cfg.degrade_drop <= 1:
-        raise DsdynError(f"--degrade-drop is a chance, between 0 and 1, not {cfg.degrade_drop}")
+        raise DsdynError(f"degrade_drop is a chance, between 0 and 1, not {cfg.degrade_drop}")
     if cfg.degrade_drop and not cfg.degrade:
-        raise DsdynError("--degrade-drop blanks cameras of the degraded samples: set --degrade above 0 too")
+        raise DsdynError("degrade_drop blanks cameras of the degraded samples: set --degrade above 0 too")
     if cfg.degrade_cover and not cfg.degrade:
-        raise DsdynError("--degrade-cover covers objects in the degraded samples: set --degrade above 0 too")
+        raise DsdynError("degrade_cover covers objects in the degraded samples: set --degrade above 0 too")
     if cfg.degrade_cover and not cfg.model.estimates_objects:
         raise DsdynError(
-            "--degrade-cover places occluders from the object state, which only --head estimate reads"
+            "degrade_cover places occluders from the object state, which only --head estimate reads"
         )
     if cfg.steps < 1 or cfg.batch_size < 1:
         raise DsdynError("--steps and --batch-size must be positive")

@@ -152,7 +152,7 @@ def check_method(cfg: EvalConfig) -> Method:
         log.info("auto-exposure: the %s camera's grey level back to %.1f", exposure.camera, exposure.level)
     if cfg.hold_hidden_target and (isinstance(model, OpenpiPolicy) or not model.cfg.estimates_objects):
         raise DsdynError(
-            f"--hold-hidden-target carries the perception's estimate of the target, which {cfg.planner} "
+            f"hold_hidden_target carries the perception's estimate of the target, which {cfg.planner} "
             "does not hand out; use a planner trained with --head estimate, in process"
         )
     if method.rollout and max(cfg.delays) > model.cfg.max_shift:
