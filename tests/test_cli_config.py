@@ -93,6 +93,11 @@ def test_a_runs_config_fed_back_makes_the_same_run(debug_planner, tmp_path):
         str(first),
     )
     invoke("eval", "--config", str(first / "config.json"), "--out", str(tmp_path / "again"))
+    results = json.loads((first / "results.json").read_text())  # names the weights and the seeds it ran
+    assert (
+        results["planner_sha256"] == sha256_file(debug_planner / model) and results["refiner_sha256"] is None
+    )
+    assert results["split"] == "dev"
     rows = [json.loads((f / "results.json").read_text())["episodes"] for f in (first, tmp_path / "again")]
     assert len(rows[0]) == 4
     assert [(e["seed"], e["delay"], e["success"], e["steps"]) for e in rows[0]] == [

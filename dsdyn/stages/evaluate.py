@@ -517,12 +517,19 @@ def run(cfg: EvalConfig) -> Path:
     finally:
         torch.set_num_threads(threads)
     ordered = [rows[t.key] for t in trials]
+    weights = {  # the weights evaluated, by hash: what pairs two runs on the same policy
+        name: sha256_file(planner_folder(path) / "model.safetensors")
+        for name, path in (("planner", cfg.planner), ("refiner", cfg.refiner))
+        if path and not served_by_openpi(path)
+    }
     results = {
         "schema": "dsdyn.eval/1",
         "method": run_name(cfg),
         "description": method.description,
         "planner": str(cfg.planner) if cfg.planner else None,
         "refiner": str(cfg.refiner) if cfg.refiner else None,
+        "planner_sha256": weights.get("planner"),
+        "refiner_sha256": weights.get("refiner"),
         "dynbench": sorted({make_task(t).version for t in cfg.tasks}),
         "split": cfg.split,
         "execute": cfg.execute,
@@ -534,12 +541,7 @@ def run(cfg: EvalConfig) -> Path:
     }
     write_json_atomic(out / "results.json", results)
     write_report([results], out)
-    inputs = {
-        name: sha256_file(planner_folder(path) / "model.safetensors")
-        for name, path in (("planner", cfg.planner), ("refiner", cfg.refiner))
-        if path and not served_by_openpi(path)
-    }
-    write_manifest(out, "dsdyn.eval-run/1", "eval", settings, cfg.seed, inputs=inputs)
+    write_manifest(out, "dsdyn.eval-run/1", "eval", settings, cfg.seed, inputs=weights)
     return out
 
 
