@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from dsdyn import pretrained
 from dsdyn.configs.evaluate import EVAL_SEED_BASE
 from dsdyn.dynbench.spec import CONTROL_HZ
 from dsdyn.runtime.methods import canonical
@@ -40,6 +41,9 @@ class DeployConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
+        # a shipped policy's name (dsdyn.pretrained), resolved to its folder
+        object.__setattr__(self, "planner", pretrained.resolve(self.planner, "planner"))
+        object.__setattr__(self, "refiner", pretrained.resolve(self.refiner, "refiner"))
 
 
 @dataclass(frozen=True)

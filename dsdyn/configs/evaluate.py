@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from dsdyn import pretrained
 from dsdyn.runtime.methods import canonical
 
 SPLITS: dict[str, int] = {"dev": 1_000_000, "test": 50_000_000}
@@ -90,6 +91,9 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
+        # a shipped policy's name (dsdyn.pretrained), resolved to its folder
+        object.__setattr__(self, "planner", pretrained.resolve(self.planner, "planner"))
+        object.__setattr__(self, "refiner", pretrained.resolve(self.refiner, "refiner"))
 
 
 RUN_OPTIONS = ("workers", "overwrite", "resume", "out", "device", "record_rerun", "video")

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from dsdyn import pretrained
+
 
 @dataclass(frozen=True)
 class ProfileConfig:
@@ -26,6 +28,11 @@ class ProfileConfig:
     out: Path = Path("artifacts/profile/run")
     overwrite: bool = False
     resume: bool = False
+
+    def __post_init__(self) -> None:
+        # a shipped policy's name (dsdyn.pretrained), resolved to its folder
+        object.__setattr__(self, "planner", pretrained.resolve(self.planner, "planner"))
+        object.__setattr__(self, "refiner", pretrained.resolve(self.refiner, "refiner"))
 
 
 RUN_OPTIONS = ("overwrite", "resume", "out")

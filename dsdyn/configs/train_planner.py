@@ -425,9 +425,7 @@ def check_training(cfg: TrainPlannerConfig) -> TrainPlannerConfig:
         raise DsdynError(f"--degrade is a share of the samples, between 0 and 1, not {cfg.degrade}")
     if not 0 <= cfg.degrade_occlude <= 1:
         share = cfg.degrade_occlude
-        raise DsdynError(
-            f"degrade_occlude is a share of the degraded samples, between 0 and 1, not {share}"
-        )
+        raise DsdynError(f"degrade_occlude is a share of the degraded samples, between 0 and 1, not {share}")
     if cfg.degrade_occlude != TrainPlannerConfig.degrade_occlude and not cfg.degrade:
         raise DsdynError("degrade_occlude occludes the degraded samples: set --degrade above 0 too")
     if not 0 <= cfg.degrade_cover <= 1:

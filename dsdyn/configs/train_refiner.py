@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from dsdyn import pretrained
 from dsdyn.dynbench import spec as S
 from dsdyn.errors import DsdynError
 from dsdyn.models.inputs import OBJECT_DIM
@@ -111,6 +112,7 @@ class TrainRefinerConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", canonical(self.method))  # an earlier name, resolved
+        object.__setattr__(self, "planner", pretrained.resolve(self.planner, "planner"))  # a shipped name
 
     @property
     def supervised(self) -> bool:

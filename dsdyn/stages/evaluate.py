@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from dsdyn import pretrained
 from dsdyn.configs.evaluate import RUN_OPTIONS, EvalConfig, split_seeds
 from dsdyn.dynbench.env import DynBenchEnv
 from dsdyn.dynbench.tasks import make_task, resolve_tasks
@@ -211,6 +212,8 @@ def demo_seeds(planner: Path) -> dict[tuple[str, str], set[int]]:
     run manifest; a run started from another checkpoint with --init or on another's perception counts
     that one's demonstrations too)."""
     run = json.loads((planner_folder(planner).parent / MANIFEST).read_text())
+    if run.get("schema") == pretrained.SCHEMA:  # a shipped planner keeps its seeds, not its data
+        return {tuple(key.split("@")): set(seeds) for key, seeds in run["demo_seeds"].items()}
     seeds: dict[tuple[str, str], set[int]] = {}
     for inp in run["inputs"]:
         if inp.get("kind") in ("init", "perception"):
