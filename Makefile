@@ -5,7 +5,7 @@ DSDYN := $(VENV)/bin/dsdyn
 STAMP := $(VENV)/.dsdyn-installed
 QS := data/quickstart
 
-.PHONY: setup quickstart test test-all lint bench clean
+.PHONY: setup quickstart demo test test-all lint bench clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -48,6 +48,14 @@ quickstart: $(STAMP)
 	@echo "  $(QA)/profile/profile.md; a real-time run: $(QA)/deploy.mcap ($(QA)/deploy.json)."
 
 ## The default test suite (under 10 minutes on 2 cores); CI runs exactly this.
+## The shipped policy (pretrained/dynbench-v1: the headline planner and its default refiner, trained on
+## DynBench v1), no training: two tasks at delay 4 on test seeds, with a video of each.
+demo: $(STAMP)
+	$(DSDYN) eval --method dsdyn --planner dynbench-v1 --refiner dynbench-v1 --tasks $(QS_TASKS) --episodes 5 \
+		--delay 4 --split test --workers 2 --video 1 --out artifacts/demo --overwrite
+	@sed -n '/^## Delay/,/^Success rate/p' artifacts/demo/report.md
+	@echo "videos: artifacts/demo/videos/"
+
 test: $(STAMP)
 	$(PY) -m pytest
 
@@ -66,4 +74,4 @@ bench: $(STAMP)
 	$(PY) benchmarks/planner_speed.py
 
 clean:
-	rm -rf $(QS) $(QA) .pytest_cache
+	rm -rf $(QS) $(QA) artifacts/demo .pytest_cache
