@@ -18,6 +18,7 @@ from dsdyn.errors import DsdynError
 from dsdyn.io.artifacts import sha256_file
 from dsdyn.io.checkpoints import load_planner, load_refiner
 from dsdyn.models.policy import PlannerPolicy
+from dsdyn.runtime.live_flow import PlannerInputs
 from dsdyn.stages import evaluate
 
 
@@ -30,8 +31,11 @@ def test_a_shipped_policy_matches_its_manifest_loads_and_plans(name):
     )
     policy = PlannerPolicy(*load_planner(planner))
     env = DynBenchEnv("conveyor_pick", image_size=policy.cfg.image_size)
+    inputs = PlannerInputs(policy.cfg)  # the motion stream, as eval's agent computes it
     obs, _ = env.reset(seed=split_seeds("test", 0, 1)[0])
-    chunk = policy.infer(obs)["actions"]
+    inputs.observe(obs)
+    obs, *_ = env.step(np.r_[np.zeros(7), 1.0].astype(np.float32))
+    chunk = policy.infer(inputs.observe(obs))["actions"]
     assert chunk.shape == (policy.cfg.horizon, 8) and np.all(np.isfinite(chunk))
     if (pretrained.ROOT / name / "refiner").is_dir():
         refiner = pretrained.resolve(name, "refiner")
