@@ -425,7 +425,7 @@ def headline(s: dict) -> list[str]:
             + f" | {points(paired) if paired else '-'} |"
         )
     if s.get("goals"):
-        lines += ["", "## What DynBench v1 asks of the table", ""]
+        lines += ["", "**What DynBench v1 asks of the table**", ""]
         lines += ["| measures | value | goal | met |", "|---|---|---|---|"]
         for name, g in s["goals"].items():
             value = (
