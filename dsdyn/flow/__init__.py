@@ -4,26 +4,22 @@ The same objects serve recorded episodes (`dsdyn extract-flow`) and live camera 
 so a planner always sees flow computed with the parameters it was trained with.
 """
 
-import importlib
-from typing import Any
+from dsdyn.lazy import lazy_names
 
-_HOME = {  # each name, and the module that defines it: imported on first use (encode imports torch,
-    # which a command's --help, reading FlowSpec's defaults through its config, has no use for)
-    "FLOW_METHODS": "backends",
-    "FlowBackend": "backends",
-    "FlowSpec": "backends",
-    "make_flow": "backends",
-    "direct_encoding": "encode",
-    "polar_rgb": "encode",
-    "polar_rgb_uint8": "encode",
-}
-
-
-def __getattr__(name: str) -> Any:
-    if name in _HOME:
-        return getattr(importlib.import_module(f"dsdyn.flow.{_HOME[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
+# each name and the module that defines it: encode imports torch, which a command's --help, reading
+# FlowSpec's defaults through its config, has no use for
+__getattr__ = lazy_names(
+    __name__,
+    {
+        "FLOW_METHODS": "dsdyn.flow.backends",
+        "FlowBackend": "dsdyn.flow.backends",
+        "FlowSpec": "dsdyn.flow.backends",
+        "make_flow": "dsdyn.flow.backends",
+        "direct_encoding": "dsdyn.flow.encode",
+        "polar_rgb": "dsdyn.flow.encode",
+        "polar_rgb_uint8": "dsdyn.flow.encode",
+    },
+)
 
 __all__ = [
     "FLOW_METHODS",

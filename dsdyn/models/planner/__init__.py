@@ -19,9 +19,9 @@ Robot state, as the planner sees it: the 7 commanded joint targets and the last 
 the actions still buffered.
 """
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from dsdyn.lazy import lazy_names
 from dsdyn.models.planner.config import (
     ACTIVATIONS,
     ENCODERS,
@@ -39,27 +39,24 @@ from dsdyn.models.planner.config import (
 if TYPE_CHECKING:
     from dsdyn.models.planner.flow import FlowMatching
 
-_HOME = {  # the networks, imported on first use: the config above needs no torch (a command's --help)
-    "ConvTokens": "dsdyn.models.planner.encoders",
-    "KeypointTokens": "dsdyn.models.planner.encoders",
-    "SpatialSoftmax": "dsdyn.models.planner.encoders",
-    "image_encoder": "dsdyn.models.planner.encoders",
-    "EstimatingPlanner": "dsdyn.models.planner.estimating",
-    "FlowMatching": "dsdyn.models.planner.flow",
-    "mlp": "dsdyn.models.planner.flow",
-    "sample_time": "dsdyn.models.planner.flow",
-    "time_embedding": "dsdyn.models.planner.flow",
-    "StatePlanner": "dsdyn.models.planner.state",
-    "FlowPlanner": "dsdyn.models.planner.transformer",
-    "Guidance": "dsdyn.models.rtc",
-    "rtc_weights": "dsdyn.models.rtc",
-}
-
-
-def __getattr__(name: str) -> Any:
-    if name in _HOME:
-        return getattr(importlib.import_module(_HOME[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_names(
+    __name__,
+    {  # the networks, imported on first use: the config above needs no torch (a command's --help)
+        "ConvTokens": "dsdyn.models.planner.encoders",
+        "KeypointTokens": "dsdyn.models.planner.encoders",
+        "SpatialSoftmax": "dsdyn.models.planner.encoders",
+        "image_encoder": "dsdyn.models.planner.encoders",
+        "EstimatingPlanner": "dsdyn.models.planner.estimating",
+        "FlowMatching": "dsdyn.models.planner.flow",
+        "mlp": "dsdyn.models.planner.flow",
+        "sample_time": "dsdyn.models.planner.flow",
+        "time_embedding": "dsdyn.models.planner.flow",
+        "StatePlanner": "dsdyn.models.planner.state",
+        "FlowPlanner": "dsdyn.models.planner.transformer",
+        "Guidance": "dsdyn.models.rtc",
+        "rtc_weights": "dsdyn.models.rtc",
+    },
+)
 
 
 def build_planner(cfg: PlannerConfig) -> "FlowMatching":
