@@ -50,6 +50,11 @@ REFINER_STEPS=${REFINER_STEPS:-8000}
 SFT_STEPS=${SFT_STEPS:-2000}
 VARIANTS=${VARIANTS:-full no-future no-flow base direct-flow frame-stack}
 REFINERS=${REFINERS:-dagger rl sft no-future no-flow}
+for r in $REFINERS; do
+  [[ " dagger rl sft no-future no-flow " == *" $r "* ]] && continue
+  echo "unknown refiner run $r in REFINERS; valid: dagger rl sft no-future no-flow" >&2
+  exit 2
+done
 ROBUST_METHODS=${ROBUST_METHODS:-dsdyn dsdyn-no-refiner vlash dsdyn-frame-stack}
 ROBUST_EPISODES=${ROBUST_EPISODES:-$EPISODES}
 read -r -a ROBUST_ARGS <<< "${ROBUST_ARGS---auto-exposure}"  # restores the light (docs/runtime.md)
