@@ -67,12 +67,17 @@ def test_a_config_read_back_is_checked_as_options_are(tmp_path):
 
 
 def test_a_runs_config_fed_back_makes_the_same_run(debug_planner, tmp_path):
-    """The debug planner's training run and an eval of it, each repeated from its config.json: the same
-    weights, the same episodes."""
-    again = tmp_path / "planner"
-    invoke("train-planner", "--config", str(debug_planner), "--out", str(again))
+    """A training run and an eval, each repeated from its config.json: the same settings, the same
+    weights bit for bit, the same episodes. (The two trainings run here back to back: the debug planner
+    itself was trained at the start of the session, under whatever torch thread count the tests before
+    it left, and Adam turns a float-rounding difference into a visible one within a few steps.)"""
+    first_run, again = tmp_path / "planner", tmp_path / "planner_again"
+    invoke("train-planner", "--config", str(debug_planner), "--out", str(first_run))
+    invoke("train-planner", "--config", str(first_run / "config.json"), "--out", str(again))
+    settings = [json.loads((f / "config.json").read_text()) for f in (debug_planner, first_run, again)]
+    assert settings[0] | {"out": None} == settings[1] | {"out": None} == settings[2] | {"out": None}
     model = "model/model.safetensors"
-    assert sha256_file(again / model) == sha256_file(debug_planner / model)
+    assert sha256_file(again / model) == sha256_file(first_run / model)
 
     first = tmp_path / "eval"
     invoke(
